@@ -1,0 +1,225 @@
+"""Simulation configuration: one frozen dataclass, every number of SPEC.md sections 1-4 a field.
+
+`SimConfig` is validated on construction: a bad value raises a one-line `ValueError` that names
+the field and what it accepts. `from_dict` rejects unknown keys, so a typo in a TOML file is an
+error rather than a silently ignored setting. `to_dict` / `to_json` give what every HDF5 file
+stores, and `from_dict(cfg.to_dict()) == cfg`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import tomllib
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+LANDSCAPES = ("circle", "linear", "bimodal", "map")
+CONTROLLERS = ("original", "paper")
+N_INPUTS = 9  # s = [d0..d3 - 1, h0..h3 / pi, g / 127.5 - 1]   (SPEC section 3)
+N_HIDDEN = 9
+N_OUTPUTS = 2
+GENOME_SIZE = N_OUTPUTS * N_HIDDEN  # W_out row-major: genes 0-8 -> a0 (speed), 9-17 -> a1 (turn)
+
+
+def _fail(name: str, accepted: str, value: Any) -> None:
+    raise ValueError(f"{name}: expected {accepted}, got {value!r}")
+
+
+def _positive(name: str, value: Any) -> None:
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        _fail(name, "a positive number", value)
+    if not (math.isfinite(value) and value > 0):
+        _fail(name, "a positive number", value)
+
+
+def _non_negative(name: str, value: Any) -> None:
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        _fail(name, "a number >= 0", value)
+    if not (math.isfinite(value) and value >= 0):
+        _fail(name, "a number >= 0", value)
+
+
+def _positive_int(name: str, value: Any, minimum: int = 1) -> None:
+    if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
+        _fail(name, f"an integer >= {minimum}", value)
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    """The model of SPEC.md sections 1-4. Lengths in m, times in s, angles in rad.
+
+    Defaults are the study's code (SPEC section 11 lists where that differs from its paper).
+    """
+
+    # World (SPEC section 1)
+    arena_size: float = 10.0  # L: the arena is [0, L)^2
+    walls: bool = False  # clamp centres into [r, L - r]^2 after each substep's collision passes
+    landscape: str = "circle"  # one of LANDSCAPES
+    map_file: str | None = None  # .npy (row = y cell) or grayscale .png (row 0 = top), for "map"
+    cell_size: float = 0.04  # field grid cell side
+    field_max: float = 255.0  # G_max
+    bimodal_centres: tuple[tuple[float, float], ...] = ((0.3, 0.5), (0.7, 0.5))  # fractions of L
+    bimodal_peaks: tuple[float, ...] = (255.0, 153.0)
+    # Robot (SPEC section 2)
+    n_robots: int = 14
+    robot_radius: float = 0.055
+    max_speed: float = 0.1  # v = max_speed * a0
+    max_turn_rate: float = 0.6283  # omega = max_turn_rate * (2 a1 - 1)
+    speed_offset: float = 0.025  # the study's constant forward offset on both wheels
+    wheel_base: float = 0.085
+    max_wheel_speed: float = 0.147  # |v_l|, |v_r| clipped to this (7 rad/s on a 0.021 m wheel)
+    # Time (SPEC section 2)
+    dt: float = 0.05  # physics substep
+    control_period: float = 0.1  # controller period, an integer multiple of dt
+    duration: float = 600.0  # one evaluation; T = round(duration / control_period)
+    collision_iterations: int = 4  # Jacobi passes per substep
+    # Sensing and recording (SPEC section 3)
+    sensor_range: float = 2.0
+    collision_margin: float = 0.01  # a pair counts as colliding when closer than 2r + margin
+    # Controller (SPEC section 4)
+    controller: str = "original"  # one of CONTROLLERS
+    reservoir_scale: float | None = None  # reservoir ~ U(-s, s); None: 1 (original), 2 (paper)
+    # Spawn (SPEC section 6)
+    spawn_distance: float = 0.4  # box centre at this fraction of L from the arena centre
+    spawn_box: float = 3.0  # box side for 14 robots; scaled by sqrt(N / 14)
+    spawn_spacing: float = 0.4  # minimum distance between spawned robots
+    spawn_max_draws: int = 10_000  # draws per robot before spawning is an error
+
+    def __post_init__(self) -> None:
+        # TOML gives lists; keep the frozen value hashable and comparable.
+        object.__setattr__(
+            self, "bimodal_centres", tuple(tuple(c) for c in self.bimodal_centres)
+        )
+        object.__setattr__(self, "bimodal_peaks", tuple(self.bimodal_peaks))
+        for name in (
+            "arena_size", "cell_size", "field_max", "robot_radius", "max_speed", "wheel_base",
+            "max_wheel_speed", "dt", "control_period", "duration", "sensor_range",
+            "spawn_box",
+        ):  # fmt: skip
+            _positive(name, getattr(self, name))
+        for name in (
+            "max_turn_rate", "speed_offset", "collision_margin", "spawn_distance",
+            "spawn_spacing",
+        ):  # fmt: skip
+            _non_negative(name, getattr(self, name))
+        _positive_int("n_robots", self.n_robots)
+        _positive_int("collision_iterations", self.collision_iterations, minimum=0)
+        _positive_int("spawn_max_draws", self.spawn_max_draws)
+        if not isinstance(self.walls, bool):
+            _fail("walls", "true or false", self.walls)
+        if self.landscape not in LANDSCAPES:
+            _fail("landscape", f"one of {', '.join(LANDSCAPES)}", self.landscape)
+        if self.landscape == "map":
+            if not isinstance(self.map_file, str) or not self.map_file:
+                _fail("map_file", "a path to a .npy or .png file (landscape = 'map')", self.map_file)
+            if Path(self.map_file).suffix.lower() not in (".npy", ".png"):
+                _fail("map_file", "a file ending in .npy or .png", self.map_file)
+        elif self.map_file is not None:
+            _fail("map_file", "unset unless landscape = 'map'", self.map_file)
+        if self.controller not in CONTROLLERS:
+            _fail("controller", f"one of {', '.join(CONTROLLERS)}", self.controller)
+        if self.reservoir_scale is not None:
+            _positive("reservoir_scale", self.reservoir_scale)
+        if len(self.bimodal_centres) != len(self.bimodal_peaks) or not all(
+            len(c) == 2 for c in self.bimodal_centres
+        ):
+            _fail("bimodal_centres", "one (x, y) pair per entry of bimodal_peaks", self.bimodal_centres)
+        ratio = self.control_period / self.dt
+        if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
+            _fail("control_period", f"an integer multiple of dt = {self.dt}", self.control_period)
+        if self.n_periods < 1:
+            _fail("duration", f"at least one control period ({self.control_period} s)", self.duration)
+        if 2 * self.robot_radius >= self.arena_size:
+            _fail("robot_radius", f"less than arena_size / 2 = {self.arena_size / 2}", self.robot_radius)
+
+    # Derived quantities -------------------------------------------------------------------
+    @property
+    def substeps(self) -> int:
+        """Physics substeps per controller period (2 by default)."""
+        return int(round(self.control_period / self.dt))
+
+    @property
+    def n_periods(self) -> int:
+        """T, the controller periods of one evaluation (6000 by default)."""
+        return int(round(self.duration / self.control_period))
+
+    @property
+    def n_cells(self) -> int:
+        """Field grid cells per side: ceil(L / cell_size), the last cell may be partial."""
+        return int(math.ceil(self.arena_size / self.cell_size - 1e-9))
+
+    @property
+    def spawn_box_side(self) -> float:
+        """w = spawn_box * sqrt(N / 14), in m."""
+        return self.spawn_box * math.sqrt(self.n_robots / 14.0)
+
+    @property
+    def reservoir_range(self) -> float:
+        """Half-width of the uniform reservoir distribution."""
+        if self.reservoir_scale is not None:
+            return float(self.reservoir_scale)
+        return 1.0 if self.controller == "original" else 2.0
+
+    @property
+    def reservoir_shape(self) -> tuple[int, ...]:
+        """(9, 9) for "original", (2, 9, 9) for "paper"."""
+        return (N_HIDDEN, N_INPUTS) if self.controller == "original" else (2, N_HIDDEN, N_INPUTS)
+
+    # Serialisation ------------------------------------------------------------------------
+    def replace(self, **changes: Any) -> SimConfig:
+        """A copy with some fields changed (validated again)."""
+        return dataclasses.replace(self, **changes)
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain JSON/TOML-friendly values (tuples become lists)."""
+        out = dataclasses.asdict(self)
+        out["bimodal_centres"] = [list(c) for c in self.bimodal_centres]
+        out["bimodal_peaks"] = list(self.bimodal_peaks)
+        return out
+
+    def to_json(self) -> str:
+        return json.dumps(self.to_dict(), sort_keys=True)
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any], where: str = "SimConfig") -> SimConfig:
+        """Build from a mapping; unknown keys are an error that names them."""
+        if not isinstance(data, dict):
+            raise ValueError(f"{where}: expected a table of settings, got {type(data).__name__}")
+        known = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(data) - known)
+        if unknown:
+            raise ValueError(
+                f"{where}: unknown key(s) {', '.join(unknown)}; accepted: {', '.join(sorted(known))}"
+            )
+        values = dict(data)
+        for name in ("arena_size", "duration", "dt", "control_period"):
+            # TOML writes 10 for 10.0; accept ints where a float is meant.
+            if isinstance(values.get(name), int) and not isinstance(values.get(name), bool):
+                values[name] = float(values[name])
+        return cls(**values)
+
+    @classmethod
+    def from_toml(cls, path: str | Path, table: str | None = None) -> SimConfig:
+        """Load from a TOML file, optionally from one table of it (e.g. "sim")."""
+        data = load_toml(path)
+        if table is not None:
+            data = data.get(table, {})
+        return cls.from_dict(data, where=f"{path}" + (f" [{table}]" if table else ""))
+
+
+def load_toml(path: str | Path) -> dict[str, Any]:
+    """Read a TOML file with one-line errors for a missing or malformed file."""
+    path = Path(path)
+    if not path.is_file():
+        raise ValueError(f"config: no such file {str(path)!r}")
+    try:
+        with path.open("rb") as fh:
+            return tomllib.load(fh)
+    except tomllib.TOMLDecodeError as exc:
+        raise ValueError(f"config: {path} is not valid TOML ({exc})") from None
+
+
+__all__ = ["SimConfig", "load_toml", "LANDSCAPES", "CONTROLLERS", "GENOME_SIZE"]
