@@ -90,9 +90,7 @@ class SimConfig:
 
     def __post_init__(self) -> None:
         # TOML gives lists; keep the frozen value hashable and comparable.
-        object.__setattr__(
-            self, "bimodal_centres", tuple(tuple(c) for c in self.bimodal_centres)
-        )
+        object.__setattr__(self, "bimodal_centres", tuple(tuple(c) for c in self.bimodal_centres))
         object.__setattr__(self, "bimodal_peaks", tuple(self.bimodal_peaks))
         for name in (
             "arena_size", "cell_size", "field_max", "robot_radius", "max_speed", "wheel_base",
@@ -114,7 +112,9 @@ class SimConfig:
             _fail("landscape", f"one of {', '.join(LANDSCAPES)}", self.landscape)
         if self.landscape == "map":
             if not isinstance(self.map_file, str) or not self.map_file:
-                _fail("map_file", "a path to a .npy or .png file (landscape = 'map')", self.map_file)
+                _fail(
+                    "map_file", "a path to a .npy or .png file (landscape = 'map')", self.map_file
+                )
             if Path(self.map_file).suffix.lower() not in (".npy", ".png"):
                 _fail("map_file", "a file ending in .npy or .png", self.map_file)
         elif self.map_file is not None:
@@ -126,14 +126,24 @@ class SimConfig:
         if len(self.bimodal_centres) != len(self.bimodal_peaks) or not all(
             len(c) == 2 for c in self.bimodal_centres
         ):
-            _fail("bimodal_centres", "one (x, y) pair per entry of bimodal_peaks", self.bimodal_centres)
+            _fail(
+                "bimodal_centres",
+                "one (x, y) pair per entry of bimodal_peaks",
+                self.bimodal_centres,
+            )
         ratio = self.control_period / self.dt
         if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
             _fail("control_period", f"an integer multiple of dt = {self.dt}", self.control_period)
         if self.n_periods < 1:
-            _fail("duration", f"at least one control period ({self.control_period} s)", self.duration)
+            _fail(
+                "duration", f"at least one control period ({self.control_period} s)", self.duration
+            )
         if 2 * self.robot_radius >= self.arena_size:
-            _fail("robot_radius", f"less than arena_size / 2 = {self.arena_size / 2}", self.robot_radius)
+            _fail(
+                "robot_radius",
+                f"less than arena_size / 2 = {self.arena_size / 2}",
+                self.robot_radius,
+            )
 
     # Derived quantities -------------------------------------------------------------------
     @property

@@ -1,0 +1,86 @@
+"""Taichi start-up: `init` once per process, and which backend really ran (SPEC.md section 10).
+
+An explicitly requested GPU backend never falls back to the CPU silently: if it cannot start,
+`init` raises. `backend_info()` is what every log records.
+"""
+
+from __future__ import annotations
+
+import os
+import platform
+
+ARCHES = ("cpu", "cuda", "vulkan", "metal", "gpu")
+_state: dict = {}
+
+
+def init(arch: str = "cpu", cpu_threads: int | None = None, **options) -> dict:
+    """Start Taichi on `arch` ("cpu", "cuda", "vulkan", "metal" or "gpu" = any GPU).
+
+    Call once per process; a second call with the same arguments is a no-op, with different
+    ones an error (Taichi's state is per process). Returns `backend_info()`.
+    """
+    if arch not in ARCHES:
+        raise ValueError(f"arch: expected one of {', '.join(ARCHES)}, got {arch!r}")
+    if cpu_threads is not None and (
+        isinstance(cpu_threads, bool) or not isinstance(cpu_threads, int) or cpu_threads < 1
+    ):
+        raise ValueError(f"cpu_threads: expected a positive integer or None, got {cpu_threads!r}")
+    request = (arch, cpu_threads, tuple(sorted(options.items())))
+    if _state:
+        if _state["request"] == request:
+            return backend_info()
+        raise RuntimeError(
+            f"taichi_swarm.init: already initialised with {_state['request'][:2]}; Taichi allows "
+            "one backend per process (start a new process for another)"
+        )
+    import taichi as ti
+
+    kwargs = dict(
+        arch=getattr(ti, arch),
+        default_fp=ti.f32,
+        default_ip=ti.i32,
+        enable_fallback=False,  # never report CPU numbers as GPU ones
+        log_level=ti.WARN,
+        unrolling_limit=0,  # the 9 x 9 reservoir is unrolled on purpose (81 statements)
+    )
+    if cpu_threads is not None:
+        kwargs["cpu_max_num_threads"] = cpu_threads
+    kwargs.update(options)
+    try:
+        ti.init(**kwargs)
+    except Exception as exc:  # Taichi raises RuntimeError or its own types
+        raise RuntimeError(f"arch: backend {arch!r} could not start ({exc})") from None
+    actual = str(ti.lang.impl.current_cfg().arch).split(".")[-1]
+    _state.update(request=request, arch=actual, cpu_threads=cpu_threads)
+    return backend_info()
+
+
+def ensure_init() -> None:
+    """Start the CPU backend if nobody called `init` yet (scripts that only call `evaluate`)."""
+    if not _state:
+        init("cpu")
+
+
+def backend_info() -> dict:
+    """The backend that actually runs: arch, device, thread cap and versions, for logs."""
+    import taichi as ti
+
+    if not _state:
+        return {"arch": None}
+    device = platform.processor() or platform.machine()
+    if _state["arch"] == "cuda":
+        try:
+            import subprocess
+
+            device = subprocess.run(
+                ["nvidia-smi", "--query-gpu=name", "--format=csv,noheader"],
+                capture_output=True, text=True, timeout=10, check=False,
+            ).stdout.strip().splitlines()[0]  # fmt: skip
+        except Exception:
+            device = "cuda device"
+    return {
+        "arch": _state["arch"],
+        "device": device,
+        "cpu_threads": _state["cpu_threads"] or os.cpu_count(),
+        "taichi_version": ".".join(map(str, ti.__version__)),
+    }

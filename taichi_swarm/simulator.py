@@ -1,0 +1,272 @@
+"""The batched simulator: S swarms of N robots held in Taichi arrays (SPEC.md sections 3 and 10).
+
+`Simulator.run` advances every swarm through T controller periods in chunks, one kernel launch
+per chunk. Traces and recordings stream into chunk-sized device buffers that exist only when
+asked for, so a run without them allocates nothing per period and memory stays bounded.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterator
+from dataclasses import dataclass
+
+import numpy as np
+
+from . import backend, kernels, landscapes, seeds
+from .config import GENOME_SIZE, N_HIDDEN, N_INPUTS, SimConfig
+
+CHUNK_PERIODS = 500  # periods per launch; f32 chunk sums of f_k stay accurate to ~1e-6
+RECORD_BUDGET = 256 * 2**20  # bytes of device buffers for recording positions and headings
+
+
+@dataclass
+class RunOutput:
+    """What `Simulator.run` returns. Arrays are None unless traces/record asked for them."""
+
+    fitness: np.ndarray  # (S,) F = mean f_k over the run's periods
+    mean_field: np.ndarray | None = None  # (S, T) f_k
+    order: np.ndarray | None = None  # (S, T) Phi_k
+    collisions: np.ndarray | None = None  # (S, T) int32 pairs closer than 2r + margin
+    positions: np.ndarray | None = None  # (S, T', N, 2) float32 m, T' = ceil(T / record_every)
+    headings: np.ndarray | None = None  # (S, T', N) float32 rad
+
+
+@dataclass
+class Chunk:
+    """One chunk of a run: periods [t0, t0 + n) of the call; arrays as in RunOutput."""
+
+    t0: int
+    n: int
+    fitness_sum: np.ndarray  # (S,) float64 sum of f_k over the chunk
+    mean_field: np.ndarray | None = None
+    order: np.ndarray | None = None
+    collisions: np.ndarray | None = None
+    positions: np.ndarray | None = None
+    headings: np.ndarray | None = None
+
+
+def check_array(name: str, value, shape: tuple, finite: bool = True) -> np.ndarray:
+    """float64 array of exactly `shape` (None = any size there), finite, else ValueError."""
+    try:
+        arr = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name}: expected a numeric array of shape {shape}") from None
+    if arr.ndim != len(shape) or any(w is not None and a != w for a, w in zip(arr.shape, shape)):
+        want = "(" + ", ".join("any" if w is None else str(w) for w in shape) + ")"
+        raise ValueError(f"{name}: expected shape {want}, got {arr.shape}")
+    if finite and not np.all(np.isfinite(arr)):
+        raise ValueError(f"{name}: expected finite values (no NaN or inf)")
+    return arr
+
+
+def reservoir_batch(cfg: SimConfig, w_hidden, n: int, name: str = "w_hidden") -> np.ndarray:
+    """Reservoir as (n, 2, 9, 9): accepts cfg.reservoir_shape or (n,) + that shape."""
+    base = cfg.reservoir_shape
+    arr = np.asarray(w_hidden, dtype=np.float64) if w_hidden is not None else None
+    if arr is None or arr.shape not in (base, (n, *base)):
+        got = None if arr is None else arr.shape
+        raise ValueError(
+            f"{name}: expected shape {base} or {(n, *base)} for controller = "
+            f"{cfg.controller!r}, got {got}"
+        )
+    arr = check_array(name, arr, arr.shape)
+    if arr.shape == base:
+        arr = np.broadcast_to(arr, (n, *base))
+    out = np.zeros((n, 2, N_HIDDEN, N_INPUTS))
+    if cfg.controller == "original":
+        out[:, 0] = arr
+    else:
+        out[:] = arr
+    return out
+
+
+class Simulator:
+    """S swarms of cfg.n_robots robots, all with their own controller (SPEC section 10)."""
+
+    def __init__(self, cfg: SimConfig, n_swarms: int):
+        if not isinstance(cfg, SimConfig):
+            raise ValueError(f"cfg: expected a SimConfig, got {type(cfg).__name__}")
+        if (
+            isinstance(n_swarms, bool)
+            or not isinstance(n_swarms, (int, np.integer))
+            or n_swarms < 1
+        ):
+            raise ValueError(f"n_swarms: expected an integer >= 1, got {n_swarms!r}")
+        backend.ensure_init()
+        import taichi as ti
+
+        self.cfg = cfg
+        self.n_swarms = S = int(n_swarms)
+        N = cfg.n_robots
+        self.grid = landscapes.field_grid(cfg)
+        self._params = kernels.make_params(cfg)
+        self._pos = ti.ndarray(ti.math.vec2, (S, N))
+        self._head = ti.ndarray(ti.f32, (S, N))
+        self._wout = ti.ndarray(ti.f32, (S, 2, N_HIDDEN))
+        self._wres = ti.ndarray(ti.f32, (S, 2, N_HIDDEN, N_INPUTS))
+        self._grid = ti.ndarray(ti.f32, self.grid.shape)
+        self._grid.from_numpy(self.grid)
+        self._cmd = ti.ndarray(ti.math.vec2, (S, N))
+        self._disp = ti.ndarray(ti.math.vec2, (S, N))
+        self._fit = ti.ndarray(ti.f32, (S,))
+        self._buffers: dict = {}  # trace and record buffers, made on first use
+        self._has_state = self._has_controllers = False
+
+    # State ------------------------------------------------------------------------------
+    def reset(self, seeds_) -> None:
+        """Spawn every swarm from its integer seed (S,), exactly as SPEC section 6."""
+        arr = seeds.check_seeds(seeds_, ndim=1)
+        if arr.shape != (self.n_swarms,):
+            raise ValueError(f"seeds: expected shape ({self.n_swarms},), got {arr.shape}")
+        self.set_state(*seeds.spawn(self.cfg, arr))
+
+    def set_state(self, positions, headings) -> None:
+        """positions (S, N, 2) m, headings (S, N) rad (wrapped; overlaps left as they are)."""
+        S, N = self.n_swarms, self.cfg.n_robots
+        p = check_array("positions", positions, (S, N, 2))
+        h = check_array("headings", headings, (S, N))
+        h = (h + np.pi) % (2 * np.pi) - np.pi
+        self._pos.from_numpy(p.astype(np.float32))
+        self._head.from_numpy(h.astype(np.float32))
+        self._has_state = True
+
+    def get_state(self) -> tuple[np.ndarray, np.ndarray]:
+        """Current positions (S, N, 2) m and headings (S, N) rad, float32 copies."""
+        self._require(state=True)
+        return self._pos.to_numpy(), self._head.to_numpy()
+
+    def set_controllers(self, genomes, w_hidden) -> None:
+        """genomes (S, 18); reservoir cfg.reservoir_shape or (S,) + it (SPEC section 4)."""
+        S = self.n_swarms
+        g = check_array("genomes", genomes, (S, GENOME_SIZE))
+        self._wout.from_numpy(g.reshape(S, 2, N_HIDDEN).astype(np.float32))
+        self._wres.from_numpy(reservoir_batch(self.cfg, w_hidden, S).astype(np.float32))
+        self._has_controllers = True
+
+    def _require(self, state: bool = False, controllers: bool = False) -> None:
+        if state and not self._has_state:
+            raise RuntimeError("Simulator: no state yet; call reset(seeds) or set_state first")
+        if controllers and not self._has_controllers:
+            raise RuntimeError("Simulator: no controllers yet; call set_controllers first")
+
+    # Sensing ----------------------------------------------------------------------------
+    def _sense(self) -> tuple[np.ndarray, np.ndarray]:
+        import taichi as ti
+
+        S, N = self.n_swarms, self.cfg.n_robots
+        obs = self._buffer("obs", ti.f32, (S, N, N_INPUTS))
+        act = self._buffer("act", ti.f32, (S, N, 2))
+        kernels.observe(
+            self._pos, self._head, self._wout, self._wres, self._grid, obs, act,
+            self._params, self.cfg.controller == "paper",
+        )  # fmt: skip
+        return obs.to_numpy(), act.to_numpy()
+
+    def observe(self) -> np.ndarray:
+        """(S, N, 9): each robot's inputs s for the current state (SPEC section 3)."""
+        self._require(state=True)
+        if not self._has_controllers:  # inputs do not depend on the controller
+            self.set_controllers(np.zeros((self.n_swarms, GENOME_SIZE)),
+                                 np.zeros(self.cfg.reservoir_shape))  # fmt: skip
+            self._has_controllers = False
+        return self._sense()[0]
+
+    def actions(self) -> np.ndarray:
+        """(S, N, 2): the controller outputs a for the current state."""
+        self._require(state=True, controllers=True)
+        return self._sense()[1]
+
+    # Rollouts ---------------------------------------------------------------------------
+    def _buffer(self, name: str, dtype, shape: tuple):
+        import taichi as ti
+
+        buf = self._buffers.get(name)
+        if buf is None or tuple(buf.shape) != tuple(shape):
+            buf = self._buffers[name] = ti.ndarray(dtype, shape)
+        return buf
+
+    def chunk_length(self, record: bool, record_every: int) -> int:
+        """Periods per launch: CHUNK_PERIODS, fewer when recording would pass RECORD_BUDGET."""
+        n = CHUNK_PERIODS
+        if record:
+            per_row = self.n_swarms * self.cfg.n_robots * 12  # vec2 + heading, float32
+            rows = max(1, RECORD_BUDGET // per_row)
+            n = min(n, rows * record_every)
+        return max(record_every, (n // record_every) * record_every)
+
+    def run_chunks(
+        self, steps: int | None = None, traces: bool = False, record: bool = False,
+        record_every: int = 1,
+    ) -> Iterator[Chunk]:  # fmt: skip
+        """Like `run`, but yields each chunk as it finishes (for streaming to disk)."""
+        import taichi as ti
+
+        self._require(state=True, controllers=True)
+        T = self.cfg.n_periods if steps is None else steps
+        if isinstance(T, bool) or not isinstance(T, (int, np.integer)) or T < 1:
+            raise ValueError(f"steps: expected a positive integer or None, got {steps!r}")
+        if isinstance(record_every, bool) or not isinstance(record_every, (int, np.integer)) \
+                or record_every < 1:  # fmt: skip
+            raise ValueError(f"record_every: expected a positive integer, got {record_every!r}")
+        S, N = self.n_swarms, self.cfg.n_robots
+        traces = bool(traces or record)
+        C = self.chunk_length(record, record_every)
+        Cr = C // record_every
+        mf = self._buffer("mean_field", ti.f32, (S, C) if traces else (1, 1))
+        order = self._buffer("order", ti.f32, (S, C) if traces else (1, 1))
+        coll = self._buffer("collisions", ti.i32, (S, C) if traces else (1, 1))
+        rpos = self._buffer("rec_pos", ti.math.vec2, (S, Cr, N) if record else (1, 1, 1))
+        rhead = self._buffer("rec_head", ti.f32, (S, Cr, N) if record else (1, 1, 1))
+        for t0 in range(0, int(T), C):
+            n = min(C, int(T) - t0)
+            kernels.rollout(
+                self._pos, self._head, self._wout, self._wres, self._grid, self._cmd,
+                self._disp, self._fit, mf, order, coll, rpos, rhead, self._params, n, t0,
+                record_every, self.cfg.controller == "paper", self.cfg.walls, traces, record,
+            )  # fmt: skip
+            chunk = Chunk(t0=t0, n=n, fitness_sum=self._fit.to_numpy().astype(np.float64))
+            if traces:
+                chunk.mean_field = mf.to_numpy()[:, :n]
+                chunk.order = order.to_numpy()[:, :n]
+                chunk.collisions = coll.to_numpy()[:, :n]
+            if record:
+                nr = math.ceil(n / record_every)
+                chunk.positions = rpos.to_numpy()[:, :nr]
+                chunk.headings = rhead.to_numpy()[:, :nr]
+            yield chunk
+
+    def run(
+        self, steps: int | None = None, traces: bool = False, record: bool = False,
+        record_every: int = 1,
+    ) -> RunOutput:  # fmt: skip
+        """T periods from the current state (None: the whole duration); SPEC sections 3, 10.
+
+        Fitness uses fresh accumulators each call. `record` implies traces.
+        """
+        T = self.cfg.n_periods if steps is None else steps
+        S, N = self.n_swarms, self.cfg.n_robots
+        out = RunOutput(fitness=np.zeros(S))
+        want_traces = traces or record
+        if want_traces and isinstance(T, (int, np.integer)) and T >= 1:
+            out.mean_field = np.empty((S, T), np.float32)
+            out.order = np.empty((S, T), np.float32)
+            out.collisions = np.empty((S, T), np.int32)
+        if record and isinstance(T, (int, np.integer)) and T >= 1 and record_every >= 1:
+            Tr = math.ceil(T / record_every)
+            out.positions = np.empty((S, Tr, N, 2), np.float32)
+            out.headings = np.empty((S, Tr, N), np.float32)
+        total = np.zeros(S)
+        for ch in self.run_chunks(steps, traces, record, record_every):
+            total += ch.fitness_sum
+            if want_traces:
+                sl = slice(ch.t0, ch.t0 + ch.n)
+                out.mean_field[:, sl] = ch.mean_field
+                out.order[:, sl] = ch.order
+                out.collisions[:, sl] = ch.collisions
+            if record:
+                r0 = ch.t0 // record_every
+                out.positions[:, r0 : r0 + ch.positions.shape[1]] = ch.positions
+                out.headings[:, r0 : r0 + ch.headings.shape[1]] = ch.headings
+        out.fitness = total / T
+        return out

@@ -1,0 +1,47 @@
+"""Test set-up: this fixture owns `ti.init` for the whole session.
+
+CPU by default (CI); set TAICHI_SWARM_TEST_ARCH=cuda (or vulkan, metal) to run the suite on a
+GPU backend. Tests marked `gpu` run only then.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import taichi_swarm as ts
+
+ARCH = os.environ.get("TAICHI_SWARM_TEST_ARCH", "cpu")
+FIXTURES = Path(__file__).parent / "fixtures"
+
+
+def pytest_configure(config):
+    ts.init(arch=ARCH)
+
+
+def pytest_collection_modifyitems(config, items):
+    if ARCH != "cpu":
+        return
+    skip = pytest.mark.skip(reason="GPU test: set TAICHI_SWARM_TEST_ARCH=cuda on a GPU machine")
+    for item in items:
+        if "gpu" in item.keywords:
+            item.add_marker(skip)
+
+
+@pytest.fixture(scope="session")
+def arch() -> str:
+    return ARCH
+
+
+@pytest.fixture(scope="session")
+def best_controllers() -> dict:
+    """The study's three best controllers (see tests/fixtures/README.md for the citation)."""
+    data = json.loads((FIXTURES / "original_best_controllers.json").read_text())
+    return {
+        float(k): (np.array(v["genome"]), np.array(v["W_hidden"]), v["fitness_during_evolution"])
+        for k, v in data["controllers"].items()
+    }
