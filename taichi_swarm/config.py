@@ -202,7 +202,8 @@ class SimConfig:
         unknown = sorted(set(data) - known)
         if unknown:
             raise ValueError(
-                f"{where}: unknown key(s) {', '.join(unknown)}; accepted: {', '.join(sorted(known))}"
+                f"{where}: unknown key(s) {', '.join(unknown)}; "
+                f"accepted: {', '.join(sorted(known))}"
             )
         values = dict(data)
         for name in ("arena_size", "duration", "dt", "control_period"):

@@ -52,7 +52,8 @@ def check_array(name: str, value, shape: tuple, finite: bool = True) -> np.ndarr
         arr = np.asarray(value, dtype=np.float64)
     except (TypeError, ValueError):
         raise ValueError(f"{name}: expected a numeric array of shape {shape}") from None
-    if arr.ndim != len(shape) or any(w is not None and a != w for a, w in zip(arr.shape, shape)):
+    pairs = zip(arr.shape, shape, strict=False)
+    if arr.ndim != len(shape) or any(w is not None and a != w for a, w in pairs):
         want = "(" + ", ".join("any" if w is None else str(w) for w in shape) + ")"
         raise ValueError(f"{name}: expected shape {want}, got {arr.shape}")
     if finite and not np.all(np.isfinite(arr)):
