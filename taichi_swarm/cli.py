@@ -1,0 +1,132 @@
+"""`taichi-swarm` command line (SPEC.md section 10): one sub-command per experiment step.
+
+Bad input exits with status 2 and a one-line `error: ...` (no traceback).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+from . import backend
+
+
+def _add_arch(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--arch", default=None, choices=backend.ARCHES,
+        help="Taichi backend (default: the config's, else cpu); a GPU never falls back silently",
+    )  # fmt: skip
+    p.add_argument("--cpu-threads", type=int, default=None, help="cap on CPU threads")
+
+
+def cmd_bench(args: argparse.Namespace) -> int:
+    from .bench import DEFAULT_CASES, run_bench
+
+    backend.init(args.arch or "cpu", cpu_threads=args.cpu_threads)
+    print(f"backend: {backend.backend_info()}")
+    cases = DEFAULT_CASES
+    if args.swarms or args.robots:
+        cases = [(s, n) for s in (args.swarms or [500]) for n in (args.robots or [14])]
+    ref_duration = None if args.no_reference else args.ref_duration
+    run_bench(cases, duration=args.duration, ref_duration=ref_duration, out=args.out)
+    return 0
+
+
+def cmd_evolve(args: argparse.Namespace) -> int:
+    from .evolve import run_evolution
+    from .experiment import ExperimentConfig
+    from .summary import format_summary, summarize
+
+    exp = ExperimentConfig.from_toml(args.config) if args.config else ExperimentConfig()
+    exp = exp.with_overrides(
+        arenas=tuple(args.arena) if args.arena else None, runs=args.runs,
+        duration=args.duration, generations=args.generations, population=args.population,
+        seed=args.seed, arch=args.arch,
+    )  # fmt: skip
+    out = Path(args.out) if args.out else Path("runs") / exp.name
+    backend.init(exp.arch, cpu_threads=args.cpu_threads)
+    info = backend.backend_info()
+    print(f"experiment {exp.name!r}: arenas {list(exp.arenas)}, {exp.runs} runs, "
+          f"{exp.de.generations} generations x {exp.de.population} candidates x "
+          f"{exp.repetitions} repetitions of {exp.sim_config(exp.arenas[0]).duration:g} s; "
+          f"backend {info['arch']} ({info['device']}) -> {out}")  # fmt: skip
+    t = time.perf_counter()
+    try:
+        run_evolution(exp, out, resume=args.resume, overwrite=args.overwrite,
+                      show_progress=not args.quiet)  # fmt: skip
+    except KeyboardInterrupt:
+        print(f"interrupted: every finished generation is saved; continue with --resume "
+              f"--out {out}", file=sys.stderr)  # fmt: skip
+        return 130
+    print(f"evolution finished in {time.perf_counter() - t:.1f} s")
+    print(format_summary(summarize(out)))
+    print(f"run logs: {out}/arena*/run*.h5; summary: {out / 'summary.json'}")
+    return 0
+
+
+def cmd_summary(args: argparse.Namespace) -> int:
+    from .evolve import load_experiment
+    from .summary import format_summary, summarize
+
+    exp = load_experiment(args.runs_dir)
+    backend.init(args.arch or exp.arch, cpu_threads=args.cpu_threads)
+    print(format_summary(summarize(args.runs_dir)))
+    print(f"written: {Path(args.runs_dir) / 'summary.json'}")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="taichi-swarm", description="Evolve and analyse robot-swarm controllers (SPEC.md)."
+    )
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    p = sub.add_parser("bench", help="time the paper's evaluation on Taichi and the reference")
+    _add_arch(p)
+    p.add_argument("--swarms", type=int, nargs="+", help="batch sizes S (default: the table)")
+    p.add_argument("--robots", type=int, nargs="+", help="swarm sizes N")
+    p.add_argument("--duration", type=float, default=600.0, help="simulated seconds (Taichi)")
+    p.add_argument("--ref-duration", type=float, default=5.0, help="simulated s (reference)")
+    p.add_argument("--no-reference", action="store_true", help="skip the NumPy reference")
+    p.add_argument("--out", default=None, help="write the rows as JSON here")
+    p.set_defaults(func=cmd_bench)
+
+    p = sub.add_parser("evolve", help="evolve controllers (DE) into runs/<experiment>/")
+    p.add_argument("--config", help="experiment TOML (default: the built-in quick settings)")
+    p.add_argument("--arena", type=float, nargs="+", help="arena sizes in m")
+    p.add_argument("--runs", type=int, help="evolution runs per arena")
+    p.add_argument("--duration", type=float, help="seconds per evaluation")
+    p.add_argument("--generations", type=int, help="generations, generation 0 included")
+    p.add_argument("--population", type=int, help="DE population size")
+    p.add_argument("--seed", type=int, help="experiment seed")
+    p.add_argument("--out", help="output directory (default runs/<name>)")
+    p.add_argument("--resume", action="store_true", help="continue an interrupted experiment")
+    p.add_argument("--overwrite", action="store_true", help="replace an existing experiment")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    _add_arch(p)
+    p.set_defaults(func=cmd_evolve)
+
+    p = sub.add_parser("summary", help="summarise an evolution experiment (re-tests, statistics)")
+    p.add_argument("runs_dir", help="experiment directory, e.g. runs/quick")
+    _add_arch(p)
+    p.set_defaults(func=cmd_summary)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except (ValueError, RuntimeError, FileExistsError, FileNotFoundError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,155 @@
+"""Experiment settings: one TOML file in runs/ describes a whole study (SPEC.md sections 5-8).
+
+    name = "quick"              # outputs go to runs/<name>/ unless --out says otherwise
+    seed = 2022                 # the experiment seed of SPEC section 6
+    arenas = [10.0, 30.0, 45.0]
+    runs = 4                    # evolution runs per arena
+    repetitions = 2             # spawns per candidate; fitness is their minimum (section 5)
+    retest_repetitions = 10     # held-out spawns per genome in the evolution summary
+    arch = "cpu"
+    [sim]                       # SimConfig fields (arena_size comes from `arenas`)
+    duration = 600.0
+    [de]                        # DEConfig fields (section 7)
+    population = 25
+    generations = 100
+
+Unknown keys anywhere are an error that names them; so are wrong types and out-of-range values.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from .backend import ARCHES
+from .config import SimConfig, load_toml
+from .evolution import DEConfig
+
+TOP_KEYS = ("name", "seed", "arenas", "runs", "repetitions", "retest_repetitions", "arch")
+
+
+def _fail(name: str, accepted: str, value: Any) -> None:
+    raise ValueError(f"{name}: expected {accepted}, got {value!r}")
+
+
+@dataclass(frozen=True)
+class ExperimentConfig:
+    """A whole evolution experiment: arenas x runs of DE on the model of `sim`."""
+
+    name: str = "quick"
+    seed: int = 2022
+    arenas: tuple[float, ...] = (10.0, 30.0, 45.0)
+    runs: int = 4
+    repetitions: int = 2
+    retest_repetitions: int = 10
+    arch: str = "cpu"
+    sim: dict[str, Any] = field(default_factory=dict)  # SimConfig overrides, validated
+    de: DEConfig = field(default_factory=DEConfig)
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.name, str) or not self.name or "/" in self.name:
+            _fail("name", "a non-empty name without '/'", self.name)
+        if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
+            _fail("seed", "a non-negative integer", self.seed)
+        arenas = self.arenas
+        if isinstance(arenas, int | float):
+            arenas = (arenas,)
+        if not isinstance(arenas, list | tuple) or not arenas:
+            _fail("arenas", "a non-empty list of arena sizes in m", self.arenas)
+        for a in arenas:
+            if (
+                isinstance(a, bool)
+                or not isinstance(a, int | float)
+                or not math.isfinite(a)
+                or a <= 0
+            ):
+                _fail("arenas", "positive arena sizes in m", self.arenas)
+        arenas = tuple(float(a) for a in arenas)
+        if len(set(arenas)) != len(arenas):
+            _fail("arenas", "distinct arena sizes", self.arenas)
+        object.__setattr__(self, "arenas", arenas)
+        for name in ("runs", "repetitions", "retest_repetitions"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+                _fail(name, "an integer >= 1", v)
+        if self.arch not in ARCHES:
+            _fail("arch", f"one of {', '.join(ARCHES)}", self.arch)
+        if not isinstance(self.sim, dict):
+            _fail("sim", "a table of SimConfig fields", self.sim)
+        if "arena_size" in self.sim:
+            raise ValueError("sim.arena_size: set the arena sizes with `arenas`, not in [sim]")
+        if not isinstance(self.de, DEConfig):
+            _fail("de", "a DEConfig", self.de)
+        for a in arenas:  # validate the model once per arena, so errors surface before any run
+            self.sim_config(a)
+
+    def sim_config(self, arena: float) -> SimConfig:
+        """The SimConfig of one arena; errors name the field as sim.<field>."""
+        try:
+            return SimConfig.from_dict({**self.sim, "arena_size": float(arena)}, where="sim")
+        except ValueError as exc:
+            msg = str(exc)
+            raise ValueError(msg if msg.startswith("sim") else f"sim.{msg}") from None
+
+    def arena_label(self, arena: float) -> str:
+        """Directory name of an arena: arena10, arena30, arena12.5."""
+        return f"arena{arena:g}"
+
+    def to_dict(self) -> dict[str, Any]:
+        out = {k: getattr(self, k) for k in TOP_KEYS}
+        out["arenas"] = list(self.arenas)
+        out["sim"] = dict(self.sim)
+        out["de"] = self.de.to_dict()
+        return out
+
+    def to_json(self) -> str:
+        return json.dumps(self.to_dict(), sort_keys=True)
+
+    def replace(self, **changes: Any) -> ExperimentConfig:
+        return dataclasses.replace(self, **changes)
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any], where: str = "experiment") -> ExperimentConfig:
+        if not isinstance(data, dict):
+            raise ValueError(f"{where}: expected a table of settings")
+        unknown = sorted(set(data) - set(TOP_KEYS) - {"sim", "de"})
+        if unknown:
+            raise ValueError(
+                f"{where}: unknown key(s) {', '.join(unknown)}; accepted: "
+                f"{', '.join(TOP_KEYS)}, [sim], [de]"
+            )
+        values = {k: data[k] for k in TOP_KEYS if k in data}
+        if "arenas" in values and isinstance(values["arenas"], list):
+            values["arenas"] = tuple(values["arenas"])
+        sim = data.get("sim", {})
+        if not isinstance(sim, dict):
+            raise ValueError(f"{where}: [sim] must be a table of SimConfig fields")
+        de = data.get("de", {})
+        if not isinstance(de, dict):
+            raise ValueError(f"{where}: [de] must be a table of DEConfig fields")
+        return cls(sim=dict(sim), de=DEConfig.from_dict(de, where="de"), **values)
+
+    @classmethod
+    def from_toml(cls, path: str | Path) -> ExperimentConfig:
+        return cls.from_dict(load_toml(path), where=str(path))
+
+    @classmethod
+    def from_json(cls, text: str) -> ExperimentConfig:
+        return cls.from_dict(json.loads(text))
+
+    def with_overrides(self, **flags: Any) -> ExperimentConfig:
+        """Apply command-line flags (None = not given): arenas, runs, duration, generations,
+        population, seed, arch."""
+        top = {k: flags[k] for k in ("arenas", "runs", "seed", "arch") if flags.get(k) is not None}
+        sim = dict(self.sim)
+        if flags.get("duration") is not None:
+            sim["duration"] = float(flags["duration"])
+        de = self.de.to_dict()
+        for k in ("generations", "population"):
+            if flags.get(k) is not None:
+                de[k] = flags[k]
+        return dataclasses.replace(self, sim=sim, de=DEConfig.from_dict(de, where="de"), **top)
