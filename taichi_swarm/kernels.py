@@ -18,6 +18,7 @@ from .config import N_HIDDEN, N_INPUTS, SimConfig
 
 PI = math.pi
 TWO_PI = 2.0 * math.pi
+TASKS = 4096  # outer-loop iterations of `rollout`, see there
 COINCIDENT = 1e-9  # m: centres closer than this are pushed apart along +-x (SPEC section 2)
 
 Params = ti.types.struct(
@@ -225,6 +226,7 @@ def substep(s, pos: ti.template(), head: ti.template(), cmd: ti.template(),
     for _ in range(p.iterations):
         for i in range(p.n):
             disp[s, i] = ti.math.vec2(0.0, 0.0)
+        overlaps = 0
         # Each unordered pair once, lower index outer: robot i then receives its terms in
         # ascending j, the same sum as gathering over j per robot (negation is exact).
         for i in range(p.n):
@@ -233,17 +235,62 @@ def substep(s, pos: ti.template(), head: ti.template(), cmd: ti.template(),
                 d = pi - pos[s, j]
                 d2 = d.dot(d)
                 if d2 < two_r * two_r:
+                    overlaps += 1
                     dist = ti.sqrt(d2)
                     push = ti.math.vec2(-(two_r - dist) * 0.5, 0.0)  # lower index towards -x
                     if dist >= COINCIDENT:
                         push = d * ((two_r - dist) * 0.5 / dist)
                     disp[s, i] += push
                     disp[s, j] -= push
+        if overlaps == 0:
+            break  # nothing moves, so the remaining passes would change nothing either
         for i in range(p.n):
             pos[s, i] += disp[s, i]
     if ti.static(walls):
         for i in range(p.n):
             pos[s, i] = ti.math.clamp(pos[s, i], p.r, p.L - p.r)
+
+
+@ti.func
+def rollout_swarm(
+    s, pos: ti.template(), head: ti.template(), wout: ti.template(), wres: ti.template(),
+    grid: ti.template(), cmd: ti.template(), disp: ti.template(), fit: ti.template(),
+    mean_field: ti.template(), order: ti.template(), collisions: ti.template(),
+    rec_pos: ti.template(), rec_head: ti.template(), p: ti.template(), n_periods, t0,
+    record_every, paper: ti.template(), walls: ti.template(), traces: ti.template(),
+    record: ti.template(),
+):  # fmt: skip
+    """One swarm through n_periods periods (the body of `rollout`)."""
+    w1, w2, wo = load_weights(s, wres, wout)
+    f_sum = 0.0
+    for k in range(n_periods):
+        g_sum = 0.0
+        phi_sum = 0.0
+        n_coll = 0.0
+        for i in range(p.n):
+            o = sense(s, i, pos, head, grid, p, traces)
+            x = vec9(0.0)
+            for m in ti.static(range(N_INPUTS)):
+                x[m] = o[m]
+            cmd[s, i] = body_velocity(controller(x, w1, w2, wo, paper), p)
+            g_sum += o[9]
+            phi_sum += o[10]
+            n_coll += o[11]
+        f_k = g_sum / (p.n * p.field_max)
+        f_sum += f_k
+        if ti.static(traces):
+            mean_field[s, k] = f_k
+            order[s, k] = phi_sum / p.n
+            collisions[s, k] = ti.cast(n_coll, ti.i32)
+        if ti.static(record):
+            if (t0 + k) % record_every == 0:
+                r = k // record_every
+                for i in range(p.n):
+                    rec_pos[s, r, i] = pos[s, i]
+                    rec_head[s, r, i] = head[s, i]
+        for _ in range(p.substeps):
+            substep(s, pos, head, cmd, disp, p, walls)
+    fit[s] = f_sum
 
 
 @ti.kernel
@@ -259,37 +306,17 @@ def rollout(
     get row k of the chunk; with record, rec_pos (S, C', N) / rec_head (S, C', N) get s_k for
     every period with (t0 + k) % record_every == 0 (t0 is a multiple of record_every).
     """
-    for s in range(pos.shape[0]):
-        w1, w2, wo = load_weights(s, wres, wout)
-        f_sum = 0.0
-        for k in range(n_periods):
-            g_sum = 0.0
-            phi_sum = 0.0
-            n_coll = 0.0
-            for i in range(p.n):
-                o = sense(s, i, pos, head, grid, p, traces)
-                x = vec9(0.0)
-                for m in ti.static(range(N_INPUTS)):
-                    x[m] = o[m]
-                cmd[s, i] = body_velocity(controller(x, w1, w2, wo, paper), p)
-                g_sum += o[9]
-                phi_sum += o[10]
-                n_coll += o[11]
-            f_k = g_sum / (p.n * p.field_max)
-            f_sum += f_k
-            if ti.static(traces):
-                mean_field[s, k] = f_k
-                order[s, k] = phi_sum / p.n
-                collisions[s, k] = ti.cast(n_coll, ti.i32)
-            if ti.static(record):
-                if (t0 + k) % record_every == 0:
-                    r = k // record_every
-                    for i in range(p.n):
-                        rec_pos[s, r, i] = pos[s, i]
-                        rec_head[s, r, i] = head[s, i]
-            for _ in range(p.substeps):
-                substep(s, pos, head, cmd, disp, p, walls)
-        fit[s] = f_sum
+    n_swarms = pos.shape[0]
+    for task in range(TASKS):
+        # Task t steps swarms [t S / TASKS, (t + 1) S / TASKS): Taichi's CPU scheduler splits
+        # an outer loop into blocks of >= 512 iterations, so a loop over a few hundred swarms
+        # would run on one thread; spreading them over TASKS keeps every core busy.
+        first = ti.cast(ti.cast(task, ti.i64) * n_swarms // TASKS, ti.i32)
+        last = ti.cast(ti.cast(task + 1, ti.i64) * n_swarms // TASKS, ti.i32)
+        for s in range(first, last):
+            rollout_swarm(s, pos, head, wout, wres, grid, cmd, disp, fit, mean_field, order,
+                          collisions, rec_pos, rec_head, p, n_periods, t0, record_every,
+                          paper, walls, traces, record)  # fmt: skip
 
 
 @ti.kernel
