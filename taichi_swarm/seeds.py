@@ -48,8 +48,10 @@ def reservoir(cfg: SimConfig, experiment_seed: int, run: int) -> np.ndarray:
     return rng.uniform(-s, s, size=cfg.reservoir_shape)
 
 
-def _wrap(a: np.ndarray) -> np.ndarray:
-    out = (a + np.pi) % (2 * np.pi) - np.pi
+def wrap_angles(a) -> np.ndarray:
+    """Angles (rad) to [-pi, pi); angles already there are returned unchanged (bit for bit)."""
+    a = np.asarray(a, dtype=np.float64)
+    out = np.where((a >= -np.pi) & (a < np.pi), a, np.mod(a + np.pi, 2 * np.pi) - np.pi)
     return np.where(out >= np.pi, out - 2 * np.pi, out)
 
 
@@ -82,7 +84,7 @@ def spawn_one(cfg: SimConfig, seed: int) -> tuple[np.ndarray, np.ndarray]:
                 f"n_robots: cannot place {n} robots at least spawn_spacing = {cfg.spawn_spacing} m "
                 f"apart in a {w:.3f} m spawn box (robot {i} failed {cfg.spawn_max_draws} draws)"
             )
-    headings = _wrap(rng.uniform(0.0, 2 * np.pi, size=n))
+    headings = wrap_angles(rng.uniform(0.0, 2 * np.pi, size=n))
     return placed, headings
 
 

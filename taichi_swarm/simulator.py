@@ -126,10 +126,11 @@ class Simulator:
         """positions (S, N, 2) m, headings (S, N) rad (wrapped; overlaps left as they are)."""
         S, N = self.n_swarms, self.cfg.n_robots
         p = check_array("positions", positions, (S, N, 2))
-        h = check_array("headings", headings, (S, N))
-        h = (h + np.pi) % (2 * np.pi) - np.pi
+        h = seeds.wrap_angles(check_array("headings", headings, (S, N))).astype(np.float32)
+        # Rounding to float32 can land on float32(pi), outside the kernels' [-pi, pi).
+        h[h >= np.float32(np.pi)] -= np.float32(2 * np.pi)
         self._pos.from_numpy(p.astype(np.float32))
-        self._head.from_numpy(h.astype(np.float32))
+        self._head.from_numpy(h)
         self._has_state = True
 
     def get_state(self) -> tuple[np.ndarray, np.ndarray]:
@@ -141,8 +142,9 @@ class Simulator:
         """genomes (S, 18); reservoir cfg.reservoir_shape or (S,) + it (SPEC section 4)."""
         S = self.n_swarms
         g = check_array("genomes", genomes, (S, GENOME_SIZE))
+        w = reservoir_batch(self.cfg, w_hidden, S)  # validate both before touching the device
         self._wout.from_numpy(g.reshape(S, 2, N_HIDDEN).astype(np.float32))
-        self._wres.from_numpy(reservoir_batch(self.cfg, w_hidden, S).astype(np.float32))
+        self._wres.from_numpy(w.astype(np.float32))
         self._has_controllers = True
 
     def _require(self, state: bool = False, controllers: bool = False) -> None:
