@@ -7,7 +7,7 @@ EXPERIMENT ?= quick
 RUNS_DIR ?= runs/$(EXPERIMENT)
 ARCH ?= cpu
 
-.PHONY: venv test lint format bench bench-gpu evolve summary clean
+.PHONY: venv test lint format bench bench-gpu evolve summary crossval scalability behaviour clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -42,3 +42,6 @@ summary: $(STAMP)
 
 clean:
 	rm -rf $(VENV) .pytest_cache .ruff_cache *.egg-info
+
+crossval scalability behaviour: $(STAMP)
+	$(BIN)/taichi-swarm $@ $(RUNS_DIR) --config runs/$(EXPERIMENT).toml --arch $(ARCH)

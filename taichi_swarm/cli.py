@@ -8,6 +8,7 @@ from __future__ import annotations
 import argparse
 import sys
 import time
+import warnings
 from pathlib import Path
 
 from . import backend
@@ -77,6 +78,27 @@ def cmd_summary(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_retest(args: argparse.Namespace) -> int:
+    from .evolve import load_experiment
+    from .retests import RetestConfig, run_retest
+
+    flags = dict(repetitions=args.repetitions, duration=args.duration, seed=args.seed,
+                 arenas=tuple(args.arena) if args.arena else None)  # fmt: skip
+    if args.command == "scalability":
+        flags["sizes"] = tuple(args.sizes) if args.sizes else None
+    rc = RetestConfig.load(args.command, args.config, **flags)
+    exp = load_experiment(args.runs_dir)
+    backend.init(args.arch or exp.arch, cpu_threads=args.cpu_threads)
+    print(f"backend: {backend.backend_info()['arch']} ({backend.backend_info()['device']})")
+    if args.command == "behaviour":
+        from .behaviour import record_behaviour
+
+        record_behaviour(args.runs_dir, rc, out=args.out, overwrite=args.overwrite)
+    else:
+        run_retest(args.command, args.runs_dir, rc, out=args.out, overwrite=args.overwrite)
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="taichi-swarm", description="Evolve and analyse robot-swarm controllers (SPEC.md)."
@@ -112,10 +134,36 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("runs_dir", help="experiment directory, e.g. runs/quick")
     _add_arch(p)
     p.set_defaults(func=cmd_summary)
+
+    retests = {
+        "crossval": "each arena's best controller in every arena",
+        "scalability": "each best controller with other swarm sizes",
+        "behaviour": "record each best controller's collective behaviour",
+    }
+    for name, text in retests.items():
+        p = sub.add_parser(name, help=f"re-test: {text}")
+        p.add_argument("runs_dir", help="experiment directory, e.g. runs/quick")
+        p.add_argument("--config", help="TOML file with a [" + name + "] table")
+        p.add_argument("--repetitions", type=int, help="held-out spawns per condition")
+        p.add_argument("--arena", type=float, nargs="+", help="arena sizes in m (default: all)")
+        if name == "scalability":
+            p.add_argument("--sizes", type=int, nargs="+", help="swarm sizes (default 5 14 50)")
+        p.add_argument("--duration", type=float, help="seconds per evaluation")
+        p.add_argument("--seed", type=int, help="seed of the held-out spawns (default: the "
+                       "experiment's)")  # fmt: skip
+        p.add_argument("--out", help=f"output file (default RUNS_DIR/{name}.h5)")
+        p.add_argument("--overwrite", action="store_true", help="recompute a finished re-test")
+        _add_arch(p)
+        p.set_defaults(func=cmd_retest)
     return parser
 
 
+def _one_line_warning(message, category, filename, lineno, file=None, line=None):
+    print(f"warning: {message}", file=sys.stderr if file is None else file)
+
+
 def main(argv: list[str] | None = None) -> int:
+    warnings.showwarning = _one_line_warning
     parser = build_parser()
     args = parser.parse_args(argv)
     try:

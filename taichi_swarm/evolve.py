@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from . import backend, runlog
+from . import backend, h5io, runlog
 from .evaluate import evaluate
 from .evolution import DEState, DifferentialEvolution
 from .experiment import ExperimentConfig
@@ -148,7 +148,7 @@ def run_evolution(
     attrs_common = {
         "experiment_seed": exp.seed, "seed_sequence_entropy": str(exp.seed),
         "experiment_json": exp.to_json(), "de_config_json": json.dumps(exp.de.to_dict()),
-        **runlog.provenance(info),
+        **h5io.provenance(info),
     }  # fmt: skip
     P, R = exp.de.population, exp.repetitions
     for a in arenas:

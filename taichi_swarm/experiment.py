@@ -12,6 +12,8 @@
     [de]                        # DEConfig fields (section 7)
     population = 25
     generations = 100
+    [crossval]                  # re-tests (retests.RetestConfig): repetitions, arenas,
+    repetitions = 30            # sizes (scalability), duration, seed
 
 Unknown keys anywhere are an error that names them; so are wrong types and out-of-range values.
 """
@@ -30,6 +32,7 @@ from .config import SimConfig, load_toml
 from .evolution import DEConfig
 
 TOP_KEYS = ("name", "seed", "arenas", "runs", "repetitions", "retest_repetitions", "arch")
+RETEST_TABLES = ("crossval", "scalability", "behaviour")  # read by retests.RetestConfig
 
 
 def _fail(name: str, accepted: str, value: Any) -> None:
@@ -116,11 +119,11 @@ class ExperimentConfig:
     def from_dict(cls, data: dict[str, Any], where: str = "experiment") -> ExperimentConfig:
         if not isinstance(data, dict):
             raise ValueError(f"{where}: expected a table of settings")
-        unknown = sorted(set(data) - set(TOP_KEYS) - {"sim", "de"})
+        unknown = sorted(set(data) - set(TOP_KEYS) - {"sim", "de", *RETEST_TABLES})
         if unknown:
             raise ValueError(
                 f"{where}: unknown key(s) {', '.join(unknown)}; accepted: "
-                f"{', '.join(TOP_KEYS)}, [sim], [de]"
+                f"{', '.join(TOP_KEYS)}, [sim], [de], [{'], ['.join(RETEST_TABLES)}]"
             )
         values = {k: data[k] for k in TOP_KEYS if k in data}
         if "arenas" in values and isinstance(values["arenas"], list):

@@ -26,17 +26,15 @@ crash leaves either the previous generation's file or the new one, never a half-
 from __future__ import annotations
 
 import contextlib
-import datetime as _dt
 import json
-import os
-import platform
 import shutil
-import subprocess
 from pathlib import Path
 from typing import Any
 
 import h5py
 import numpy as np
+
+from .h5io import atomic_file, atomic_replace, attach, now, scale, write_array
 
 SCHEMA_VERSION = 1
 KIND = "evolution_run"
@@ -53,98 +51,20 @@ ROW_DATASETS = {
 }
 
 
-def now() -> str:
-    return _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds")
-
-
-def git_info() -> dict[str, Any]:
-    """Commit and dirty flag of the package's checkout ("unknown" outside a git tree)."""
-    root = Path(__file__).resolve().parent.parent
-    try:
-        commit = subprocess.run(
-            ["git", "-C", str(root), "rev-parse", "HEAD"], capture_output=True, text=True,
-            timeout=10, check=True,
-        ).stdout.strip()  # fmt: skip
-        dirty = bool(
-            subprocess.run(
-                ["git", "-C", str(root), "status", "--porcelain", "--untracked-files=no"],
-                capture_output=True,
-                text=True,
-                timeout=10,
-                check=True,
-            ).stdout.strip()  # fmt: skip
-        )
-    except (OSError, subprocess.SubprocessError):
-        return {"git_commit": "unknown", "git_dirty": False}
-    return {"git_commit": commit, "git_dirty": dirty}
-
-
-def provenance(backend: dict) -> dict[str, Any]:
-    """Versions, git state and the backend that actually ran, as flat attributes."""
-    import taichi
-
-    from . import __version__
-
-    return {
-        "package_version": __version__,
-        "python_version": platform.python_version(),
-        "taichi_version": ".".join(map(str, taichi.__version__)),
-        "numpy_version": np.__version__,
-        "h5py_version": h5py.__version__,
-        "hdf5_version": h5py.version.hdf5_version,
-        "platform": platform.platform(),
-        "backend_arch": str(backend.get("arch")),
-        "backend_device": str(backend.get("device")),
-        "backend_cpu_threads": int(backend.get("cpu_threads") or 0),
-        **git_info(),
-    }
-
-
-def _scale(group: h5py.Group, name: str, size: int | None) -> h5py.Dataset:
-    if size is None:  # the growing generation dimension
-        ds = group.create_dataset(name, shape=(0,), maxshape=(None,), dtype="i8", chunks=(64,))
-    else:
-        ds = group.create_dataset(name, data=np.arange(size, dtype="i8"))
-    ds.make_scale(name)
-    return ds
-
-
-def _attach(ds: h5py.Dataset, group: h5py.Group, dims: tuple[str, ...]) -> None:
-    for axis, dim in enumerate(dims):
-        ds.dims[axis].attach_scale(group[dim])
-
-
-def _fsync_replace(tmp: Path, path: Path) -> None:
-    with open(tmp, "rb+") as fh:
-        os.fsync(fh.fileno())
-    os.replace(tmp, path)
-    try:
-        fd = os.open(path.parent, os.O_RDONLY)
-        try:
-            os.fsync(fd)
-        finally:
-            os.close(fd)
-    except OSError:  # some filesystems cannot fsync a directory
-        pass
-
-
 def create(
     path: Path, *, attrs: dict[str, Any], reservoir: np.ndarray, population: int,
     genes: int, repetitions: int,
 ) -> None:  # fmt: skip
     """Write a new run file with no generation yet (status "running")."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    with h5py.File(tmp, "w") as f:
+    with atomic_file(path) as f:
         f.attrs.update(schema_version=SCHEMA_VERSION, kind=KIND, status="running")
         f.attrs.update(generations_complete=0, start_time=now(), end_time="")
         f.attrs.update(attrs)
         evo = f.create_group("evolution")
-        _scale(evo, "generation", None)
+        scale(evo, "generation", None)
         for name, size in (("candidate", population), ("gene", genes),
                            ("repetition", repetitions)):  # fmt: skip
-            _scale(evo, name, size)
+            scale(evo, name, size)
         sizes = {"candidate": population, "gene": genes, "repetition": repetitions}
         for name, (dims, dtype) in ROW_DATASETS.items():
             shape = tuple(sizes[d] for d in dims)
@@ -152,19 +72,14 @@ def create(
                 name, shape=(0, *shape), maxshape=(None, *shape), dtype=dtype,
                 chunks=(16, *shape), compression="gzip",
             )  # fmt: skip
-            _attach(ds, evo, ("generation", *dims))
+            attach(ds, evo, ("generation", *dims))
         ds = evo.create_dataset(
             "rng_state", shape=(0,), maxshape=(None,), dtype=h5py.string_dtype(), chunks=(16,)
         )
-        _attach(ds, evo, ("generation",))
-        ctl = f.create_group("controller")
+        attach(ds, evo, ("generation",))
         dims = ("hidden", "input") if reservoir.ndim == 2 else ("layer", "hidden", "input")
-        for d, size in zip(dims, reservoir.shape, strict=True):
-            _scale(ctl, d, size)
-        ds = ctl.create_dataset("reservoir", data=reservoir)
-        _attach(ds, ctl, dims)
+        write_array(f.create_group("controller"), "reservoir", reservoir, dims)
         f.create_group("checkpoint").attrs.update(generation=0, rng_state="")
-    _fsync_replace(tmp, path)
 
 
 @contextlib.contextmanager
@@ -180,7 +95,7 @@ def _commit(path: Path):
     except BaseException:
         tmp.unlink(missing_ok=True)
         raise
-    _fsync_replace(tmp, path)
+    atomic_replace(tmp, path)
 
 
 CHECKPOINT = {"population": "population", "fitness": "population_fitness",

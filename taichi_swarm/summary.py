@@ -18,19 +18,7 @@ from . import backend, runlog
 from .evaluate import evaluate
 from .evolve import load_experiment, run_paths, write_json_atomic
 from .seeds import PURPOSES, spawn_seed
-
-
-def mann_whitney(a, b) -> dict[str, float]:
-    """Two-sided Mann-Whitney U of samples a, b with the rank-biserial effect size.
-
-    r = 2 U_a / (n_a n_b) - 1, in [-1, 1]: +1 when every a exceeds every b.
-    """
-    from scipy.stats import mannwhitneyu
-
-    a, b = np.asarray(a, float), np.asarray(b, float)
-    res = mannwhitneyu(a, b, alternative="two-sided")
-    u = float(res.statistic)
-    return {"U": u, "p_value": float(res.pvalue), "rank_biserial": 2 * u / (len(a) * len(b)) - 1}
+from .stats import mann_whitney
 
 
 def complete_runs(out_dir: Path, exp, arena: float) -> list[tuple[int, dict]]:

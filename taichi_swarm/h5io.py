@@ -1,0 +1,121 @@
+"""Shared HDF5 plumbing: atomic file replacement, provenance attributes, dimension scales.
+
+Every file the package writes (run logs, re-tests) goes through `atomic_replace`: the data is
+written to a temporary file beside the target, fsynced, and renamed over it, so a reader never
+sees a half-written file and a crash never destroys the previous one.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import datetime as _dt
+import os
+import platform
+import subprocess
+from pathlib import Path
+from typing import Any
+
+import h5py
+import numpy as np
+
+
+def now() -> str:
+    return _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds")
+
+
+def git_info() -> dict[str, Any]:
+    """Commit and dirty flag of the package's checkout ("unknown" outside a git tree)."""
+    root = Path(__file__).resolve().parent.parent
+    try:
+        commit = subprocess.run(
+            ["git", "-C", str(root), "rev-parse", "HEAD"], capture_output=True, text=True,
+            timeout=10, check=True,
+        ).stdout.strip()  # fmt: skip
+        dirty = bool(
+            subprocess.run(
+                ["git", "-C", str(root), "status", "--porcelain", "--untracked-files=no"],
+                capture_output=True,
+                text=True,
+                timeout=10,
+                check=True,
+            ).stdout.strip()  # fmt: skip
+        )
+    except (OSError, subprocess.SubprocessError):
+        return {"git_commit": "unknown", "git_dirty": False}
+    return {"git_commit": commit, "git_dirty": dirty}
+
+
+def provenance(backend: dict) -> dict[str, Any]:
+    """Versions, git state and the backend that actually ran, as flat attributes."""
+    import taichi
+
+    from . import __version__
+
+    return {
+        "package_version": __version__,
+        "python_version": platform.python_version(),
+        "taichi_version": ".".join(map(str, taichi.__version__)),
+        "numpy_version": np.__version__,
+        "h5py_version": h5py.__version__,
+        "hdf5_version": h5py.version.hdf5_version,
+        "platform": platform.platform(),
+        "backend_arch": str(backend.get("arch")),
+        "backend_device": str(backend.get("device")),
+        "backend_cpu_threads": int(backend.get("cpu_threads") or 0),
+        **git_info(),
+    }
+
+
+def scale(group: h5py.Group, name: str, size: int | None) -> h5py.Dataset:
+    if size is None:  # the growing generation dimension
+        ds = group.create_dataset(name, shape=(0,), maxshape=(None,), dtype="i8", chunks=(64,))
+    else:
+        ds = group.create_dataset(name, data=np.arange(size, dtype="i8"))
+    ds.make_scale(name)
+    return ds
+
+
+def attach(ds: h5py.Dataset, group: h5py.Group, dims: tuple[str, ...]) -> None:
+    for axis, dim in enumerate(dims):
+        ds.dims[axis].attach_scale(group[dim])
+
+
+def atomic_replace(tmp: Path, path: Path) -> None:
+    with open(tmp, "rb+") as fh:
+        os.fsync(fh.fileno())
+    os.replace(tmp, path)
+    try:
+        fd = os.open(path.parent, os.O_RDONLY)
+        try:
+            os.fsync(fd)
+        finally:
+            os.close(fd)
+    except OSError:  # some filesystems cannot fsync a directory
+        pass
+
+
+@contextlib.contextmanager
+def atomic_file(path: str | Path):
+    """Write a new HDF5 file at `path` atomically: yields the open temporary file."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp")
+    try:
+        with h5py.File(tmp, "w") as f:
+            yield f
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+    atomic_replace(tmp, path)
+
+
+def write_array(group: h5py.Group, name: str, data, dims: tuple[str, ...], **kw) -> h5py.Dataset:
+    """A dataset with its axes attached to the dimension scales `dims` (created on demand as
+    0..n-1 unless the group already has them)."""
+    data = np.asarray(data)
+    for d, n in zip(dims, data.shape, strict=True):
+        if d not in group:
+            scale(group, d, n)
+    ds = group.create_dataset(name, data=data, **kw)
+    attach(ds, group, dims)
+    return ds
