@@ -55,10 +55,15 @@ def init(arch: str = "cpu", cpu_threads: int | None = None, **options) -> dict:
     return backend_info()
 
 
-def ensure_init() -> None:
-    """Start the CPU backend if nobody called `init` yet (scripts that only call `evaluate`)."""
+def ensure_init(arch: str = "cpu") -> None:
+    """Start `arch` if nobody called `init` yet (scripts that only call `evaluate`); if Taichi
+    already runs, it must be on the arch asked for."""
     if not _state:
-        init("cpu")
+        init(arch)
+    elif _state["request"][0] != arch:
+        raise RuntimeError(
+            f"arch: Taichi already runs on {_state['request'][0]!r} in this process, not {arch!r}"
+        )
 
 
 def backend_info() -> dict:

@@ -116,7 +116,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_bench)
 
     p = sub.add_parser("evolve", help="evolve controllers (DE) into runs/<experiment>/")
-    p.add_argument("--config", help="experiment TOML (default: the built-in quick settings)")
+    p.add_argument(
+        "--config",
+        help="experiment TOML, e.g. runs/quick.toml (default: the built-in defaults, the study's "
+        "model and DE with 4 runs per arena, into runs/default)",
+    )
     p.add_argument("--arena", type=float, nargs="+", help="arena sizes in m")
     p.add_argument("--runs", type=int, help="evolution runs per arena")
     p.add_argument("--duration", type=float, help="seconds per evaluation")

@@ -64,18 +64,17 @@ def load_experiment(out_dir: Path) -> ExperimentConfig:
 
 
 def _check_resumable(out_dir: Path, exp: ExperimentConfig) -> None:
-    """The stored experiment must equal this one except for de.generations."""
-    stored = load_experiment(out_dir).to_dict()
-    wanted = exp.to_dict()
-    stored["de"].pop("generations"), wanted["de"].pop("generations")
-    diff = sorted(
-        [k for k in wanted if k not in ("de", "arch") and stored.get(k) != wanted[k]]
-        + [f"de.{k}" for k in wanted["de"] if stored["de"].get(k) != wanted["de"][k]]
-    )
+    """The stored experiment must equal this one, except that de.generations may grow."""
+    stored, wanted = load_experiment(out_dir).to_dict(), exp.to_dict()
+    diff = [k for k in wanted if k not in ("de", "sim", "arch") and stored.get(k) != wanted[k]]
+    for table in ("sim", "de"):
+        keys = sorted(set(stored[table]) | set(wanted[table]))
+        diff += [f"{table}.{k}" for k in keys if k != "generations"
+                 and stored[table].get(k) != wanted[table].get(k)]  # fmt: skip
     if diff:
         raise ValueError(
-            f"--resume: {out_dir} was started with other settings ({', '.join(diff)} differ); "
-            "use the same config, or --overwrite to start again"
+            f"--resume: {out_dir} was started with other settings ({', '.join(sorted(diff))} "
+            "differ); use the same config, or --overwrite to start again"
         )
 
 
@@ -90,8 +89,8 @@ class ArenaRuns:
     state: DEState | None = None
 
 
-def _state_from_files(paths: list[Path], generations: int) -> DEState:
-    rows = [runlog.read_run(p) for p in paths]
+def _state_from_runs(rows: list[dict], generations: int) -> DEState:
+    """The vectorised DE state after `generations` generations, from each run's logged rows."""
     g = generations - 1
     return DEState(
         population=np.stack([r["population"][g] for r in rows]),
@@ -127,14 +126,19 @@ def run_evolution(
         arenas.append(ArenaRuns(arena, run_paths(out_dir, exp, arena), res,
                                 DifferentialEvolution(exp.de, exp.runs)))  # fmt: skip
     done = {}
-    if resume:  # check everything before touching anything
+    if resume:  # read and check everything before touching anything
         _check_resumable(out_dir, exp)
         for a in arenas:
             for p in a.paths:
                 if p.exists():
-                    with runlog.open_run(p) as f:
-                        done[p] = int(f["evolution/generation"].shape[0])
-    backend.init(exp.arch)
+                    done[p] = runlog.read_run(p)
+        most = max((d["generations"] for d in done.values()), default=0)
+        if most > exp.de.generations:
+            raise ValueError(
+                f"--generations: {out_dir} already holds {most} generations; resume with at "
+                f"least that many (asked for {exp.de.generations})"
+            )
+    backend.ensure_init(exp.arch)
     info = backend.backend_info()
     if overwrite:
         for p in existing:
@@ -143,7 +147,8 @@ def run_evolution(
     for stale in out_dir.glob("arena*/run*.h5.tmp"):
         stale.unlink()  # a crash mid-commit; the committed file beside it is intact
     write_json_atomic(out_dir / "experiment.json", exp.to_dict())
-    g_start = min((done.get(p, 0) for a in arenas for p in a.paths), default=0)
+    g_start = min((done[p]["generations"] if p in done else 0
+                   for a in arenas for p in a.paths), default=0)  # fmt: skip
     g_start = min(g_start, exp.de.generations)
     attrs_common = {
         "experiment_seed": exp.seed, "seed_sequence_entropy": str(exp.seed),
@@ -160,12 +165,15 @@ def run_evolution(
                     repetitions=R, attrs={**attrs_common, "arena_size": a.arena, "run": k,
                                           "sim_config_json": cfg.to_json()},
                 )  # fmt: skip
-            elif done[p] > g_start:
-                runlog.truncate(p, g_start)
+            else:
+                if done[p]["generations"] > g_start:
+                    runlog.truncate(p, g_start)
+                runlog.update_attrs(p, experiment_json=attrs_common["experiment_json"],
+                                    de_config_json=attrs_common["de_config_json"])  # fmt: skip
         if g_start == 0:
             a.state = a.de.init([de_generator(exp.seed, k) for k in range(exp.runs)])
         else:
-            a.state = _state_from_files(a.paths, g_start)
+            a.state = _state_from_runs([done[p] for p in a.paths], g_start)
     bar = _progress(exp, g_start, show_progress)
     for g in range(g_start, exp.de.generations):
         t_gen = time.perf_counter()

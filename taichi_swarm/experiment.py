@@ -43,7 +43,7 @@ def _fail(name: str, accepted: str, value: Any) -> None:
 class ExperimentConfig:
     """A whole evolution experiment: arenas x runs of DE on the model of `sim`."""
 
-    name: str = "quick"
+    name: str = "default"
     seed: int = 2022
     arenas: tuple[float, ...] = (10.0, 30.0, 45.0)
     runs: int = 4
@@ -74,6 +74,9 @@ class ExperimentConfig:
         arenas = tuple(float(a) for a in arenas)
         if len(set(arenas)) != len(arenas):
             _fail("arenas", "distinct arena sizes", self.arenas)
+        labels = [self.arena_label(a) for a in arenas]
+        if len(set(labels)) != len(labels):
+            _fail("arenas", "sizes that differ in their first 6 significant digits", self.arenas)
         object.__setattr__(self, "arenas", arenas)
         for name in ("runs", "repetitions", "retest_repetitions"):
             v = getattr(self, name)

@@ -141,6 +141,12 @@ def truncate(path: Path, generations: int) -> None:
         f.attrs.update(status="running", end_time="")
 
 
+def update_attrs(path: Path, **attrs: Any) -> None:
+    """Set root attributes (e.g. the experiment settings after a resume that extends it)."""
+    with _commit(path) as f:
+        f.attrs.update(attrs)
+
+
 def mark_complete(path: Path) -> None:
     with _commit(path) as f:
         f.attrs.update(status="complete", end_time=now())
@@ -169,7 +175,15 @@ def open_run(path: Path) -> h5py.File:
 
 
 def read_run(path: Path) -> dict[str, Any]:
-    """Everything of a run file as NumPy arrays and plain attributes."""
+    """Everything of a run file as NumPy arrays and plain attributes (ValueError if any part
+    of it cannot be read)."""
+    try:
+        return _read_run(path)
+    except (OSError, KeyError, json.JSONDecodeError) as exc:
+        raise ValueError(f"{path}: run log is damaged and cannot be read ({exc})") from None
+
+
+def _read_run(path: Path) -> dict[str, Any]:
     with open_run(path) as f:
         out: dict[str, Any] = {"attrs": {k: _plain(v) for k, v in f.attrs.items()}}
         evo = f["evolution"]

@@ -1,0 +1,116 @@
+"""`taichi-swarm animate RUNS_DIR/behaviour.h5 --arena 10 --out swarm.gif`: an animation of a
+collective-behaviour recording (SPEC.md sections 3 and 8): the robots moving over the field as
+arrows along their headings, with short trails, and the time, order Φ and mean field f_t in the
+title. GIF through Pillow; MP4 through ffmpeg, which must be on PATH.
+"""
+
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+
+import numpy as np
+from matplotlib.animation import FFMpegWriter, FuncAnimation, PillowWriter
+from matplotlib.collections import LineCollection
+
+from .figures_behaviour import draw_field, draw_robots, square_view
+from .loaders import load_behaviour, sim_config_of
+from .style import arena_colour, new_figure, styled
+
+FORMATS = (".gif", ".mp4")
+
+
+def _check(path: Path, out: Path, repetition: int, fps: float, every: int, trail: float):
+    if path.is_dir():
+        path = path / "behaviour.h5"
+    if not path.is_file():
+        raise ValueError(
+            f"BEHAVIOUR_H5: no such file {str(path)!r} (written by `taichi-swarm behaviour`)"
+        )
+    if out.suffix.lower() not in FORMATS:
+        raise ValueError(f"--out: expected a .gif or .mp4 file, got {str(out)!r}")
+    if out.suffix.lower() == ".mp4" and shutil.which("ffmpeg") is None:
+        raise ValueError(
+            "--out: writing .mp4 needs ffmpeg on PATH, and it is not there; "
+            "install ffmpeg or ask for a .gif"
+        )
+    if (
+        isinstance(repetition, bool)
+        or not isinstance(repetition, int | np.integer)
+        or repetition < 0
+    ):
+        raise ValueError(f"--repetition: expected an integer >= 0, got {repetition!r}")
+    if not (isinstance(fps, int | float) and np.isfinite(fps) and fps > 0):
+        raise ValueError(f"--fps: expected frames per second > 0, got {fps!r}")
+    if isinstance(every, bool) or not isinstance(every, int | np.integer) or every < 1:
+        raise ValueError(f"--every: expected a frame stride >= 1 (periods), got {every!r}")
+    if not (isinstance(trail, int | float) and np.isfinite(trail) and trail >= 0):
+        raise ValueError(f"--trail: expected a trail length >= 0 s, got {trail!r}")
+    return path
+
+
+@styled
+def animate(
+    behaviour: str | Path,
+    arena: float,
+    out: str | Path,
+    repetition: int = 0,
+    fps: float = 20.0,
+    every: int = 10,
+    trail: float = 10.0,
+    dpi: int = 100,
+    size: float = 5.0,
+) -> Path:
+    """Write the animation of one arena's recording; returns the output path.
+
+    Frames are every `every`-th controller period (0.1 s each), played at `fps` frames per
+    second; each robot trails its path over the last `trail` seconds. The view is fixed: the
+    square holding every robot's whole path. `size` is the frame's width in inches."""
+    out = Path(out)
+    path = _check(Path(behaviour), out, repetition, fps, every, trail)
+    ds = load_behaviour(path, arena)
+    R = ds.sizes["repetition"]
+    if repetition >= R:
+        raise ValueError(f"--repetition: {path} holds repetitions 0..{R - 1}, got {repetition}")
+    ds = ds.isel(repetition=repetition)
+    cfg, L = sim_config_of(ds), float(ds.attrs["arena_size"])
+    pos, head = ds.positions.values, ds.headings.values
+    order, field, t = ds.order.values, ds.mean_field.values, ds.time.values
+    dt = float(ds.attrs["control_period"])
+    frames = np.arange(0, len(t), every)
+    n_trail = int(round(trail / dt))
+    colour = arena_colour(L)
+
+    fig = new_figure(size, size * 1.04)
+    ax = fig.subplots()
+    xlim, ylim = square_view(pos, 1.5, pad=0.08)
+    draw_field(ax, cfg, xlim, ylim, resolution=200)
+    ax.set(xlim=xlim, ylim=ylim, aspect="equal", xlabel="x (m)", ylabel="y (m)")
+    trails = LineCollection([], colors=colour, linewidths=0.8, alpha=0.6, zorder=3)
+    ax.add_collection(trails)
+    robots = draw_robots(ax, pos[0], head[0], colour, size=0.12)
+    title = ax.set_title("", fontsize=9, family="DejaVu Sans Mono")
+
+    def update(k: int):
+        lo = max(0, k - n_trail)
+        trails.set_segments([pos[lo : k + 1, n] for n in range(pos.shape[1])] if k > lo else [])
+        robots.set_offsets(pos[k])
+        robots.set_UVC(np.cos(head[k]), np.sin(head[k]))
+        title.set_text(
+            f"{L:g} m arena   t = {t[k]:6.1f} s   Φ = {order[k]:.2f}   f = {field[k]:.2f}"
+        )
+        return trails, robots, title
+
+    anim = FuncAnimation(fig, update, frames=frames, blit=False)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = out.with_name(f".{out.stem}.part{out.suffix}")
+    writer = PillowWriter(fps=fps) if out.suffix.lower() == ".gif" else FFMpegWriter(fps=fps)
+    try:
+        anim.save(tmp, writer=writer, dpi=dpi)
+        tmp.replace(out)
+    finally:
+        tmp.unlink(missing_ok=True)
+    return out
+
+
+__all__ = ["animate", "FORMATS"]

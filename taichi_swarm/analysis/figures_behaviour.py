@@ -1,0 +1,320 @@
+"""Figures of the collective-behaviour recordings (SPEC.md sections 3 and 8): order Φ(t) and
+mean field f_t with snapshots of the swarm at the peaks of order, collisions against time, and
+the trajectories of every robot over the field.
+
+Data: `load_behaviour(src, arena)` Datasets (or an experiment directory / behaviour.h5). Time
+series are at the controller period (0.1 s); one repetition is drawn where a figure shows a
+single swarm (`repetition`, default 0).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from pathlib import Path
+
+import numpy as np
+import xarray as xr
+from matplotlib.figure import Figure
+from matplotlib.lines import Line2D
+from matplotlib.patches import Rectangle
+
+from ..landscapes import sample
+from .loaders import field_of, load_behaviour_all, sim_config_of
+from .style import (
+    FIELD_CMAP,
+    arena_colour,
+    arena_label,
+    moving_average,
+    new_figure,
+    styled,
+)
+
+SMOOTH_S = 5.0  # moving-mean window of the order and collision curves, s
+
+
+def behaviour_data(source) -> dict[float, xr.Dataset]:
+    """Arena (m) -> recording, from a directory, a behaviour.h5, a Dataset or a mapping."""
+    if isinstance(source, xr.Dataset):
+        return {float(source.attrs["arena_size"]): source}
+    if isinstance(source, str | Path):
+        return load_behaviour_all(source)
+    if isinstance(source, Mapping):
+        return {float(a): ds for a, ds in sorted(source.items())}
+    raise ValueError(f"behaviour: expected a directory, a file or Datasets, got {source!r}")
+
+
+def _window(ds: xr.Dataset, seconds: float) -> int:
+    return max(1, int(round(seconds / float(ds.attrs["control_period"]))))
+
+
+def order_peaks(order: np.ndarray, window: int, n: int = 5) -> np.ndarray:
+    """Indices (chronological) of the n highest peaks of the smoothed order, at least
+    len/(3 n) periods apart; fewer if the curve has fewer peaks, the maximum if it has none."""
+    from scipy.signal import find_peaks
+
+    smooth = moving_average(order, window)
+    idx, _ = find_peaks(smooth, distance=max(1, len(order) // (3 * n)))
+    if len(idx) == 0:
+        idx = np.array([int(np.argmax(smooth))])
+    best = idx[np.argsort(smooth[idx])[::-1][:n]]
+    return np.sort(best)
+
+
+def draw_field(ax, cfg, xlim, ylim, resolution: int = 240, **kw):
+    """The field G (0-255) as a grey image over the view, 0 outside the arena (SPEC 1)."""
+    grid = field_of(cfg)
+    xs = np.linspace(*xlim, resolution)
+    ys = np.linspace(*ylim, resolution)
+    pts = np.stack(np.meshgrid(xs, ys), axis=-1)
+    return ax.imshow(
+        sample(cfg, grid, pts),
+        extent=(*xlim, *ylim),
+        origin="lower",
+        cmap=FIELD_CMAP,
+        vmin=0,
+        vmax=cfg.field_max,
+        interpolation="bilinear",
+        **kw,
+    )
+
+
+def draw_robots(ax, pos: np.ndarray, heading: np.ndarray, colour: str, size: float = 0.11):
+    """Robots as arrows (length `size` inches) pointing along their headings."""
+    return ax.quiver(
+        pos[:, 0],
+        pos[:, 1],
+        np.cos(heading),
+        np.sin(heading),
+        color=colour,
+        pivot="mid",
+        angles="uv",
+        scale_units="inches",
+        scale=1 / size,
+        width=0.012,
+        headwidth=3.2,
+        headlength=3.0,
+        headaxislength=2.7,
+        edgecolor="black",
+        linewidth=0.3,
+        zorder=4,
+    )
+
+
+def square_view(points: np.ndarray, min_half: float, pad: float = 0.15):
+    """A square (xlim, ylim) holding every point (..., 2), at least 2 min_half wide."""
+    pts = points.reshape(-1, 2)
+    pts = pts[np.all(np.isfinite(pts), axis=1)]
+    lo, hi = pts.min(axis=0), pts.max(axis=0)
+    centre, half = (lo + hi) / 2, max(min_half, (hi - lo).max() / 2 * (1 + pad))
+    return (centre[0] - half, centre[0] + half), (centre[1] - half, centre[1] + half)
+
+
+def _scale_bar(ax, xlim, ylim) -> None:
+    """A bar of a round length (about a quarter of the view) in the lower-left corner."""
+    span = xlim[1] - xlim[0]
+    length = max([x for x in (0.2, 0.5, 1, 2, 5, 10, 20, 50) if x <= span / 3.5] or [0.1])
+    x0, y0 = xlim[0] + 0.06 * span, ylim[0] + 0.06 * span
+    ax.plot([x0, x0 + length], [y0, y0], color="black", lw=1.6, solid_capstyle="butt", zorder=6)
+    ax.text(
+        x0 + length / 2,
+        y0 + 0.025 * span,
+        f"{length:g} m",
+        ha="center",
+        va="bottom",
+        fontsize=6.5,
+        zorder=6,
+        bbox={"fc": "white", "ec": "none", "alpha": 0.6, "pad": 0.4},
+    )
+
+
+def _towards_centre(ax, arena: float, xlim, ylim) -> None:
+    """If the arena centre is outside the view, an arrow at the view's edge pointing to it."""
+    c = np.array([arena / 2, arena / 2])
+    mid = np.array([np.mean(xlim), np.mean(ylim)])
+    if xlim[0] <= c[0] <= xlim[1] and ylim[0] <= c[1] <= ylim[1]:
+        return
+    d = (c - mid) / np.linalg.norm(c - mid)  # the view is square: axes fraction ~ data
+    tip = 0.5 + d * 0.47 / np.abs(d).max()
+    ax.annotate(
+        "to arena centre",
+        xy=tip,
+        xytext=tip - 0.2 * d,
+        xycoords="axes fraction",
+        ha="center",
+        va="center",
+        fontsize=6.5,
+        zorder=7,
+        arrowprops={"arrowstyle": "-|>", "color": "black", "lw": 1.0},
+        bbox={"fc": "white", "ec": "none", "alpha": 0.75, "pad": 0.5},
+    )
+
+
+def snapshot_instant(order: np.ndarray, peak: int, window: int) -> int:
+    """The period of highest raw order within the smoothing window around a peak."""
+    lo, hi = max(0, peak - window // 2), min(len(order), peak + window // 2 + 1)
+    return lo + int(np.argmax(order[lo:hi]))
+
+
+@styled
+def plot_collective_behaviour(source, repetition: int = 0, n_peaks: int = 5) -> Figure:
+    """Collective behaviour, one row per arena: order Φ(t) (0-1; raw, and its 5 s moving mean
+    in the arena's colour) and mean field value f_t (G / G_max, 0-1, dashed) against time (s),
+    the n_peaks highest peaks of the smoothed Φ numbered in time order; right of it, a snapshot
+    of the swarm at each peak: robots as arrows along their headings over the field (grey,
+    darker = higher G), with a scale bar in m. One repetition (`repetition`) per arena.
+    """
+    data = behaviour_data(source)
+    arenas = list(data)
+    fig = new_figure(11.5, 2.05 * len(arenas) + 0.55)
+    gs = fig.add_gridspec(len(arenas), 1 + n_peaks, width_ratios=[3.6] + [1.0] * n_peaks)
+    im, snapshot_axes = None, []
+    for row, arena in enumerate(arenas):
+        ds, col = data[arena].isel(repetition=repetition), arena_colour(arena, arenas)
+        t, order, field = ds.time.values, ds.order.values, ds.mean_field.values
+        w = _window(ds, SMOOTH_S)
+        smooth = moving_average(order, w)
+        peaks = order_peaks(order, w, n_peaks)
+        ax = fig.add_subplot(gs[row, 0])
+        ax.plot(t, order, color=col, lw=0.5, alpha=0.35, label="order Φ (every 0.1 s)")
+        ax.plot(t, smooth, color=col, lw=1.5, label=f"order Φ ({SMOOTH_S:g} s mean)")
+        ax.plot(t, field, color="black", lw=1.3, ls="--", label="mean field value $f_t$")
+        for k, i in enumerate(peaks, start=1):
+            ax.plot(t[i], smooth[i], marker="o", ms=4, color=col, mec="black", mew=0.6)
+            ax.annotate(
+                str(k),
+                (t[i], smooth[i]),
+                xytext=(0, 4),
+                textcoords="offset points",
+                ha="center",
+                va="bottom",
+                fontsize=8,
+                weight="bold",
+            )
+        ax.set(ylim=(0, 1.12), xlim=(t[0], t[-1]), ylabel="Φ, $f_t$ (0–1)")
+        ax.set_title(
+            f"{arena_label(arena)} arena (repetition {repetition})",
+            color=col,
+            weight="bold",
+            loc="left",
+        )
+        ax.grid(alpha=0.25, lw=0.5)
+        if row == len(arenas) - 1:
+            ax.set_xlabel("time (s)")
+        if row == 0:
+            ax.legend(loc="upper right", ncol=3, fontsize=7, handlelength=1.5)
+        cfg = sim_config_of(ds)
+        pos, head = ds.positions.values, ds.headings.values
+        snaps = [snapshot_instant(order, i, w) for i in peaks]
+        half = (
+            max(np.ptp(pos[i][np.all(np.isfinite(pos[i]), axis=1)], axis=0).max() for i in snaps)
+            / 2
+            * 1.3
+        )
+        for k, i in enumerate(snaps, start=1):
+            sx = fig.add_subplot(gs[row, k])
+            xlim, ylim = square_view(pos[i], min_half=max(1.0, half), pad=0.0)
+            im = draw_field(sx, cfg, xlim, ylim, resolution=120)
+            draw_robots(sx, pos[i], head[i], col, size=0.1)
+            sx.set(xlim=xlim, ylim=ylim, aspect="equal", xticks=[], yticks=[])
+            for spine in sx.spines.values():
+                spine.set(visible=True, color="0.4", lw=0.6)
+            sx.set_title(
+                f"{k}: t = {t[i]:.1f} s\nΦ = {order[i]:.2f}", fontsize=7.5, linespacing=1.1
+            )
+            snapshot_axes.append(sx)
+            _scale_bar(sx, xlim, ylim)
+    fig.colorbar(
+        im, ax=fig.axes[-n_peaks:], shrink=0.9, pad=0.02, aspect=12, label="field value G (0–255)"
+    )
+    fig.suptitle(
+        "Collective behaviour: order Φ and mean field $f_t$; the swarm at the peaks of order"
+    )
+    return fig
+
+
+@styled
+def plot_collisions(source) -> Figure:
+    """Collisions against time (s): the number of robot pairs closer than 2r + 0.01 m, as a
+    5 s moving mean, mean over repetitions (line) ± sd (band), one colour per arena."""
+    data = behaviour_data(source)
+    arenas = list(data)
+    fig = new_figure(5.4, 3.0)
+    ax = fig.subplots()
+    for arena, ds in data.items():
+        col, w = arena_colour(arena, arenas), _window(ds, SMOOTH_S)
+        c = moving_average(ds.collisions.values.astype(float), w)
+        mean = c.mean(axis=0)
+        sd = c.std(axis=0, ddof=1) if c.shape[0] > 1 else np.zeros_like(mean)
+        t = ds.time.values
+        ax.fill_between(t, np.maximum(mean - sd, 0), mean + sd, color=col, alpha=0.2, lw=0)
+        ax.plot(t, mean, color=col, label=f"{arena_label(arena)} ({c.shape[0]} repetitions)")
+    ax.set_xlabel("time (s)")
+    ax.set_ylabel("colliding pairs (count)")
+    ax.set_ylim(bottom=0)
+    ax.set_xlim(left=0)
+    ax.grid(alpha=0.25, lw=0.5)
+    ax.set_title(f"Collisions: pairs closer than 2r + 0.01 m ({SMOOTH_S:g} s mean, ± sd)")
+    fig.legend(title="arena", loc="outside right upper")
+    return fig
+
+
+@styled
+def plot_trajectories(source, repetition: int = 0) -> Figure:
+    """Trajectories, one panel per arena: the path of every robot over the recording (thin
+    lines in the arena's colour) over the field (grey, darker = higher G, colour bar 0-255),
+    starts as black squares and ends as white squares, the arena's edge as a rectangle and its
+    centre as +; axes in m. One repetition (`repetition`) per arena."""
+    data = behaviour_data(source)
+    arenas = list(data)
+    fig = new_figure(3.0 * len(arenas) + 0.8, 3.35)
+    axes = fig.subplots(1, len(arenas), squeeze=False)[0]
+    im = None
+    for ax, (arena, ds) in zip(axes, data.items(), strict=True):
+        ds = ds.isel(repetition=repetition)
+        cfg, col, pos = sim_config_of(ds), arena_colour(arena, arenas), ds.positions.values
+        xlim, ylim = square_view(pos, 1.5, pad=0.12)
+        im = draw_field(ax, cfg, xlim, ylim)
+        for n in range(pos.shape[1]):
+            ax.plot(pos[:, n, 0], pos[:, n, 1], color=col, lw=0.7, alpha=0.85)
+        ax.plot(
+            pos[0, :, 0],
+            pos[0, :, 1],
+            ls="none",
+            marker="s",
+            ms=3.5,
+            mfc="black",
+            mec="black",
+            zorder=4,
+        )
+        ax.plot(
+            pos[-1, :, 0],
+            pos[-1, :, 1],
+            ls="none",
+            marker="s",
+            ms=3.5,
+            mfc="white",
+            mec="black",
+            mew=0.7,
+            zorder=5,
+        )
+        ax.plot(arena / 2, arena / 2, marker="+", ms=8, mew=1.2, color="black", ls="none")
+        ax.add_patch(Rectangle((0, 0), arena, arena, fill=False, lw=1.0, ec="0.3", ls=":"))
+        _towards_centre(ax, arena, xlim, ylim)
+        ax.set(xlim=xlim, ylim=ylim, aspect="equal", xlabel="x (m)")
+        ax.set_title(f"{arena_label(arena)} arena", color=col, weight="bold")
+        seconds = ds.time.values[-1] + ds.attrs["control_period"]
+    axes[0].set_ylabel("y (m)")
+    handles = [
+        Line2D([], [], color="0.3", lw=0.8, label="robot path"),
+        Line2D([], [], ls="none", marker="s", ms=4, color="black", label="start"),
+        Line2D([], [], ls="none", marker="s", ms=4, mfc="white", mec="black", label="end"),
+        Line2D([], [], ls="none", marker="+", ms=7, color="black", label="arena centre"),
+        Line2D([], [], ls=":", color="0.3", label="arena edge"),
+    ]
+    fig.legend(handles=handles, loc="outside lower center", ncol=len(handles))
+    fig.colorbar(im, ax=list(axes), shrink=0.8, pad=0.02, label="field value G (0–255)")
+    fig.suptitle(f"Trajectories of every robot over {seconds:.0f} s (repetition {repetition})")
+    return fig
+
+
+__all__ = ["plot_collective_behaviour", "plot_collisions", "plot_trajectories", "order_peaks"]

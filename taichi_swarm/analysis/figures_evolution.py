@@ -1,0 +1,180 @@
+"""Figures of the environment and of evolution (SPEC.md sections 1, 6, 7 and 9).
+
+- `plot_landscape`: the scalar field of each arena with the ring of spawn-box centres and one
+  example spawn box (the study's environment figure);
+- `plot_efficacy`: best-so-far fitness per generation, mean and mean ± sd over runs, per arena.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from pathlib import Path
+
+import numpy as np
+import xarray as xr
+from matplotlib.figure import Figure
+from matplotlib.lines import Line2D
+from matplotlib.patches import Circle, Patch, Rectangle
+
+from ..config import SimConfig
+from ..evolve import load_experiment
+from .loaders import experiment_dir, field_of, load_evolution
+from .style import (
+    LANDSCAPE_CMAP,
+    arena_colour,
+    arena_label,
+    field_extent,
+    new_figure,
+    styled,
+)
+
+# SPEC section 9: best fitness after 100 generations, mean and sd over 30 runs (paper text).
+STUDY_FINAL_BEST = {10.0: (0.46, 0.038), 30.0: (0.39, 0.055), 45.0: (0.33, 0.040)}
+STUDY_GENERATIONS = 100
+
+
+def _configs(source) -> list[SimConfig]:
+    if isinstance(source, SimConfig):
+        return [source]
+    if isinstance(source, str | Path):
+        exp = load_experiment(experiment_dir(source))
+        return [exp.sim_config(a) for a in exp.arenas]
+    if isinstance(source, Mapping):
+        return list(source.values())
+    return list(source)
+
+
+def example_spawn_box(cfg: SimConfig, seed: int) -> tuple[np.ndarray, float]:
+    """Centre (2,) m and side (m) of the spawn box that seed draws (SPEC section 6, step 1)."""
+    rng = np.random.default_rng(int(seed))
+    alpha = rng.uniform(0.0, 2 * np.pi)
+    L, w = cfg.arena_size, cfg.spawn_box_side
+    centre = np.array([L / 2, L / 2]) + cfg.spawn_distance * L * np.array(
+        [math.sin(alpha), math.cos(alpha)]
+    )
+    if cfg.walls:
+        lo, hi = cfg.robot_radius + w / 2, L - cfg.robot_radius - w / 2
+        centre = np.clip(centre, lo, min(hi, L))
+    return centre, w
+
+
+@styled
+def plot_landscape(source, seed: int = 3) -> Figure:
+    """The environment, one panel per arena: the scalar field G (0-255, colour bar) over the
+    arena [0, L)^2 in m, the ring of radius 0.4 L around the centre (+) on which spawn boxes
+    are centred (dashed), and one example spawn box of side 3·sqrt(N/14) m with its robots.
+
+    `source`: an experiment directory, a SimConfig, or an iterable / mapping of SimConfigs.
+    """
+    from ..seeds import spawn_one
+
+    cfgs = _configs(source)
+    if not cfgs:
+        raise ValueError("landscape: no arena to draw")
+    arenas = [c.arena_size for c in cfgs]
+    fig = new_figure(2.55 * len(cfgs) + 0.7, 3.2)
+    axes = fig.subplots(1, len(cfgs), squeeze=False)[0]
+    for ax, cfg in zip(axes, cfgs, strict=True):
+        L = cfg.arena_size
+        im = ax.imshow(
+            field_of(cfg),
+            extent=field_extent(L),
+            cmap=LANDSCAPE_CMAP,
+            vmin=0,
+            vmax=cfg.field_max,
+            interpolation="bilinear",
+        )
+        c = (L / 2, L / 2)
+        ring = Circle(c, cfg.spawn_distance * L, fill=False, ls="--", lw=1.1, ec="white")
+        ax.add_patch(ring)
+        centre, w = example_spawn_box(cfg, seed)
+        ax.add_patch(Rectangle(centre - w / 2, w, w, fill=False, lw=1.3, ec="white"))
+        pos, _ = spawn_one(cfg, seed)
+        ax.plot(pos[:, 0], pos[:, 1], ls="none", marker="o", ms=1.6, color="white", zorder=4)
+        ax.plot(*c, marker="+", ms=7, mew=1.2, color="white", ls="none")
+        col = arena_colour(L, arenas)
+        ax.add_patch(Rectangle((0, 0), L, L, fill=False, lw=1.6, ec=col, zorder=3))
+        lo, hi = min(0.0, *(centre - w / 2)) - 0.02 * L, max(L, *(centre + w / 2)) + 0.02 * L
+        ax.set(xlim=(lo, hi), ylim=(lo, hi), aspect="equal", xlabel="x (m)")
+        ax.set_title(f"{arena_label(L)} arena", color=col, weight="bold")
+    axes[0].set_ylabel("y (m)")
+    handles = [
+        Line2D([], [], ls="--", color="black", lw=1.1, label="ring of spawn-box centres (0.4 L)"),
+        Patch(fc="none", ec="black", lw=1.1, label="example spawn box, side 3·√(N/14) m"),
+        Line2D([], [], ls="none", marker="o", ms=3, color="black", label="its robots"),
+        Line2D([], [], ls="none", marker="+", ms=7, color="black", label="arena centre"),
+    ]
+    fig.legend(handles=handles, loc="outside lower center", ncol=4, fontsize=7.5)
+    fig.colorbar(im, ax=list(axes), shrink=0.85, pad=0.02, label="field value G (0–255)")
+    return fig
+
+
+def _evolution(source) -> xr.Dataset:
+    return source if isinstance(source, xr.Dataset) else load_evolution(source)
+
+
+@styled
+def plot_efficacy(source, show_study: bool = True) -> Figure:
+    """Efficacy: best-so-far fitness F (mean field value / G_max, 0-1) against generation,
+    per arena the mean over runs (line) and mean ± sd (band). With `show_study`, and once the
+    runs reach the study's 100 generations, its final mean ± sd (SPEC section 9) as error bars.
+
+    `source`: an experiment directory or `load_evolution`'s Dataset.
+    """
+    evo = _evolution(source)
+    arenas = [float(a) for a in evo.arena.values]
+    fig = new_figure(5.4, 3.1)
+    ax = fig.subplots()
+    g = evo.generation.values
+    for arena in arenas:
+        curves = evo.best_fitness.sel(arena=arena).values
+        curves = curves[~np.all(np.isnan(curves), axis=1)]
+        n = np.sum(~np.isnan(curves), axis=0)
+        mean = np.nanmean(curves, axis=0)
+        sd = np.array(
+            [np.nanstd(col, ddof=1) if k > 1 else 0.0 for col, k in zip(curves.T, n, strict=True)]
+        )
+        col = arena_colour(arena, arenas)
+        ax.fill_between(g, mean - sd, mean + sd, color=col, alpha=0.22, lw=0)
+        ax.plot(g, mean, color=col, label=f"{arena_label(arena)} ({len(curves)} runs)")
+    if show_study and len(g) >= STUDY_GENERATIONS:
+        for i, arena in enumerate(a for a in arenas if a in STUDY_FINAL_BEST):
+            m, s = STUDY_FINAL_BEST[arena]
+            ax.errorbar(
+                STUDY_GENERATIONS - 1 + 1.5 * (i + 1),
+                m,
+                yerr=s,
+                fmt="D",
+                ms=3.5,
+                color=arena_colour(arena, arenas),
+                mec="black",
+                mew=0.6,
+                capsize=2,
+                label=f"study, {arena_label(arena)}" if i == 0 else None,
+            )
+    ax.set_xlabel("generation")
+    ax.set_ylabel("best fitness so far F (0–1)")
+    ax.set_xlim(g[0], max(g[-1], 1))
+    setting = f", {evo.attrs['duration']:g} s evaluations" if "duration" in evo.attrs else ""
+    ax.set_title(f"Efficacy: best fitness, mean ± sd over runs{setting}")
+    fig.legend(title="arena", loc="outside right upper")
+    ax.grid(alpha=0.25, lw=0.5)
+    return fig
+
+
+def _finals(evo: xr.Dataset) -> dict[float, np.ndarray]:
+    """Final best-so-far fitness of every run that reached the last generation, per arena."""
+    last = evo.best_fitness.isel(generation=-1)
+    return {
+        float(a): last.sel(arena=a).values[~np.isnan(last.sel(arena=a).values)]
+        for a in evo.arena.values
+    }
+
+
+def final_best(source) -> dict[float, np.ndarray]:
+    """Per arena, the final best-so-far fitness of the runs that reached the last generation."""
+    return _finals(_evolution(source))
+
+
+__all__ = ["plot_landscape", "plot_efficacy", "final_best", "example_spawn_box"]

@@ -1,0 +1,224 @@
+"""Figures of the re-tests on held-out spawns (SPEC.md section 8): flexibility
+(cross-validation of each arena's best controller in every arena) and scalability (each best
+controller in its own arena with N = 5, 14, 50 robots).
+
+Both mark the two-sided Mann-Whitney U test between a controller's own condition and each
+other one (* p < 0.05, ** p < 0.01, *** p < 0.001, ns): the p-values stored in the re-test
+file when it has them, otherwise computed from the fitness table.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import xarray as xr
+from matplotlib.figure import Figure
+from matplotlib.lines import Line2D
+from matplotlib.patches import Patch
+
+from ..stats import mann_whitney
+from .loaders import load_crossval, load_scalability
+from .style import MEAN_COLOUR, arena_colour, arena_label, new_figure, significance_mark, styled
+
+MARKS_NOTE = "Mann–Whitney U vs own condition: * p<0.05, ** p<0.01, *** p<0.001, ns not sig."
+
+
+def _pvalue(ds: xr.Dataset, axis: str, c: int, own, other) -> float:
+    """p of controller c's own condition against `other`: the file's, else computed."""
+    for row in ds.attrs.get("statistics", []):
+        if (
+            np.isclose(row["controller_arena"], float(ds.controller_arena[c]))
+            and np.isclose(float(row["own"]), float(own))
+            and np.isclose(float(row["other"]), float(other))
+        ):
+            return float(row["p_value"])
+    values = ds.fitness.isel(controller_arena=c)
+    a = values.sel({axis: own}).values
+    b = values.sel({axis: other}).values
+    return mann_whitney(a, b)["p_value"]
+
+
+def _brackets(ax, x_own: float, others: list[tuple[float, float]], top: float, step: float):
+    """Brackets from x_own to each other x at rising heights, labelled with the mark of p."""
+    for k, (x, p) in enumerate(sorted(others, key=lambda xp: abs(xp[0] - x_own))):
+        y = top + step * (0.6 + 1.25 * k)
+        ax.plot(
+            [x_own, x_own, x, x],
+            [y - 0.3 * step, y, y, y - 0.3 * step],
+            color="0.25",
+            lw=0.8,
+            solid_capstyle="butt",
+        )
+        mark = significance_mark(p)
+        ax.text(
+            (x_own + x) / 2,
+            y + (0.05 if mark != "ns" else 0.12) * step,
+            mark,
+            ha="center",
+            va="bottom",
+            fontsize=8 if mark != "ns" else 7,
+        )
+    return top + step * (0.6 + 1.25 * len(others) + 0.6)
+
+
+def _panels(n: int, width: float = 2.3, height: float = 2.9):
+    fig = new_figure(width * n + 0.5, height)
+    axes = fig.subplots(1, n, squeeze=False, sharey=True)[0]
+    return fig, axes
+
+
+def _finish(fig: Figure, axes, ylabel: str, handles: list, ylim: tuple[float, float]) -> None:
+    axes[0].set_ylabel(ylabel)
+    axes[0].set_ylim(*ylim)
+    for ax in axes:
+        ax.grid(axis="y", alpha=0.25, lw=0.5)
+    fig.legend(
+        handles=handles,
+        loc="outside lower center",
+        ncol=len(handles) + 1,
+        title=MARKS_NOTE,
+        title_fontsize=7.5,
+    )
+
+
+def _range(values: np.ndarray, n_brackets: int) -> tuple[float, float, float]:
+    lo, hi = float(np.nanmin(values)), float(np.nanmax(values))
+    step = max(hi - lo, 0.02) * 0.09
+    return lo, hi, step
+
+
+@styled
+def plot_flexibility(source) -> Figure:
+    """Flexibility: fitness F (0-1) of each arena's best controller (one panel per controller)
+    tested on held-out spawns in every arena (x). Box plots (median, quartiles, whiskers to
+    1.5 IQR, outliers as circles) coloured by test arena, means as red dots, and the
+    Mann-Whitney mark of the controller's own arena against each other one.
+
+    `source`: an experiment directory, crossval.h5, or `load_crossval`'s Dataset.
+    """
+    ds = source if isinstance(source, xr.Dataset) else load_crossval(source)
+    ctrl = [float(a) for a in ds.controller_arena.values]
+    tests = [float(a) for a in ds.test_arena.values]
+    palette = [*ctrl, *tests]
+    fit = ds.fitness.values
+    lo, hi, step = _range(fit, len(tests) - 1)
+    fig, axes = _panels(len(ctrl))
+    x = np.arange(len(tests), dtype=float)
+    top = hi
+    for c, (ax, arena) in enumerate(zip(axes, ctrl, strict=True)):
+        data = [fit[c, t][np.isfinite(fit[c, t])] for t in range(len(tests))]
+        bp = ax.boxplot(
+            data,
+            positions=x,
+            widths=0.55,
+            patch_artist=True,
+            medianprops={"color": "black", "lw": 1.2},
+            flierprops={"marker": "o", "ms": 3, "mfc": "none", "mec": "0.3"},
+        )
+        for box, t in zip(bp["boxes"], tests, strict=True):
+            box.set(facecolor=arena_colour(t, palette), alpha=0.55, edgecolor="0.15", lw=0.9)
+        ax.plot(
+            x,
+            [d.mean() for d in data],
+            ls="none",
+            marker="o",
+            ms=4.5,
+            color=MEAN_COLOUR,
+            mec="white",
+            mew=0.5,
+            zorder=5,
+        )
+        if arena in tests:
+            own = tests.index(arena)
+            others = [
+                (x[t], _pvalue(ds, "test_arena", c, tests[own], tests[t]))
+                for t in range(len(tests))
+                if t != own
+            ]
+            top = max(top, _brackets(ax, x[own], others, hi, step))
+        ax.set_xticks(x, [arena_label(t) for t in tests])
+        ax.set_xlabel("test arena")
+        ax.set_title(
+            f"controller evolved in {arena_label(arena)}",
+            color=arena_colour(arena, palette),
+            weight="bold",
+        )
+    handles = [
+        Patch(fc=arena_colour(t, palette), alpha=0.55, ec="0.15", label=arena_label(t))
+        for t in tests
+    ]
+    handles.append(Line2D([], [], ls="none", marker="o", color=MEAN_COLOUR, label="mean"))
+    _finish(fig, axes, "fitness F (0–1)", handles, (lo - step, top))
+    reps = ds.sizes["repetition"]
+    fig.suptitle(f"Flexibility: best controllers in every arena ({reps} held-out spawns each)")
+    return fig
+
+
+@styled
+def plot_scalability(source, own_n: int = 14, seed: int = 0) -> Figure:
+    """Scalability: fitness F (0-1) of each arena's best controller in its own arena (one panel
+    per controller) with N robots (x). Violins (kernel density of the repetitions, in the
+    arena's colour), every repetition as a grey point (jittered in x), means as red dots, and
+    the Mann-Whitney mark of N = own_n against each other N.
+
+    `source`: an experiment directory, scalability.h5, or `load_scalability`'s Dataset.
+    """
+    ds = source if isinstance(source, xr.Dataset) else load_scalability(source)
+    ctrl = [float(a) for a in ds.controller_arena.values]
+    sizes = [int(n) for n in ds.n_robots.values]
+    fit = ds.fitness.values
+    lo, hi, step = _range(fit, len(sizes) - 1)
+    fig, axes = _panels(len(ctrl))
+    x = np.arange(len(sizes), dtype=float)
+    rng = np.random.default_rng(seed)
+    top = hi
+    for c, (ax, arena) in enumerate(zip(axes, ctrl, strict=True)):
+        col = arena_colour(arena, ctrl)
+        data = [fit[c, n][np.isfinite(fit[c, n])] for n in range(len(sizes))]
+        spread = [i for i, d in enumerate(data) if len(d) > 1 and np.ptp(d) > 0]
+        if spread:
+            parts = ax.violinplot(
+                [data[i] for i in spread], positions=x[spread], widths=0.7, showextrema=False
+            )
+            for body in parts["bodies"]:
+                body.set(facecolor=col, edgecolor=col, alpha=0.35, lw=0.8)
+        for i, d in enumerate(data):
+            jitter = rng.uniform(-0.09, 0.09, len(d))
+            ax.scatter(x[i] + jitter, d, s=9, color="0.35", lw=0, alpha=0.8, zorder=3)
+        ax.plot(
+            x,
+            [d.mean() for d in data],
+            ls="none",
+            marker="o",
+            ms=5,
+            color=MEAN_COLOUR,
+            mec="white",
+            mew=0.5,
+            zorder=5,
+        )
+        if own_n in sizes:
+            own = sizes.index(own_n)
+            others = [
+                (x[n], _pvalue(ds, "n_robots", c, own_n, sizes[n]))
+                for n in range(len(sizes))
+                if n != own
+            ]
+            top = max(top, _brackets(ax, x[own], others, hi, step))
+        ax.set_xticks(x, [str(n) for n in sizes])
+        ax.set_xlabel("swarm size N (robots)")
+        ax.set_title(
+            f"controller of {arena_label(arena)}, in {arena_label(arena)}", color=col, weight="bold"
+        )
+    handles = [
+        Patch(fc=arena_colour(a, ctrl), alpha=0.35, label=f"{arena_label(a)} density") for a in ctrl
+    ]
+    handles += [
+        Line2D([], [], ls="none", marker="o", ms=4, color="0.35", label="repetition"),
+        Line2D([], [], ls="none", marker="o", color=MEAN_COLOUR, label="mean"),
+    ]
+    _finish(fig, axes, "fitness F (0–1)", handles, (lo - step, top))
+    reps = ds.sizes["repetition"]
+    fig.suptitle(f"Scalability: best controllers with N robots ({reps} held-out spawns each)")
+    return fig
+
+
+__all__ = ["plot_flexibility", "plot_scalability"]

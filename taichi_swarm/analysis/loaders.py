@@ -1,0 +1,207 @@
+"""Read an experiment's HDF5 files into xarray for the figures and tables (SPEC.md sections 3,
+8 and 10; the schemas are in docs/runlog.md, `retests.py` and `behaviour.py`).
+
+- `load_evolution(runs_dir)`: best-so-far fitness per generation of every run, dims
+  (arena, run, generation), NaN where a run has fewer generations than the longest one;
+- `load_crossval(src)`, `load_scalability(src)`: the re-test fitness tables, dims
+  (controller_arena, test_arena | n_robots, repetition), with the Mann-Whitney rows of the file
+  in `attrs["statistics"]`;
+- `load_behaviour(src, arena)`: one arena's recording, dims (repetition, time, robot, xy), time
+  in s (the controller periods times the control period).
+
+`src` is the experiment directory or the file itself. A file that is not there raises
+`MissingData` (a ValueError), so the report can skip the figures it feeds.
+"""
+
+from __future__ import annotations
+
+import json
+import warnings
+from pathlib import Path
+
+import h5py
+import numpy as np
+import xarray as xr
+
+from .. import runlog
+from ..config import SimConfig
+from ..evolve import load_experiment, run_paths
+from ..landscapes import field_grid
+
+
+class MissingData(ValueError):
+    """The file a figure needs does not exist (yet)."""
+
+
+def experiment_dir(path: str | Path, option: str = "RUNS_DIR") -> Path:
+    path = Path(path)
+    if not path.is_dir():
+        raise ValueError(f"{option}: no such directory {str(path)!r}")
+    return path
+
+
+def _file(src: str | Path, name: str, option: str) -> Path:
+    src = Path(src)
+    path = src / name if src.is_dir() else src
+    if not path.is_file():
+        raise MissingData(f"{option}: no {name} at {str(path)!r}")
+    return path
+
+
+def load_evolution(runs_dir: str | Path) -> xr.Dataset:
+    """best_fitness (arena, run, generation) over every readable run; status (arena, run)."""
+    runs_dir = experiment_dir(runs_dir)
+    exp = load_experiment(runs_dir)
+    curves, status = {}, {}
+    for arena in exp.arenas:
+        for k, path in enumerate(run_paths(runs_dir, exp, arena)):
+            if not path.exists():
+                continue
+            try:
+                with runlog.open_run(path) as f:
+                    curves[arena, k] = f["evolution/best_fitness"][()]
+                    status[arena, k] = str(runlog._plain(f.attrs.get("status", "")))
+            except ValueError as exc:
+                warnings.warn(f"{exc}; skipped", stacklevel=2)
+    curves = {key: c for key, c in curves.items() if len(c)}
+    if not curves:
+        raise MissingData(f"RUNS_DIR: {runs_dir} holds no evolution run with a generation")
+    arenas = [a for a in exp.arenas if any(key[0] == a for key in curves)]
+    G = max(len(c) for c in curves.values())
+    best = np.full((len(arenas), exp.runs, G), np.nan)
+    stat = np.full((len(arenas), exp.runs), "missing", dtype=object)
+    for (arena, k), c in curves.items():
+        best[arenas.index(arena), k, : len(c)] = c
+        stat[arenas.index(arena), k] = status[arena, k]
+    cfg = exp.sim_config(exp.arenas[0])
+    return xr.Dataset(
+        {
+            "best_fitness": (("arena", "run", "generation"), best),
+            "status": (("arena", "run"), stat.astype(str)),
+        },
+        coords={
+            "arena": np.array(arenas, float),
+            "run": np.arange(exp.runs),
+            "generation": np.arange(G),
+        },
+        attrs={
+            "experiment": exp.name,
+            "duration": cfg.duration,
+            "n_robots": cfg.n_robots,
+            "population": exp.de.population,
+            "generations_planned": exp.de.generations,
+            "repetitions": exp.repetitions,
+        },
+    )
+
+
+def _retest(src: str | Path, kind: str, axis: str) -> xr.Dataset:
+    path = _file(src, f"{kind}.h5", kind)
+    try:
+        with h5py.File(path, "r") as f:
+            if f.attrs.get("kind") != kind or f.attrs.get("status") != "complete":
+                raise ValueError(f"{kind}: {path} is not a complete {kind} re-test file")
+            fit = f["fitness"][()]
+            coords = {
+                "controller_arena": f["controller_arena"][()].astype(float),
+                axis: f[axis][()],
+                "repetition": np.arange(fit.shape[2]),
+            }
+            extra = {}
+            if "final_positions" in f:
+                extra["final_positions"] = (
+                    ("controller_arena", axis, "repetition", "robot", "xy"),
+                    f["final_positions"][()],
+                )
+            attrs = {
+                "statistics": json.loads(f.attrs["statistics_json"]),
+                "retest": json.loads(f.attrs["retest_json"]),
+                "experiment": json.loads(f.attrs["experiment_json"]),
+                "path": str(path),
+            }
+            attrs["run"] = f["run"][()].tolist()
+    except OSError as exc:
+        raise ValueError(f"{kind}: {path} is unreadable ({exc})") from None
+    dims = ("controller_arena", axis, "repetition")
+    return xr.Dataset({"fitness": (dims, fit), **extra}, coords=coords, attrs=attrs)
+
+
+def load_crossval(src: str | Path) -> xr.Dataset:
+    """fitness (controller_arena, test_arena, repetition) of crossval.h5."""
+    return _retest(src, "crossval", "test_arena")
+
+
+def load_scalability(src: str | Path) -> xr.Dataset:
+    """fitness (controller_arena, n_robots, repetition) and final_positions of scalability.h5
+    (robots beyond a condition's N are NaN)."""
+    return _retest(src, "scalability", "n_robots")
+
+
+def behaviour_arenas(src: str | Path) -> list[float]:
+    """The arenas (m) recorded in a behaviour.h5."""
+    path = _file(src, "behaviour.h5", "behaviour")
+    with _open_behaviour(path) as f:
+        return sorted(float(g.attrs["arena_size"]) for g in f.values())
+
+
+def _open_behaviour(path: Path) -> h5py.File:
+    try:
+        f = h5py.File(path, "r")
+    except OSError as exc:
+        raise ValueError(f"behaviour: {path} is unreadable ({exc})") from None
+    if f.attrs.get("kind") != "behaviour":
+        f.close()
+        raise ValueError(f"behaviour: {path} is not a behaviour recording")
+    return f
+
+
+def load_behaviour(src: str | Path, arena: float, option: str = "--arena") -> xr.Dataset:
+    """One arena's recording: positions (repetition, time, robot, xy) m, headings rad,
+    mean_field f_t, order Phi and collisions (repetition, time); time in s."""
+    path = _file(src, "behaviour.h5", "behaviour")
+    with _open_behaviour(path) as f:
+        groups = {float(g.attrs["arena_size"]): g for g in f.values()}
+        if float(arena) not in groups:
+            have = ", ".join(f"{a:g}" for a in sorted(groups)) or "none"
+            raise ValueError(
+                f"{option}: {float(arena):g} m is not recorded in {path} (arenas: {have})"
+            )
+        g = groups[float(arena)]
+        dt = float(g.attrs["control_period"])
+        data = {
+            name: g[name][()]
+            for name in ("positions", "headings", "mean_field", "order", "collisions", "fitness")
+        }
+        attrs = {
+            k: runlog._plain(g.attrs[k])
+            for k in ("arena_size", "control_period", "run", "evolution_fitness", "sim_config_json")
+        }
+    T = data["order"].shape[1]
+    rt, rtn = ("repetition", "time"), ("repetition", "time", "robot")
+    return xr.Dataset(
+        {
+            "positions": ((*rtn, "xy"), data["positions"]),
+            "headings": (rtn, data["headings"]),
+            "mean_field": (rt, data["mean_field"]),
+            "order": (rt, data["order"]),
+            "collisions": (rt, data["collisions"]),
+            "fitness": (("repetition",), data["fitness"]),
+        },
+        coords={"time": np.arange(T) * dt, "repetition": np.arange(data["order"].shape[0])},
+        attrs={**attrs, "path": str(path)},
+    )
+
+
+def load_behaviour_all(src: str | Path) -> dict[float, xr.Dataset]:
+    """Every arena of a behaviour.h5, by arena size (m)."""
+    return {a: load_behaviour(src, a) for a in behaviour_arenas(src)}
+
+
+def sim_config_of(ds: xr.Dataset) -> SimConfig:
+    """The SimConfig a behaviour recording was made with."""
+    return SimConfig.from_dict(json.loads(ds.attrs["sim_config_json"]), where="sim_config_json")
+
+
+def field_of(cfg: SimConfig) -> np.ndarray:
+    """G on the 0.04 m grid, [y cell, x cell] (SPEC section 1)."""
+    return field_grid(cfg)

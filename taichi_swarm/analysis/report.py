@@ -1,0 +1,186 @@
+"""`taichi-swarm report RUNS_DIR`: every figure of the analysis as PNG and PDF, and
+`report.md` with the comparison table (SPEC.md section 9) and the re-test tables (section 8),
+in `RUNS_DIR/report/`.
+
+A figure whose data is missing (no crossval.h5 yet, no behaviour.h5, ...) is skipped with a
+one-line warning; only a missing or foreign RUNS_DIR is an error.
+"""
+
+from __future__ import annotations
+
+import inspect
+import warnings
+from collections.abc import Callable, Iterable
+from pathlib import Path
+
+from .. import retests
+from ..behaviour import format_behaviour, read_summary
+from ..evolve import load_experiment
+from .figures_behaviour import plot_collective_behaviour, plot_collisions, plot_trajectories
+from .figures_evolution import final_best, plot_efficacy, plot_landscape
+from .figures_retests import plot_flexibility, plot_scalability
+from .loaders import (
+    experiment_dir,
+    load_behaviour_all,
+    load_crossval,
+    load_evolution,
+    load_scalability,
+)
+from .style import save_figure
+from .tables import comparison_table
+
+# name of the figure, its function, the data it needs (a key of `load_all`).
+FIGURES: list[tuple[str, Callable, str]] = [
+    ("landscape", plot_landscape, "experiment"),
+    ("efficacy", plot_efficacy, "evolution"),
+    ("flexibility", plot_flexibility, "crossval"),
+    ("scalability", plot_scalability, "scalability"),
+    ("collective_behaviour", plot_collective_behaviour, "behaviour"),
+    ("collisions", plot_collisions, "behaviour"),
+    ("trajectories", plot_trajectories, "behaviour"),
+]
+LOADERS = {
+    "evolution": load_evolution,
+    "crossval": load_crossval,
+    "scalability": load_scalability,
+    "behaviour": load_behaviour_all,
+}
+
+
+def load_all(runs_dir: Path) -> tuple[dict, dict[str, str]]:
+    """Every data set of an experiment that can be read, and why each other one cannot."""
+    data, missing = {"experiment": runs_dir}, {}
+    for key, loader in LOADERS.items():
+        try:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                data[key] = loader(runs_dir)
+        except ValueError as exc:
+            missing[key] = str(exc)
+    return data, missing
+
+
+def caption(func: Callable) -> str:
+    """The first paragraph of a figure function's docstring, on one line."""
+    doc = inspect.getdoc(func) or ""
+    return " ".join(doc.split("\n\n")[0].split())
+
+
+def write_report(
+    runs_dir: str | Path,
+    out: str | Path | None = None,
+    formats: Iterable[str] = ("png", "pdf"),
+    echo=print,
+) -> Path:
+    """Write the figures and report.md into out (default RUNS_DIR/report); returns out."""
+    runs_dir = experiment_dir(runs_dir)
+    exp = load_experiment(runs_dir)
+    formats = tuple(formats)
+    for fmt in formats:
+        if fmt not in ("png", "pdf", "svg"):
+            raise ValueError(f"--formats: expected png, pdf or svg, got {fmt!r}")
+    out = Path(out) if out is not None else runs_dir / "report"
+    out.mkdir(parents=True, exist_ok=True)
+    data, missing = load_all(runs_dir)
+    written = []
+    for name, func, key in FIGURES:
+        if key in missing:
+            warnings.warn(f"report: {name} figure skipped ({missing[key]})", stacklevel=2)
+            continue
+        try:
+            fig = func(data[key])
+        except ValueError as exc:
+            warnings.warn(f"report: {name} figure skipped ({exc})", stacklevel=2)
+            continue
+        paths = save_figure(fig, out / name, formats)
+        written.append((name, func, paths))
+        echo(f"figure: {', '.join(str(p) for p in paths)}")
+    md = report_markdown(runs_dir, exp, data, missing, written, formats)
+    (out / "report.md").write_text(md)
+    echo(f"written: {out / 'report.md'}")
+    return out
+
+
+def _md_block(text: str) -> str:
+    """A caption line, a table and trailing lines (as printed by the CLI) as Markdown: the
+    caption as a paragraph, a blank line, the table, and the other lines as a list."""
+    rows = text.splitlines()
+    table = [r for r in rows if r.startswith("|")]
+    rest = [r for r in rows[1:] if not r.startswith("|")]
+    parts = [rows[0], "", *table]
+    if rest:
+        parts += ["", *(f"- {r}" for r in rest)]
+    return "\n".join(parts)
+
+
+def report_markdown(
+    runs_dir: Path, exp, data: dict, missing: dict, written: list, formats: tuple[str, ...]
+) -> str:
+    cfg = exp.sim_config(exp.arenas[0])
+    lines = [
+        f"# Report: experiment `{exp.name}`",
+        "",
+        f"Arenas {', '.join(f'{a:g} m' for a in exp.arenas)}; {exp.runs} runs per arena; "
+        f"{exp.de.generations} generations of {exp.de.population} candidates, each the minimum "
+        f"over {exp.repetitions} spawns of {cfg.duration:g} s with N = {cfg.n_robots} robots; "
+        f"seed {exp.seed}. Data: `{runs_dir}`.",
+        "",
+        "## This experiment and the study",
+        "",
+        comparison_table(
+            data.get("evolution"),
+            data.get("crossval"),
+            data.get("scalability"),
+            data.get("behaviour"),
+        ),
+        "",
+        "The study's numbers (SPEC section 9) are for 30 runs of 100 generations with 600 s "
+        "evaluations; a smaller experiment is not expected to reach them.",
+        "",
+    ]
+    if "evolution" in data:
+        lines += [
+            "## Evolution",
+            "",
+            "| arena | runs | final best fitness (mean ± sd) |",
+            "|---:|---:|---:|",
+        ]
+        for arena, f in final_best(data["evolution"]).items():
+            sd = f.std(ddof=1) if len(f) > 1 else 0.0
+            lines.append(f"| {arena:g} m | {len(f)} | {f.mean():.3f} ± {sd:.3f} |")
+        lines.append("")
+    for kind in ("crossval", "scalability"):
+        if kind in data:
+            kept = retests.read(Path(data[kind].attrs["path"]), kind)
+            lines += [
+                f"## {'Flexibility' if kind == 'crossval' else 'Scalability'}",
+                "",
+                retests.format_table(kind, kept, kept["statistics"]),
+                "",
+            ]
+    if "behaviour" in data:
+        path = next(iter(data["behaviour"].values())).attrs["path"]
+        lines += [
+            "## Collective behaviour",
+            "",
+            _md_block(format_behaviour(read_summary(path))),
+            "",
+        ]
+    lines += ["## Figures", ""]
+    for name, func, paths in written:
+        shown = next((p for p in paths if p.suffix in (".png", ".svg")), paths[0])
+        others = ", ".join(f"[{p.suffix[1:].upper()}]({p.name})" for p in paths)
+        lines += [
+            f"### {name.replace('_', ' ')}",
+            "",
+            f"![{name}]({shown.name})",
+            "",
+            f"{caption(func)} ({others})",
+            "",
+        ]
+    for key, why in missing.items():
+        lines.append(f"- not drawn ({key}): {why}")
+    return "\n".join(lines).rstrip() + "\n"
+
+
+__all__ = ["write_report", "FIGURES", "load_all", "report_markdown"]
