@@ -196,15 +196,7 @@ class SimConfig:
     @classmethod
     def from_dict(cls, data: dict[str, Any], where: str = "SimConfig") -> SimConfig:
         """Build from a mapping; unknown keys are an error that names them."""
-        if not isinstance(data, dict):
-            raise ValueError(f"{where}: expected a table of settings, got {type(data).__name__}")
-        known = {f.name for f in dataclasses.fields(cls)}
-        unknown = sorted(set(data) - known)
-        if unknown:
-            raise ValueError(
-                f"{where}: unknown key(s) {', '.join(unknown)}; "
-                f"accepted: {', '.join(sorted(known))}"
-            )
+        check_keys(data, {f.name for f in dataclasses.fields(cls)}, where)
         values = dict(data)
         for name in ("arena_size", "duration", "dt", "control_period"):
             # TOML writes 10 for 10.0; accept ints where a float is meant.
@@ -221,6 +213,17 @@ class SimConfig:
         return cls.from_dict(data, where=f"{path}" + (f" [{table}]" if table else ""))
 
 
+def check_keys(data: Any, known: set[str], where: str) -> None:
+    """`data` must be a mapping with no key outside `known`; the error names the strays."""
+    if not isinstance(data, dict):
+        raise ValueError(f"{where}: expected a table of settings, got {type(data).__name__}")
+    unknown = sorted(set(data) - known)
+    if unknown:
+        raise ValueError(
+            f"{where}: unknown key(s) {', '.join(unknown)}; accepted: {', '.join(sorted(known))}"
+        )
+
+
 def load_toml(path: str | Path) -> dict[str, Any]:
     """Read a TOML file with one-line errors for a missing or malformed file."""
     path = Path(path)
@@ -233,4 +236,4 @@ def load_toml(path: str | Path) -> dict[str, Any]:
         raise ValueError(f"config: {path} is not valid TOML ({exc})") from None
 
 
-__all__ = ["SimConfig", "load_toml", "LANDSCAPES", "CONTROLLERS", "GENOME_SIZE"]
+__all__ = ["SimConfig", "check_keys", "load_toml", "LANDSCAPES", "CONTROLLERS", "GENOME_SIZE"]

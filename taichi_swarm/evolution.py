@@ -37,6 +37,8 @@ from typing import Any, ClassVar
 
 import numpy as np
 
+from .config import check_keys
+
 VARIANTS = ("original", "paper")
 
 
@@ -99,13 +101,7 @@ class DEConfig:
     @classmethod
     def from_dict(cls, data: dict[str, Any], where: str = "DEConfig") -> DEConfig:
         """Build from a mapping; unknown keys are an error that names them."""
-        if not isinstance(data, dict):
-            raise ValueError(f"{where}: expected a table of settings, got {type(data).__name__}")
-        known = {f.name for f in dataclasses.fields(cls)}
-        unknown = sorted(set(data) - known)
-        if unknown:
-            accepted = ", ".join(sorted(known))
-            raise ValueError(f"{where}: unknown key(s) {', '.join(unknown)}; accepted: {accepted}")
+        check_keys(data, {f.name for f in dataclasses.fields(cls)}, where)
         return cls(**data)
 
 

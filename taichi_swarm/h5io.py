@@ -11,6 +11,7 @@ import contextlib
 import datetime as _dt
 import os
 import platform
+import shutil
 import subprocess
 from pathlib import Path
 from typing import Any
@@ -95,13 +96,17 @@ def atomic_replace(tmp: Path, path: Path) -> None:
 
 
 @contextlib.contextmanager
-def atomic_file(path: str | Path):
-    """Write a new HDF5 file at `path` atomically: yields the open temporary file."""
+def atomic_file(path: str | Path, mode: str = "w"):
+    """Write the HDF5 file at `path` atomically: yields an open temporary file, new (mode "w")
+    or a copy of the existing one to edit (mode "a"), and renames it over `path` on success;
+    on failure the temporary file is removed and `path` is untouched."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.name + ".tmp")
+    if mode == "a":
+        shutil.copyfile(path, tmp)
     try:
-        with h5py.File(tmp, "w") as f:
+        with h5py.File(tmp, mode) as f:
             yield f
     except BaseException:
         tmp.unlink(missing_ok=True)

@@ -22,7 +22,7 @@ import h5py
 import numpy as np
 
 from .backend import backend_info
-from .config import load_toml
+from .config import check_keys, load_toml
 from .evaluate import evaluate, simulator_for
 from .evolve import load_experiment
 from .experiment import ExperimentConfig
@@ -76,13 +76,8 @@ class RetestConfig:
         values: dict[str, Any] = {"repetitions": DEFAULTS.get(kind, 30)}
         if path is not None:
             table = load_toml(path).get(kind, {})
-            if not isinstance(table, dict):
-                raise ValueError(f"{path}: [{kind}] must be a table")
-            known = {f.name for f in dataclasses.fields(cls)} - {"kind"}
-            unknown = sorted(set(table) - known)
-            if unknown:
-                raise ValueError(f"{path} [{kind}]: unknown key(s) {', '.join(unknown)}; "
-                                 f"accepted: {', '.join(sorted(known))}")  # fmt: skip
+            check_keys(table, {f.name for f in dataclasses.fields(cls)} - {"kind"},
+                       f"{path} [{kind}]")  # fmt: skip
             values.update(table)
         values.update({k: v for k, v in flags.items() if v is not None})
         for k in ("arenas", "sizes"):

@@ -25,16 +25,14 @@ crash leaves either the previous generation's file or the new one, never a half-
 
 from __future__ import annotations
 
-import contextlib
 import json
-import shutil
 from pathlib import Path
 from typing import Any
 
 import h5py
 import numpy as np
 
-from .h5io import atomic_file, atomic_replace, attach, now, scale, write_array
+from .h5io import atomic_file, attach, now, scale, write_array
 
 SCHEMA_VERSION = 1
 KIND = "evolution_run"
@@ -82,22 +80,6 @@ def create(
         f.create_group("checkpoint").attrs.update(generation=0, rng_state="")
 
 
-@contextlib.contextmanager
-def _commit(path: Path):
-    """Edit a copy of the file, then atomically put it in place (the old file is untouched
-    if anything fails on the way)."""
-    path = Path(path)
-    tmp = path.with_name(path.name + ".tmp")
-    shutil.copyfile(path, tmp)
-    try:
-        with h5py.File(tmp, "a") as f:
-            yield f
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
-    atomic_replace(tmp, path)
-
-
 CHECKPOINT = {"population": "population", "fitness": "population_fitness",
               "best_genome": "best_genome", "best_fitness": "best_fitness"}  # fmt: skip
 
@@ -116,7 +98,7 @@ def _write_checkpoint(f: h5py.File, g: int) -> None:
 
 def append_generation(path: Path, row: dict[str, Any], rng_state: dict, generation: int) -> None:
     """Commit one generation's row (arrays named as ROW_DATASETS) and the checkpoint."""
-    with _commit(path) as f:
+    with atomic_file(path, "a") as f:
         evo = f["evolution"]
         g = evo["generation"].shape[0]
         if g != generation:
@@ -133,7 +115,7 @@ def append_generation(path: Path, row: dict[str, Any], rng_state: dict, generati
 
 def truncate(path: Path, generations: int) -> None:
     """Drop generations beyond `generations` (resume brings all runs to the same generation)."""
-    with _commit(path) as f:
+    with atomic_file(path, "a") as f:
         evo = f["evolution"]
         for name in (*ROW_DATASETS, "rng_state", "generation"):
             evo[name].resize(generations, axis=0)
@@ -143,12 +125,12 @@ def truncate(path: Path, generations: int) -> None:
 
 def update_attrs(path: Path, **attrs: Any) -> None:
     """Set root attributes (e.g. the experiment settings after a resume that extends it)."""
-    with _commit(path) as f:
+    with atomic_file(path, "a") as f:
         f.attrs.update(attrs)
 
 
 def mark_complete(path: Path) -> None:
-    with _commit(path) as f:
+    with atomic_file(path, "a") as f:
         f.attrs.update(status="complete", end_time=now())
 
 
