@@ -7,7 +7,7 @@ EXPERIMENT ?= quick
 RUNS_DIR ?= runs/$(EXPERIMENT)
 ARCH ?= cpu
 
-.PHONY: venv test lint format bench bench-gpu evolve summary crossval scalability behaviour clean
+.PHONY: venv test lint format bench bench-gpu evolve summary crossval scalability behaviour report clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -39,6 +39,9 @@ evolve: $(STAMP)
 
 summary: $(STAMP)
 	$(BIN)/taichi-swarm summary $(RUNS_DIR)
+
+report: $(STAMP)
+	$(BIN)/taichi-swarm report $(RUNS_DIR)
 
 clean:
 	rm -rf $(VENV) .pytest_cache .ruff_cache *.egg-info

@@ -99,6 +99,35 @@ def cmd_retest(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_report(args: argparse.Namespace) -> int:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    from .analysis.report import write_report
+
+    write_report(args.runs_dir, out=args.out, formats=args.formats)
+    return 0
+
+
+def cmd_animate(args: argparse.Namespace) -> int:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    from .analysis.animation import animate
+    from .analysis.loaders import behaviour_arenas
+
+    src = Path(args.behaviour)
+    if not (src.is_file() or (src / "behaviour.h5").is_file()):
+        raise ValueError(f"BEHAVIOUR_H5: no such file {str(src)!r} (written by "
+                         "`taichi-swarm behaviour`)")  # fmt: skip
+    arena = args.arena if args.arena is not None else behaviour_arenas(src)[0]
+    out = Path(args.out) if args.out else Path(f"swarm_arena{arena:g}.gif")
+    animate(src, arena, out, repetition=args.repetition, fps=args.fps, every=args.every,
+            trail=args.trail)  # fmt: skip
+    print(f"written: {out}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="taichi-swarm", description="Evolve and analyse robot-swarm controllers (SPEC.md)."
@@ -159,6 +188,23 @@ def build_parser() -> argparse.ArgumentParser:
         p.add_argument("--overwrite", action="store_true", help="recompute a finished re-test")
         _add_arch(p)
         p.set_defaults(func=cmd_retest)
+
+    p = sub.add_parser("report", help="figures (PNG, PDF) and report.md into RUNS_DIR/report/")
+    p.add_argument("runs_dir", help="experiment directory, e.g. runs/quick")
+    p.add_argument("--out", help="output directory (default RUNS_DIR/report)")
+    p.add_argument("--formats", nargs="+", default=["png", "pdf"], help="png pdf svg")
+    p.set_defaults(func=cmd_report)
+
+    p = sub.add_parser("animate", help="animate a behaviour recording (GIF, or MP4 via ffmpeg)")
+    p.add_argument("behaviour", metavar="BEHAVIOUR_H5", help="RUNS_DIR/behaviour.h5")
+    p.add_argument("--arena", type=float, help="arena in m (default: the smallest recorded)")
+    p.add_argument("--out", help="output .gif or .mp4 (default swarm_arena<L>.gif)")
+    p.add_argument("--repetition", type=int, default=0, help="which recorded spawn (default 0)")
+    p.add_argument("--fps", type=float, default=20.0, help="frames per second (default 20)")
+    p.add_argument("--every", type=int, default=10, help="frame stride in 0.1 s periods "
+                   "(default 10: one frame per simulated second)")  # fmt: skip
+    p.add_argument("--trail", type=float, default=10.0, help="trail length in s (default 10)")
+    p.set_defaults(func=cmd_animate)
     return parser
 
 

@@ -29,7 +29,8 @@ from .style import (
     styled,
 )
 
-SMOOTH_S = 5.0  # moving-mean window of the order and collision curves, s
+SMOOTH_S = 5.0  # moving-mean window of the order and collision curves, s (at most 1/30 of
+# the recording, so that short recordings keep their detail)
 
 
 def behaviour_data(source) -> dict[float, xr.Dataset]:
@@ -43,17 +44,22 @@ def behaviour_data(source) -> dict[float, xr.Dataset]:
     raise ValueError(f"behaviour: expected a directory, a file or Datasets, got {source!r}")
 
 
-def _window(ds: xr.Dataset, seconds: float) -> int:
-    return max(1, int(round(seconds / float(ds.attrs["control_period"]))))
+def smoothing(ds: xr.Dataset) -> tuple[int, float]:
+    """The moving-mean window of a recording: (periods, seconds), SMOOTH_S or a 30th of it."""
+    dt = float(ds.attrs["control_period"])
+    seconds = min(SMOOTH_S, ds.sizes["time"] * dt / 30)
+    w = max(1, int(round(seconds / dt)))
+    return w, w * dt
 
 
 def order_peaks(order: np.ndarray, window: int, n: int = 5) -> np.ndarray:
-    """Indices (chronological) of the n highest peaks of the smoothed order, at least
-    len/(3 n) periods apart; fewer if the curve has fewer peaks, the maximum if it has none."""
+    """Indices (chronological) of the n highest peaks of the order smoothed over `window`
+    periods, at least max(window, len / (3 n)) periods apart; fewer if the curve has fewer
+    peaks, its maximum if it has none."""
     from scipy.signal import find_peaks
 
     smooth = moving_average(order, window)
-    idx, _ = find_peaks(smooth, distance=max(1, len(order) // (3 * n)))
+    idx, _ = find_peaks(smooth, distance=max(1, window, len(order) // (3 * n)))
     if len(idx) == 0:
         idx = np.array([int(np.argmax(smooth))])
     best = idx[np.argsort(smooth[idx])[::-1][:n]]
@@ -150,17 +156,19 @@ def _towards_centre(ax, arena: float, xlim, ylim) -> None:
 
 
 def snapshot_instant(order: np.ndarray, peak: int, window: int) -> int:
-    """The period of highest raw order within the smoothing window around a peak."""
-    lo, hi = max(0, peak - window // 2), min(len(order), peak + window // 2 + 1)
+    """The period of highest raw order in [peak - window/2, peak + window/2): the windows of
+    peaks at least `window` apart are disjoint, so their snapshots are distinct."""
+    lo, hi = max(0, peak - window // 2), min(len(order), peak - window // 2 + max(window, 1))
     return lo + int(np.argmax(order[lo:hi]))
 
 
 @styled
 def plot_collective_behaviour(source, repetition: int = 0, n_peaks: int = 5) -> Figure:
-    """Collective behaviour, one row per arena: order Φ(t) (0-1; raw, and its 5 s moving mean
-    in the arena's colour) and mean field value f_t (G / G_max, 0-1, dashed) against time (s),
-    the n_peaks highest peaks of the smoothed Φ numbered in time order; right of it, a snapshot
-    of the swarm at each peak: robots as arrows along their headings over the field (grey,
+    """Collective behaviour, one row per arena: order Φ(t) (0-1; raw, and its moving mean
+    over 5 s, or a 30th of a shorter recording, in the arena's colour) and mean field value
+    f_t (G / G_max, 0-1, dashed) against time (s), the n_peaks highest peaks of the smoothed Φ
+    numbered in time order; right of it, a snapshot of the swarm at each peak (the instant of
+    highest raw Φ near it): robots as arrows along their headings over the field (grey,
     darker = higher G), with a scale bar in m. One repetition (`repetition`) per arena.
     """
     data = behaviour_data(source)
@@ -171,12 +179,12 @@ def plot_collective_behaviour(source, repetition: int = 0, n_peaks: int = 5) -> 
     for row, arena in enumerate(arenas):
         ds, col = data[arena].isel(repetition=repetition), arena_colour(arena, arenas)
         t, order, field = ds.time.values, ds.order.values, ds.mean_field.values
-        w = _window(ds, SMOOTH_S)
+        w, seconds = smoothing(ds)
         smooth = moving_average(order, w)
         peaks = order_peaks(order, w, n_peaks)
         ax = fig.add_subplot(gs[row, 0])
         ax.plot(t, order, color=col, lw=0.5, alpha=0.35, label="order Φ (every 0.1 s)")
-        ax.plot(t, smooth, color=col, lw=1.5, label=f"order Φ ({SMOOTH_S:g} s mean)")
+        ax.plot(t, smooth, color=col, lw=1.5, label=f"order Φ ({seconds:g} s mean)")
         ax.plot(t, field, color="black", lw=1.3, ls="--", label="mean field value $f_t$")
         for k, i in enumerate(peaks, start=1):
             ax.plot(t[i], smooth[i], marker="o", ms=4, color=col, mec="black", mew=0.6)
@@ -235,13 +243,14 @@ def plot_collective_behaviour(source, repetition: int = 0, n_peaks: int = 5) -> 
 @styled
 def plot_collisions(source) -> Figure:
     """Collisions against time (s): the number of robot pairs closer than 2r + 0.01 m, as a
-    5 s moving mean, mean over repetitions (line) ± sd (band), one colour per arena."""
+    moving mean over 5 s (or a 30th of a shorter recording), mean over repetitions (line)
+    ± sd (band), one colour per arena."""
     data = behaviour_data(source)
     arenas = list(data)
     fig = new_figure(5.4, 3.0)
     ax = fig.subplots()
     for arena, ds in data.items():
-        col, w = arena_colour(arena, arenas), _window(ds, SMOOTH_S)
+        (w, seconds), col = smoothing(ds), arena_colour(arena, arenas)
         c = moving_average(ds.collisions.values.astype(float), w)
         mean = c.mean(axis=0)
         sd = c.std(axis=0, ddof=1) if c.shape[0] > 1 else np.zeros_like(mean)
@@ -253,7 +262,7 @@ def plot_collisions(source) -> Figure:
     ax.set_ylim(bottom=0)
     ax.set_xlim(left=0)
     ax.grid(alpha=0.25, lw=0.5)
-    ax.set_title(f"Collisions: pairs closer than 2r + 0.01 m ({SMOOTH_S:g} s mean, ± sd)")
+    ax.set_title(f"Collisions: pairs closer than 2r + 0.01 m ({seconds:g} s mean, ± sd)")
     fig.legend(title="arena", loc="outside right upper")
     return fig
 

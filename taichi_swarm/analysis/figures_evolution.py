@@ -163,18 +163,10 @@ def plot_efficacy(source, show_study: bool = True) -> Figure:
     return fig
 
 
-def _finals(evo: xr.Dataset) -> dict[float, np.ndarray]:
-    """Final best-so-far fitness of every run that reached the last generation, per arena."""
-    last = evo.best_fitness.isel(generation=-1)
-    return {
-        float(a): last.sel(arena=a).values[~np.isnan(last.sel(arena=a).values)]
-        for a in evo.arena.values
-    }
-
-
 def final_best(source) -> dict[float, np.ndarray]:
     """Per arena, the final best-so-far fitness of the runs that reached the last generation."""
-    return _finals(_evolution(source))
+    last = _evolution(source).best_fitness.isel(generation=-1)
+    return {float(a): v[~np.isnan(v)] for a, v in zip(last.arena.values, last.values, strict=True)}
 
 
 __all__ = ["plot_landscape", "plot_efficacy", "final_best", "example_spawn_box"]

@@ -80,7 +80,8 @@ def _finish(fig: Figure, axes, ylabel: str, handles: list, ylim: tuple[float, fl
     )
 
 
-def _range(values: np.ndarray, n_brackets: int) -> tuple[float, float, float]:
+def _range(values: np.ndarray) -> tuple[float, float, float]:
+    """Lowest and highest value, and the height step of the significance brackets."""
     lo, hi = float(np.nanmin(values)), float(np.nanmax(values))
     step = max(hi - lo, 0.02) * 0.09
     return lo, hi, step
@@ -100,7 +101,7 @@ def plot_flexibility(source) -> Figure:
     tests = [float(a) for a in ds.test_arena.values]
     palette = [*ctrl, *tests]
     fit = ds.fitness.values
-    lo, hi, step = _range(fit, len(tests) - 1)
+    lo, hi, step = _range(fit)
     fig, axes = _panels(len(ctrl))
     x = np.arange(len(tests), dtype=float)
     top = hi
@@ -166,7 +167,7 @@ def plot_scalability(source, own_n: int = 14, seed: int = 0) -> Figure:
     ctrl = [float(a) for a in ds.controller_arena.values]
     sizes = [int(n) for n in ds.n_robots.values]
     fit = ds.fitness.values
-    lo, hi, step = _range(fit, len(sizes) - 1)
+    lo, hi, step = _range(fit)
     fig, axes = _panels(len(ctrl))
     x = np.arange(len(sizes), dtype=float)
     rng = np.random.default_rng(seed)

@@ -33,6 +33,13 @@ class MissingData(ValueError):
     """The file a figure needs does not exist (yet)."""
 
 
+def _plain(v):
+    """An HDF5 attribute as a plain Python value (bytes decoded, NumPy scalars unwrapped)."""
+    if isinstance(v, bytes):
+        return v.decode()
+    return v.item() if isinstance(v, np.generic) else v
+
+
 def experiment_dir(path: str | Path, option: str = "RUNS_DIR") -> Path:
     path = Path(path)
     if not path.is_dir():
@@ -60,7 +67,7 @@ def load_evolution(runs_dir: str | Path) -> xr.Dataset:
             try:
                 with runlog.open_run(path) as f:
                     curves[arena, k] = f["evolution/best_fitness"][()]
-                    status[arena, k] = str(runlog._plain(f.attrs.get("status", "")))
+                    status[arena, k] = str(_plain(f.attrs.get("status", "")))
             except ValueError as exc:
                 warnings.warn(f"{exc}; skipped", stacklevel=2)
     curves = {key: c for key, c in curves.items() if len(c)}
@@ -173,7 +180,7 @@ def load_behaviour(src: str | Path, arena: float, option: str = "--arena") -> xr
             for name in ("positions", "headings", "mean_field", "order", "collisions", "fitness")
         }
         attrs = {
-            k: runlog._plain(g.attrs[k])
+            k: _plain(g.attrs[k])
             for k in ("arena_size", "control_period", "run", "evolution_fitness", "sim_config_json")
         }
     T = data["order"].shape[1]

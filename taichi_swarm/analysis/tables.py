@@ -17,7 +17,7 @@ import numpy as np
 import xarray as xr
 
 from ..stats import mann_whitney
-from .figures_behaviour import SMOOTH_S, order_peaks
+from .figures_behaviour import order_peaks, smoothing
 from .figures_evolution import STUDY_FINAL_BEST, STUDY_GENERATIONS, final_best
 from .style import moving_average
 
@@ -140,7 +140,7 @@ def behaviour_rows(beh: dict[float, xr.Dataset] | None) -> list[tuple[str, str, 
         return [("collective behaviour", "not available (no behaviour.h5)", STUDY["peaks"], "—")]
     rising, n_peaks, start, rest, mean_coll = 0, 0, {}, {}, {}
     for arena, ds in beh.items():
-        w = max(1, int(round(SMOOTH_S / float(ds.attrs["control_period"]))))
+        w = smoothing(ds)[0]
         for r in range(ds.sizes["repetition"]):
             order, f = ds.order.values[r], moving_average(ds.mean_field.values[r], w)
             slope = np.gradient(f)

@@ -10,14 +10,40 @@ import shutil
 from pathlib import Path
 
 import numpy as np
-from matplotlib.animation import FFMpegWriter, FuncAnimation, PillowWriter
+from matplotlib.animation import FFMpegWriter, PillowWriter
 from matplotlib.collections import LineCollection
+from matplotlib.patches import Rectangle
 
-from .figures_behaviour import draw_field, draw_robots, square_view
+from .figures_behaviour import _towards_centre, draw_field, draw_robots, square_view
 from .loaders import load_behaviour, sim_config_of
 from .style import arena_colour, new_figure, styled
 
 FORMATS = (".gif", ".mp4")
+
+
+class _GifWriter(PillowWriter):
+    """PillowWriter with one palette for every frame and no dithering: the still background
+    stays bit-identical between frames, so the GIF stores only what moved (a tenth of the
+    size of Pillow's per-frame dithered palettes) and holds frames as 8-bit images."""
+
+    def grab_frame(self, **savefig_kwargs):
+        from PIL import Image
+
+        super().grab_frame(**savefig_kwargs)
+        frame = self._frames.pop().convert("RGB")
+        if not self._frames:
+            self._palette = frame.quantize(colors=255, method=Image.Quantize.MEDIANCUT)
+        self._frames.append(frame.quantize(palette=self._palette, dither=Image.Dither.NONE))
+
+    def finish(self):
+        self._frames[0].save(
+            self.outfile,
+            save_all=True,
+            append_images=self._frames[1:],
+            duration=int(round(1000 / self.fps)),
+            loop=0,
+            optimize=False,
+        )
 
 
 def _check(path: Path, out: Path, repetition: int, fps: float, every: int, trail: float):
@@ -86,7 +112,10 @@ def animate(
     xlim, ylim = square_view(pos, 1.5, pad=0.08)
     draw_field(ax, cfg, xlim, ylim, resolution=200)
     ax.set(xlim=xlim, ylim=ylim, aspect="equal", xlabel="x (m)", ylabel="y (m)")
-    trails = LineCollection([], colors=colour, linewidths=0.8, alpha=0.6, zorder=3)
+    ax.plot(L / 2, L / 2, marker="+", ms=8, mew=1.2, color="black", ls="none")
+    ax.add_patch(Rectangle((0, 0), L, L, fill=False, lw=1.0, ec="0.3", ls=":"))
+    _towards_centre(ax, L, xlim, ylim)
+    trails = LineCollection([], colors=colour, linewidths=0.7, zorder=3)
     ax.add_collection(trails)
     robots = draw_robots(ax, pos[0], head[0], colour, size=0.12)
     title = ax.set_title("", fontsize=9, family="DejaVu Sans Mono")
@@ -97,16 +126,21 @@ def animate(
         robots.set_offsets(pos[k])
         robots.set_UVC(np.cos(head[k]), np.sin(head[k]))
         title.set_text(
-            f"{L:g} m arena   t = {t[k]:6.1f} s   Φ = {order[k]:.2f}   f = {field[k]:.2f}"
+            f"{L:g} m arena   t = {t[k]:6.1f} s   Φ = {order[k]:.2f}   f_t = {field[k]:.2f}"
         )
         return trails, robots, title
 
-    anim = FuncAnimation(fig, update, frames=frames, blit=False)
+    update(int(frames[0]))
+    fig.canvas.draw()  # lay out once (constrained), then keep that layout for every frame
+    fig.set_layout_engine("none")
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = out.with_name(f".{out.stem}.part{out.suffix}")
-    writer = PillowWriter(fps=fps) if out.suffix.lower() == ".gif" else FFMpegWriter(fps=fps)
+    writer = _GifWriter(fps=fps) if out.suffix.lower() == ".gif" else FFMpegWriter(fps=fps)
     try:
-        anim.save(tmp, writer=writer, dpi=dpi)
+        with writer.saving(fig, tmp, dpi):
+            for k in frames:
+                update(int(k))
+                writer.grab_frame()
         tmp.replace(out)
     finally:
         tmp.unlink(missing_ok=True)
