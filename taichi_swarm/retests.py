@@ -56,10 +56,14 @@ class RetestConfig:
             if not a or not all(isinstance(x, int | float) and not isinstance(x, bool)
                                 and math.isfinite(x) and x > 0 for x in a):  # fmt: skip
                 raise ValueError(f"{self.kind}.arenas: expected positive sizes in m, got {a!r}")
+            if len(set(a)) != len(a):
+                raise ValueError(f"{self.kind}.arenas: expected distinct sizes, got {a!r}")
             object.__setattr__(self, "arenas", tuple(float(x) for x in a))
         s = self.sizes if isinstance(self.sizes, list | tuple) else (self.sizes,)
         if not s or not all(isinstance(n, int) and not isinstance(n, bool) and n >= 1 for n in s):
             raise ValueError(f"{self.kind}.sizes: expected swarm sizes >= 1, got {s!r}")
+        if len(set(s)) != len(s):
+            raise ValueError(f"{self.kind}.sizes: expected distinct swarm sizes, got {s!r}")
         object.__setattr__(self, "sizes", tuple(s))
         d = self.duration
         if d is not None and (isinstance(d, bool) or not isinstance(d, int | float) or d <= 0):
