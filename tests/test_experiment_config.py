@@ -163,7 +163,7 @@ def test_quick_config():
     paper = ExperimentConfig.from_toml(RUNS_DIR / "paper.toml")
     assert quick.name == "quick"
     assert quick.arenas == (10.0, 30.0, 45.0)
-    assert quick.runs == 4 and quick.de.generations == 30
+    assert quick.runs == 5 and quick.de.generations == 40
     assert all(quick.sim_config(a).duration == 300.0 for a in quick.arenas)
     assert quick.replace(name="paper", runs=paper.runs, sim=paper.sim, de=paper.de) == paper, (
         "quick.toml differs from paper.toml beyond name, runs, duration and generations"
