@@ -167,7 +167,7 @@ def read_run(path: Path) -> dict[str, Any]:
 
 def _read_run(path: Path) -> dict[str, Any]:
     with open_run(path) as f:
-        out: dict[str, Any] = {"attrs": {k: _plain(v) for k, v in f.attrs.items()}}
+        out: dict[str, Any] = {"attrs": {k: plain_value(v) for k, v in f.attrs.items()}}
         evo = f["evolution"]
         for name in ROW_DATASETS:
             out[name] = evo[name][()]
@@ -181,7 +181,8 @@ def _str(v) -> str:
     return v.decode() if isinstance(v, bytes) else str(v)
 
 
-def _plain(v):
+def plain_value(v):
+    """An HDF5 attribute or string element as a plain Python value."""
     if isinstance(v, bytes):
         return v.decode()
     if isinstance(v, np.generic):

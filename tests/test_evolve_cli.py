@@ -12,13 +12,13 @@ import os
 import platform
 import re
 import subprocess
-import sys
 from pathlib import Path
 from types import SimpleNamespace
 
 import h5py
 import numpy as np
 import pytest
+from helpers import cli, plain
 
 import taichi_swarm as ts
 from taichi_swarm import runlog, seeds
@@ -57,25 +57,6 @@ EXPECTED = ExperimentConfig(
     sim={"duration": 20.0},
     de=DEConfig(population=POPULATION, generations=GENERATIONS),
 )
-
-
-def plain(v):
-    """An HDF5 attribute or string element as a plain Python value."""
-    if isinstance(v, bytes):
-        return v.decode()
-    if isinstance(v, np.generic):
-        return v.item()
-    return v
-
-
-def cli(*args: str, cwd: Path) -> subprocess.CompletedProcess:
-    return subprocess.run(
-        [sys.executable, "-m", "taichi_swarm.cli", *args],
-        capture_output=True,
-        text=True,
-        timeout=300,
-        cwd=cwd,
-    )
 
 
 def run_paths(out: Path) -> list[tuple[float, int, Path]]:

@@ -10,12 +10,12 @@ import json
 import os
 import shutil
 import subprocess
-import sys
 from pathlib import Path
 
 import h5py
 import numpy as np
 import pytest
+from helpers import cli
 
 from taichi_swarm import runlog
 from taichi_swarm.evolution import DEConfig
@@ -25,16 +25,6 @@ ARCH = os.environ.get("TAICHI_SWARM_TEST_ARCH", "cpu")
 RUNS_DIR = Path(__file__).resolve().parents[1] / "runs"
 SMALL = ("--population", "4", "--generations", "2", "--duration", "5", "--runs", "2",
          "--arena", "10", "--seed", "5", "--arch", ARCH, "--quiet")  # fmt: skip
-
-
-def cli(*args: str, cwd: Path) -> subprocess.CompletedProcess:
-    return subprocess.run(
-        [sys.executable, "-m", "taichi_swarm.cli", *args],
-        capture_output=True,
-        text=True,
-        timeout=300,
-        cwd=cwd,
-    )
 
 
 def assert_cli_error(proc: subprocess.CompletedProcess, *names: str) -> str:

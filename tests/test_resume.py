@@ -23,6 +23,7 @@ from types import SimpleNamespace
 import h5py
 import numpy as np
 import pytest
+from helpers import plain
 
 from taichi_swarm import runlog
 
@@ -34,15 +35,6 @@ FLAGS = (
 )  # fmt: skip
 RUN_FILES = ("arena10/run0.h5", "arena10/run1.h5", "arena30/run0.h5", "arena30/run1.h5")
 TIMING_ATTRS = ("start_time", "end_time")
-
-
-def plain(v):
-    """An HDF5 attribute or string element as a plain Python value."""
-    if isinstance(v, bytes):
-        return v.decode()
-    if isinstance(v, np.generic):
-        return v.item()
-    return v
 
 
 def cli_args(out: Path, generations: int, *extra: str) -> list[str]:

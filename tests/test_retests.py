@@ -17,7 +17,6 @@ import os
 import platform
 import shutil
 import subprocess
-import sys
 from pathlib import Path
 from types import SimpleNamespace
 
@@ -25,6 +24,7 @@ import h5py
 import numpy as np
 import pytest
 import xarray as xr
+from helpers import cli
 from scipy.stats import mannwhitneyu
 
 import taichi_swarm as ts
@@ -57,16 +57,6 @@ EXP = ExperimentConfig(
 
 
 # Helpers -----------------------------------------------------------------------------------
-def cli(*args: str, cwd: Path | None = None) -> subprocess.CompletedProcess:
-    return subprocess.run(
-        [sys.executable, "-m", "taichi_swarm.cli", *args],
-        capture_output=True,
-        text=True,
-        timeout=300,
-        cwd=cwd,
-    )
-
-
 def ok(proc: subprocess.CompletedProcess) -> subprocess.CompletedProcess:
     assert proc.returncode == 0, f"exit {proc.returncode}\n{proc.stdout}\n{proc.stderr}"
     assert "Traceback" not in proc.stderr

@@ -88,6 +88,19 @@ def _range(values: np.ndarray) -> tuple[float, float, float]:
 
 
 @styled
+def _means_and_marks(ax, x, data, ds, dim, c, conditions, own, hi, step, ms) -> float:
+    """Mean of each condition as a red dot, and significance brackets from the own condition
+    to every other; returns the height the brackets reach (or -inf without brackets)."""
+    ax.plot(x, [d.mean() for d in data], ls="none", marker="o", ms=ms, color=MEAN_COLOUR,
+            mec="white", mew=0.5, zorder=5)  # fmt: skip
+    if own not in conditions:
+        return -np.inf
+    i = conditions.index(own)
+    others = [(x[j], _pvalue(ds, dim, c, own, conditions[j]))
+              for j in range(len(conditions)) if j != i]  # fmt: skip
+    return _brackets(ax, x[i], others, hi, step)
+
+
 def plot_flexibility(source) -> Figure:
     """Flexibility: fitness F (0-1) of each arena's best controller (one panel per controller)
     tested on held-out spawns in every arena (x). Box plots (median, quartiles, whiskers to
@@ -117,25 +130,8 @@ def plot_flexibility(source) -> Figure:
         )
         for box, t in zip(bp["boxes"], tests, strict=True):
             box.set(facecolor=arena_colour(t, palette), alpha=0.55, edgecolor="0.15", lw=0.9)
-        ax.plot(
-            x,
-            [d.mean() for d in data],
-            ls="none",
-            marker="o",
-            ms=4.5,
-            color=MEAN_COLOUR,
-            mec="white",
-            mew=0.5,
-            zorder=5,
-        )
-        if arena in tests:
-            own = tests.index(arena)
-            others = [
-                (x[t], _pvalue(ds, "test_arena", c, tests[own], tests[t]))
-                for t in range(len(tests))
-                if t != own
-            ]
-            top = max(top, _brackets(ax, x[own], others, hi, step))
+        top = max(top, _means_and_marks(ax, x, data, ds, "test_arena", c, tests, arena, hi,
+                                        step, ms=4.5))  # fmt: skip
         ax.set_xticks(x, [arena_label(t) for t in tests])
         ax.set_xlabel("test arena")
         ax.set_title(
@@ -185,25 +181,8 @@ def plot_scalability(source, own_n: int = 14, seed: int = 0) -> Figure:
         for i, d in enumerate(data):
             jitter = rng.uniform(-0.09, 0.09, len(d))
             ax.scatter(x[i] + jitter, d, s=9, color="0.35", lw=0, alpha=0.8, zorder=3)
-        ax.plot(
-            x,
-            [d.mean() for d in data],
-            ls="none",
-            marker="o",
-            ms=5,
-            color=MEAN_COLOUR,
-            mec="white",
-            mew=0.5,
-            zorder=5,
-        )
-        if own_n in sizes:
-            own = sizes.index(own_n)
-            others = [
-                (x[n], _pvalue(ds, "n_robots", c, own_n, sizes[n]))
-                for n in range(len(sizes))
-                if n != own
-            ]
-            top = max(top, _brackets(ax, x[own], others, hi, step))
+        top = max(top, _means_and_marks(ax, x, data, ds, "n_robots", c, sizes, own_n, hi, step,
+                                        ms=5))  # fmt: skip
         ax.set_xticks(x, [str(n) for n in sizes])
         ax.set_xlabel("swarm size N (robots)")
         ax.set_title(
