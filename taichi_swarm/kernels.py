@@ -15,6 +15,7 @@ import math
 import taichi as ti
 
 from .config import N_HIDDEN, N_INPUTS, SimConfig
+from .fastmath import sigmoid, softplus
 
 PI = math.pi
 TWO_PI = 2.0 * math.pi
@@ -165,11 +166,6 @@ def sense(s, i, pos: ti.template(), head: ti.template(), grid: ti.template(), p:
 
 
 @ti.func
-def softplus(x):
-    return ti.max(x, 0.0) + ti.log(1.0 + ti.exp(-ti.abs(x)))
-
-
-@ti.func
 def controller(x, w1, w2, wo, paper: ti.template()):
     """Inputs (9,) -> a in (0, 1)^2 (SPEC section 4)."""
     h = w1 @ x
@@ -184,7 +180,7 @@ def controller(x, w1, w2, wo, paper: ti.template()):
         a = ti.math.vec2((ti.tanh(o[0]) + 1.0) * 0.5, (ti.tanh(o[1]) + 1.0) * 0.5)
     else:
         o = wo @ h
-        a = ti.math.vec2(1.0 / (1.0 + ti.exp(-o[0])), 1.0 / (1.0 + ti.exp(-o[1])))
+        a = ti.math.vec2(sigmoid(o[0]), sigmoid(o[1]))
     return a
 
 
