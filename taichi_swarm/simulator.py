@@ -198,22 +198,31 @@ class Simulator:
             n = min(n, rows * record_every)
         return max(record_every, (n // record_every) * record_every)
 
+    def _periods(self, steps, record_every) -> int:
+        """T for a run call, with one-line errors for bad arguments."""
+        T = self.cfg.n_periods if steps is None else steps
+        if isinstance(T, bool) or not isinstance(T, int | np.integer) or T < 1:
+            raise ValueError(f"steps: expected a positive integer or None, got {steps!r}")
+        if isinstance(record_every, bool) or not isinstance(record_every, int | np.integer) \
+                or record_every < 1:  # fmt: skip
+            raise ValueError(f"record_every: expected a positive integer, got {record_every!r}")
+        return int(T)
+
     def run_chunks(
         self, steps: int | None = None, traces: bool = False, record: bool = False,
         record_every: int = 1,
     ) -> Iterator[Chunk]:  # fmt: skip
-        """Like `run`, but yields each chunk as it finishes (for streaming to disk)."""
+        """Like `run`, but yields each chunk as it finishes (for streaming to disk).
+
+        Arguments are checked at the call, before the first chunk is asked for."""
+        self._require(state=True, controllers=True)
+        T = self._periods(steps, record_every)
+        return self._chunks(T, bool(traces or record), bool(record), int(record_every))
+
+    def _chunks(self, T: int, traces: bool, record: bool, record_every: int) -> Iterator[Chunk]:
         import taichi as ti
 
-        self._require(state=True, controllers=True)
-        T = self.cfg.n_periods if steps is None else steps
-        if isinstance(T, bool) or not isinstance(T, (int, np.integer)) or T < 1:
-            raise ValueError(f"steps: expected a positive integer or None, got {steps!r}")
-        if isinstance(record_every, bool) or not isinstance(record_every, (int, np.integer)) \
-                or record_every < 1:  # fmt: skip
-            raise ValueError(f"record_every: expected a positive integer, got {record_every!r}")
         S, N = self.n_swarms, self.cfg.n_robots
-        traces = bool(traces or record)
         C = self.chunk_length(record, record_every)
         Cr = C // record_every
         mf = self._buffer("mean_field", ti.f32, (S, C) if traces else (1, 1))
@@ -221,8 +230,8 @@ class Simulator:
         coll = self._buffer("collisions", ti.i32, (S, C) if traces else (1, 1))
         rpos = self._buffer("rec_pos", ti.math.vec2, (S, Cr, N) if record else (1, 1, 1))
         rhead = self._buffer("rec_head", ti.f32, (S, Cr, N) if record else (1, 1, 1))
-        for t0 in range(0, int(T), C):
-            n = min(C, int(T) - t0)
+        for t0 in range(0, T, C):
+            n = min(C, T - t0)
             kernels.rollout(
                 self._pos, self._head, self._wout, self._wres, self._grid, self._cmd,
                 self._disp, self._fit, mf, order, coll, rpos, rhead, self._params, n, t0,
@@ -247,20 +256,21 @@ class Simulator:
 
         Fitness uses fresh accumulators each call. `record` implies traces.
         """
-        T = self.cfg.n_periods if steps is None else steps
+        chunks = self.run_chunks(steps, traces, record, record_every)
+        T = self._periods(steps, record_every)
         S, N = self.n_swarms, self.cfg.n_robots
         out = RunOutput(fitness=np.zeros(S))
         want_traces = traces or record
-        if want_traces and isinstance(T, (int, np.integer)) and T >= 1:
+        if want_traces:
             out.mean_field = np.empty((S, T), np.float32)
             out.order = np.empty((S, T), np.float32)
             out.collisions = np.empty((S, T), np.int32)
-        if record and isinstance(T, (int, np.integer)) and T >= 1 and record_every >= 1:
+        if record:
             Tr = math.ceil(T / record_every)
             out.positions = np.empty((S, Tr, N, 2), np.float32)
             out.headings = np.empty((S, Tr, N), np.float32)
         total = np.zeros(S)
-        for ch in self.run_chunks(steps, traces, record, record_every):
+        for ch in chunks:
             total += ch.fitness_sum
             if want_traces:
                 sl = slice(ch.t0, ch.t0 + ch.n)
