@@ -3,10 +3,16 @@
 from __future__ import annotations
 
 import os
+import platform
 import subprocess
 import sys
 from pathlib import Path
 
+import h5py
+import numpy as np
+import taichi as ti
+
+import taichi_swarm as ts
 from taichi_swarm.runlog import plain_value as plain  # noqa: F401  (re-exported for tests)
 
 
@@ -17,3 +23,13 @@ def cli(*args: str, cwd: Path | None = None) -> subprocess.CompletedProcess:
         [sys.executable, "-m", "taichi_swarm.cli", *args],
         capture_output=True, text=True, timeout=300, cwd=cwd, env=env,
     )  # fmt: skip
+
+
+def assert_versions(attrs) -> None:
+    """The software versions a file's provenance attributes must record."""
+    assert attrs["package_version"] == ts.__version__
+    assert attrs["python_version"] == platform.python_version()
+    assert attrs["taichi_version"] == ".".join(map(str, ti.__version__))
+    assert attrs["numpy_version"] == np.__version__
+    assert attrs["h5py_version"] == h5py.__version__
+    assert attrs["hdf5_version"] == h5py.version.hdf5_version

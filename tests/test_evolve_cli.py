@@ -9,7 +9,6 @@ from __future__ import annotations
 import datetime as dt
 import json
 import os
-import platform
 import re
 import subprocess
 from pathlib import Path
@@ -18,7 +17,7 @@ from types import SimpleNamespace
 import h5py
 import numpy as np
 import pytest
-from helpers import cli, plain
+from helpers import assert_versions, cli, plain
 
 import taichi_swarm as ts
 from taichi_swarm import runlog, seeds
@@ -110,7 +109,6 @@ def test_stdout_prints_the_summary_table(exp):
 
 @pytest.mark.parametrize("index", range(len(ARENAS) * RUNS))
 def test_root_attributes(exp, index):
-    import taichi as ti
 
     arena, k, path = run_paths(exp.out)[index]
     with h5py.File(path, "r") as f:
@@ -129,12 +127,7 @@ def test_root_attributes(exp, index):
     assert SimConfig.from_dict(sim) == EXPECTED.sim_config(arena)
     assert SimConfig.from_dict(sim).duration == 20.0
     assert DEConfig.from_dict(json.loads(a["de_config_json"])) == EXPECTED.de
-    assert a["package_version"] == ts.__version__
-    assert a["python_version"] == platform.python_version()
-    assert a["taichi_version"] == ".".join(map(str, ti.__version__))
-    assert a["numpy_version"] == np.__version__
-    assert a["h5py_version"] == h5py.__version__
-    assert a["hdf5_version"] == h5py.version.hdf5_version
+    assert_versions(a)
     # the checkout's commit when the run started (others may commit meanwhile: an ancestor)
     assert a["git_commit"] == "unknown" or re.fullmatch("[0-9a-f]{40}", a["git_commit"])
     if a["git_commit"] != "unknown":

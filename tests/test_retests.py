@@ -14,7 +14,6 @@ import datetime as dt
 import json
 import math
 import os
-import platform
 import shutil
 import subprocess
 from pathlib import Path
@@ -24,10 +23,9 @@ import h5py
 import numpy as np
 import pytest
 import xarray as xr
-from helpers import cli
+from helpers import assert_versions, cli
 from scipy.stats import mannwhitneyu
 
-import taichi_swarm as ts
 from taichi_swarm import stats
 from taichi_swarm.behaviour import record_behaviour
 from taichi_swarm.evolution import DEConfig
@@ -299,7 +297,6 @@ def test_behaviour_layout(files):
 # Provenance --------------------------------------------------------------------------------
 @pytest.mark.parametrize("kind", ["crossval", "scalability", "behaviour"])
 def test_provenance(files, kind):
-    import taichi as ti
 
     with h5py.File(files[kind], "r") as f:
         a = {k: (v.decode() if isinstance(v, bytes) else v) for k, v in f.attrs.items()}
@@ -322,12 +319,7 @@ def test_provenance(files, kind):
     else:
         assert a["backend_arch"] == ARCH or ARCH == "gpu"
     assert a["backend_device"]
-    assert a["package_version"] == ts.__version__
-    assert a["python_version"] == platform.python_version()
-    assert a["taichi_version"] == ".".join(map(str, ti.__version__))
-    assert a["numpy_version"] == np.__version__
-    assert a["h5py_version"] == h5py.__version__
-    assert a["hdf5_version"] == h5py.version.hdf5_version
+    assert_versions(a)
     created = dt.datetime.fromisoformat(a["created_time"])
     assert created.utcoffset() == dt.timedelta(0)
     assert dt.timedelta(0) <= dt.datetime.now(dt.UTC) - created < dt.timedelta(minutes=30)

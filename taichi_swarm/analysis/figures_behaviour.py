@@ -285,27 +285,9 @@ def plot_trajectories(source, repetition: int = 0) -> Figure:
         im = draw_field(ax, cfg, xlim, ylim)
         for n in range(pos.shape[1]):
             ax.plot(pos[:, n, 0], pos[:, n, 1], color=col, lw=0.7, alpha=0.85)
-        ax.plot(
-            pos[0, :, 0],
-            pos[0, :, 1],
-            ls="none",
-            marker="s",
-            ms=3.5,
-            mfc="black",
-            mec="black",
-            zorder=4,
-        )
-        ax.plot(
-            pos[-1, :, 0],
-            pos[-1, :, 1],
-            ls="none",
-            marker="s",
-            ms=3.5,
-            mfc="white",
-            mec="black",
-            mew=0.7,
-            zorder=5,
-        )
+        for t, face, z in ((0, "black", 4), (-1, "white", 5)):  # starts, then ends on top
+            ax.plot(pos[t, :, 0], pos[t, :, 1], ls="none", marker="s", ms=3.5, mfc=face,
+                    mec="black", mew=0.7, zorder=z)  # fmt: skip
         ax.plot(arena / 2, arena / 2, marker="+", ms=8, mew=1.2, color="black", ls="none")
         ax.add_patch(Rectangle((0, 0), arena, arena, fill=False, lw=1.0, ec="0.3", ls=":"))
         _towards_centre(ax, arena, xlim, ylim)
