@@ -40,8 +40,10 @@ def existing_outputs(out_dir: Path) -> list[Path]:
     out_dir = Path(out_dir)
     if not out_dir.is_dir():
         return []
-    found = [p for p in (out_dir / "experiment.json", out_dir / "summary.json") if p.exists()]
-    return found + sorted(out_dir.glob("arena*/run*.h5"))
+    # the re-tests and the report belong to the runs: --overwrite removes them with the runs
+    names = ("experiment.json", "summary.json", "crossval.h5", "scalability.h5", "behaviour.h5")
+    found = [out_dir / n for n in names if (out_dir / n).exists()]
+    return found + sorted(out_dir.glob("arena*/run*.h5")) + sorted(out_dir.glob("report/*.*"))
 
 
 def write_json_atomic(path: Path, data: dict) -> None:
@@ -149,7 +151,6 @@ def run_evolution(
     write_json_atomic(out_dir / "experiment.json", exp.to_dict())
     g_start = min((done[p]["generations"] if p in done else 0
                    for a in arenas for p in a.paths), default=0)  # fmt: skip
-    g_start = min(g_start, exp.de.generations)
     attrs_common = {
         "experiment_seed": exp.seed, "seed_sequence_entropy": str(exp.seed),
         "experiment_json": exp.to_json(), "de_config_json": json.dumps(exp.de.to_dict()),

@@ -303,6 +303,10 @@ def test_resume_of_nothing_is_refused(tmp_path):
 
 def test_overwrite_replaces_the_experiment(copy):
     old = runlog.read_run(copy / "arena10/run0.h5")
+    # re-tests and a report of the old runs must not survive beside the new ones
+    (copy / "crossval.h5").write_bytes(b"old re-test")
+    (copy / "report").mkdir()
+    (copy / "report/report.md").write_text("old report")
     proc = cli("evolve", *SMALL, "--seed", "6", "--runs", "1", "--out", str(copy), "--overwrite",
                cwd=copy.parent)  # fmt: skip
     assert proc.returncode == 0, proc.stderr
