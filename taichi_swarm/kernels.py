@@ -1,8 +1,9 @@
 """Taichi kernels of one controller period: sense, record, act, move (SPEC.md sections 2-4).
 
-One thread per swarm: the outermost loop runs over swarms in parallel and each thread steps its
-own swarm through a whole chunk of periods, so a chunk is one kernel launch and every write goes
-to the thread's own swarm (no atomics, results independent of the thread count).
+One thread per swarm: the outermost loop runs in parallel over tasks that each own a range of
+swarms, and a task steps each of its swarms through a whole chunk of periods, so a chunk is one
+kernel launch and every write goes to the task's own swarms (no atomics, results independent of
+the thread count). No `from __future__ import annotations` here: Taichi reads the annotations.
 
 All arrays are Taichi ndarrays, batch dimension first: positions (S, N) of vec2 [m], headings
 (S, N) [rad], W_out (S, 2, 9), reservoir (S, 2, 9, 9) (layer 1 unused by "original"), field grid
