@@ -18,6 +18,10 @@ from typing import Any
 
 LANDSCAPES = ("circle", "linear", "bimodal", "map")
 CONTROLLERS = ("original", "paper")
+NEIGHBOUR_SEARCHES = ("auto", "all_pairs", "grid")
+# "auto" uses the uniform grid for swarms of more robots than this: at and below it all pairs are
+# as fast or faster (measured crossover, docs/model.md); the results are the same either way.
+GRID_THRESHOLD = 50
 N_INPUTS = 9  # s = [d0..d3 - 1, h0..h3 / pi, g / 127.5 - 1]   (SPEC section 3)
 N_HIDDEN = 9
 N_OUTPUTS = 2
@@ -82,6 +86,8 @@ class SimConfig:
     # Controller (SPEC section 4)
     controller: str = "original"  # one of CONTROLLERS
     reservoir_scale: float | None = None  # reservoir ~ U(-s, s); None: 1 (original), 2 (paper)
+    # Implementation (does not change results, only speed; see docs/model.md)
+    neighbour_search: str = "auto"  # one of NEIGHBOUR_SEARCHES; "auto": grid if N > 50
     # Spawn (SPEC section 6)
     spawn_distance: float = 0.4  # box centre at this fraction of L from the arena centre
     spawn_box: float = 3.0  # box side for 14 robots; scaled by sqrt(N / 14)
@@ -123,6 +129,11 @@ class SimConfig:
             _fail("controller", f"one of {', '.join(CONTROLLERS)}", self.controller)
         if self.reservoir_scale is not None:
             _positive("reservoir_scale", self.reservoir_scale)
+        if self.neighbour_search not in NEIGHBOUR_SEARCHES:
+            _fail(
+                "neighbour_search", f"one of {', '.join(NEIGHBOUR_SEARCHES)}",
+                self.neighbour_search,
+            )  # fmt: skip
         if len(self.bimodal_centres) != len(self.bimodal_peaks) or not all(
             len(c) == 2 for c in self.bimodal_centres
         ):
@@ -165,6 +176,13 @@ class SimConfig:
     def spawn_box_side(self) -> float:
         """w = spawn_box * sqrt(N / 14), in m."""
         return self.spawn_box * math.sqrt(self.n_robots / 14.0)
+
+    @property
+    def uses_grid(self) -> bool:
+        """Whether sensing and collisions use the uniform grid (neighbour_search resolved)."""
+        if self.neighbour_search == "auto":
+            return self.n_robots > GRID_THRESHOLD
+        return self.neighbour_search == "grid"
 
     @property
     def reservoir_range(self) -> float:
@@ -236,4 +254,7 @@ def load_toml(path: str | Path) -> dict[str, Any]:
         raise ValueError(f"config: {path} is not valid TOML ({exc})") from None
 
 
-__all__ = ["SimConfig", "check_keys", "load_toml", "LANDSCAPES", "CONTROLLERS", "GENOME_SIZE"]
+__all__ = [
+    "SimConfig", "check_keys", "load_toml", "LANDSCAPES", "CONTROLLERS", "NEIGHBOUR_SEARCHES",
+    "GENOME_SIZE",
+]  # fmt: skip

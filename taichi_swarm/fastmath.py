@@ -1,6 +1,7 @@
-"""Float32 exp, softplus and sigmoid for the controller (SPEC.md section 4), as inline Taichi
-functions: branch-free polynomials that the compiler inlines into the unrolled reservoir, in
-place of libm calls (about 10-15 % of a rollout's time on the CPU).
+"""Float32 exp, softplus, sigmoid (SPEC.md section 4) and sincos (section 2) as inline Taichi
+functions: branch-free polynomials that the compiler inlines and vectorises, in place of libm
+calls (about 10-15 % of a rollout's time on the CPU for the controller alone, and the
+condition for `kernels_small`'s loops over robots to become SIMD code).
 
 Accuracy (tests/test_fastmath.py): for |x| <= 20, where the controller's arguments live, about
 two float32 ulps (error below 2.5e-7 max(1, value)); relative errors grow to ~4e-6 at |x| = 87
@@ -60,3 +61,26 @@ def sigmoid(x):
     """1 / (1 + e^-x), from e^-|x| so that nothing overflows; exactly 0 or 1 far out."""
     e = exp_nonpositive(-ti.abs(x))
     return ti.select(x < 0.0, e, 1.0) / (1.0 + e)
+
+
+PIO2_HI = 1.5703125  # Cody-Waite split of pi / 2 (Cephes sinf): j * PIO2_HI is exact
+PIO2_MID = 4.837512969970703125e-4
+PIO2_LO = 7.54978995489188216e-8
+
+
+@ti.func
+def sincos(x):
+    """(sin x, cos x): x = j pi/2 + r, |r| <= pi/4, minimax polynomials on r (Cephes sinf /
+    cosf), the quadrant j applied by selects so that loops over robots vectorise (a libm call
+    per lane does not). Error <= 1.2e-7 for the |x| <= 4 of headings; fast_math folds the
+    reduction's constants, so it grows with |x| (1.4e-6 at |x| = 30)."""
+    j = ti.round(x * 0.6366197723675814)
+    r = ((x - j * PIO2_HI) - j * PIO2_MID) - j * PIO2_LO
+    z = r * r
+    s = ((-1.9515295891e-4 * z + 8.3321608736e-3) * z - 1.6666654611e-1) * z * r + r
+    c = ((2.443315711809948e-5 * z - 1.388731625493765e-3) * z + 4.166664568298827e-2) * z * z
+    c = c - 0.5 * z + 1.0
+    q = ti.cast(j, ti.i32) & 3
+    sn = ti.select(q == 0, s, ti.select(q == 1, c, ti.select(q == 2, -s, -c)))
+    cs = ti.select(q == 0, c, ti.select(q == 1, -s, ti.select(q == 2, -c, s)))
+    return sn, cs

@@ -8,19 +8,22 @@ the thread count). No `from __future__ import annotations` here: Taichi reads th
 All arrays are Taichi ndarrays, batch dimension first: positions (S, N) of vec2 [m], headings
 (S, N) [rad], W_out (S, 2, 9), reservoir (S, 2, 9, 9) (layer 1 unused by "original"), field grid
 (n, n) [j, i]. Model constants arrive in a `Params` struct, so kernels compile once per
-process and flag combination, not once per configuration.
+process and flag combination, not once per configuration. With `use_grid`, sensing and the
+collision passes find partners through `neighbours` (a uniform grid) instead of all pairs, with
+the same results.
 """
 
 import math
 
 import taichi as ti
 
+from . import neighbours as nb
 from .config import N_HIDDEN, N_INPUTS, SimConfig
 from .fastmath import sigmoid, softplus
 
 PI = math.pi
 TWO_PI = 2.0 * math.pi
-TASKS = 4096  # outer-loop iterations of `rollout`, see there
+TASKS = 4096  # outer-loop iterations of `rollout`, see `task_swarms`
 COINCIDENT = 1e-9  # m: centres closer than this are pushed apart along +-x (SPEC section 2)
 
 Params = ti.types.struct(
@@ -66,6 +69,7 @@ Nd2 = ti.types.ndarray(dtype=ti.f32, ndim=2)
 Nd3 = ti.types.ndarray(dtype=ti.f32, ndim=3)
 Nd4 = ti.types.ndarray(dtype=ti.f32, ndim=4)
 NdI2 = ti.types.ndarray(dtype=ti.i32, ndim=2)
+NdI3 = ti.types.ndarray(dtype=ti.i32, ndim=3)
 
 
 @ti.func
@@ -80,22 +84,6 @@ def wrap(a):
 
 
 @ti.func
-def quadrant_local(lx, ly):
-    """Quadrant of a point (lx, ly) in the robot's frame (x ahead, y to the left).
-
-    0 front: beta in [-pi/4, pi/4); 1 left: [pi/4, 3pi/4); 2 back; 3 right: [-3pi/4, -pi/4).
-    """
-    q = 2
-    if -lx <= ly and ly < lx:
-        q = 0
-    elif ly >= lx and ly > -lx:
-        q = 1
-    elif ly < 0.0 and ly <= lx and lx < -ly:
-        q = 3
-    return q
-
-
-@ti.func
 def field_at(grid: ti.template(), x, y, p: ti.template()):
     """G of the cell holding (x, y); 0 outside [0, L)^2."""
     g = 0.0
@@ -107,39 +95,32 @@ def field_at(grid: ti.template(), x, y, p: ti.template()):
 
 
 @ti.func
+def sense_radius(p: ti.template()):
+    """Search radius [m] of sensing: the sensor range, and the close-pair distance of traces."""
+    return ti.max(p.sensor_range, 2.0 * p.r + p.coll_margin)
+
+
+@ti.func
 def sense(s, i, pos: ti.template(), head: ti.template(), grid: ti.template(), p: ti.template(),
-          traces: ti.template()):  # fmt: skip
+          traces: ti.template(), use_grid: ti.template(), cells: ti.template()):  # fmt: skip
     """Robot i's inputs and record terms from the current state.
 
     Returns a 12-vector: the 9 inputs s of SPEC section 3, then G(p_i), phi_i and the number of
     robots j > i closer than 2r + margin (so summing over i counts each pair once); the last two
     only with traces. Quadrants are tested in the robot's frame, (lx, ly) = R(-theta) d, which
     is the bearing test of SPEC section 3 without an atan2 per pair: beta in [-pi/4, pi/4) is
-    -lx <= ly < lx, and so on round the circle, each edge going to the quadrant it opens.
+    -lx <= ly < lx, and so on round the circle, each edge going to the quadrant it opens
+    (`nb.see`). use_grid: candidates from the grid `nb.build` made in cells = (cell_start,
+    cell_items, ...) with cells of side nb.cell_side(sense_radius(p)); otherwise all robots.
     """
     pi = pos[s, i]
     th = head[s, i]
     c = ti.cos(th)
     sn = ti.sin(th)
-    range2 = p.sensor_range * p.sensor_range
-    coll2 = (2.0 * p.r + p.coll_margin) * (2.0 * p.r + p.coll_margin)
-    best_d2 = ti.Vector([range2 + 1.0, range2 + 1.0, range2 + 1.0, range2 + 1.0])
-    best_j = ti.Vector([-1, -1, -1, -1])
-    n_close = 0
-    for j in range(p.n):
-        if j != i:
-            d = pos[s, j] - pi
-            d2 = d.dot(d)
-            if ti.static(traces):
-                if j > i and d2 < coll2:
-                    n_close += 1
-            if d2 > 0.0 and d2 <= range2:
-                q = quadrant_local(d.x * c + d.y * sn, d.y * c - d.x * sn)
-                for qq in ti.static(range(4)):
-                    # strict < keeps the lower index on ties (SPEC section 3)
-                    if q == qq and d2 < best_d2[qq]:
-                        best_d2[qq] = d2
-                        best_j[qq] = j
+    best_d2, best_j, n_close = nb.nearest(
+        s, i, pos, p.n, c, sn, p.sensor_range, 2.0 * p.r + p.coll_margin, traces, use_grid,
+        nb.cell_side(sense_radius(p)), cells[0], cells[1],
+    )  # fmt: skip
     out = ti.Vector.zero(ti.f32, 12)
     g = field_at(grid, pi.x, pi.y, p)
     cx = c
@@ -210,8 +191,12 @@ def load_weights(s, wres: ti.template(), wout: ti.template()):
 
 @ti.func
 def substep(s, pos: ti.template(), head: ti.template(), cmd: ti.template(),
-            disp: ti.template(), p: ti.template(), walls: ti.template()):  # fmt: skip
-    """Midpoint integration, Jacobi collision passes, then walls (SPEC section 2)."""
+            disp: ti.template(), p: ti.template(), walls: ti.template(),
+            use_grid: ti.template(), cells: ti.template()):  # fmt: skip
+    """Midpoint integration, Jacobi collision passes, then walls (SPEC section 2).
+
+    use_grid: each pass is `nb.collision_pass`, over neighbour lists kept in cells = (cell_start,
+    cell_items, robot_cell, near, ref); it gives the same sums bit for bit."""
     for i in range(p.n):
         vb = cmd[s, i][0]
         wb = cmd[s, i][1]
@@ -221,24 +206,27 @@ def substep(s, pos: ti.template(), head: ti.template(), cmd: ti.template(),
         head[s, i] = wrap(th + wb * p.dt)
     two_r = 2.0 * p.r
     for _ in range(p.iterations):
-        for i in range(p.n):
-            disp[s, i] = ti.math.vec2(0.0, 0.0)
         overlaps = 0
-        # Each unordered pair once, lower index outer: robot i then receives its terms in
-        # ascending j, the same sum as gathering over j per robot (negation is exact).
-        for i in range(p.n):
-            pi = pos[s, i]
-            for j in range(i + 1, p.n):
-                d = pi - pos[s, j]
-                d2 = d.dot(d)
-                if d2 < two_r * two_r:
-                    overlaps += 1
-                    dist = ti.sqrt(d2)
-                    push = ti.math.vec2(-(two_r - dist) * 0.5, 0.0)  # lower index towards -x
-                    if dist >= COINCIDENT:
-                        push = d * ((two_r - dist) * 0.5 / dist)
-                    disp[s, i] += push
-                    disp[s, j] -= push
+        if ti.static(use_grid):
+            overlaps = nb.collision_pass(s, pos, disp, p.n, two_r, COINCIDENT, *cells)
+        else:
+            for i in range(p.n):
+                disp[s, i] = ti.math.vec2(0.0, 0.0)
+            # Each unordered pair once, lower index outer: robot i then receives its terms in
+            # ascending j, the same sum as gathering over j per robot (negation is exact).
+            for i in range(p.n):
+                pi = pos[s, i]
+                for j in range(i + 1, p.n):
+                    d = pi - pos[s, j]
+                    d2 = d.dot(d)
+                    if d2 < two_r * two_r:
+                        overlaps += 1
+                        dist = ti.sqrt(d2)
+                        push = ti.math.vec2(-(two_r - dist) * 0.5, 0.0)  # lower index to -x
+                        if dist >= COINCIDENT:
+                            push = d * ((two_r - dist) * 0.5 / dist)
+                        disp[s, i] += push
+                        disp[s, j] -= push
         if overlaps == 0:
             break  # nothing moves, so the remaining passes would change nothing either
         for i in range(p.n):
@@ -255,17 +243,21 @@ def rollout_swarm(
     mean_field: ti.template(), order: ti.template(), collisions: ti.template(),
     rec_pos: ti.template(), rec_head: ti.template(), p: ti.template(), n_periods, t0,
     record_every, paper: ti.template(), walls: ti.template(), traces: ti.template(),
-    record: ti.template(),
+    record: ti.template(), use_grid: ti.template(), cells: ti.template(),
 ):  # fmt: skip
     """One swarm through n_periods periods (the body of `rollout`)."""
     w1, w2, wo = load_weights(s, wres, wout)
+    if ti.static(use_grid):
+        nb.invalidate(s, cells[4])  # positions may have been set since the last launch
     f_sum = 0.0
     for k in range(n_periods):
         g_sum = 0.0
         phi_sum = 0.0
         n_coll = 0.0
+        if ti.static(use_grid):
+            nb.build(s, pos, p.n, nb.cell_side(sense_radius(p)), cells[0], cells[1], cells[2])
         for i in range(p.n):
-            o = sense(s, i, pos, head, grid, p, traces)
+            o = sense(s, i, pos, head, grid, p, traces, use_grid, cells)
             x = vec9(0.0)
             for m in ti.static(range(N_INPUTS)):
                 x[m] = o[m]
@@ -286,8 +278,20 @@ def rollout_swarm(
                     rec_pos[s, r, i] = pos[s, i]
                     rec_head[s, r, i] = head[s, i]
         for _ in range(p.substeps):
-            substep(s, pos, head, cmd, disp, p, walls)
+            substep(s, pos, head, cmd, disp, p, walls, use_grid, cells)
     fit[s] = f_sum
+
+
+@ti.func
+def task_swarms(task, n_swarms):
+    """Swarms [first, last) of outer-loop task `task` (0 .. TASKS - 1).
+
+    Task t steps swarms [t S / TASKS, (t + 1) S / TASKS): Taichi's CPU scheduler splits an
+    outer loop into blocks of >= 512 iterations, so a loop over a few hundred swarms would run
+    on one thread; spreading them over TASKS keeps every core busy."""
+    first = ti.cast(ti.cast(task, ti.i64) * n_swarms // TASKS, ti.i32)
+    last = ti.cast(ti.cast(task + 1, ti.i64) * n_swarms // TASKS, ti.i32)
+    return first, last
 
 
 @ti.kernel
@@ -296,37 +300,49 @@ def rollout(
     fit: Nd1, mean_field: Nd2, order: Nd2, collisions: NdI2, rec_pos: NdVec2x3, rec_head: Nd3,
     p: Params, n_periods: ti.i32, t0: ti.i32, record_every: ti.i32,
     paper: ti.template(), walls: ti.template(), traces: ti.template(), record: ti.template(),
+    cell_start: NdI2, cell_items: NdI2, robot_cell: NdI2, near: NdI3, ref: NdVec2,
+    use_grid: ti.template(),
 ):  # fmt: skip
     """Advance every swarm by n_periods controller periods starting at global period t0.
 
     fit (S,) receives sum_k f_k over the chunk. With traces, mean_field/order/collisions (S, C)
     get row k of the chunk; with record, rec_pos (S, C', N) / rec_head (S, C', N) get s_k for
     every period with (t0 + k) % record_every == 0 (t0 is a multiple of record_every).
+    use_grid: sensing and collisions through the uniform grid of `neighbours` (the same
+    results as all pairs), with its scratch arrays cell_start (S, K^2 + 1), cell_items (S, N),
+    robot_cell (S, N), near (S, N, MAX_NEAR + 1) i32 and ref (S, N) vec2; any shape when off.
     """
     n_swarms = pos.shape[0]
     for task in range(TASKS):
-        # Task t steps swarms [t S / TASKS, (t + 1) S / TASKS): Taichi's CPU scheduler splits
-        # an outer loop into blocks of >= 512 iterations, so a loop over a few hundred swarms
-        # would run on one thread; spreading them over TASKS keeps every core busy.
-        first = ti.cast(ti.cast(task, ti.i64) * n_swarms // TASKS, ti.i32)
-        last = ti.cast(ti.cast(task + 1, ti.i64) * n_swarms // TASKS, ti.i32)
+        first, last = task_swarms(task, n_swarms)
         for s in range(first, last):
             rollout_swarm(s, pos, head, wout, wres, grid, cmd, disp, fit, mean_field, order,
                           collisions, rec_pos, rec_head, p, n_periods, t0, record_every,
-                          paper, walls, traces, record)  # fmt: skip
+                          paper, walls, traces, record, use_grid,
+                          (cell_start, cell_items, robot_cell, near, ref))  # fmt: skip
 
 
 @ti.kernel
 def observe(pos: NdVec2, head: Nd2, wout: Nd3, wres: Nd4, grid: Nd2, obs: Nd3, act: Nd3,
-            p: Params, paper: ti.template()):  # fmt: skip
-    """obs (S, N, 9): inputs s of the current state; act (S, N, 2): the controller's a."""
-    for s, i in ti.ndrange(pos.shape[0], p.n):
-        w1, w2, wo = load_weights(s, wres, wout)
-        o = sense(s, i, pos, head, grid, p, False)
-        x = vec9(0.0)
-        for m in ti.static(range(N_INPUTS)):
-            x[m] = o[m]
-            obs[s, i, m] = o[m]
-        a = controller(x, w1, w2, wo, paper)
-        act[s, i, 0] = a[0]
-        act[s, i, 1] = a[1]
+            p: Params, paper: ti.template(), cell_start: NdI2, cell_items: NdI2,
+            robot_cell: NdI2, use_grid: ti.template()):  # fmt: skip
+    """obs (S, N, 9): inputs s of the current state; act (S, N, 2): the controller's a.
+
+    use_grid and the scratch arrays as in `rollout`; the observations are the same either way.
+    """
+    for task in range(TASKS):
+        first, last = task_swarms(task, pos.shape[0])
+        for s in range(first, last):
+            if ti.static(use_grid):
+                nb.build(s, pos, p.n, nb.cell_side(sense_radius(p)), cell_start, cell_items,
+                         robot_cell)  # fmt: skip
+            w1, w2, wo = load_weights(s, wres, wout)
+            for i in range(p.n):
+                o = sense(s, i, pos, head, grid, p, False, use_grid, (cell_start, cell_items))
+                x = vec9(0.0)
+                for m in ti.static(range(N_INPUTS)):
+                    x[m] = o[m]
+                    obs[s, i, m] = o[m]
+                a = controller(x, w1, w2, wo, paper)
+                act[s, i, 0] = a[0]
+                act[s, i, 1] = a[1]

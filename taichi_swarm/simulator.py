@@ -1,8 +1,9 @@
 """The batched simulator: S swarms of N robots held in Taichi arrays (SPEC.md sections 3 and 10).
 
 `Simulator.run` advances every swarm through T controller periods in chunks, one kernel launch
-per chunk. Traces and recordings stream into chunk-sized device buffers that exist only when
-asked for, so a run without them allocates nothing per period and memory stays bounded.
+per chunk: `kernels_small` for swarms of up to 32 robots, `kernels` for larger ones. Traces and
+recordings stream into chunk-sized device buffers that exist only when asked for, so a run
+without them allocates nothing per period and memory stays bounded.
 """
 
 from __future__ import annotations
@@ -13,11 +14,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from . import backend, kernels, landscapes, seeds
+from . import backend, kernels, kernels_small, landscapes, neighbours, seeds
 from .config import GENOME_SIZE, N_HIDDEN, N_INPUTS, SimConfig
 
 CHUNK_PERIODS = 500  # periods per launch; f32 chunk sums of f_k stay accurate to ~1e-6
 RECORD_BUDGET = 256 * 2**20  # bytes of device buffers for recording positions and headings
+KERNELS = ("auto", "lanes", "general")  # auto: lanes for N <= kernels_small.MAX_SMALL
 
 
 @dataclass
@@ -83,9 +85,15 @@ def reservoir_batch(cfg: SimConfig, w_hidden, n: int, name: str = "w_hidden") ->
 
 
 class Simulator:
-    """S swarms of cfg.n_robots robots, all with their own controller (SPEC section 10)."""
+    """S swarms of cfg.n_robots robots, all with their own controller (SPEC section 10).
 
-    def __init__(self, cfg: SimConfig, n_swarms: int):
+    kernel: "lanes" runs `kernels_small` (robots in SIMD lanes, N <= 32, all pairs),
+    "general" runs `kernels.rollout` (any N, all pairs or the neighbour grid), "auto" the first
+    where it applies (so neighbour_search = "grid" always gets the grid). The two agree to
+    float32 rounding, not bit for bit (docs/model.md).
+    """
+
+    def __init__(self, cfg: SimConfig, n_swarms: int, kernel: str = "auto"):
         if not isinstance(cfg, SimConfig):
             raise ValueError(f"cfg: expected a SimConfig, got {type(cfg).__name__}")
         if (
@@ -102,6 +110,22 @@ class Simulator:
         N = cfg.n_robots
         self.grid = landscapes.field_grid(cfg)
         self._params = kernels.make_params(cfg)
+        if kernel not in KERNELS:
+            raise ValueError(f"kernel: expected one of {', '.join(KERNELS)}, got {kernel!r}")
+        if kernel == "lanes" and N > kernels_small.MAX_SMALL:
+            raise ValueError(
+                f"kernel: 'lanes' takes at most {kernels_small.MAX_SMALL} robots, got {N}"
+            )
+        if kernel == "lanes" and cfg.uses_grid:
+            raise ValueError("kernel: 'lanes' searches all pairs; neighbour_search = 'grid' "
+                             "needs kernel 'general' or 'auto'")  # fmt: skip
+        if kernel == "auto":
+            small = N <= kernels_small.MAX_SMALL and not cfg.uses_grid
+            kernel = "lanes" if small else "general"
+        self.kernel = kernel  # the rollout kernel that runs: "lanes" or "general"
+        self.lanes = kernels_small.lanes(N) if kernel == "lanes" else 0  # SIMD lane width
+        # threads that share the swarms out: a few per core on the CPU, one per swarm on a GPU
+        self._tasks = kernels.TASKS if backend.backend_info()["arch"] in ("x64", "arm64") else S
         self._pos = ti.ndarray(ti.math.vec2, (S, N))
         self._head = ti.ndarray(ti.f32, (S, N))
         self._wout = ti.ndarray(ti.f32, (S, 2, N_HIDDEN))
@@ -111,6 +135,16 @@ class Simulator:
         self._cmd = ti.ndarray(ti.math.vec2, (S, N))
         self._disp = ti.ndarray(ti.math.vec2, (S, N))
         self._fit = ti.ndarray(ti.f32, (S,))
+        # Scratch of the neighbour grid (neighbours.py), per swarm; placeholders without it.
+        g = cfg.uses_grid
+        K2 = neighbours.grid_side(N) ** 2
+        self._cells = (
+            ti.ndarray(ti.i32, (S, K2 + 1) if g else (1, 1)),  # cell_start
+            ti.ndarray(ti.i32, (S, N) if g else (1, 1)),  # cell_items
+            ti.ndarray(ti.i32, (S, N) if g else (1, 1)),  # robot_cell
+            ti.ndarray(ti.i32, (S, N, neighbours.MAX_NEAR + 1) if g else (1, 1, 1)),  # near
+            ti.ndarray(ti.math.vec2, (S, N) if g else (1, 1)),  # ref
+        )
         self._buffers: dict = {}  # trace and record buffers, made on first use
         self._has_state = self._has_controllers = False
 
@@ -162,7 +196,7 @@ class Simulator:
         act = self._buffer("act", ti.f32, (S, N, 2))
         kernels.observe(
             self._pos, self._head, self._wout, self._wres, self._grid, obs, act,
-            self._params, self.cfg.controller == "paper",
+            self._params, self.cfg.controller == "paper", *self._cells[:3], self.cfg.uses_grid,
         )  # fmt: skip
         return obs.to_numpy(), act.to_numpy()
 
@@ -208,6 +242,23 @@ class Simulator:
             raise ValueError(f"record_every: expected a positive integer, got {record_every!r}")
         return int(T)
 
+    def _launch(self, mf, order, coll, rpos, rhead, n, t0, record_every, traces, record):
+        """One chunk of n periods on the kernel for this swarm size (see module docstring)."""
+        paper, walls = self.cfg.controller == "paper", self.cfg.walls
+        if self.lanes:
+            kernels_small.rollout_small(
+                self._pos, self._head, self._wout, self._wres, self._grid, self._fit, mf,
+                order, coll, rpos, rhead, self._params, n, t0, record_every, self._tasks,
+                self.lanes,
+                paper, walls, traces, record,
+            )  # fmt: skip
+            return
+        kernels.rollout(
+            self._pos, self._head, self._wout, self._wres, self._grid, self._cmd,
+            self._disp, self._fit, mf, order, coll, rpos, rhead, self._params, n, t0,
+            record_every, paper, walls, traces, record, *self._cells, self.cfg.uses_grid,
+        )  # fmt: skip
+
     def run_chunks(
         self, steps: int | None = None, traces: bool = False, record: bool = False,
         record_every: int = 1,
@@ -232,11 +283,7 @@ class Simulator:
         rhead = self._buffer("rec_head", ti.f32, (S, Cr, N) if record else (1, 1, 1))
         for t0 in range(0, T, C):
             n = min(C, T - t0)
-            kernels.rollout(
-                self._pos, self._head, self._wout, self._wres, self._grid, self._cmd,
-                self._disp, self._fit, mf, order, coll, rpos, rhead, self._params, n, t0,
-                record_every, self.cfg.controller == "paper", self.cfg.walls, traces, record,
-            )  # fmt: skip
+            self._launch(mf, order, coll, rpos, rhead, n, t0, record_every, traces, record)
             chunk = Chunk(t0=t0, n=n, fitness_sum=self._fit.to_numpy().astype(np.float64))
             if traces:
                 chunk.mean_field = mf.to_numpy()[:, :n]

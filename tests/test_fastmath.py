@@ -61,3 +61,25 @@ def test_sigmoid_error_and_saturation(values):
     assert np.all((sg >= 0.0) & (sg <= 1.0))
     assert sg[x >= 20].min() == 1.0 and sg[x <= -90].max() == 0.0
     assert sg[x == 0.0][0] == 0.5
+
+
+@ti.kernel
+def _sincos(x: ti.types.ndarray(), s: ti.types.ndarray(), c: ti.types.ndarray()):
+    for i in range(x.shape[0]):
+        s[i], c[i] = fastmath.sincos(x[i])
+
+
+def test_sincos_error():
+    # Headings live in [-pi, pi) and midpoint headings just beyond.
+    x = np.concatenate([np.linspace(-30, 30, 400_001), np.linspace(-4, 4, 100_001)])
+    x = np.concatenate([x, [0.0, np.pi / 4, np.pi / 2, np.pi, -np.pi]]).astype(np.float32)
+    s, c = np.empty_like(x), np.empty_like(x)
+    _sincos(x, s, c)
+    x64 = x.astype(np.float64)
+    near = np.abs(x64) <= 4
+    for got, want in ((s, np.sin(x64)), (c, np.cos(x64))):
+        err = np.abs(got - want)
+        assert err[near].max() < 1.5e-7  # about one float32 ulp of 1
+        # fast_math folds the three-part reduction, so the error grows with |x|, as for exp
+        assert err.max() < 3e-6
+    assert np.all(np.abs(s) <= 1.0) and np.all(np.abs(c) <= 1.0)
