@@ -28,11 +28,37 @@ format: $(STAMP)
 	$(BIN)/ruff check --fix taichi_swarm tests
 	$(BIN)/ruff format taichi_swarm tests
 
+# make bench: the paper's evaluation table, the cost growth over S and N, and peak memory
+# (~7 min on 2 cores); JSON into $(BENCH_DIR). BENCH_ARGS adds flags (taichi-swarm bench --help).
+BENCH_DIR ?= runs/bench
+BENCH_ARGS ?=
 bench: $(STAMP)
-	$(BIN)/taichi-swarm bench --arch $(ARCH)
+	mkdir -p $(BENCH_DIR)
+	$(BIN)/taichi-swarm bench --arch $(ARCH) --suite main growth memory \
+		--out $(BENCH_DIR)/bench-$(ARCH).json $(BENCH_ARGS)
 
-bench-gpu: $(STAMP)
-	$(BIN)/taichi-swarm bench --arch cuda
+# make bench-gpu: the same suites on a GPU, with the growth over S up to 15000 swarms, then the
+# CPU-against-CUDA agreement (report and test). It needs no virtual environment: without .venv it
+# runs python3 on the wheels of .whl/, unpacked once into $(GPU_SITE) (docs/gpu.md).
+GPU_ARCH ?= cuda
+GPU_SITE ?= /tmp/site
+GPU_SWARMS ?= 1 10 100 1000 1500 4500 10000 15000
+ifneq ($(wildcard $(BIN)/python),)
+GPU_PYTHON ?= $(BIN)/python
+else
+GPU_PYTHON ?= python3
+GPU_ENV ?= PYTHONPATH=$(GPU_SITE):$(CURDIR)
+endif
+bench-gpu:
+	@if [ ! -x $(BIN)/python ] && [ ! -d $(GPU_SITE)/taichi ]; then \
+		echo "installing .whl/*.whl into $(GPU_SITE) (docs/gpu.md)"; \
+		$(GPU_PYTHON) -m pip install -q --no-index --no-deps --no-compile --target $(GPU_SITE) \
+			.whl/*.whl || exit 1; fi
+	mkdir -p $(BENCH_DIR)
+	$(GPU_ENV) $(GPU_PYTHON) -m taichi_swarm.cli bench --arch $(GPU_ARCH) --suite all \
+		--growth-swarms $(GPU_SWARMS) --out $(BENCH_DIR)/bench-$(GPU_ARCH).json $(BENCH_ARGS)
+	$(GPU_ENV) TAICHI_SWARM_TEST_GPU=1 $(GPU_PYTHON) -m pytest -q -p no:cacheprovider \
+		tests/test_gpu_agreement.py
 
 evolve: $(STAMP)
 	$(BIN)/taichi-swarm evolve --config runs/$(EXPERIMENT).toml --arch $(ARCH)

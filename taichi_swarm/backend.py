@@ -10,6 +10,7 @@ import os
 import platform
 
 ARCHES = ("cpu", "cuda", "vulkan", "metal", "gpu")
+GPU_ARCHES = ("cuda", "vulkan", "metal")  # what "gpu" tries, in this order
 _state: dict = {}
 
 
@@ -35,12 +36,14 @@ def init(arch: str = "cpu", cpu_threads: int | None = None, **options) -> dict:
         )
     import taichi as ti
 
+    if arch == "gpu":
+        arch = _first_gpu()
     kwargs = dict(
         arch=getattr(ti, arch),
         default_fp=ti.f32,
         default_ip=ti.i32,
         enable_fallback=False,  # never report CPU numbers as GPU ones
-        log_level=ti.WARN,
+        log_level=ti.ERROR,  # Taichi's own probe warnings; our error line says it all
         unrolling_limit=0,  # the 9 x 9 reservoir is unrolled on purpose (81 statements)
     )
     if cpu_threads is not None:
@@ -50,9 +53,29 @@ def init(arch: str = "cpu", cpu_threads: int | None = None, **options) -> dict:
         ti.init(**kwargs)
     except Exception as exc:  # Taichi raises RuntimeError or its own types
         raise RuntimeError(f"arch: backend {arch!r} could not start ({exc})") from None
+    ti.set_logging_level(ti.WARN)
     actual = str(ti.lang.impl.current_cfg().arch).split(".")[-1]
     _state.update(request=request, arch=actual, cpu_threads=cpu_threads)
     return backend_info()
+
+
+def _first_gpu() -> str:
+    """The first of cuda, vulkan, metal that starts, each tried in a child process: Taichi's
+    own "gpu" choice also tries OpenGL, whose start-up can crash the whole process."""
+    import subprocess
+    import sys
+
+    for arch in GPU_ARCHES:
+        probe = f"import taichi as ti; ti.init(arch=ti.{arch}, enable_fallback=False)"
+        try:
+            ok = subprocess.run([sys.executable, "-c", probe], capture_output=True,
+                                timeout=120).returncode == 0  # fmt: skip
+        except subprocess.TimeoutExpired:
+            ok = False
+        if ok:
+            return arch
+    raise RuntimeError(f"arch: backend 'gpu' could not start (none of {', '.join(GPU_ARCHES)} "
+                       "is available)")  # fmt: skip
 
 
 def ensure_init(arch: str = "cpu") -> None:

@@ -5,14 +5,22 @@ slow, so it simulates `ref_duration` seconds (5 s by default) and its rate is sc
 evaluation (the cost per period is about constant, so evaluations/s scale with 1 / duration).
 Taichi runs `duration` (600 s by default) after one warm-up call that compiles the kernels.
 Every rate is in paper evaluations (one swarm for 600 s) per second.
+
+This module also holds what the other benchmark suites share: the workload, the reference's
+timing, the run environment (backend, machine, commit) and the number formats of the README's
+markdown tables. `bench_growth` times the cost growth over S and N, `memory` the peak memory.
 """
 
 from __future__ import annotations
 
-import json
+import dataclasses
+import os
 import platform
+import subprocess
+import sys
 import time
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
@@ -23,6 +31,7 @@ from .simulator import Simulator
 
 PAPER_DURATION = 600.0
 DEFAULT_CASES = ((1, 14), (50, 14), (500, 14), (1500, 14), (500, 5), (500, 50))
+SUPERSCRIPT = str.maketrans("-0123456789", "⁻⁰¹²³⁴⁵⁶⁷⁸⁹")
 
 
 @dataclass
@@ -35,9 +44,13 @@ class BenchRow:
     ref_seconds: float | None = None  # wall time of the reference's shorter run
     ref_evals_per_s: float | None = None
     ratio: float | None = None
+    search: str | None = None  # neighbour search that ran, where the config has that field
 
 
+# Shared pieces ---------------------------------------------------------------------------------
 def _workload(cfg: SimConfig, S: int, seed: int = 0):
+    """Random genomes (S, 18) U(-2, 2), reservoirs (S, 9, 9) U(-1, 1) and spawns (S, N, 2),
+    (S, N) from seeds 1000 * seed + 0 .. S - 1: the same for Taichi and the reference."""
     rng = np.random.default_rng(seed)
     genomes = rng.uniform(-2, 2, (S, GENOME_SIZE))
     w = rng.uniform(-1, 1, (S, *cfg.reservoir_shape))
@@ -45,6 +58,100 @@ def _workload(cfg: SimConfig, S: int, seed: int = 0):
     return genomes, w, pos, head
 
 
+def search_used(sim: Simulator) -> str | None:
+    """The neighbour search a Simulator runs ("all_pairs", "grid"), None where the model has no
+    such setting. "auto" is resolved through the config's `uses_grid` where it has one."""
+    for name in ("neighbour_search_used", "neighbour_search"):
+        value = getattr(sim, name, None)
+        if isinstance(value, str):
+            return value
+    cfg = sim.cfg
+    if "neighbour_search" not in {f.name for f in dataclasses.fields(cfg)}:
+        return None
+    value = str(cfg.neighbour_search)
+    uses_grid = getattr(cfg, "uses_grid", None)
+    if value == "auto" and isinstance(uses_grid, bool):
+        return "grid" if uses_grid else "all_pairs"
+    return value
+
+
+def time_reference(cfg: SimConfig, pos, head, genomes, w) -> float:
+    """Wall seconds of `reference.rollout` over cfg.duration from (pos, head), float64 NumPy."""
+    grid = landscapes.field_grid(cfg)
+    t = time.perf_counter()
+    reference.rollout(cfg, grid, pos, head, genomes, w)
+    return time.perf_counter() - t
+
+
+def git_commit() -> str:
+    """Short commit of the checkout this package runs from ("-dirty" with uncommitted changes to
+    tracked files). TAICHI_SWARM_COMMIT, where set, names it instead (a copied tree without
+    .git, as on a GPU machine); "unknown" where neither is there."""
+    if os.environ.get("TAICHI_SWARM_COMMIT"):
+        return os.environ["TAICHI_SWARM_COMMIT"]
+    here = Path(__file__).resolve().parent
+    try:
+        git = dict(cwd=here, capture_output=True, text=True, timeout=10)
+        sha = subprocess.run(["git", "rev-parse", "--short", "HEAD"], check=True, **git).stdout
+        dirty = subprocess.run(["git", "diff", "--quiet", "HEAD", "--"], **git).returncode != 0
+        sha = sha.strip()
+        return sha + ("-dirty" if dirty else "") if sha else "unknown"
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+
+
+def cpu_model() -> str:
+    """The CPU's model name (/proc/cpuinfo), else platform.processor() or the machine type."""
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
+
+
+def environment() -> dict:
+    """What every benchmark output records: the backend that ran (backend_info), the commit,
+    the machine and the versions. Taichi must be initialised."""
+    return {
+        "backend": backend.backend_info(), "commit": git_commit(), "cpu": cpu_model(),
+        "cpu_count": os.cpu_count(), "machine": platform.platform(),
+        "python": platform.python_version(), "numpy": np.__version__,
+    }  # fmt: skip
+
+
+def format_environment(env: dict) -> str:
+    b = env["backend"]
+    return (
+        f"backend: {b.get('arch')} on {b.get('device')}, {b.get('cpu_threads')} CPU threads, "
+        f"Taichi {b.get('taichi_version')}; CPU {env['cpu']} ({env['cpu_count']} cores); "
+        f"Python {env['python']}, NumPy {env['numpy']}; commit {env['commit']}"
+    )
+
+
+def sci(x: float | None, digits: int = 2) -> str:
+    """x as README writes it: 1.1·10⁷ (digits significant figures), "-" for None."""
+    if x is None:
+        return "-"
+    if x == 0 or 1e-2 <= abs(x) < 1e4:
+        return f"{x:.0f}" if abs(x) >= 10**digits else f"{x:.{digits}g}"
+    mant, exp = f"{x:.{digits - 1}e}".split("e")
+    return f"{mant}·10{str(int(exp)).translate(SUPERSCRIPT)}"
+
+
+def rate(x: float | None) -> str:
+    """Evaluations/s: one decimal from 10 up, three significant figures below, "-" for None."""
+    if x is None:
+        return "-"
+    return f"{x:.1f}" if x >= 10 else f"{x:#.3g}"
+
+
+def times(x: float | None) -> str:
+    return "-" if x is None else f"{x:.0f}×" if x >= 10 else f"{x:.2g}×"
+
+
+# The main table ---------------------------------------------------------------------------------
 def bench_case(
     S: int, N: int, duration: float = 600.0, ref_duration: float | None = 5.0, arena: float = 10.0
 ) -> BenchRow:
@@ -62,62 +169,47 @@ def bench_case(
     substeps = S * N * cfg.n_periods * cfg.substeps
     # Rates are in paper evaluations (600 s) per second, whatever `duration` was simulated.
     row = BenchRow(S, N, secs, S / secs * duration / PAPER_DURATION, substeps / secs)
+    row.search = search_used(sim)
     if ref_duration:
-        rcfg = cfg.replace(duration=ref_duration)
-        grid = landscapes.field_grid(rcfg)
-        t = time.perf_counter()
-        reference.rollout(rcfg, grid, pos, head, genomes, w)
-        row.ref_seconds = time.perf_counter() - t
+        row.ref_seconds = time_reference(cfg.replace(duration=ref_duration), pos, head, genomes, w)
         row.ref_evals_per_s = S / row.ref_seconds * ref_duration / PAPER_DURATION
         row.ratio = row.taichi_evals_per_s / row.ref_evals_per_s
     return row
 
 
-def format_table(rows: list[BenchRow], info: dict) -> str:
-    head = (
-        f"Benchmark: paper evaluation ({rows[0].n_robots if rows else 14} robots default, "
-        f"600 s = 6000 periods x 2 substeps); backend {info.get('arch')} on "
-        f"{info.get('device')}, {info.get('cpu_threads')} threads\n"
-    )
+def format_table(rows: list[BenchRow], env: dict) -> str:
+    """The README's markdown table, after a line that names the backend and the commit."""
+    search = any(r.search for r in rows)
     lines = [
-        "| S | N | Taichi evals/s | Taichi robot-substeps/s | NumPy ref evals/s | ratio |",
-        "|---:|---:|---:|---:|---:|---:|",
+        f"Benchmark: paper evaluation (one swarm for 600 s = 6000 periods x 2 substeps); "
+        f"{format_environment(env)}",
+        "",
+        "| S swarms | N robots | Taichi evals/s | Taichi robot-substeps/s | NumPy reference "
+        "evals/s | ratio |" + (" search |" if search else ""),
+        "|---:|---:|---:|---:|---:|---:|" + ("---|" if search else ""),
     ]
     for r in rows:
-        ref = f"{r.ref_evals_per_s:.3g}" if r.ref_evals_per_s else "-"
-        ratio = f"{r.ratio:.0f}x" if r.ratio else "-"
         lines.append(
-            f"| {r.n_swarms} | {r.n_robots} | {r.taichi_evals_per_s:.1f} | "
-            f"{r.taichi_robot_substeps_per_s:.3g} | {ref} | {ratio} |"
+            f"| {r.n_swarms} | {r.n_robots} | {rate(r.taichi_evals_per_s)} | "
+            f"{sci(r.taichi_robot_substeps_per_s)} | {rate(r.ref_evals_per_s)} | {times(r.ratio)} |"
+            + (f" {r.search or '-'} |" if search else "")
         )
-    return head + "\n".join(lines)
+    return "\n".join(lines)
 
 
 def run_bench(
     cases=DEFAULT_CASES, duration: float = 600.0, ref_duration: float | None = 5.0,
-    out: str | None = None, progress=print,
+    progress=print,
 ) -> list[BenchRow]:  # fmt: skip
-    """Run every (S, N) case, print the table, optionally write JSON to `out`."""
-    backend.ensure_init()
-    info = backend.backend_info()
+    """Run every (S, N) case and print the table; Taichi must be initialised."""
     rows = []
     for S, N in cases:
         row = bench_case(S, N, duration=duration, ref_duration=ref_duration)
-        progress(
-            f"S={S:5d} N={N:3d}: taichi {row.taichi_evals_per_s:8.1f} evals/s"
-            + (
-                f", reference {row.ref_evals_per_s:.3g} evals/s, {row.ratio:.0f}x"
-                if row.ratio
-                else ""
-            )
-        )
+        ref = ""
+        if row.ratio:
+            ref = f", reference {row.ref_evals_per_s:.3g} evals/s, {row.ratio:.0f}x"
+        progress(f"S={S:5d} N={N:4d}: taichi {row.taichi_evals_per_s:8.1f} evals/s{ref}")
+        sys.stdout.flush()
         rows.append(row)
-    progress(format_table(rows, info))
-    if out:
-        payload = {
-            "backend": info, "machine": platform.platform(), "duration_seconds": duration,
-            "ref_duration_seconds": ref_duration, "rows": [r.__dict__ for r in rows],
-        }  # fmt: skip
-        with open(out, "w") as fh:
-            json.dump(payload, fh, indent=1)
+    progress(format_table(rows, environment()))
     return rows

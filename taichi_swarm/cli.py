@@ -22,16 +22,65 @@ def _add_arch(p: argparse.ArgumentParser) -> None:
     p.add_argument("--cpu-threads", type=int, default=None, help="cap on CPU threads")
 
 
-def cmd_bench(args: argparse.Namespace) -> int:
-    from .bench import DEFAULT_CASES, run_bench
+BENCH_SUITES = ("main", "growth", "memory", "agreement", "all")
 
-    backend.init(args.arch or "cpu", cpu_threads=args.cpu_threads)
-    print(f"backend: {backend.backend_info()}")
-    cases = DEFAULT_CASES
-    if args.swarms or args.robots:
-        cases = [(s, n) for s in (args.swarms or [500]) for n in (args.robots or [14])]
+
+def cmd_bench(args: argparse.Namespace) -> int:
+    import dataclasses
+    import json
+
+    from .bench import DEFAULT_CASES, environment, format_environment, run_bench
+
+    least = {"swarms": 1, "robots": 1, "growth_swarms": 1, "growth_robots": 1,
+             "growth_at_swarms": 1, "memory_swarms": 2}  # fmt: skip
+    for name, low in least.items():
+        value = getattr(args, name)
+        if value is not None and min(value if isinstance(value, list) else [value]) < low:
+            raise ValueError(f"--{name.replace('_', '-')}: expected integers >= {low}")
+    for name in ("duration", "ref_duration", "growth_work", "memory_duration"):
+        if not getattr(args, name) > 0:
+            raise ValueError(f"--{name.replace('_', '-')}: expected a positive number")
+    suites = set(args.suite)
+    if "all" in suites:
+        suites = set(BENCH_SUITES) - {"all"}
+    arch = args.arch or "cpu"
+    backend.init(arch, cpu_threads=args.cpu_threads)
+    env = environment()
+    print(format_environment(env), flush=True)
     ref_duration = None if args.no_reference else args.ref_duration
-    run_bench(cases, duration=args.duration, ref_duration=ref_duration, out=args.out)
+    payload: dict = {"environment": env, "backend": env["backend"], "commit": env["commit"],
+                     "machine": env["machine"]}  # fmt: skip
+    if "main" in suites:
+        cases = DEFAULT_CASES
+        if args.swarms or args.robots:
+            cases = [(s, n) for s in (args.swarms or [500]) for n in (args.robots or [14])]
+        rows = run_bench(cases, duration=args.duration, ref_duration=ref_duration)
+        payload.update(duration_seconds=args.duration, ref_duration_seconds=ref_duration,
+                       rows=[dataclasses.asdict(r) for r in rows])  # fmt: skip
+    if "growth" in suites:
+        from .bench_growth import run_growth
+
+        rows = run_growth(args.growth_swarms, args.growth_robots, args.growth_at_swarms,
+                          work=args.growth_work, reference=not args.no_reference)  # fmt: skip
+        payload["growth"] = [dataclasses.asdict(r) for r in rows]
+    if "memory" in suites:
+        from .memory import run_memory
+
+        rows = run_memory(arch, args.cpu_threads, n_swarms=args.memory_swarms,
+                          duration=args.memory_duration)  # fmt: skip
+        payload["memory"] = [dataclasses.asdict(r) | {"peak_above_init": r.peak_above_init}
+                             for r in rows]  # fmt: skip
+    if "agreement" in suites:
+        if arch == "cpu":
+            print("agreement: skipped (it compares --arch with cpu; give a GPU --arch)")
+        else:
+            from .bench_agreement import run_agreement
+
+            payload["agreement"] = run_agreement("cpu", arch)
+    if args.out:
+        with open(args.out, "w") as fh:
+            json.dump(payload, fh, indent=1, default=float)
+        print(f"written: {args.out}")
     return 0
 
 
@@ -136,12 +185,29 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("bench", help="time the paper's evaluation on Taichi and the reference")
     _add_arch(p)
+    p.add_argument("--suite", nargs="+", choices=BENCH_SUITES, default=["main"], help=(
+        "main: the paper's evaluation table (default); growth: cost over S and N; memory: peak "
+        "memory; agreement: --arch against cpu; all: every one"))  # fmt: skip
     p.add_argument("--swarms", type=int, nargs="+", help="batch sizes S (default: the table)")
     p.add_argument("--robots", type=int, nargs="+", help="swarm sizes N")
     p.add_argument("--duration", type=float, default=600.0, help="simulated seconds (Taichi)")
     p.add_argument("--ref-duration", type=float, default=5.0, help="simulated s (reference)")
     p.add_argument("--no-reference", action="store_true", help="skip the NumPy reference")
-    p.add_argument("--out", default=None, help="write the rows as JSON here")
+    g = p.add_argument_group("growth", "the cost-growth table (--suite growth)")
+    g.add_argument("--growth-swarms", type=int, nargs="+", default=[1, 10, 100, 1000, 10000],
+                   metavar="S", help="batch sizes at N = 14 (default 1 10 ... 10000)")  # fmt: skip
+    g.add_argument("--growth-robots", type=int, nargs="+", default=[5, 14, 50, 200, 1000],
+                   metavar="N", help="swarm sizes (default 5 14 50 200 1000)")  # fmt: skip
+    g.add_argument("--growth-at-swarms", type=int, default=100, metavar="S",
+                   help="the S of the series over N (default 100)")  # fmt: skip
+    g.add_argument("--growth-work", type=float, default=1.5e9, metavar="W",
+                   help="robot-pair-substeps per row (default 1.5e9, ~4 s on 2 cores)")  # fmt: skip
+    g = p.add_argument_group("memory", "peak memory (--suite memory)")
+    g.add_argument("--memory-swarms", type=int, default=1500, metavar="S",
+                   help="swarms of the generation and recording (default 1500)")  # fmt: skip
+    g.add_argument("--memory-duration", type=float, default=600.0, metavar="SECONDS",
+                   help="simulated s (default 600; same peak past 100)")  # fmt: skip
+    p.add_argument("--out", default=None, help="write every suite's rows as JSON here")
     p.set_defaults(func=cmd_bench)
 
     p = sub.add_parser("evolve", help="evolve controllers (DE) into runs/<experiment>/")

@@ -1,0 +1,74 @@
+"""`taichi-swarm bench`: an explicitly asked backend or a one-line error, and every suite."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+from helpers import cli
+
+
+@pytest.mark.parametrize("arch", ["cuda", "vulkan", "metal"])
+def test_bench_never_falls_back_from_an_asked_backend(arch):
+    proc = cli("bench", "--arch", arch, "--swarms", "1", "--duration", "0.1", "--no-reference")
+    if proc.returncode == 0:  # the backend exists here: it must be the one that ran
+        assert f"backend: {arch} on " in proc.stdout
+        return
+    assert proc.returncode == 2, proc.stderr
+    assert "Traceback" not in proc.stderr
+    errors = [line for line in proc.stderr.splitlines() if line.startswith("error:")]
+    assert len(errors) == 1 and errors[0].startswith(f"error: arch: backend {arch!r}"), errors
+    assert "backend: x64" not in proc.stdout and "backend: arm64" not in proc.stdout
+
+
+def test_any_gpu_is_a_gpu_or_a_one_line_error():
+    # "gpu" tries cuda, vulkan, metal in child processes (Taichi's own choice also tries
+    # OpenGL, whose start-up crashes the process on some machines without a GPU).
+    proc = cli("bench", "--arch", "gpu", "--swarms", "1", "--duration", "0.1", "--no-reference")
+    if proc.returncode == 0:
+        assert "backend: x64" not in proc.stdout and "backend: arm64" not in proc.stdout
+        return
+    assert proc.returncode == 2, proc.stderr
+    errors = [line for line in proc.stderr.splitlines() if line.startswith("error:")]
+    assert errors == [
+        "error: arch: backend 'gpu' could not start (none of cuda, vulkan, metal is available)"
+    ]
+
+
+def test_bench_runs_every_suite_and_writes_json(tmp_path):
+    out = tmp_path / "bench.json"
+    proc = cli(
+        "bench", "--suite", "all", "--arch", "cpu", "--swarms", "2", "--robots", "5",
+        "--duration", "1", "--ref-duration", "0.2", "--growth-swarms", "1", "--growth-robots",
+        "5", "--growth-at-swarms", "1", "--growth-work", "1e3", "--memory-swarms", "4",
+        "--memory-duration", "1", "--out", str(out),
+    )  # fmt: skip
+    assert proc.returncode == 0, proc.stderr
+    first = proc.stdout[proc.stdout.index("backend: ") :].splitlines()[0]
+    assert " CPU threads, Taichi 1.7" in first and "; commit " in first
+    for text in ("| 2 | 5 | ", "**Cost growth over S (N = 14)**", "| generation | 4 x 14 | 1 s |",
+                 "| recorded_rollout | 1 x 14 |", "agreement: skipped"):  # fmt: skip
+        assert text in proc.stdout
+    data = json.loads(out.read_text())
+    assert data["backend"]["arch"] in ("x64", "arm64") and data["commit"]
+    assert [r["n_swarms"] for r in data["rows"]] == [2]
+    assert [(r["n_swarms"], r["n_robots"]) for r in data["growth"]] == [(1, 14), (1, 5)]
+    assert [r["case"] for r in data["memory"]] == ["generation", "recorded_rollout",
+                                                   "recording_chunk"]  # fmt: skip
+    assert all(r["peak_above_init"] >= 0 and r["device_bytes"] > 0 for r in data["memory"])
+
+
+def test_bench_bad_suite_is_a_usage_error():
+    proc = cli("bench", "--suite", "nothing")
+    assert proc.returncode == 2 and "invalid choice" in proc.stderr
+
+
+@pytest.mark.parametrize(
+    "args, message",
+    [(["--growth-swarms", "0"], "--growth-swarms: expected integers >= 1"),
+     (["--memory-swarms", "1"], "--memory-swarms: expected integers >= 2"),
+     (["--growth-work", "0"], "--growth-work: expected a positive number")],
+)  # fmt: skip
+def test_bench_bad_sizes_are_one_line_errors(args, message):
+    proc = cli("bench", *args)
+    assert proc.returncode == 2 and proc.stderr.strip() == f"error: {message}"
