@@ -23,7 +23,7 @@ from .fastmath import sigmoid, softplus
 
 PI = math.pi
 TWO_PI = 2.0 * math.pi
-TASKS = 4096  # outer-loop iterations of `rollout`, see `task_swarms`
+TASKS = 4096  # outer-loop iterations of `rollout` on the CPU, see `task_swarms`
 COINCIDENT = 1e-9  # m: centres closer than this are pushed apart along +-x (SPEC section 2)
 
 Params = ti.types.struct(
@@ -283,14 +283,16 @@ def rollout_swarm(
 
 
 @ti.func
-def task_swarms(task, n_swarms):
-    """Swarms [first, last) of outer-loop task `task` (0 .. TASKS - 1).
+def task_swarms(task, n_swarms, tasks):
+    """Swarms [first, last) of outer-loop task `task` (0 .. tasks - 1).
 
-    Task t steps swarms [t S / TASKS, (t + 1) S / TASKS): Taichi's CPU scheduler splits an
-    outer loop into blocks of >= 512 iterations, so a loop over a few hundred swarms would run
-    on one thread; spreading them over TASKS keeps every core busy."""
-    first = ti.cast(ti.cast(task, ti.i64) * n_swarms // TASKS, ti.i32)
-    last = ti.cast(ti.cast(task + 1, ti.i64) * n_swarms // TASKS, ti.i32)
+    Task t steps swarms [t S / tasks, (t + 1) S / tasks). On the CPU tasks = TASKS: Taichi's
+    scheduler splits an outer loop into blocks of >= 512 iterations, so a loop over a few
+    hundred swarms would run on one thread; spreading them over TASKS keeps every core busy.
+    On a GPU tasks = S, a thread per swarm, in blocks of 32 threads (`ti.loop_config` at the
+    loops) so that a few thousand swarms reach every multiprocessor."""
+    first = ti.cast(ti.cast(task, ti.i64) * n_swarms // tasks, ti.i32)
+    last = ti.cast(ti.cast(task + 1, ti.i64) * n_swarms // tasks, ti.i32)
     return first, last
 
 
@@ -298,7 +300,7 @@ def task_swarms(task, n_swarms):
 def rollout(
     pos: NdVec2, head: Nd2, wout: Nd3, wres: Nd4, grid: Nd2, cmd: NdVec2, disp: NdVec2,
     fit: Nd1, mean_field: Nd2, order: Nd2, collisions: NdI2, rec_pos: NdVec2x3, rec_head: Nd3,
-    p: Params, n_periods: ti.i32, t0: ti.i32, record_every: ti.i32,
+    p: Params, n_periods: ti.i32, t0: ti.i32, record_every: ti.i32, tasks: ti.i32,
     paper: ti.template(), walls: ti.template(), traces: ti.template(), record: ti.template(),
     cell_start: NdI2, cell_items: NdI2, robot_cell: NdI2, near: NdI3, ref: NdVec2,
     use_grid: ti.template(),
@@ -313,8 +315,9 @@ def rollout(
     robot_cell (S, N), near (S, N, MAX_NEAR + 1) i32 and ref (S, N) vec2; any shape when off.
     """
     n_swarms = pos.shape[0]
-    for task in range(TASKS):
-        first, last = task_swarms(task, n_swarms)
+    ti.loop_config(block_dim=32)
+    for task in range(tasks):
+        first, last = task_swarms(task, n_swarms, tasks)
         for s in range(first, last):
             rollout_swarm(s, pos, head, wout, wres, grid, cmd, disp, fit, mean_field, order,
                           collisions, rec_pos, rec_head, p, n_periods, t0, record_every,
@@ -324,14 +327,15 @@ def rollout(
 
 @ti.kernel
 def observe(pos: NdVec2, head: Nd2, wout: Nd3, wres: Nd4, grid: Nd2, obs: Nd3, act: Nd3,
-            p: Params, paper: ti.template(), cell_start: NdI2, cell_items: NdI2,
-            robot_cell: NdI2, use_grid: ti.template()):  # fmt: skip
+            p: Params, tasks: ti.i32, paper: ti.template(), cell_start: NdI2,
+            cell_items: NdI2, robot_cell: NdI2, use_grid: ti.template()):  # fmt: skip
     """obs (S, N, 9): inputs s of the current state; act (S, N, 2): the controller's a.
 
     use_grid and the scratch arrays as in `rollout`; the observations are the same either way.
     """
-    for task in range(TASKS):
-        first, last = task_swarms(task, pos.shape[0])
+    ti.loop_config(block_dim=32)
+    for task in range(tasks):
+        first, last = task_swarms(task, pos.shape[0], tasks)
         for s in range(first, last):
             if ti.static(use_grid):
                 nb.build(s, pos, p.n, nb.cell_side(sense_radius(p)), cell_start, cell_items,

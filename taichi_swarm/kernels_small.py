@@ -31,6 +31,7 @@ from .kernels import (
     Params,
     field_at,
     load_weights,
+    task_swarms,
     wrap,
 )  # fmt: skip
 from .neighbours import quadrant_local
@@ -234,17 +235,11 @@ def rollout_small(
     t0: ti.i32, record_every: ti.i32, tasks: ti.i32, nc: ti.template(), paper: ti.template(),
     walls: ti.template(), traces: ti.template(), record: ti.template(),
 ):  # fmt: skip
-    """`kernels.rollout` for N <= nc <= MAX_SMALL (same arguments, less the scratch arrays).
-
-    tasks: outer-loop iterations that share the swarms out, `kernels.TASKS` on the CPU (see
-    kernels.rollout) and S on a GPU, where every swarm gets its own thread; blocks of 32
-    threads spread a batch of a few thousand swarms over all the GPU's multiprocessors.
-    """
-    n_swarms = pos.shape[0]
+    """`kernels.rollout` for N <= nc <= MAX_SMALL (same arguments, less the scratch arrays);
+    tasks as there (`kernels.task_swarms`)."""
     ti.loop_config(block_dim=32)
     for task in range(tasks):
-        first = ti.cast(ti.cast(task, ti.i64) * n_swarms // tasks, ti.i32)
-        last = ti.cast(ti.cast(task + 1, ti.i64) * n_swarms // tasks, ti.i32)
+        first, last = task_swarms(task, pos.shape[0], tasks)
         for s in range(first, last):
             rollout_swarm_small(s, pos, head, wout, wres, grid, fit, mean_field, order,
                                 collisions, rec_pos, rec_head, p, n_periods, t0, record_every,

@@ -196,7 +196,8 @@ class Simulator:
         act = self._buffer("act", ti.f32, (S, N, 2))
         kernels.observe(
             self._pos, self._head, self._wout, self._wres, self._grid, obs, act,
-            self._params, self.cfg.controller == "paper", *self._cells[:3], self.cfg.uses_grid,
+            self._params, self._tasks, self.cfg.controller == "paper", *self._cells[:3],
+            self.cfg.uses_grid,
         )  # fmt: skip
         return obs.to_numpy(), act.to_numpy()
 
@@ -256,7 +257,8 @@ class Simulator:
         kernels.rollout(
             self._pos, self._head, self._wout, self._wres, self._grid, self._cmd,
             self._disp, self._fit, mf, order, coll, rpos, rhead, self._params, n, t0,
-            record_every, paper, walls, traces, record, *self._cells, self.cfg.uses_grid,
+            record_every, self._tasks, paper, walls, traces, record, *self._cells,
+            self.cfg.uses_grid,
         )  # fmt: skip
 
     def run_chunks(
