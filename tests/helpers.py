@@ -25,6 +25,32 @@ def cli(*args: str, cwd: Path | None = None) -> subprocess.CompletedProcess:
     )  # fmt: skip
 
 
+def marked_outputs(script: str, args: list, mark: str) -> list[str]:
+    """Run `python -c script ARG` for every ARG, concurrently, each a fresh process (its own
+    ti.init, on the CPU whatever TAICHI_SWARM_TEST_ARCH says); returns, per ARG, the one
+    line of its output that starts with `mark`, less the mark."""
+    env = {k: v for k, v in os.environ.items() if k != "TAICHI_SWARM_TEST_ARCH"}
+    procs = [
+        subprocess.Popen(
+            [sys.executable, "-c", script, str(a)],
+            cwd=Path(__file__).resolve().parents[1],
+            env=env,
+            text=True,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+        )  # fmt: skip
+        for a in args
+    ]
+    outputs = []
+    for a, proc in zip(args, procs, strict=True):
+        out, err = proc.communicate(timeout=300)
+        assert proc.returncode == 0, f"argument {a} failed:\n{err[-3000:]}"
+        lines = [line for line in out.splitlines() if line.startswith(mark)]
+        assert len(lines) == 1, out
+        outputs.append(lines[0][len(mark) :])
+    return outputs
+
+
 def assert_versions(attrs) -> None:
     """The software versions a file's provenance attributes must record."""
     assert attrs["package_version"] == ts.__version__

@@ -7,16 +7,13 @@ so nothing depends on scheduling.
 from __future__ import annotations
 
 import os
-import subprocess
-import sys
-from pathlib import Path
 
 import numpy as np
+from helpers import marked_outputs
 
 import taichi_swarm as ts
 from taichi_swarm import seeds as seedlib
 
-ROOT = Path(__file__).resolve().parents[1]
 STEPS = 300
 MARK = "FITNESS:"
 
@@ -56,28 +53,8 @@ def _problem():
 
 
 def _run_processes(threads: list[int]) -> list[str]:
-    """Start one process per thread count (concurrently), return their fitness hex strings."""
-    env = dict(os.environ)
-    env.pop("TAICHI_SWARM_TEST_ARCH", None)
-    procs = [
-        subprocess.Popen(
-            [sys.executable, "-c", SCRIPT, str(k)],
-            cwd=ROOT,
-            env=env,
-            text=True,
-            stdout=subprocess.PIPE,
-            stderr=subprocess.PIPE,
-        )  # fmt: skip
-        for k in threads
-    ]
-    outputs = []
-    for k, proc in zip(threads, procs, strict=True):
-        out, err = proc.communicate(timeout=300)
-        assert proc.returncode == 0, f"cpu_threads={k} failed:\n{err[-3000:]}"
-        lines = [line for line in out.splitlines() if line.startswith(MARK)]
-        assert len(lines) == 1, out
-        outputs.append(lines[0][len(MARK) :])
-    return outputs
+    """One process per thread count (concurrently): their fitness hex strings."""
+    return marked_outputs(SCRIPT, threads, MARK)
 
 
 def test_bit_identical_across_processes_and_thread_counts():

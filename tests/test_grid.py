@@ -10,17 +10,14 @@ there they must agree to float32 tolerance.)
 from __future__ import annotations
 
 import os
-import subprocess
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers import marked_outputs
 
 import taichi_swarm as ts
 from taichi_swarm.config import GRID_THRESHOLD
 
-ROOT = Path(__file__).resolve().parents[1]
 CPU = os.environ.get("TAICHI_SWARM_TEST_ARCH", "cpu") == "cpu"
 S = 3
 
@@ -223,21 +220,5 @@ print("{MARK}" + blob.hex(), flush=True)
 
 
 def test_grid_bit_identical_across_thread_counts():
-    env = {k: v for k, v in os.environ.items() if k != "TAICHI_SWARM_TEST_ARCH"}
-    procs = [
-        subprocess.Popen(
-            [sys.executable, "-c", SCRIPT, str(k)],
-            cwd=ROOT,
-            env=env,
-            text=True,
-            stdout=subprocess.PIPE,
-            stderr=subprocess.PIPE,
-        )  # fmt: skip
-        for k in (1, 2)
-    ]
-    blobs = []
-    for proc in procs:
-        out, err = proc.communicate(timeout=300)
-        assert proc.returncode == 0, err[-3000:]
-        blobs += [line[len(MARK) :] for line in out.splitlines() if line.startswith(MARK)]
-    assert len(blobs) == 2 and blobs[0] == blobs[1]
+    blobs = marked_outputs(SCRIPT, [1, 2], MARK)
+    assert blobs[0] == blobs[1]
