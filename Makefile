@@ -29,7 +29,7 @@ format: $(STAMP)
 	$(BIN)/ruff format taichi_swarm tests
 
 # make bench: the paper's evaluation table, the cost growth over S and N, and peak memory
-# (~7 min on 2 cores); JSON into $(BENCH_DIR). BENCH_ARGS adds flags (taichi-swarm bench --help).
+# (~3 min on 2 cores); JSON into $(BENCH_DIR). BENCH_ARGS adds flags (taichi-swarm bench --help).
 BENCH_DIR ?= runs/bench
 BENCH_ARGS ?=
 bench: $(STAMP)
