@@ -4,7 +4,8 @@ Both run in the same process, side by side, on the same spawns and genomes. The 
 slow, so it simulates `ref_duration` seconds (5 s by default) and its rate is scaled to a 600 s
 evaluation (the cost per period is about constant, so evaluations/s scale with 1 / duration).
 Taichi runs `duration` (600 s by default) after one warm-up call that compiles the kernels.
-Every rate is in paper evaluations (one swarm for 600 s) per second.
+Both sides repeat a case until its runs add up to MIN_SECONDS and keep the fastest run (small
+batches take milliseconds). Every rate is in paper evaluations (one swarm for 600 s) per second.
 
 This module also holds what the other benchmark suites share: the workload, the reference's
 timing, the run environment (backend, machine, commit) and the number formats of the README's
@@ -75,12 +76,34 @@ def search_used(sim: Simulator) -> str | None:
     return value
 
 
+MIN_SECONDS = 1.0  # a short case is repeated until its runs add up to this
+MAX_REPEATS = 20
+
+
+def fastest(run, prepare=lambda: None) -> tuple[float, int]:
+    """(seconds of the fastest call of `run`, calls): repeated, `prepare` untimed before each,
+    until the calls add up to MIN_SECONDS (a 600 s run of one swarm takes ~20 ms, where a
+    thread's wake-up alone moves the figure by half)."""
+    best, total, repeats = float("inf"), 0.0, 0
+    while repeats == 0 or (total < MIN_SECONDS and repeats < MAX_REPEATS):
+        prepare()
+        t = time.perf_counter()
+        run()
+        secs = time.perf_counter() - t
+        best, total, repeats = min(best, secs), total + secs, repeats + 1
+    return best, repeats
+
+
+def fastest_run(sim: Simulator, pos, head, steps: int | None = None) -> tuple[float, int]:
+    """`fastest` of `sim.run(steps)`, each from (pos, head)."""
+    return fastest(lambda: sim.run(steps=steps), lambda: sim.set_state(pos, head))
+
+
 def time_reference(cfg: SimConfig, pos, head, genomes, w) -> float:
-    """Wall seconds of `reference.rollout` over cfg.duration from (pos, head), float64 NumPy."""
+    """Wall seconds of `reference.rollout` over cfg.duration from (pos, head), float64 NumPy,
+    timed as Taichi is (`fastest`)."""
     grid = landscapes.field_grid(cfg)
-    t = time.perf_counter()
-    reference.rollout(cfg, grid, pos, head, genomes, w)
-    return time.perf_counter() - t
+    return fastest(lambda: reference.rollout(cfg, grid, pos, head, genomes, w))[0]
 
 
 def git_commit() -> str:
@@ -155,17 +178,15 @@ def times(x: float | None) -> str:
 def bench_case(
     S: int, N: int, duration: float = 600.0, ref_duration: float | None = 5.0, arena: float = 10.0
 ) -> BenchRow:
-    """Time one (S, N) case. ref_duration None skips the reference."""
+    """Time one (S, N) case (the fastest of `fastest_run`'s runs); ref_duration None skips the
+    reference."""
     cfg = SimConfig(arena_size=arena, n_robots=N, duration=duration)
     genomes, w, pos, head = _workload(cfg, S)
     sim = Simulator(cfg, S)
     sim.set_state(pos, head)
     sim.set_controllers(genomes, w)
     sim.run(steps=1)  # compile outside the timing
-    sim.set_state(pos, head)
-    t = time.perf_counter()
-    sim.run()
-    secs = time.perf_counter() - t
+    secs, _ = fastest_run(sim, pos, head)
     substeps = S * N * cfg.n_periods * cfg.substeps
     # Rates are in paper evaluations (600 s) per second, whatever `duration` was simulated.
     row = BenchRow(S, N, secs, S / secs * duration / PAPER_DURATION, substeps / secs)

@@ -6,7 +6,7 @@ reference's rate where it fits. Big rows simulate a shortened duration: `plan_pe
 row about the same work, counted as S * N * (N + 16) robot-pair-substeps (the all-pairs sensing
 and collision passes make one robot's substep cost about a + b N), so the whole table takes a few
 minutes on 2 cores; the rates are scaled to 600 s evaluations regardless, as in `bench`. A row
-shorter than MIN_SECONDS is repeated and its fastest run kept.
+shorter than bench.MIN_SECONDS is repeated and its fastest run kept.
 
 The arena grows with N as the spawn box does (side 10 m * sqrt(N / 14), at least 10 m), so every
 swarm starts at the paper's density and layout. The model's settings are SimConfig's defaults;
@@ -17,10 +17,18 @@ from __future__ import annotations
 
 import math
 import sys
-import time
 from dataclasses import dataclass
 
-from .bench import PAPER_DURATION, _workload, rate, sci, search_used, time_reference, times
+from .bench import (
+    PAPER_DURATION,
+    _workload,
+    fastest_run,
+    rate,
+    sci,
+    search_used,
+    time_reference,
+    times,
+)  # fmt: skip
 from .config import SimConfig
 from .simulator import Simulator
 
@@ -29,8 +37,6 @@ N_SERIES = (5, 14, 50, 200, 1000)  # swarm sizes at S = N_SERIES_SWARMS
 N_SERIES_SWARMS = 100
 WORK = 1.5e9  # robot-pair-substeps per row, ~4 s on the project's 2-core machine
 MIN_PERIODS = 10  # at least 1 s simulated
-MIN_SECONDS = 1.0  # short rows are repeated until their runs add up to this
-MAX_REPEATS = 20
 # The reference holds ~115 B per (swarm, i, j) pair at its peak (reference._observe's float64
 # offsets, distances, bearings and (S, N, N, 4) quadrant masks; measured with tracemalloc) and
 # costs ~0.6 us per pair and period plus ~0.5 ms of NumPy overhead per period (2-core machine).
@@ -98,13 +104,7 @@ def growth_case(S: int, N: int, work: float = WORK, reference: bool = True) -> G
     sim.set_state(pos, head)
     sim.set_controllers(genomes, w)
     sim.run(steps=1)  # compile outside the timing
-    best, total, repeats = math.inf, 0.0, 0
-    while repeats == 0 or (total < MIN_SECONDS and repeats < MAX_REPEATS):
-        sim.set_state(pos, head)
-        t = time.perf_counter()
-        sim.run(steps=periods)
-        secs = time.perf_counter() - t
-        best, total, repeats = min(best, secs), total + secs, repeats + 1
+    best, repeats = fastest_run(sim, pos, head, periods)
     robot_substeps = S * N * periods * cfg.substeps / best
     row = GrowthRow(
         S, N, cfg.arena_size, periods, cfg.duration, repeats, best,

@@ -52,7 +52,7 @@ def test_bench_case_and_table():
 
 
 def test_growth_rows_share_the_common_case(monkeypatch):
-    monkeypatch.setattr(bench_growth, "MIN_SECONDS", 0.0)  # one timed run per row
+    monkeypatch.setattr(bench, "MIN_SECONDS", 0.0)  # one timed run per row
     lines = []
     rows = bench_growth.run_growth(s_series=(1, 2), n_series=(5, 14), n_swarms=2, work=1e3,
                                    progress=lines.append)  # fmt: skip
