@@ -6,8 +6,11 @@ An explicitly requested GPU backend never falls back to the CPU silently: if it 
 
 from __future__ import annotations
 
+import functools
 import os
 import platform
+import subprocess
+import sys
 
 ARCHES = ("cpu", "cuda", "vulkan", "metal", "gpu")
 GPU_ARCHES = ("cuda", "vulkan", "metal")  # what "gpu" tries, in this order
@@ -59,20 +62,38 @@ def init(arch: str = "cpu", cpu_threads: int | None = None, **options) -> dict:
     return backend_info()
 
 
-def _first_gpu() -> str:
-    """The first of cuda, vulkan, metal that starts, each tried in a child process: Taichi's
-    own "gpu" choice also tries OpenGL, whose start-up can crash the whole process."""
-    import subprocess
-    import sys
+@functools.cache
+def available(arch: str) -> bool:
+    """Whether Taichi starts on `arch` with no fallback, probed once per process in a child
+    process (a backend's failed start-up can crash the process that tries it)."""
+    probe = f"import taichi as ti; ti.init(arch=ti.{arch}, enable_fallback=False)"
+    try:
+        return subprocess.run([sys.executable, "-c", probe], capture_output=True,
+                              timeout=120).returncode == 0  # fmt: skip
+    except subprocess.TimeoutExpired:
+        return False
 
+
+def in_fresh_process(fn, *args, timeout: float = 1800, died: str = "the subprocess died"):
+    """fn(*args) in a fresh `spawn` process (never fork one that runs Taichi: ti.init is per
+    process); RuntimeError(died) if that process dies. fn must be importable (top level)."""
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+    from concurrent.futures.process import BrokenProcessPool
+
+    ctx = multiprocessing.get_context("spawn")
+    try:
+        with ProcessPoolExecutor(1, mp_context=ctx) as pool:
+            return pool.submit(fn, *args).result(timeout=timeout)
+    except BrokenProcessPool:
+        raise RuntimeError(died) from None
+
+
+def _first_gpu() -> str:
+    """The first of cuda, vulkan, metal that starts (`available`): Taichi's own "gpu" choice
+    also tries OpenGL, whose start-up can crash the whole process."""
     for arch in GPU_ARCHES:
-        probe = f"import taichi as ti; ti.init(arch=ti.{arch}, enable_fallback=False)"
-        try:
-            ok = subprocess.run([sys.executable, "-c", probe], capture_output=True,
-                                timeout=120).returncode == 0  # fmt: skip
-        except subprocess.TimeoutExpired:
-            ok = False
-        if ok:
+        if available(arch):
             return arch
     raise RuntimeError(f"arch: backend 'gpu' could not start (none of {', '.join(GPU_ARCHES)} "
                        "is available)")  # fmt: skip
@@ -87,6 +108,12 @@ def ensure_init(arch: str = "cpu") -> None:
         raise RuntimeError(
             f"arch: Taichi already runs on {_state['request'][0]!r} in this process, not {arch!r}"
         )
+
+
+def arch() -> str | None:
+    """The arch that actually runs ("x64", "cuda", ...), None before `init`; unlike
+    `backend_info` it asks the device nothing."""
+    return _state.get("arch")
 
 
 def backend_info() -> dict:

@@ -14,14 +14,11 @@ comparisons, as the model is chaotic over a 600 s evaluation:
 
 from __future__ import annotations
 
-import functools
 import math
-import multiprocessing
-from concurrent.futures import ProcessPoolExecutor
-from concurrent.futures.process import BrokenProcessPool
 
 import numpy as np
 
+from . import backend
 from .config import GENOME_SIZE, SimConfig
 
 # float32 tolerances of two backends over 50 free-running periods (100 substeps); the Taichi
@@ -64,8 +61,6 @@ def rollout_here(cfg: dict, seeds, genomes, w_hidden, steps: int | None = None,
 
 
 def _child(arch: str, jobs: list[dict]) -> tuple[dict, list[dict]]:
-    from . import backend
-
     info = backend.init(arch)
     return info, [rollout_here(**job) for job in jobs]
 
@@ -73,22 +68,12 @@ def _child(arch: str, jobs: list[dict]) -> tuple[dict, list[dict]]:
 def run_on(arch: str, jobs: list[dict], timeout: float = 1800) -> tuple[dict, list[dict]]:
     """`rollout_here(**job)` for each job in a fresh `spawn` subprocess on `arch`; returns that
     backend's info and the results. RuntimeError (one line) if the backend cannot start."""
-    ctx = multiprocessing.get_context("spawn")
-    try:
-        with ProcessPoolExecutor(1, mp_context=ctx) as pool:
-            return pool.submit(_child, arch, jobs).result(timeout=timeout)
-    except BrokenProcessPool:
-        raise RuntimeError(f"arch: the {arch!r} subprocess died") from None
+    return backend.in_fresh_process(
+        _child, arch, jobs, timeout=timeout, died=f"arch: the {arch!r} subprocess died"
+    )
 
 
-@functools.cache
-def backend_available(arch: str) -> bool:
-    """Whether Taichi starts on `arch` with no fallback, probed once in a spawn subprocess."""
-    try:
-        run_on(arch, [], timeout=300)
-    except RuntimeError:
-        return False
-    return True
+backend_available = backend.available  # whether CUDA (say) starts here, probed once
 
 
 def agreement_jobs(short_periods: int = SHORT_PERIODS, short_swarms: int = SHORT_SWARMS,

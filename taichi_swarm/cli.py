@@ -137,8 +137,8 @@ def cmd_retest(args: argparse.Namespace) -> int:
         flags["sizes"] = tuple(args.sizes) if args.sizes else None
     rc = RetestConfig.load(args.command, args.config, **flags)
     exp = load_experiment(args.runs_dir)
-    backend.init(args.arch or exp.arch, cpu_threads=args.cpu_threads)
-    print(f"backend: {backend.backend_info()['arch']} ({backend.backend_info()['device']})")
+    info = backend.init(args.arch or exp.arch, cpu_threads=args.cpu_threads)
+    print(f"backend: {info['arch']} ({info['device']})")
     if args.command == "behaviour":
         from .behaviour import record_behaviour
 

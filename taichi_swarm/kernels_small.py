@@ -29,6 +29,7 @@ from .kernels import (
     NdVec2,
     NdVec2x3,
     Params,
+    body_velocity,
     field_at,
     load_weights,
     task_swarms,
@@ -48,7 +49,8 @@ def lanes(n_robots: int) -> int:
 @ti.func
 def sense_lanes(px, py, th, c, sn, grid: ti.template(), p: ti.template(), nc: ti.template(),
                 traces: ti.template()):  # fmt: skip
-    """Inputs (9 lanes arrays as a list), G, Phi and close-pair counts for every robot."""
+    """Every lane's inputs xs (9, nc), field value G (nc,), order term Phi (nc,) and count of
+    robots j > i closer than 2r + margin (nc,); the last two only with traces."""
     range2 = p.sensor_range * p.sensor_range
     coll2 = (2.0 * p.r + p.coll_margin) * (2.0 * p.r + p.coll_margin)
     big = range2 + 1.0
@@ -116,14 +118,9 @@ def act_lanes(xs, w1, w2, wo, p: ti.template(), nc: ti.template(), paper: ti.tem
         o = wo @ h
         if ti.static(paper):
             o *= 2.0  # (tanh(o) + 1) / 2 is sigmoid(2 o) exactly, without a libm call
-        a0 = sigmoid(o[0])
-        a1 = sigmoid(o[1])
-        v = p.max_speed * a0
-        w = p.max_turn * (2.0 * a1 - 1.0)
-        vl = ti.math.clamp(v + p.offset - w * p.wheel_base * 0.5, -p.max_wheel, p.max_wheel)
-        vr = ti.math.clamp(v + p.offset + w * p.wheel_base * 0.5, -p.max_wheel, p.max_wheel)
-        vb[i] = (vl + vr) * 0.5
-        wb[i] = (vr - vl) / p.wheel_base
+        vw = body_velocity(ti.math.vec2(sigmoid(o[0]), sigmoid(o[1])), p)
+        vb[i] = vw[0]
+        wb[i] = vw[1]
     return vb, wb
 
 

@@ -21,17 +21,16 @@ recordings) whatever the duration, so a shortened duration measures the same pea
 from __future__ import annotations
 
 import math
-import multiprocessing
 import re
 import resource
 import sys
 import time
-from concurrent.futures import ProcessPoolExecutor
-from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+
+from . import backend
 
 CASES = {
     "generation": "one generation of a paper-scale arena (750 candidates x 2 spawns), no traces",
@@ -105,7 +104,6 @@ def device_bytes(sim) -> int:
 def _measure(case: str, arch: str, cpu_threads: int | None, n_swarms: int, n_robots: int,
              duration: float) -> MemoryRow:  # fmt: skip
     """The body of one measurement subprocess (see the module docstring)."""
-    from . import backend
     from .config import SimConfig
     from .evaluate import evaluate, simulator_for
     from .simulator import Simulator
@@ -161,13 +159,10 @@ def measure(
     """One measurement in a fresh `spawn` subprocess; RuntimeError if it fails or dies."""
     if case not in CASES:
         raise ValueError(f"memory case: expected one of {', '.join(CASES)}, got {case!r}")
-    ctx = multiprocessing.get_context("spawn")  # never fork a process that runs Taichi
-    try:
-        with ProcessPoolExecutor(1, mp_context=ctx) as pool:
-            job = pool.submit(_measure, case, arch, cpu_threads, n_swarms, n_robots, duration)
-            return job.result(timeout=timeout)
-    except BrokenProcessPool:
-        raise RuntimeError(f"memory: the {case!r} subprocess died (out of memory?)") from None
+    return backend.in_fresh_process(
+        _measure, case, arch, cpu_threads, n_swarms, n_robots, duration, timeout=timeout,
+        died=f"memory: the {case!r} subprocess died (out of memory?)",
+    )  # fmt: skip
 
 
 def run_memory(arch: str = "cpu", cpu_threads: int | None = None, n_swarms: int = 1500,

@@ -125,7 +125,7 @@ class Simulator:
         self.kernel = kernel  # the rollout kernel that runs: "lanes" or "general"
         self.lanes = kernels_small.lanes(N) if kernel == "lanes" else 0  # SIMD lane width
         # threads that share the swarms out: a few per core on the CPU, one per swarm on a GPU
-        self._tasks = kernels.TASKS if backend.backend_info()["arch"] in ("x64", "arm64") else S
+        self._tasks = kernels.TASKS if backend.arch() in ("x64", "arm64") else S
         self._pos = ti.ndarray(ti.math.vec2, (S, N))
         self._head = ti.ndarray(ti.f32, (S, N))
         self._wout = ti.ndarray(ti.f32, (S, 2, N_HIDDEN))
