@@ -58,7 +58,7 @@ bench-gpu:
 	$(GPU_ENV) $(GPU_PYTHON) -m taichi_swarm.cli bench --arch $(GPU_ARCH) --suite all \
 		--growth-swarms $(GPU_SWARMS) --out $(BENCH_DIR)/bench-$(GPU_ARCH).json $(BENCH_ARGS)
 	$(GPU_ENV) TAICHI_SWARM_TEST_GPU=1 $(GPU_PYTHON) -m pytest -q -p no:cacheprovider \
-		tests/test_gpu_agreement.py
+		tests/bench/test_agreement.py
 
 evolve: $(STAMP)
 	$(BIN)/taichi-swarm evolve --config runs/$(EXPERIMENT).toml --arch $(ARCH)

@@ -10,8 +10,19 @@ The model, its numbers and this interface are specified in SPEC.md (section 10 f
 
 from .backend import backend_info, init
 from .config import SimConfig
-from .evaluate import evaluate
-from .simulator import RunOutput, Simulator
+
+# The simulator imports Taichi (a second of start-up and a banner): load it on first use, so
+# that `taichi-swarm --help`, config checks and the analysis start fast.
+_LAZY = {"Simulator": "sim.simulator", "RunOutput": "sim.simulator", "evaluate": "sim.evaluate"}
+
+
+def __getattr__(name: str):
+    if name in _LAZY:
+        import importlib
+
+        return getattr(importlib.import_module(f".{_LAZY[name]}", __name__), name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
 
 __version__ = "0.1.0"
 __all__ = [

@@ -12,6 +12,8 @@ import platform
 import subprocess
 import sys
 
+from .config import check_choice, fail, is_int
+
 ARCHES = ("cpu", "cuda", "vulkan", "metal", "gpu")
 GPU_ARCHES = ("cuda", "vulkan", "metal")  # what "gpu" tries, in this order
 _state: dict = {}
@@ -23,12 +25,9 @@ def init(arch: str = "cpu", cpu_threads: int | None = None, **options) -> dict:
     Call once per process; a second call with the same arguments is a no-op, with different
     ones an error (Taichi's state is per process). Returns `backend_info()`.
     """
-    if arch not in ARCHES:
-        raise ValueError(f"arch: expected one of {', '.join(ARCHES)}, got {arch!r}")
-    if cpu_threads is not None and (
-        isinstance(cpu_threads, bool) or not isinstance(cpu_threads, int) or cpu_threads < 1
-    ):
-        raise ValueError(f"cpu_threads: expected a positive integer or None, got {cpu_threads!r}")
+    check_choice("arch", arch, ARCHES)
+    if cpu_threads is not None and not (is_int(cpu_threads) and cpu_threads >= 1):
+        fail("cpu_threads", "a positive integer or None", cpu_threads)
     request = (arch, cpu_threads, tuple(sorted(options.items())))
     if _state:
         if _state["request"] == request:

@@ -12,6 +12,8 @@ import warnings
 from pathlib import Path
 
 from . import backend
+from .config import STUDY_DURATION, FieldError
+from .study.experiment import COMMAND_TABLES
 
 
 def _add_arch(p: argparse.ArgumentParser) -> None:
@@ -29,8 +31,6 @@ def cmd_bench(args: argparse.Namespace) -> int:
     import dataclasses
     import json
 
-    from .bench import DEFAULT_CASES, environment, format_environment, run_bench
-
     least = {"swarms": 1, "robots": 1, "growth_swarms": 1, "growth_robots": 1,
              "growth_at_swarms": 1, "memory_swarms": 2}  # fmt: skip
     for name, low in least.items():
@@ -40,6 +40,8 @@ def cmd_bench(args: argparse.Namespace) -> int:
     for name in ("duration", "ref_duration", "growth_work", "memory_duration"):
         if not getattr(args, name) > 0:
             raise ValueError(f"--{name.replace('_', '-')}: expected a positive number")
+    from .bench.speed import DEFAULT_CASES, environment, format_environment, run_bench
+
     suites = set(args.suite)
     if "all" in suites:
         suites = set(BENCH_SUITES) - {"all"}
@@ -58,13 +60,13 @@ def cmd_bench(args: argparse.Namespace) -> int:
         payload.update(duration_seconds=args.duration, ref_duration_seconds=ref_duration,
                        rows=[dataclasses.asdict(r) for r in rows])  # fmt: skip
     if "growth" in suites:
-        from .bench_growth import run_growth
+        from .bench.growth import run_growth
 
         rows = run_growth(args.growth_swarms, args.growth_robots, args.growth_at_swarms,
                           work=args.growth_work, reference=not args.no_reference)  # fmt: skip
         payload["growth"] = [dataclasses.asdict(r) for r in rows]
     if "memory" in suites:
-        from .memory import run_memory
+        from .bench.memory import run_memory
 
         rows = run_memory(arch, args.cpu_threads, n_swarms=args.memory_swarms,
                           duration=args.memory_duration)  # fmt: skip
@@ -74,7 +76,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
         if arch == "cpu":
             print("agreement: skipped (it compares --arch with cpu; give a GPU --arch)")
         else:
-            from .bench_agreement import run_agreement
+            from .bench.agreement import run_agreement
 
             payload["agreement"] = run_agreement("cpu", arch)
     if args.out:
@@ -85,9 +87,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
 
 
 def cmd_evolve(args: argparse.Namespace) -> int:
-    from .evolve import run_evolution
-    from .experiment import ExperimentConfig
-    from .summary import format_summary, summarize
+    from .study.experiment import ExperimentConfig
 
     exp = ExperimentConfig.from_toml(args.config) if args.config else ExperimentConfig()
     exp = exp.with_overrides(
@@ -96,6 +96,9 @@ def cmd_evolve(args: argparse.Namespace) -> int:
         seed=args.seed, arch=args.arch,
     )  # fmt: skip
     out = Path(args.out) if args.out else Path("runs") / exp.name
+    from .study.evolve import run_evolution  # imports Taichi: only once the input is checked
+    from .study.summary import format_summary, summarize
+
     backend.init(exp.arch, cpu_threads=args.cpu_threads)
     info = backend.backend_info()
     print(f"experiment {exp.name!r}: arenas {list(exp.arenas)}, {exp.runs} runs, "
@@ -117,8 +120,8 @@ def cmd_evolve(args: argparse.Namespace) -> int:
 
 
 def cmd_summary(args: argparse.Namespace) -> int:
-    from .evolve import load_experiment
-    from .summary import format_summary, summarize
+    from .study.rundir import load_experiment
+    from .study.summary import format_summary, summarize
 
     exp = load_experiment(args.runs_dir)
     backend.init(args.arch or exp.arch, cpu_threads=args.cpu_threads)
@@ -128,8 +131,8 @@ def cmd_summary(args: argparse.Namespace) -> int:
 
 
 def cmd_retest(args: argparse.Namespace) -> int:
-    from .evolve import load_experiment
-    from .retests import RetestConfig, run_retest
+    from .study.experiment import RetestConfig
+    from .study.rundir import load_experiment
 
     flags = dict(repetitions=args.repetitions, duration=args.duration, seed=args.seed,
                  arenas=tuple(args.arena) if args.arena else None)  # fmt: skip
@@ -137,10 +140,12 @@ def cmd_retest(args: argparse.Namespace) -> int:
         flags["sizes"] = tuple(args.sizes) if args.sizes else None
     rc = RetestConfig.load(args.command, args.config, **flags)
     exp = load_experiment(args.runs_dir)
+    from .study.retests import run_retest  # imports Taichi: only once the input is checked
+
     info = backend.init(args.arch or exp.arch, cpu_threads=args.cpu_threads)
     print(f"backend: {info['arch']} ({info['device']})")
     if args.command == "behaviour":
-        from .behaviour import record_behaviour
+        from .study.behaviour import record_behaviour
 
         record_behaviour(args.runs_dir, rc, out=args.out, overwrite=args.overwrite)
     else:
@@ -190,7 +195,9 @@ def build_parser() -> argparse.ArgumentParser:
         "memory; agreement: --arch against cpu; all: every one"))  # fmt: skip
     p.add_argument("--swarms", type=int, nargs="+", help="batch sizes S (default: the table)")
     p.add_argument("--robots", type=int, nargs="+", help="swarm sizes N")
-    p.add_argument("--duration", type=float, default=600.0, help="simulated seconds (Taichi)")
+    p.add_argument(
+        "--duration", type=float, default=STUDY_DURATION, help="simulated seconds (Taichi)"
+    )
     p.add_argument("--ref-duration", type=float, default=5.0, help="simulated s (reference)")
     p.add_argument("--no-reference", action="store_true", help="skip the NumPy reference")
     g = p.add_argument_group("growth", "the cost-growth table (--suite growth)")
@@ -205,9 +212,10 @@ def build_parser() -> argparse.ArgumentParser:
     g = p.add_argument_group("memory", "peak memory (--suite memory)")
     g.add_argument("--memory-swarms", type=int, default=1500, metavar="S",
                    help="swarms of the generation and recording (default 1500)")  # fmt: skip
-    g.add_argument("--memory-duration", type=float, default=600.0, metavar="SECONDS",
-                   help="simulated s (default 600; same peak past 100)")  # fmt: skip
+    g.add_argument("--memory-duration", type=float, default=STUDY_DURATION, metavar="SECONDS",
+                   help="simulated s (default: the study's 600; same peak past 100)")  # fmt: skip
     p.add_argument("--out", default=None, help="write every suite's rows as JSON here")
+    _add_config(p, "bench")
     p.set_defaults(func=cmd_bench)
 
     p = sub.add_parser("evolve", help="evolve controllers (DE) into runs/<experiment>/")
@@ -231,6 +239,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("summary", help="summarise an evolution experiment (re-tests, statistics)")
     p.add_argument("runs_dir", help="experiment directory, e.g. runs/quick")
+    _add_config(p, "summary")
     _add_arch(p)
     p.set_defaults(func=cmd_summary)
 
@@ -259,6 +268,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("runs_dir", help="experiment directory, e.g. runs/quick")
     p.add_argument("--out", help="output directory (default RUNS_DIR/report)")
     p.add_argument("--formats", nargs="+", default=["png", "pdf"], help="png pdf svg")
+    _add_config(p, "report")
     p.set_defaults(func=cmd_report)
 
     p = sub.add_parser("animate", help="animate a behaviour recording (GIF, or MP4 via ffmpeg)")
@@ -270,12 +280,57 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--every", type=int, default=10, help="frame stride in 0.1 s periods "
                    "(default 10: one frame per simulated second)")  # fmt: skip
     p.add_argument("--trail", type=float, default=10.0, help="trail length in s (default 10)")
+    _add_config(p, "animate")
     p.set_defaults(func=cmd_animate)
     return parser
 
 
+def _add_config(p: argparse.ArgumentParser, table: str) -> None:
+    p.add_argument("--config", help=f"TOML file whose [{table}] table sets this command's flags "
+                   "(names as the flags, - as _); flags given here win")  # fmt: skip
+
+
+def apply_config(parser: argparse.ArgumentParser, argv: list[str] | None, args) -> None:
+    """Fill the flags of `summary`, `report`, `animate` and `bench` that the command line did
+    not give from the [command] table of --config (SPEC section 10: --config everywhere)."""
+    if args.command not in COMMAND_TABLES or not args.config:
+        return
+    from .config import check_keys, load_toml
+
+    table = load_toml(args.config).get(args.command, {})
+    sub = next(a for a in parser._subparsers._group_actions if a.dest == "command")
+    subparser = sub.choices[args.command]
+    settable = {a.dest for a in subparser._actions if a.option_strings and a.dest != "help"}
+    settable -= {"config"}
+    check_keys(table, settable, f"{args.config} [{args.command}]")
+    # which flags the command line gave: parse again with every default unset
+    given = argparse.Namespace()
+    for action in subparser._actions:
+        setattr(given, action.dest, None)
+    subparser.parse_known_args(list(argv if argv is not None else sys.argv[1:])[1:], given)
+    for name, value in table.items():
+        if getattr(given, name) is None:
+            setattr(args, name, value)
+
+
 def _one_line_warning(message, category, filename, lineno, file=None, line=None):
     print(f"warning: {message}", file=sys.stderr if file is None else file)
+
+
+# Library parameters as the command line names them (FieldError.field, and `name` in messages).
+FLAGS = {"out_dir": "--out", "resume": "--resume", "overwrite": "--overwrite",
+         "generations": "--generations"}  # fmt: skip
+
+
+def _flag_words(exc: Exception) -> str:
+    """An error in the command line's words: a FieldError's field and the `parameters` its
+    message names become flags."""
+    if not isinstance(exc, FieldError):
+        return str(exc)
+    message = exc.message
+    for name, flag in FLAGS.items():
+        message = message.replace(f"`{name}`", flag)
+    return f"{FLAGS.get(exc.field, exc.field)}: {message}"
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -283,9 +338,10 @@ def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
+        apply_config(parser, argv, args)
         return int(args.func(args) or 0)
     except (ValueError, RuntimeError, FileExistsError, FileNotFoundError) as exc:
-        print(f"error: {exc}", file=sys.stderr)
+        print(f"error: {_flag_words(exc)}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)

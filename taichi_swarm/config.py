@@ -11,10 +11,11 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import numbers
 import tomllib
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, NoReturn
 
 LANDSCAPES = ("circle", "linear", "bimodal", "map")
 CONTROLLERS = ("original", "paper")
@@ -25,30 +26,65 @@ GRID_THRESHOLD = 50
 N_INPUTS = 9  # s = [d0..d3 - 1, h0..h3 / pi, g / 127.5 - 1]   (SPEC section 3)
 N_HIDDEN = 9
 N_OUTPUTS = 2
+STUDY_DURATION = 600.0  # s: one evaluation of the study (SPEC section 2)
 GENOME_SIZE = N_OUTPUTS * N_HIDDEN  # W_out row-major: genes 0-8 -> a0 (speed), 9-17 -> a1 (turn)
 
 
-def _fail(name: str, accepted: str, value: Any) -> None:
-    raise ValueError(f"{name}: expected {accepted}, got {value!r}")
+# The one set of validators: every config, flag and argument check of the package goes through
+# these, so bad input always reads "<field>: expected <what is accepted>, got <value>".
+class FieldError(ValueError):
+    """Bad input, naming the field (a config key or a function parameter) it concerns; the
+    message reads "field: what is wrong". Library words only: the command line translates
+    `field` and the parameters named in backticks into its flags."""
+
+    def __init__(self, field: str, message: str):
+        super().__init__(f"{field}: {message}")
+        self.field, self.message = field, message
 
 
-def _positive(name: str, value: Any) -> None:
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        _fail(name, "a positive number", value)
-    if not (math.isfinite(value) and value > 0):
-        _fail(name, "a positive number", value)
+def fail(name: str, accepted: str, value: Any) -> NoReturn:
+    """Raise the one-line error of a bad field: `name: expected accepted, got value`."""
+    raise FieldError(name, f"expected {accepted}, got {value!r}")
 
 
-def _non_negative(name: str, value: Any) -> None:
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        _fail(name, "a number >= 0", value)
-    if not (math.isfinite(value) and value >= 0):
-        _fail(name, "a number >= 0", value)
+def is_int(value: Any) -> bool:
+    """An integer (Python or NumPy), not a bool."""
+    return isinstance(value, numbers.Integral) and not isinstance(value, bool)
 
 
-def _positive_int(name: str, value: Any, minimum: int = 1) -> None:
-    if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
-        _fail(name, f"an integer >= {minimum}", value)
+def is_number(value: Any) -> bool:
+    """A finite real number (int or float, Python or NumPy), not a bool."""
+    return isinstance(value, numbers.Real) and not isinstance(value, bool) and math.isfinite(value)
+
+
+def check_int(name: str, value: Any, minimum: int = 1) -> int:
+    if not is_int(value) or value < minimum:
+        fail(name, f"an integer >= {minimum}", value)
+    return int(value)
+
+
+def check_positive(name: str, value: Any) -> float:
+    if not is_number(value) or not value > 0:
+        fail(name, "a positive number", value)
+    return float(value)
+
+
+def check_non_negative(name: str, value: Any) -> float:
+    if not is_number(value) or not value >= 0:
+        fail(name, "a number >= 0", value)
+    return float(value)
+
+
+def check_bool(name: str, value: Any) -> bool:
+    if not isinstance(value, bool):
+        fail(name, "true or false", value)
+    return value
+
+
+def check_choice(name: str, value: Any, choices: tuple[str, ...]) -> str:
+    if value not in choices:
+        fail(name, f"one of {', '.join(choices)}", value)
+    return value
 
 
 @dataclass(frozen=True)
@@ -78,7 +114,7 @@ class SimConfig:
     # Time (SPEC section 2)
     dt: float = 0.05  # physics substep
     control_period: float = 0.1  # controller period, an integer multiple of dt
-    duration: float = 600.0  # one evaluation; T = round(duration / control_period)
+    duration: float = STUDY_DURATION  # one evaluation; T = round(duration / control_period)
     collision_iterations: int = 4  # Jacobi passes per substep
     # Sensing and recording (SPEC section 3)
     sensor_range: float = 2.0
@@ -103,54 +139,45 @@ class SimConfig:
             "max_wheel_speed", "dt", "control_period", "duration", "sensor_range",
             "spawn_box",
         ):  # fmt: skip
-            _positive(name, getattr(self, name))
+            check_positive(name, getattr(self, name))
         for name in (
             "max_turn_rate", "speed_offset", "collision_margin", "spawn_distance",
             "spawn_spacing",
         ):  # fmt: skip
-            _non_negative(name, getattr(self, name))
-        _positive_int("n_robots", self.n_robots)
-        _positive_int("collision_iterations", self.collision_iterations, minimum=0)
-        _positive_int("spawn_max_draws", self.spawn_max_draws)
-        if not isinstance(self.walls, bool):
-            _fail("walls", "true or false", self.walls)
-        if self.landscape not in LANDSCAPES:
-            _fail("landscape", f"one of {', '.join(LANDSCAPES)}", self.landscape)
+            check_non_negative(name, getattr(self, name))
+        check_int("n_robots", self.n_robots)
+        check_int("collision_iterations", self.collision_iterations, minimum=0)
+        check_int("spawn_max_draws", self.spawn_max_draws)
+        check_bool("walls", self.walls)
+        check_choice("landscape", self.landscape, LANDSCAPES)
         if self.landscape == "map":
             if not isinstance(self.map_file, str) or not self.map_file:
-                _fail(
-                    "map_file", "a path to a .npy or .png file (landscape = 'map')", self.map_file
-                )
+                fail("map_file", "a path to a .npy or .png file (landscape = 'map')", self.map_file)
             if Path(self.map_file).suffix.lower() not in (".npy", ".png"):
-                _fail("map_file", "a file ending in .npy or .png", self.map_file)
+                fail("map_file", "a file ending in .npy or .png", self.map_file)
         elif self.map_file is not None:
-            _fail("map_file", "unset unless landscape = 'map'", self.map_file)
-        if self.controller not in CONTROLLERS:
-            _fail("controller", f"one of {', '.join(CONTROLLERS)}", self.controller)
+            fail("map_file", "unset unless landscape = 'map'", self.map_file)
+        check_choice("controller", self.controller, CONTROLLERS)
         if self.reservoir_scale is not None:
-            _positive("reservoir_scale", self.reservoir_scale)
-        if self.neighbour_search not in NEIGHBOUR_SEARCHES:
-            _fail(
-                "neighbour_search", f"one of {', '.join(NEIGHBOUR_SEARCHES)}",
-                self.neighbour_search,
-            )  # fmt: skip
+            check_positive("reservoir_scale", self.reservoir_scale)
+        check_choice("neighbour_search", self.neighbour_search, NEIGHBOUR_SEARCHES)
         if len(self.bimodal_centres) != len(self.bimodal_peaks) or not all(
             len(c) == 2 for c in self.bimodal_centres
         ):
-            _fail(
+            fail(
                 "bimodal_centres",
                 "one (x, y) pair per entry of bimodal_peaks",
                 self.bimodal_centres,
             )
         ratio = self.control_period / self.dt
         if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
-            _fail("control_period", f"an integer multiple of dt = {self.dt}", self.control_period)
+            fail("control_period", f"an integer multiple of dt = {self.dt}", self.control_period)
         if self.n_periods < 1:
-            _fail(
+            fail(
                 "duration", f"at least one control period ({self.control_period} s)", self.duration
             )
         if 2 * self.robot_radius >= self.arena_size:
-            _fail(
+            fail(
                 "robot_radius",
                 f"less than arena_size / 2 = {self.arena_size / 2}",
                 self.robot_radius,
@@ -256,5 +283,6 @@ def load_toml(path: str | Path) -> dict[str, Any]:
 
 __all__ = [
     "SimConfig", "check_keys", "load_toml", "LANDSCAPES", "CONTROLLERS", "NEIGHBOUR_SEARCHES",
-    "GENOME_SIZE",
+    "GENOME_SIZE", "STUDY_DURATION", "FieldError", "fail", "is_int", "is_number", "check_int",
+    "check_positive", "check_non_negative", "check_bool", "check_choice",
 ]  # fmt: skip

@@ -13,7 +13,7 @@ import numpy as np
 import taichi as ti
 
 import taichi_swarm as ts
-from taichi_swarm.runlog import plain_value as plain  # noqa: F401  (re-exported for tests)
+from taichi_swarm.study.runlog import plain_value as plain  # noqa: F401  (re-exported for tests)
 
 
 def cli(*args: str, cwd: Path | None = None) -> subprocess.CompletedProcess:

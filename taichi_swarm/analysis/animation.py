@@ -14,6 +14,7 @@ from matplotlib.animation import FFMpegWriter, PillowWriter
 from matplotlib.collections import LineCollection
 from matplotlib.patches import Rectangle
 
+from ..config import fail, is_int, is_number
 from .figures_behaviour import _towards_centre, draw_field, draw_robots, square_view
 from .loaders import load_behaviour, sim_config_of
 from .style import arena_colour, new_figure, styled
@@ -60,18 +61,14 @@ def _check(path: Path, out: Path, repetition: int, fps: float, every: int, trail
             "--out: writing .mp4 needs ffmpeg on PATH, and it is not there; "
             "install ffmpeg or ask for a .gif"
         )
-    if (
-        isinstance(repetition, bool)
-        or not isinstance(repetition, int | np.integer)
-        or repetition < 0
-    ):
-        raise ValueError(f"--repetition: expected an integer >= 0, got {repetition!r}")
-    if not (isinstance(fps, int | float) and np.isfinite(fps) and fps > 0):
-        raise ValueError(f"--fps: expected frames per second > 0, got {fps!r}")
-    if isinstance(every, bool) or not isinstance(every, int | np.integer) or every < 1:
-        raise ValueError(f"--every: expected a frame stride >= 1 (periods), got {every!r}")
-    if not (isinstance(trail, int | float) and np.isfinite(trail) and trail >= 0):
-        raise ValueError(f"--trail: expected a trail length >= 0 s, got {trail!r}")
+    if not (is_int(repetition) and repetition >= 0):
+        fail("--repetition", "an integer >= 0", repetition)
+    if not (is_number(fps) and fps > 0):
+        fail("--fps", "frames per second > 0", fps)
+    if not (is_int(every) and every >= 1):
+        fail("--every", "a frame stride >= 1 (periods)", every)
+    if not (is_number(trail) and trail >= 0):
+        fail("--trail", "a trail length >= 0 s", trail)
     return path
 
 
@@ -99,10 +96,11 @@ def animate(
     if repetition >= R:
         raise ValueError(f"--repetition: {path} holds repetitions 0..{R - 1}, got {repetition}")
     ds = ds.isel(repetition=repetition)
-    cfg, L = sim_config_of(ds), float(ds.attrs["arena_size"])
+    cfg = sim_config_of(ds)
+    L = cfg.arena_size
     pos, head = ds.positions.values, ds.headings.values
     order, field, t = ds.order.values, ds.mean_field.values, ds.time.values
-    dt = float(ds.attrs["control_period"])
+    dt = cfg.control_period
     frames = np.arange(0, len(t), every)
     n_trail = int(round(trail / dt))
     colour = arena_colour(L)

@@ -18,7 +18,7 @@ from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 from matplotlib.patches import Rectangle
 
-from ..landscapes import sample
+from ..sim.landscapes import sample
 from .loaders import field_of, load_behaviour_all, sim_config_of
 from .style import (
     FIELD_CMAP,
@@ -36,7 +36,7 @@ SMOOTH_S = 5.0  # moving-mean window of the order and collision curves, s (at mo
 def behaviour_data(source) -> dict[float, xr.Dataset]:
     """Arena (m) -> recording, from a directory, a behaviour.h5, a Dataset or a mapping."""
     if isinstance(source, xr.Dataset):
-        return {float(source.attrs["arena_size"]): source}
+        return {sim_config_of(source).arena_size: source}
     if isinstance(source, str | Path):
         return load_behaviour_all(source)
     if isinstance(source, Mapping):
@@ -46,7 +46,7 @@ def behaviour_data(source) -> dict[float, xr.Dataset]:
 
 def smoothing(ds: xr.Dataset) -> tuple[int, float]:
     """The moving-mean window of a recording: (periods, seconds), SMOOTH_S or a 30th of it."""
-    dt = float(ds.attrs["control_period"])
+    dt = sim_config_of(ds).control_period
     seconds = min(SMOOTH_S, ds.sizes["time"] * dt / 30)
     w = max(1, int(round(seconds / dt)))
     return w, w * dt
@@ -293,7 +293,7 @@ def plot_trajectories(source, repetition: int = 0) -> Figure:
         _towards_centre(ax, arena, xlim, ylim)
         ax.set(xlim=xlim, ylim=ylim, aspect="equal", xlabel="x (m)")
         ax.set_title(f"{arena_label(arena)} arena", color=col, weight="bold")
-        seconds = ds.time.values[-1] + ds.attrs["control_period"]
+        seconds = ds.time.values[-1] + sim_config_of(ds).control_period
     axes[0].set_ylabel("y (m)")
     handles = [
         Line2D([], [], color="0.3", lw=0.8, label="robot path"),

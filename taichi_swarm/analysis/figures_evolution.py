@@ -7,7 +7,6 @@
 
 from __future__ import annotations
 
-import math
 from collections.abc import Mapping
 from pathlib import Path
 
@@ -18,7 +17,8 @@ from matplotlib.lines import Line2D
 from matplotlib.patches import Circle, Patch, Rectangle
 
 from ..config import SimConfig
-from ..evolve import load_experiment
+from ..study.rundir import load_experiment
+from . import study_numbers
 from .loaders import experiment_dir, field_of, load_evolution
 from .style import (
     LANDSCAPE_CMAP,
@@ -28,10 +28,6 @@ from .style import (
     new_figure,
     styled,
 )
-
-# SPEC section 9: best fitness after 100 generations, mean and sd over 30 runs (paper text).
-STUDY_FINAL_BEST = {10.0: (0.46, 0.038), 30.0: (0.39, 0.055), 45.0: (0.33, 0.040)}
-STUDY_GENERATIONS = 100
 
 
 def _configs(source) -> list[SimConfig]:
@@ -45,20 +41,6 @@ def _configs(source) -> list[SimConfig]:
     return list(source)
 
 
-def example_spawn_box(cfg: SimConfig, seed: int) -> tuple[np.ndarray, float]:
-    """Centre (2,) m and side (m) of the spawn box that seed draws (SPEC section 6, step 1)."""
-    rng = np.random.default_rng(int(seed))
-    alpha = rng.uniform(0.0, 2 * np.pi)
-    L, w = cfg.arena_size, cfg.spawn_box_side
-    centre = np.array([L / 2, L / 2]) + cfg.spawn_distance * L * np.array(
-        [math.sin(alpha), math.cos(alpha)]
-    )
-    if cfg.walls:
-        lo, hi = cfg.robot_radius + w / 2, L - cfg.robot_radius - w / 2
-        centre = np.clip(centre, lo, min(hi, L))
-    return centre, w
-
-
 @styled
 def plot_landscape(source, seed: int = 3) -> Figure:
     """The environment, one panel per arena: the scalar field G (0-255, colour bar) over the
@@ -67,7 +49,7 @@ def plot_landscape(source, seed: int = 3) -> Figure:
 
     `source`: an experiment directory, a SimConfig, or an iterable / mapping of SimConfigs.
     """
-    from ..seeds import spawn_one
+    from ..sim.seeds import spawn_box, spawn_one
 
     cfgs = _configs(source)
     if not cfgs:
@@ -88,7 +70,7 @@ def plot_landscape(source, seed: int = 3) -> Figure:
         c = (L / 2, L / 2)
         ring = Circle(c, cfg.spawn_distance * L, fill=False, ls="--", lw=1.1, ec="white")
         ax.add_patch(ring)
-        centre, w = example_spawn_box(cfg, seed)
+        centre, w = spawn_box(cfg, np.random.default_rng(int(seed)))
         ax.add_patch(Rectangle(centre - w / 2, w, w, fill=False, lw=1.3, ec="white"))
         pos, _ = spawn_one(cfg, seed)
         ax.plot(pos[:, 0], pos[:, 1], ls="none", marker="o", ms=1.6, color="white", zorder=4)
@@ -138,11 +120,11 @@ def plot_efficacy(source, show_study: bool = True) -> Figure:
         col = arena_colour(arena, arenas)
         ax.fill_between(g, mean - sd, mean + sd, color=col, alpha=0.22, lw=0)
         ax.plot(g, mean, color=col, label=f"{arena_label(arena)} ({len(curves)} runs)")
-    if show_study and len(g) >= STUDY_GENERATIONS:
-        for i, arena in enumerate(a for a in arenas if a in STUDY_FINAL_BEST):
-            m, s = STUDY_FINAL_BEST[arena]
+    if show_study and len(g) >= study_numbers.GENERATIONS:
+        for i, arena in enumerate(a for a in arenas if a in study_numbers.PAPER_FINAL_BEST):
+            m, s = study_numbers.PAPER_FINAL_BEST[arena]
             ax.errorbar(
-                STUDY_GENERATIONS - 1 + 1.5 * (i + 1),
+                study_numbers.GENERATIONS - 1 + 1.5 * (i + 1),
                 m,
                 yerr=s,
                 fmt="D",
@@ -169,4 +151,4 @@ def final_best(source) -> dict[float, np.ndarray]:
     return {float(a): v[~np.isnan(v)] for a, v in zip(last.arena.values, last.values, strict=True)}
 
 
-__all__ = ["plot_landscape", "plot_efficacy", "final_best", "example_spawn_box"]
+__all__ = ["plot_landscape", "plot_efficacy", "final_best"]

@@ -15,7 +15,7 @@ from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 from matplotlib.patches import Patch
 
-from ..stats import mann_whitney
+from ..study.stats import mann_whitney
 from .loaders import load_crossval, load_scalability
 from .style import MEAN_COLOUR, arena_colour, arena_label, new_figure, significance_mark, styled
 

@@ -1,5 +1,5 @@
 """Read an experiment's HDF5 files into xarray for the figures and tables (SPEC.md sections 3,
-8 and 10; the schemas are in docs/runlog.md, `retests.py` and `behaviour.py`).
+8 and 10; the schemas are in docs/runlog.md, `study/retests.py` and `study/behaviour.py`).
 
 - `load_evolution(runs_dir)`: best-so-far fitness per generation of every run, dims
   (arena, run, generation), NaN where a run has fewer generations than the longest one;
@@ -15,7 +15,6 @@
 
 from __future__ import annotations
 
-import json
 import warnings
 from pathlib import Path
 
@@ -23,21 +22,20 @@ import h5py
 import numpy as np
 import xarray as xr
 
-from .. import runlog
 from ..config import SimConfig
-from ..evolve import load_experiment, run_paths
-from ..landscapes import field_grid
+from ..sim.landscapes import field_grid
+from ..study import runlog
+from ..study.rundir import (
+    RETEST_AXIS,
+    load_experiment,
+    read_retest,
+    run_paths,
+    stored_sim_config,
+)  # fmt: skip
 
 
 class MissingData(ValueError):
     """The file a figure needs does not exist (yet)."""
-
-
-def _plain(v):
-    """An HDF5 attribute as a plain Python value (bytes decoded, NumPy scalars unwrapped)."""
-    if isinstance(v, bytes):
-        return v.decode()
-    return v.item() if isinstance(v, np.generic) else v
 
 
 def experiment_dir(path: str | Path, option: str = "RUNS_DIR") -> Path:
@@ -67,7 +65,7 @@ def load_evolution(runs_dir: str | Path) -> xr.Dataset:
             try:
                 with runlog.open_run(path) as f:
                     curves[arena, k] = f["evolution/best_fitness"][()]
-                    status[arena, k] = str(_plain(f.attrs.get("status", "")))
+                    status[arena, k] = str(runlog.plain_value(f.attrs.get("status", "")))
             except ValueError as exc:
                 warnings.warn(f"{exc}; skipped", stacklevel=2)
     curves = {key: c for key, c in curves.items() if len(c)}
@@ -102,53 +100,36 @@ def load_evolution(runs_dir: str | Path) -> xr.Dataset:
     )
 
 
-def _retest(src: str | Path, kind: str, axis: str) -> xr.Dataset:
+def _retest(src: str | Path, kind: str) -> xr.Dataset:
     path = _file(src, f"{kind}.h5", kind)
-    try:
-        with h5py.File(path, "r") as f:
-            if f.attrs.get("kind") != kind or f.attrs.get("status") != "complete":
-                raise ValueError(f"{kind}: {path} is not a complete {kind} re-test file")
-            fit = f["fitness"][()]
-            coords = {
-                "controller_arena": f["controller_arena"][()].astype(float),
-                axis: f[axis][()],
-                "repetition": np.arange(fit.shape[2]),
-            }
-            extra = {}
-            if "final_positions" in f:
-                extra["final_positions"] = (
-                    ("controller_arena", axis, "repetition", "robot", "xy"),
-                    f["final_positions"][()],
-                )
-            attrs = {
-                "statistics": json.loads(f.attrs["statistics_json"]),
-                "retest": json.loads(f.attrs["retest_json"]),
-                "experiment": json.loads(f.attrs["experiment_json"]),
-                "path": str(path),
-            }
-            attrs["run"] = f["run"][()].tolist()
-    except OSError as exc:
-        raise ValueError(f"{kind}: {path} is unreadable ({exc})") from None
+    r, axis = read_retest(path, kind), RETEST_AXIS[kind]
     dims = ("controller_arena", axis, "repetition")
-    return xr.Dataset({"fitness": (dims, fit), **extra}, coords=coords, attrs=attrs)
+    data = {"fitness": (dims, r["fitness"])}
+    if "final_positions" in r:
+        data["final_positions"] = ((*dims, "robot", "xy"), r["final_positions"])
+    coords = {"controller_arena": r["controller_arena"].astype(float), axis: r[axis],
+              "repetition": np.arange(r["fitness"].shape[2])}  # fmt: skip
+    attrs = {k: r[k] for k in ("statistics", "retest", "experiment")}
+    attrs.update(path=str(path), run=r["run"].tolist())
+    return xr.Dataset(data, coords=coords, attrs=attrs)
 
 
 def load_crossval(src: str | Path) -> xr.Dataset:
     """fitness (controller_arena, test_arena, repetition) of crossval.h5."""
-    return _retest(src, "crossval", "test_arena")
+    return _retest(src, "crossval")
 
 
 def load_scalability(src: str | Path) -> xr.Dataset:
     """fitness (controller_arena, n_robots, repetition) and final_positions of scalability.h5
     (robots beyond a condition's N are NaN)."""
-    return _retest(src, "scalability", "n_robots")
+    return _retest(src, "scalability")
 
 
 def behaviour_arenas(src: str | Path) -> list[float]:
     """The arenas (m) recorded in a behaviour.h5."""
     path = _file(src, "behaviour.h5", "behaviour")
     with _open_behaviour(path) as f:
-        return sorted(float(g.attrs["arena_size"]) for g in f.values())
+        return sorted(stored_sim_config(g.attrs).arena_size for g in f.values())
 
 
 def _open_behaviour(path: Path) -> h5py.File:
@@ -167,21 +148,21 @@ def load_behaviour(src: str | Path, arena: float, option: str = "--arena") -> xr
     mean_field f_t, order Phi and collisions (repetition, time); time in s."""
     path = _file(src, "behaviour.h5", "behaviour")
     with _open_behaviour(path) as f:
-        groups = {float(g.attrs["arena_size"]): g for g in f.values()}
+        groups = {stored_sim_config(g.attrs).arena_size: g for g in f.values()}
         if float(arena) not in groups:
             have = ", ".join(f"{a:g}" for a in sorted(groups)) or "none"
             raise ValueError(
                 f"{option}: {float(arena):g} m is not recorded in {path} (arenas: {have})"
             )
         g = groups[float(arena)]
-        dt = float(g.attrs["control_period"])
+        dt = stored_sim_config(g.attrs).control_period
         data = {
             name: g[name][()]
             for name in ("positions", "headings", "mean_field", "order", "collisions", "fitness")
         }
         attrs = {
-            k: _plain(g.attrs[k])
-            for k in ("arena_size", "control_period", "run", "evolution_fitness", "sim_config_json")
+            k: runlog.plain_value(g.attrs[k])
+            for k in ("run", "evolution_fitness", "sim_config_json")
         }
     T = data["order"].shape[1]
     rt, rtn = ("repetition", "time"), ("repetition", "time", "robot")
@@ -205,8 +186,8 @@ def load_behaviour_all(src: str | Path) -> dict[float, xr.Dataset]:
 
 
 def sim_config_of(ds: xr.Dataset) -> SimConfig:
-    """The SimConfig a behaviour recording was made with."""
-    return SimConfig.from_dict(json.loads(ds.attrs["sim_config_json"]), where="sim_config_json")
+    """The SimConfig a behaviour recording was made with (its arena size, control period, ...)."""
+    return stored_sim_config(ds.attrs)
 
 
 def field_of(cfg: SimConfig) -> np.ndarray:

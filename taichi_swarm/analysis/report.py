@@ -13,9 +13,10 @@ import warnings
 from collections.abc import Callable, Iterable
 from pathlib import Path
 
-from .. import retests
-from ..behaviour import format_behaviour, read_summary
-from ..evolve import load_experiment
+from ..study import retests
+from ..study.behaviour import format_behaviour, read_summary
+from ..study.rundir import RETEST_AXIS, load_experiment
+from . import study_numbers
 from .figures_behaviour import plot_collective_behaviour, plot_collisions, plot_trajectories
 from .figures_evolution import final_best, plot_efficacy, plot_landscape
 from .figures_retests import plot_flexibility, plot_scalability
@@ -134,8 +135,8 @@ def report_markdown(
             data.get("behaviour"),
         ),
         "",
-        "The study's numbers (SPEC section 9) are for 30 runs of 100 generations with 600 s "
-        "evaluations; a smaller experiment is not expected to reach them.",
+        f"The study's numbers (SPEC section 9) are for {study_numbers.budget()} evaluations; a "
+        "smaller experiment is not expected to reach them.",
         "",
     ]
     if "evolution" in data:
@@ -151,11 +152,13 @@ def report_markdown(
         lines.append("")
     for kind in ("crossval", "scalability"):
         if kind in data:
-            kept = retests.read(Path(data[kind].attrs["path"]), kind)
+            ds, axis = data[kind], RETEST_AXIS[kind]
+            table = {"fitness": ds.fitness.values, "controller_arena": ds.controller_arena.values,
+                     axis: ds[axis].values}  # fmt: skip
             lines += [
                 f"## {'Flexibility' if kind == 'crossval' else 'Scalability'}",
                 "",
-                retests.format_table(kind, kept, kept["statistics"]),
+                retests.format_table(kind, table, ds.attrs["statistics"]),
                 "",
             ]
     if "behaviour" in data:

@@ -16,21 +16,12 @@ import itertools
 import numpy as np
 import xarray as xr
 
-from ..stats import mann_whitney
+from ..study.stats import mann_whitney
+from . import study_numbers as study
 from .figures_behaviour import order_peaks, smoothing
-from .figures_evolution import STUDY_FINAL_BEST, STUDY_GENERATIONS, final_best
+from .figures_evolution import final_best
 from .style import moving_average
 
-STUDY = {
-    "order": "10 m > 30 m > 45 m, significant between all",
-    "even": "45 m controller",
-    "drop": "the 10 m controller drops in larger arenas",
-    "best_n": "N = 14",
-    "spread_n": "N = 50",
-    "peaks": "peaks of order coincide with rises of f_t",
-    "start": "highest at the start",
-    "smallest": "highest in the smallest arena (10 m)",
-}
 START_FRACTION = 0.1  # "the start": the first tenth of a recording
 
 
@@ -50,12 +41,12 @@ def evolution_rows(evo: xr.Dataset | None) -> list[tuple[str, str, str, str]]:
     G, dur = evo.sizes["generation"], evo.attrs.get("duration", float("nan"))
     rows = []
     for arena, f in finals.items():
-        study = STUDY_FINAL_BEST.get(arena)
+        paper = study.PAPER_FINAL_BEST.get(arena)
         cell = f"{_ms(f)} ({len(f)} runs, {G} generations, {dur:g} s)"
-        ref = f"{study[0]:.2f} ± {study[1]:.3f} (30 runs, 100 generations, 600 s)" if study else "—"
+        ref = f"{paper[0]:.2f} ± {paper[1]:.3f} ({study.budget()})" if paper else "—"
         ok = None
-        if study and G >= STUDY_GENERATIONS:
-            ok = abs(float(np.mean(f)) - study[0]) <= 2 * study[1]
+        if paper and G >= study.GENERATIONS:
+            ok = abs(float(np.mean(f)) - paper[0]) <= 2 * paper[1]
         rows.append((f"best fitness after {G} generations, {arena:g} m", cell, ref, _verdict(ok)))
     order = sorted(finals, key=lambda a: -float(np.mean(finals[a])))
     pvals = {
@@ -66,13 +57,15 @@ def evolution_rows(evo: xr.Dataset | None) -> list[tuple[str, str, str, str]]:
     tests = "; ".join(f"{a:g} vs {b:g} m p = {p:.2g}" for (a, b), p in pvals.items())
     cell = " > ".join(f"{a:g} m" for a in order) + (f" (Mann–Whitney {tests})" if tests else "")
     ok = order == sorted(finals) and bool(pvals) and all(p < 0.05 for p in pvals.values())
-    rows.append(("ranking of the arenas by final best fitness", cell, STUDY["order"], _verdict(ok)))
+    rows.append(
+        ("ranking of the arenas by final best fitness", cell, study.FINDINGS["order"], _verdict(ok))
+    )
     return rows
 
 
 def flexibility_rows(cv: xr.Dataset | None) -> list[tuple[str, str, str, str]]:
     if cv is None:
-        return [("flexibility", "not available (no crossval.h5)", STUDY["even"], "—")]
+        return [("flexibility", "not available (no crossval.h5)", study.FINDINGS["even"], "—")]
     means = cv.fitness.mean("repetition")
     spread = {
         float(a): float(means.sel(controller_arena=a).std(ddof=0))
@@ -88,7 +81,7 @@ def flexibility_rows(cv: xr.Dataset | None) -> list[tuple[str, str, str, str]]:
         (
             "most even controller across arenas",
             cell,
-            STUDY["even"],
+            study.FINDINGS["even"],
             _verdict(even == 45.0 if 45.0 in spread else None),
         )
     ]
@@ -102,7 +95,7 @@ def flexibility_rows(cv: xr.Dataset | None) -> list[tuple[str, str, str, str]]:
                 (
                     "10 m controller in larger arenas",
                     cell,
-                    STUDY["drop"],
+                    study.FINDINGS["drop"],
                     _verdict(all(v < own for _, v in larger)),
                 )
             )
@@ -111,7 +104,7 @@ def flexibility_rows(cv: xr.Dataset | None) -> list[tuple[str, str, str, str]]:
 
 def scalability_rows(sc: xr.Dataset | None) -> list[tuple[str, str, str, str]]:
     if sc is None:
-        return [("scalability", "not available (no scalability.h5)", STUDY["best_n"], "—")]
+        return [("scalability", "not available (no scalability.h5)", study.FINDINGS["best_n"], "—")]
     sizes = [int(n) for n in sc.n_robots.values]
     mean, sd = sc.fitness.mean("repetition").values, sc.fitness.std("repetition", ddof=1).values
     best = [sizes[i] for i in np.argmax(mean, axis=1)]
@@ -123,13 +116,13 @@ def scalability_rows(sc: xr.Dataset | None) -> list[tuple[str, str, str, str]]:
         (
             "N with the highest mean fitness (per controller)",
             cell_best,
-            STUDY["best_n"],
+            study.FINDINGS["best_n"],
             _verdict(all(n == 14 for n in best) if 14 in sizes else None),
         ),
         (
             "N with the lowest spread (sd)",
             cell_low,
-            STUDY["spread_n"],
+            study.FINDINGS["spread_n"],
             _verdict(all(n == 50 for n in low) if 50 in sizes else None),
         ),
     ]
@@ -137,7 +130,14 @@ def scalability_rows(sc: xr.Dataset | None) -> list[tuple[str, str, str, str]]:
 
 def behaviour_rows(beh: dict[float, xr.Dataset] | None) -> list[tuple[str, str, str, str]]:
     if not beh:
-        return [("collective behaviour", "not available (no behaviour.h5)", STUDY["peaks"], "—")]
+        return [
+            (
+                "collective behaviour",
+                "not available (no behaviour.h5)",
+                study.FINDINGS["peaks"],
+                "—",
+            )
+        ]
     rising, n_peaks, start, rest, mean_coll = 0, 0, {}, {}, {}
     for arena, ds in beh.items():
         w = smoothing(ds)[0]
@@ -157,19 +157,19 @@ def behaviour_rows(beh: dict[float, xr.Dataset] | None) -> list[tuple[str, str, 
         (
             "order peaks at which f_t is rising",
             f"{rising} of {n_peaks} peaks ({100 * rising / max(n_peaks, 1):.0f} %)",
-            STUDY["peaks"],
+            study.FINDINGS["peaks"],
             _verdict(rising > n_peaks / 2),
         ),
         (
             f"collisions (pairs/period), first {START_FRACTION:.0%} vs rest",
             ", ".join(f"{a:g} m: {start[a]:.2f} vs {rest[a]:.2f}" for a in arenas),
-            STUDY["start"],
+            study.FINDINGS["start"],
             _verdict(all(start[a] > rest[a] for a in arenas)),
         ),
         (
             "arena with the most collisions",
             f"{most:g} m (" + ", ".join(f"{a:g} m {mean_coll[a]:.2f}" for a in arenas) + ")",
-            STUDY["smallest"],
+            study.FINDINGS["smallest"],
             _verdict(most == min(arenas)),
         ),
     ]
@@ -196,4 +196,4 @@ def comparison_table(
     return "\n".join(lines)
 
 
-__all__ = ["comparison_table", "STUDY"]
+__all__ = ["comparison_table"]

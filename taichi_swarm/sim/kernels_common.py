@@ -1,0 +1,203 @@
+"""What both rollout kernels share (SPEC.md sections 2-4): the `Params` struct of model
+constants, the ndarray types, angle wrapping, the field lookup, the controller, the body velocity
+and the split of swarms over threads.
+
+`Params` carries every number of `SimConfig` that a kernel reads, so kernels compile once per
+process and flag combination, not once per configuration. No `from __future__ import
+annotations` here: Taichi reads the annotations.
+"""
+
+import math
+from dataclasses import dataclass
+from typing import Any, NamedTuple
+
+import taichi as ti
+
+from ..config import N_HIDDEN, N_INPUTS, SimConfig
+from .fastmath import sigmoid, softplus
+
+PI = math.pi
+TWO_PI = 2.0 * math.pi
+TASKS = 4096  # outer-loop iterations of a rollout kernel on the CPU, see `task_swarms`
+COINCIDENT = 1e-9  # m: centres closer than this are pushed apart along +-x (SPEC section 2)
+
+Params = ti.types.struct(
+    n=ti.i32,  # robots per swarm
+    substeps=ti.i32,
+    iterations=ti.i32,  # collision passes per substep
+    L=ti.f32,
+    r=ti.f32,
+    dt=ti.f32,
+    max_speed=ti.f32,
+    max_turn=ti.f32,
+    offset=ti.f32,
+    wheel_base=ti.f32,
+    max_wheel=ti.f32,
+    sensor_range=ti.f32,
+    coll_margin=ti.f32,
+    cell=ti.f32,
+    n_cells=ti.i32,
+    field_half=ti.f32,  # field_max / 2: g / 127.5 - 1 at the default
+    field_max=ti.f32,
+)
+
+
+def make_params(cfg: SimConfig):
+    return Params(
+        n=cfg.n_robots, substeps=cfg.substeps, iterations=cfg.collision_iterations,
+        L=cfg.arena_size, r=cfg.robot_radius, dt=cfg.dt, max_speed=cfg.max_speed,
+        max_turn=cfg.max_turn_rate, offset=cfg.speed_offset, wheel_base=cfg.wheel_base,
+        max_wheel=cfg.max_wheel_speed, sensor_range=cfg.sensor_range,
+        coll_margin=cfg.collision_margin, cell=cfg.cell_size, n_cells=cfg.n_cells,
+        field_half=cfg.field_max / 2, field_max=cfg.field_max,
+    )  # fmt: skip
+
+
+@dataclass(frozen=True)
+class SwarmArrays:
+    """The device arrays of S swarms that a rollout reads and advances: positions (S, N) vec2
+    [m], headings (S, N) [rad], W_out (S, 2, 9), reservoir (S, 2, 9, 9) (layer 1 unused by
+    "original"), field grid (n, n) [j, i]."""
+
+    pos: Any
+    head: Any
+    wout: Any
+    wres: Any
+    grid: Any
+
+
+@dataclass(frozen=True)
+class Launch:
+    """One launch: n_periods periods from global period t0, over `tasks` outer-loop tasks, and
+    its outputs: fit (S,) receives sum_k f_k; with traces mean_field, order (S, C) f32 and
+    collisions (S, C) i32; with record rec_pos (S, C', N) vec2 and rec_head (S, C', N) every
+    record_every-th period (placeholders of any shape when off)."""
+
+    fit: Any
+    mean_field: Any
+    order: Any
+    collisions: Any
+    rec_pos: Any
+    rec_head: Any
+    n_periods: int
+    t0: int
+    record_every: int
+    tasks: int
+
+
+@dataclass(frozen=True)
+class Flags:
+    """Compile-time switches of a rollout kernel (each combination compiles once)."""
+
+    paper: bool  # controller = "paper"
+    walls: bool
+    traces: bool
+    record: bool
+    use_grid: bool = False  # the general kernel only
+
+
+class GridScratch(NamedTuple):
+    """Per-swarm scratch of the neighbour grid (`neighbours`), i32 unless said: cell_start
+    (S, K^2 + 1), cell_items (S, N), robot_cell (S, N), near (S, N, MAX_NEAR + 1) and ref (S, N)
+    vec2; placeholders of shape (1, ...) when the grid is off. A tuple, so kernels take it as a
+    template and index it at compile time by the field positions below."""
+
+    cell_start: Any
+    cell_items: Any
+    robot_cell: Any
+    near: Any
+    ref: Any
+
+
+CELL_START, CELL_ITEMS, ROBOT_CELL, NEAR, REF = range(5)  # positions in a GridScratch
+
+vec2 = ti.math.vec2
+vec9 = ti.types.vector(N_INPUTS, ti.f32)
+mat9 = ti.types.matrix(N_HIDDEN, N_INPUTS, ti.f32)
+mat29 = ti.types.matrix(2, N_HIDDEN, ti.f32)
+Vec2Array2D = ti.types.ndarray(dtype=vec2, ndim=2)
+Vec2Array3D = ti.types.ndarray(dtype=vec2, ndim=3)
+F32Array1D = ti.types.ndarray(dtype=ti.f32, ndim=1)
+F32Array2D = ti.types.ndarray(dtype=ti.f32, ndim=2)
+F32Array3D = ti.types.ndarray(dtype=ti.f32, ndim=3)
+F32Array4D = ti.types.ndarray(dtype=ti.f32, ndim=4)
+I32Array2D = ti.types.ndarray(dtype=ti.i32, ndim=2)
+I32Array3D = ti.types.ndarray(dtype=ti.i32, ndim=3)
+
+
+@ti.func
+def wrap(a):
+    """Angle to [-pi, pi)."""
+    b = a - TWO_PI * ti.floor((a + PI) / TWO_PI)
+    if b >= PI:
+        b -= TWO_PI
+    if b < -PI:
+        b += TWO_PI
+    return b
+
+
+@ti.func
+def field_at(grid: ti.template(), x, y, p: ti.template()):
+    """G of the cell holding (x, y); 0 outside [0, L)^2."""
+    g = 0.0
+    if x >= 0.0 and x < p.L and y >= 0.0 and y < p.L:
+        i = ti.min(ti.cast(ti.floor(x / p.cell), ti.i32), p.n_cells - 1)
+        j = ti.min(ti.cast(ti.floor(y / p.cell), ti.i32), p.n_cells - 1)
+        g = grid[j, i]
+    return g
+
+
+@ti.func
+def controller(x, w1, w2, wo, paper: ti.template()):
+    """Inputs (9,) -> a in (0, 1)^2 (SPEC section 4)."""
+    h = w1 @ x
+    for k in ti.static(range(N_HIDDEN)):
+        h[k] = softplus(h[k])
+    a = ti.math.vec2(0.0, 0.0)
+    if ti.static(paper):
+        h2 = w2 @ h
+        for k in ti.static(range(N_HIDDEN)):
+            h2[k] = softplus(h2[k])
+        o = wo @ h2
+        a = ti.math.vec2((ti.tanh(o[0]) + 1.0) * 0.5, (ti.tanh(o[1]) + 1.0) * 0.5)
+    else:
+        o = wo @ h
+        a = ti.math.vec2(sigmoid(o[0]), sigmoid(o[1]))
+    return a
+
+
+@ti.func
+def body_velocity(a, p: ti.template()):
+    """a -> (v_b m/s, omega_b rad/s) through the clipped wheel speeds (SPEC section 2)."""
+    v = p.max_speed * a[0]
+    w = p.max_turn * (2.0 * a[1] - 1.0)
+    vl = ti.math.clamp(v + p.offset - w * p.wheel_base * 0.5, -p.max_wheel, p.max_wheel)
+    vr = ti.math.clamp(v + p.offset + w * p.wheel_base * 0.5, -p.max_wheel, p.max_wheel)
+    return ti.math.vec2((vl + vr) * 0.5, (vr - vl) / p.wheel_base)
+
+
+@ti.func
+def load_weights(s, wres: ti.template(), wout: ti.template()):
+    w1 = mat9(0.0)
+    w2 = mat9(0.0)
+    wo = mat29(0.0)
+    for k, m in ti.static(ti.ndrange(N_HIDDEN, N_INPUTS)):
+        w1[k, m] = wres[s, 0, k, m]
+        w2[k, m] = wres[s, 1, k, m]
+    for o, k in ti.static(ti.ndrange(2, N_HIDDEN)):
+        wo[o, k] = wout[s, o, k]
+    return w1, w2, wo
+
+
+@ti.func
+def task_swarms(task, n_swarms, tasks):
+    """Swarms [first, last) of outer-loop task `task` (0 .. tasks - 1).
+
+    Task t steps swarms [t S / tasks, (t + 1) S / tasks). On the CPU tasks = TASKS: Taichi's
+    scheduler splits an outer loop into blocks of >= 512 iterations, so a loop over a few
+    hundred swarms would run on one thread; spreading them over TASKS keeps every core busy.
+    On a GPU tasks = S, a thread per swarm, in blocks of 32 threads (`ti.loop_config` at the
+    loops) so that a few thousand swarms reach every multiprocessor."""
+    first = ti.cast(ti.cast(task, ti.i64) * n_swarms // tasks, ti.i32)
+    last = ti.cast(ti.cast(task + 1, ti.i64) * n_swarms // tasks, ti.i32)
+    return first, last

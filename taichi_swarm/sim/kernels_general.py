@@ -1,0 +1,302 @@
+"""The general rollout kernel, any swarm size, all pairs or the neighbour grid: one controller
+period is sense, record, act, move (SPEC.md sections 2-4).
+
+One thread per swarm: the outermost loop runs in parallel over tasks that each own a range of
+swarms, and a task steps each of its swarms through a whole chunk of periods, so a chunk is one
+kernel launch and every write goes to the task's own swarms (no atomics, results independent of
+the thread count). No `from __future__ import annotations` here: Taichi reads the annotations.
+
+All arrays are Taichi ndarrays, batch dimension first: positions (S, N) of vec2 [m], headings
+(S, N) [rad], W_out (S, 2, 9), reservoir (S, 2, 9, 9) (layer 1 unused by "original"), field grid
+(n, n) [j, i]. Model constants arrive in a `kernels_common.Params` struct. With `use_grid`,
+sensing and the collision passes find partners through `neighbours` (a uniform grid) instead of
+all pairs, with the same results.
+"""
+
+import taichi as ti
+
+from ..config import N_INPUTS
+from . import neighbours
+from .kernels_common import (
+    CELL_ITEMS,
+    CELL_START,
+    COINCIDENT,
+    PI,
+    REF,
+    ROBOT_CELL,
+    F32Array1D,
+    F32Array2D,
+    F32Array3D,
+    F32Array4D,
+    Flags,
+    GridScratch,
+    I32Array2D,
+    I32Array3D,
+    Launch,
+    Params,
+    SwarmArrays,
+    Vec2Array2D,
+    Vec2Array3D,
+    body_velocity,
+    controller,
+    field_at,
+    load_weights,
+    task_swarms,
+    vec9,
+    wrap,
+)
+
+
+@ti.func
+def sense_radius(p: ti.template()):
+    """Search radius [m] of sensing: the sensor range, and the close-pair distance of traces."""
+    return ti.max(p.sensor_range, 2.0 * p.r + p.coll_margin)
+
+
+@ti.func
+def sense(s, i, pos: ti.template(), head: ti.template(), grid: ti.template(), p: ti.template(),
+          traces: ti.template(), use_grid: ti.template(), cells: ti.template()):  # fmt: skip
+    """Robot i's inputs and record terms from the current state.
+
+    Returns a 12-vector: the 9 inputs s of SPEC section 3, then G(p_i), phi_i and the number of
+    robots j > i closer than 2r + margin (so summing over i counts each pair once); the last two
+    only with traces. Quadrants are tested in the robot's frame, (lx, ly) = R(-theta) d, which
+    is the bearing test of SPEC section 3 without an atan2 per pair: beta in [-pi/4, pi/4) is
+    -lx <= ly < lx, and so on round the circle, each edge going to the quadrant it opens
+    (`neighbours.see`). use_grid: candidates from the grid `neighbours.build` made in
+    cells = (cell_start, cell_items, ...) with cells of side
+    neighbours.cell_side(sense_radius(p)); otherwise all robots.
+    """
+    pi = pos[s, i]
+    th = head[s, i]
+    c = ti.cos(th)
+    sn = ti.sin(th)
+    best_d2, best_j, n_close = neighbours.nearest(
+        s, i, pos, p.n, c, sn, p.sensor_range, 2.0 * p.r + p.coll_margin, traces, use_grid,
+        neighbours.cell_side(sense_radius(p)), cells[CELL_START], cells[CELL_ITEMS],
+    )  # fmt: skip
+    out = ti.Vector.zero(ti.f32, 12)
+    g = field_at(grid, pi.x, pi.y, p)
+    cx = c
+    sy = sn
+    seen = 0
+    for qq in ti.static(range(4)):
+        dq = p.sensor_range
+        hq = 0.0
+        if best_j[qq] >= 0:
+            dq = ti.sqrt(best_d2[qq])
+            thj = head[s, best_j[qq]]
+            hq = wrap(thj - th)
+            if ti.static(traces):
+                cx += ti.cos(thj)
+                sy += ti.sin(thj)
+            seen += 1
+        out[qq] = 2.0 * dq / p.sensor_range - 1.0  # d - 1 at the default 2 m range
+        out[4 + qq] = hq / PI
+    out[8] = g / p.field_half - 1.0
+    out[9] = g
+    if ti.static(traces) and seen > 0:
+        out[10] = ti.sqrt(cx * cx + sy * sy) / (seen + 1.0)
+    out[11] = ti.cast(n_close, ti.f32)
+    return out
+
+
+@ti.func
+def substep(s, pos: ti.template(), head: ti.template(), cmd: ti.template(),
+            disp: ti.template(), p: ti.template(), walls: ti.template(),
+            use_grid: ti.template(), cells: ti.template()):  # fmt: skip
+    """Midpoint integration, Jacobi collision passes, then walls (SPEC section 2).
+
+    use_grid: each pass is `neighbours.collision_pass`, over neighbour lists kept in
+    cells = (cell_start, cell_items, robot_cell, near, ref); it gives the same sums bit for bit."""
+    for i in range(p.n):
+        vb = cmd[s, i][0]
+        wb = cmd[s, i][1]
+        th = head[s, i]
+        mid = th + wb * p.dt * 0.5
+        pos[s, i] += vb * p.dt * ti.math.vec2(ti.cos(mid), ti.sin(mid))
+        head[s, i] = wrap(th + wb * p.dt)
+    two_r = 2.0 * p.r
+    for _ in range(p.iterations):
+        overlaps = 0
+        if ti.static(use_grid):
+            overlaps = neighbours.collision_pass(s, pos, disp, p.n, two_r, COINCIDENT, *cells)
+        else:
+            for i in range(p.n):
+                disp[s, i] = ti.math.vec2(0.0, 0.0)
+            # Each unordered pair once, lower index outer: robot i then receives its terms in
+            # ascending j, the same sum as gathering over j per robot (negation is exact).
+            for i in range(p.n):
+                pi = pos[s, i]
+                for j in range(i + 1, p.n):
+                    d = pi - pos[s, j]
+                    d2 = d.dot(d)
+                    if d2 < two_r * two_r:
+                        overlaps += 1
+                        dist = ti.sqrt(d2)
+                        push = ti.math.vec2(-(two_r - dist) * 0.5, 0.0)  # lower index to -x
+                        if dist >= COINCIDENT:
+                            push = d * ((two_r - dist) * 0.5 / dist)
+                        disp[s, i] += push
+                        disp[s, j] -= push
+        if overlaps == 0:
+            break  # nothing moves, so the remaining passes would change nothing either
+        for i in range(p.n):
+            pos[s, i] += disp[s, i]
+    if ti.static(walls):
+        for i in range(p.n):
+            pos[s, i] = ti.math.clamp(pos[s, i], p.r, p.L - p.r)
+
+
+@ti.func
+def rollout_swarm(
+    s, pos: ti.template(), head: ti.template(), wout: ti.template(), wres: ti.template(),
+    grid: ti.template(), cmd: ti.template(), disp: ti.template(), fit: ti.template(),
+    mean_field: ti.template(), order: ti.template(), collisions: ti.template(),
+    rec_pos: ti.template(), rec_head: ti.template(), p: ti.template(), n_periods, t0,
+    record_every, paper: ti.template(), walls: ti.template(), traces: ti.template(),
+    record: ti.template(), use_grid: ti.template(), cells: ti.template(),
+):  # fmt: skip
+    """One swarm through n_periods periods (the body of `rollout`)."""
+    w1, w2, wo = load_weights(s, wres, wout)
+    if ti.static(use_grid):
+        neighbours.invalidate(s, cells[REF])  # positions may have been set since the last launch
+    f_sum = 0.0
+    for k in range(n_periods):
+        g_sum = 0.0
+        phi_sum = 0.0
+        n_coll = 0.0
+        if ti.static(use_grid):
+            h = neighbours.cell_side(sense_radius(p))
+            neighbours.build(
+                s, pos, p.n, h, cells[CELL_START], cells[CELL_ITEMS], cells[ROBOT_CELL]
+            )
+        for i in range(p.n):
+            o = sense(s, i, pos, head, grid, p, traces, use_grid, cells)
+            x = vec9(0.0)
+            for m in ti.static(range(N_INPUTS)):
+                x[m] = o[m]
+            cmd[s, i] = body_velocity(controller(x, w1, w2, wo, paper), p)
+            g_sum += o[9]
+            phi_sum += o[10]
+            n_coll += o[11]
+        f_k = g_sum / (p.n * p.field_max)
+        f_sum += f_k
+        if ti.static(traces):
+            mean_field[s, k] = f_k
+            order[s, k] = phi_sum / p.n
+            collisions[s, k] = ti.cast(n_coll, ti.i32)
+        if ti.static(record):
+            if (t0 + k) % record_every == 0:
+                r = k // record_every
+                for i in range(p.n):
+                    rec_pos[s, r, i] = pos[s, i]
+                    rec_head[s, r, i] = head[s, i]
+        for _ in range(p.substeps):
+            substep(s, pos, head, cmd, disp, p, walls, use_grid, cells)
+    fit[s] = f_sum
+
+
+@ti.kernel
+def rollout(
+    pos: Vec2Array2D,
+    head: F32Array2D,
+    wout: F32Array3D,
+    wres: F32Array4D,
+    grid: F32Array2D,
+    cmd: Vec2Array2D,
+    disp: Vec2Array2D,
+    fit: F32Array1D,
+    mean_field: F32Array2D,
+    order: F32Array2D,
+    collisions: I32Array2D,
+    rec_pos: Vec2Array3D,
+    rec_head: F32Array3D,
+    p: Params,
+    n_periods: ti.i32,
+    t0: ti.i32,
+    record_every: ti.i32,
+    tasks: ti.i32,
+    paper: ti.template(),
+    walls: ti.template(),
+    traces: ti.template(),
+    record: ti.template(),
+    cell_start: I32Array2D,
+    cell_items: I32Array2D,
+    robot_cell: I32Array2D,
+    near: I32Array3D,
+    ref: Vec2Array2D,
+    use_grid: ti.template(),
+):
+    """Advance every swarm by n_periods controller periods starting at global period t0.
+
+    fit (S,) receives sum_k f_k over the launch. With traces, mean_field/order/collisions (S, C)
+    get row k of the chunk; with record, rec_pos (S, C', N) / rec_head (S, C', N) get s_k for
+    every period with (t0 + k) % record_every == 0 (t0 is a multiple of record_every).
+    use_grid: sensing and collisions through the uniform grid of `neighbours` (the same
+    results as all pairs), with its scratch arrays cell_start (S, K^2 + 1), cell_items (S, N),
+    robot_cell (S, N), near (S, N, MAX_NEAR + 1) i32 and ref (S, N) vec2; any shape when off.
+    """
+    n_swarms = pos.shape[0]
+    ti.loop_config(block_dim=32)
+    for task in range(tasks):
+        first, last = task_swarms(task, n_swarms, tasks)
+        for s in range(first, last):
+            rollout_swarm(s, pos, head, wout, wres, grid, cmd, disp, fit, mean_field, order,
+                          collisions, rec_pos, rec_head, p, n_periods, t0, record_every,
+                          paper, walls, traces, record, use_grid,
+                          (cell_start, cell_items, robot_cell, near, ref))  # fmt: skip
+
+
+@ti.kernel
+def observe(
+    pos: Vec2Array2D,
+    head: F32Array2D,
+    wout: F32Array3D,
+    wres: F32Array4D,
+    grid: F32Array2D,
+    obs: F32Array3D,
+    act: F32Array3D,
+    p: Params,
+    tasks: ti.i32,
+    paper: ti.template(),
+    cell_start: I32Array2D,
+    cell_items: I32Array2D,
+    robot_cell: I32Array2D,
+    use_grid: ti.template(),
+):
+    """obs (S, N, 9): inputs s of the current state; act (S, N, 2): the controller's a.
+
+    use_grid and the scratch arrays as in `rollout`; the observations are the same either way.
+    """
+    ti.loop_config(block_dim=32)
+    for task in range(tasks):
+        first, last = task_swarms(task, pos.shape[0], tasks)
+        for s in range(first, last):
+            if ti.static(use_grid):
+                h = neighbours.cell_side(sense_radius(p))
+                neighbours.build(s, pos, p.n, h, cell_start, cell_items, robot_cell)
+            w1, w2, wo = load_weights(s, wres, wout)
+            for i in range(p.n):
+                o = sense(s, i, pos, head, grid, p, False, use_grid, (cell_start, cell_items))
+                x = vec9(0.0)
+                for m in ti.static(range(N_INPUTS)):
+                    x[m] = o[m]
+                    obs[s, i, m] = o[m]
+                a = controller(x, w1, w2, wo, paper)
+                act[s, i, 0] = a[0]
+                act[s, i, 1] = a[1]
+
+
+def run(
+    arrays: SwarmArrays, cmd, disp, scratch: GridScratch, p, launch: Launch, flags: Flags
+) -> None:
+    """`rollout` with its arguments grouped: the swarms' arrays, the per-robot scratch cmd and
+    disp (S, N) vec2, the grid scratch (cell_start, cell_items, robot_cell, near, ref), the
+    model constants, the launch (its periods and outputs) and the compile-time flags."""
+    rollout(
+        arrays.pos, arrays.head, arrays.wout, arrays.wres, arrays.grid, cmd, disp, launch.fit,
+        launch.mean_field, launch.order, launch.collisions, launch.rec_pos, launch.rec_head, p,
+        launch.n_periods, launch.t0, launch.record_every, launch.tasks, flags.paper, flags.walls,
+        flags.traces, flags.record, *scratch, flags.use_grid,
+    )  # fmt: skip

@@ -1,0 +1,274 @@
+"""The lanes rollout kernel for small swarms (N <= MAX_SMALL = 32): a swarm's state in local
+arrays, robots in SIMD lanes (SPEC.md sections 2-4, the same model as
+`kernels_general.rollout`).
+
+One thread still owns one swarm for a whole chunk (no atomics, thread-count independent), but
+inside it every phase of a period is a loop over robot lanes of a compile-time width `nc`
+(N rounded up to a multiple of 8) over thread-local arrays. Such loops have a constant trip
+count, touch no Taichi ndarray (whose base pointers LLVM must reload after every store, because
+they may alias), and call no libm function (sin/cos/exp come from `fastmath`), so LLVM turns
+them into AVX/AVX-512 vector code. Pair loops put the partner j outside and the lanes i inside:
+robot i still meets its partners in ascending j, so nearest-neighbour ties and the order of
+collision terms are those of the all-pairs kernel. Lanes >= N are padding: they compute
+harmless values that no real robot ever reads (partners j only run over real robots).
+
+No `from __future__ import annotations` here: Taichi reads the annotations.
+"""
+
+import taichi as ti
+
+from ..config import N_HIDDEN, N_INPUTS
+from .fastmath import sigmoid, sincos, softplus
+from .kernels_common import (
+    COINCIDENT,
+    PI,
+    F32Array1D,
+    F32Array2D,
+    F32Array3D,
+    F32Array4D,
+    Flags,
+    I32Array2D,
+    Launch,
+    Params,
+    SwarmArrays,
+    Vec2Array2D,
+    Vec2Array3D,
+    body_velocity,
+    field_at,
+    load_weights,
+    task_swarms,
+    wrap,
+)  # fmt: skip
+from .neighbours import quadrant_local
+
+LANE = 8  # lanes are padded to a multiple of this (one AVX2 vector of float32)
+MAX_SMALL = 32  # larger swarms use `kernels_general.rollout` (compile time grows with the lanes)
+
+
+def lanes(n_robots: int) -> int:
+    """Lane width for a swarm of n_robots: the next multiple of LANE."""
+    return -(-n_robots // LANE) * LANE
+
+
+@ti.func
+def sense_lanes(px, py, th, c, sn, grid: ti.template(), p: ti.template(), nc: ti.template(),
+                traces: ti.template()):  # fmt: skip
+    """Every lane's inputs xs (9, nc), field value G (nc,), order term Phi (nc,) and count of
+    robots j > i closer than 2r + margin (nc,); the last two only with traces."""
+    range2 = p.sensor_range * p.sensor_range
+    coll2 = (2.0 * p.r + p.coll_margin) * (2.0 * p.r + p.coll_margin)
+    big = range2 + 1.0
+    bd = ti.Matrix([[big] * nc] * 4)  # (quadrant, lane) squared distance of the nearest
+    bj = ti.Matrix([[-1] * nc] * 4)  # and its index, -1 for none
+    close = ti.Vector([0] * nc)
+    for j in range(p.n):
+        xj = px[j]
+        yj = py[j]
+        for i in range(nc):
+            dx = xj - px[i]
+            dy = yj - py[i]
+            d2 = dx * dx + dy * dy
+            lx = dx * c[i] + dy * sn[i]
+            ly = dy * c[i] - dx * sn[i]
+            ok = (i != j) & (d2 > 0.0) & (d2 <= range2)
+            q = quadrant_local(lx, ly)
+            for qq in ti.static(range(4)):
+                # strict < and ascending j keep the lower index on ties (SPEC section 3)
+                take = ok & (q == qq) & (d2 < bd[qq, i])
+                bd[qq, i] = ti.select(take, d2, bd[qq, i])
+                bj[qq, i] = ti.select(take, j, bj[qq, i])
+            if ti.static(traces):
+                close[i] += ti.select((j > i) & (d2 < coll2), 1, 0)
+    xs = ti.Matrix([[0.0] * nc] * N_INPUTS)  # (input, lane)
+    g = ti.Vector([0.0] * nc)
+    phi = ti.Vector([0.0] * nc)
+    for i in range(nc):
+        cx = c[i]
+        sy = sn[i]
+        seen = 0
+        for qq in ti.static(range(4)):
+            found = bj[qq, i] >= 0
+            k = ti.max(bj[qq, i], 0)
+            xs[qq, i] = ti.select(found, 2.0 * ti.sqrt(bd[qq, i]) / p.sensor_range - 1.0, 1.0)
+            xs[4 + qq, i] = ti.select(found, wrap(th[k] - th[i]) / PI, 0.0)
+            if ti.static(traces):
+                cx += ti.select(found, c[k], 0.0)
+                sy += ti.select(found, sn[k], 0.0)
+                seen += ti.select(found, 1, 0)
+        if ti.static(traces):
+            phi[i] = ti.select(seen > 0, ti.sqrt(cx * cx + sy * sy) / (seen + 1.0), 0.0)
+    for i in range(nc):
+        g[i] = field_at(grid, px[i], py[i], p)
+        xs[8, i] = g[i] / p.field_half - 1.0
+    return xs, g, phi, close
+
+
+@ti.func
+def act_lanes(xs, w1, w2, wo, p: ti.template(), nc: ti.template(), paper: ti.template()):
+    """Controller (SPEC section 4) and wheel model (section 2) per lane -> (v_b, omega_b)."""
+    vb = ti.Vector([0.0] * nc)
+    wb = ti.Vector([0.0] * nc)
+    for i in range(nc):
+        h = ti.Vector([0.0] * N_HIDDEN)
+        for k in ti.static(range(N_HIDDEN)):
+            acc = 0.0
+            for m in ti.static(range(N_INPUTS)):
+                acc += w1[k, m] * xs[m, i]
+            h[k] = softplus(acc)
+        if ti.static(paper):
+            h2 = w2 @ h
+            for k in ti.static(range(N_HIDDEN)):
+                h[k] = softplus(h2[k])
+        o = wo @ h
+        if ti.static(paper):
+            o *= 2.0  # (tanh(o) + 1) / 2 is sigmoid(2 o) exactly, without a libm call
+        vw = body_velocity(ti.math.vec2(sigmoid(o[0]), sigmoid(o[1])), p)
+        vb[i] = vw[0]
+        wb[i] = vw[1]
+    return vb, wb
+
+
+@ti.func
+def collide_lanes(px, py, p: ti.template(), nc: ti.template()):
+    """One Jacobi pass (SPEC section 2) in gather form: robot i sums its terms over j
+    ascending, as `kernels_general.substep`. Returns (dx, dy, overlaps among real robots)."""
+    two_r = 2.0 * p.r
+    dispx = ti.Vector([0.0] * nc)
+    dispy = ti.Vector([0.0] * nc)
+    hits = ti.Vector([0] * nc)
+    for j in range(p.n):
+        xj = px[j]
+        yj = py[j]
+        for i in range(nc):
+            dx = px[i] - xj
+            dy = py[i] - yj
+            d2 = dx * dx + dy * dy
+            hit = (i != j) & (d2 < two_r * two_r)
+            dist = ti.sqrt(d2)
+            gap = (two_r - dist) * 0.5
+            scale = gap / ti.max(dist, COINCIDENT)
+            # coincident centres: the lower index goes towards -x, the higher towards +x
+            far = dist >= COINCIDENT
+            ex = ti.select(far, dx * scale, ti.select(i < j, -gap, gap))
+            ey = ti.select(far, dy * scale, 0.0)
+            dispx[i] += ti.select(hit, ex, 0.0)
+            dispy[i] += ti.select(hit, ey, 0.0)
+            hits[i] += ti.select(hit & (i < p.n), 1, 0)
+    n_hits = 0
+    for i in range(nc):
+        n_hits += hits[i]
+    return dispx, dispy, n_hits
+
+
+@ti.func
+def rollout_swarm_small(
+    s, pos: ti.template(), head: ti.template(), wout: ti.template(), wres: ti.template(),
+    grid: ti.template(), fit: ti.template(), mean_field: ti.template(), order: ti.template(),
+    collisions: ti.template(), rec_pos: ti.template(), rec_head: ti.template(),
+    p: ti.template(), n_periods, t0, record_every, nc: ti.template(), paper: ti.template(),
+    walls: ti.template(), traces: ti.template(), record: ti.template(),
+):  # fmt: skip
+    w1, w2, wo = load_weights(s, wres, wout)
+    px = ti.Vector([0.0] * nc)
+    py = ti.Vector([0.0] * nc)
+    th = ti.Vector([0.0] * nc)
+    for i in range(p.n):
+        px[i] = pos[s, i][0]
+        py[i] = pos[s, i][1]
+        th[i] = head[s, i]
+    f_sum = 0.0
+    for k in range(n_periods):
+        c = ti.Vector([0.0] * nc)
+        sn = ti.Vector([0.0] * nc)
+        for i in range(nc):
+            si, ci = sincos(th[i])
+            sn[i] = si
+            c[i] = ci
+        xs, g, phi, close = sense_lanes(px, py, th, c, sn, grid, p, nc, traces)
+        vb, wb = act_lanes(xs, w1, w2, wo, p, nc, paper)
+        g_sum = 0.0  # ascending i, as kernels_general.rollout
+        phi_sum = 0.0
+        n_close = 0
+        for i in range(p.n):
+            g_sum += g[i]
+            if ti.static(traces):
+                phi_sum += phi[i]
+                n_close += close[i]
+        f_k = g_sum / (p.n * p.field_max)
+        f_sum += f_k
+        if ti.static(traces):
+            mean_field[s, k] = f_k
+            order[s, k] = phi_sum / p.n
+            collisions[s, k] = n_close
+        if ti.static(record):
+            if (t0 + k) % record_every == 0:
+                r = k // record_every
+                for i in range(p.n):
+                    rec_pos[s, r, i] = ti.math.vec2(px[i], py[i])
+                    rec_head[s, r, i] = th[i]
+        for _sub in range(p.substeps):
+            for i in range(nc):
+                sm, cm = sincos(th[i] + wb[i] * p.dt * 0.5)  # midpoint heading
+                px[i] += vb[i] * p.dt * cm
+                py[i] += vb[i] * p.dt * sm
+                th[i] = wrap(th[i] + wb[i] * p.dt)
+            for _pass in range(p.iterations):
+                dx, dy, n_hits = collide_lanes(px, py, p, nc)
+                if n_hits == 0:
+                    break  # nothing moves, so the remaining passes would change nothing
+                for i in range(nc):
+                    px[i] += dx[i]
+                    py[i] += dy[i]
+            if ti.static(walls):
+                for i in range(nc):
+                    px[i] = ti.math.clamp(px[i], p.r, p.L - p.r)
+                    py[i] = ti.math.clamp(py[i], p.r, p.L - p.r)
+    for i in range(p.n):
+        pos[s, i] = ti.math.vec2(px[i], py[i])
+        head[s, i] = th[i]
+    fit[s] = f_sum
+
+
+@ti.kernel
+def rollout_small(
+    pos: Vec2Array2D,
+    head: F32Array2D,
+    wout: F32Array3D,
+    wres: F32Array4D,
+    grid: F32Array2D,
+    fit: F32Array1D,
+    mean_field: F32Array2D,
+    order: F32Array2D,
+    collisions: I32Array2D,
+    rec_pos: Vec2Array3D,
+    rec_head: F32Array3D,
+    p: Params,
+    n_periods: ti.i32,
+    t0: ti.i32,
+    record_every: ti.i32,
+    tasks: ti.i32,
+    nc: ti.template(),
+    paper: ti.template(),
+    walls: ti.template(),
+    traces: ti.template(),
+    record: ti.template(),
+):
+    """`kernels_general.rollout` for N <= nc <= MAX_SMALL (same arguments, less the scratch arrays);
+    tasks as there (`kernels_common.task_swarms`)."""
+    ti.loop_config(block_dim=32)
+    for task in range(tasks):
+        first, last = task_swarms(task, pos.shape[0], tasks)
+        for s in range(first, last):
+            rollout_swarm_small(s, pos, head, wout, wres, grid, fit, mean_field, order,
+                                collisions, rec_pos, rec_head, p, n_periods, t0, record_every,
+                                nc, paper, walls, traces, record)  # fmt: skip
+
+
+def run(arrays: SwarmArrays, lane_width: int, p, launch: Launch, flags: Flags) -> None:
+    """`rollout_small` with its arguments grouped (as `kernels_general.run`)."""
+    rollout_small(
+        arrays.pos, arrays.head, arrays.wout, arrays.wres, arrays.grid, launch.fit,
+        launch.mean_field, launch.order, launch.collisions, launch.rec_pos, launch.rec_head, p,
+        launch.n_periods, launch.t0, launch.record_every, launch.tasks, lane_width, flags.paper,
+        flags.walls, flags.traces, flags.record,
+    )  # fmt: skip

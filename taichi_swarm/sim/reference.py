@@ -1,0 +1,290 @@
+"""Plain NumPy float64 reference of the swarm model: the test oracle and the benchmark baseline.
+
+Written from SPEC.md alone, independently of the Taichi kernels:
+section 1 (world: field sampling, walls), section 2 (robot: wheels, midpoint substep, Jacobi
+collision passes), section 3 (one period: sense, record, act, move; fitness and traces),
+section 4 (the "original" and "paper" controllers), section 5 (repetitions, minimum over R) and
+section 6 (spawn from seeds, exactly). Every number comes from `SimConfig`.
+
+Arrays are batched over S swarms and N robots. Pairwise arrays are (S, N, N) with [s, i, j] =
+"robot j as seen from robot i". Lengths in m, times in s, angles in rad, field values in 0..G_max.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from ..config import GENOME_SIZE, N_HIDDEN, N_OUTPUTS, SimConfig
+from .landscapes import field_grid
+
+TWO_PI = 2.0 * np.pi
+COINCIDENT = 1e-9  # m: centres closer than this are pushed apart along +-x (SPEC section 2)
+
+
+def wrap(angle):
+    """Angles (any shape, rad) to [-pi, pi). Values already in [-pi, pi) are returned unchanged."""
+    a = np.asarray(angle, dtype=np.float64)
+    w = np.where((a >= -np.pi) & (a < np.pi), a, np.mod(a + np.pi, TWO_PI) - np.pi)
+    return np.where(w >= np.pi, w - TWO_PI, w)[()]  # the guard catches mod rounding up to 2 pi
+
+
+def spawn(cfg: SimConfig, seeds) -> tuple[np.ndarray, np.ndarray]:
+    """SPEC section 6: seeds int (S,) -> positions (S, N, 2) m, headings (S, N) rad in [-pi, pi).
+
+    Per swarm, one `default_rng(seed)` draws in this order: the box angle, then robot by robot
+    positions (rejection until `spawn_spacing` from every robot already placed), then headings.
+    """
+    L, r, n = cfg.arena_size, cfg.robot_radius, cfg.n_robots
+    w, spacing = cfg.spawn_box_side, cfg.spawn_spacing
+    seeds = np.asarray(seeds).reshape(-1)
+    centre = np.array([L / 2, L / 2])
+    positions = np.empty((len(seeds), n, 2))
+    headings = np.empty((len(seeds), n))
+    for s, seed in enumerate(seeds):
+        rng = np.random.default_rng(int(seed))
+        alpha = rng.uniform(0.0, TWO_PI)
+        b = centre + cfg.spawn_distance * L * np.array([np.sin(alpha), np.cos(alpha)])
+        if cfg.walls:  # shift per axis so that [b - w/2, b + w/2] lies in [r, L - r]
+            lo, hi = r + w / 2, L - r - w / 2
+            if lo > hi:
+                raise ValueError(f"spawn_box: a {w:.4g} m box does not fit inside the walls")
+            b = np.clip(b, lo, hi)
+        placed = positions[s]
+        for i in range(n):
+            for _ in range(cfg.spawn_max_draws):
+                p = b + rng.uniform(-w / 2, w / 2, size=2)
+                if i == 0 or np.hypot(*(placed[:i] - p).T).min() >= spacing:
+                    break
+            else:
+                raise ValueError(
+                    f"spawn: cannot place robot {i} of n_robots={n} at least spawn_spacing="
+                    f"{spacing} m from the others in a box of side w={w:.4g} m after "
+                    f"spawn_max_draws={cfg.spawn_max_draws} draws (seed {int(seed)})"
+                )
+            placed[i] = p
+        headings[s] = wrap(rng.uniform(0.0, TWO_PI, size=n))
+    return positions, headings
+
+
+def sample_field(cfg: SimConfig, grid: np.ndarray, positions: np.ndarray) -> np.ndarray:
+    """G at robot centres (SPEC section 1): positions (S, N, 2) m -> (S, N), 0 outside [0, L)^2.
+
+    grid is `field_grid(cfg)`, [j, i] = (y cell, x cell); cell i = floor(x / cell_size).
+    """
+    x, y = positions[..., 0], positions[..., 1]
+    L = cfg.arena_size
+    inside = (x >= 0) & (x < L) & (y >= 0) & (y < L)
+    # The clip only matters for x just below L, where x / cell_size may round up to n_cells.
+    i = np.clip(
+        np.floor(np.where(inside, x, 0.0) / cfg.cell_size).astype(np.int64), 0, grid.shape[1] - 1
+    )
+    j = np.clip(
+        np.floor(np.where(inside, y, 0.0) / cfg.cell_size).astype(np.int64), 0, grid.shape[0] - 1
+    )
+    return np.where(inside, grid[j, i].astype(np.float64), 0.0)
+
+
+def _pairs(positions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Offsets p_j - p_i (S, N, N, 2) m and distances ||p_j - p_i|| (S, N, N) m."""
+    delta = positions[:, None, :, :] - positions[:, :, None, :]
+    return delta, np.hypot(delta[..., 0], delta[..., 1])
+
+
+def _quadrant(bearing: np.ndarray) -> np.ndarray:
+    """Quadrant of bearings in [-pi, pi), half-open as in SPEC section 3: 0 front, 1 left, 2 back,
+    3 right."""
+    q = np.full(bearing.shape, 2, dtype=np.int64)  # back: [3 pi/4, pi) U [-pi, -3 pi/4)
+    q[(bearing >= -np.pi / 4) & (bearing < np.pi / 4)] = 0
+    q[(bearing >= np.pi / 4) & (bearing < 3 * np.pi / 4)] = 1
+    q[(bearing >= -3 * np.pi / 4) & (bearing < -np.pi / 4)] = 3
+    return q
+
+
+def _observe(cfg, grid, positions, headings):
+    """`observe`, plus the pairwise distances (S, N, N) for the collision count."""
+    delta, d = _pairs(positions)
+    bearing = wrap(np.arctan2(delta[..., 1], delta[..., 0]) - headings[:, :, None])
+    seen = (d > 0) & (d <= cfg.sensor_range)
+    in_q = seen[..., None] & (_quadrant(bearing)[..., None] == np.arange(4))  # (S, N, N, 4)
+    masked = np.where(in_q, d[..., None], np.inf)
+    nearest = np.argmin(masked, axis=2)  # (S, N, 4); argmin takes the first: ties -> lower index
+    dist = np.take_along_axis(masked, nearest[:, :, None, :], axis=2)[:, :, 0, :]
+    empty = np.isinf(dist)
+    rel = wrap(headings[:, None, :] - headings[:, :, None])  # [s, i, j] = wrap(theta_j - theta_i)
+    h = np.where(empty, 0.0, np.take_along_axis(rel, nearest, axis=2))
+    dist = np.where(empty, cfg.sensor_range, dist)
+    g = sample_field(cfg, grid, positions)
+    # SPEC writes d_q - 1 and g / 127.5 - 1: these equal 2 d_q / sensor_range - 1 and
+    # g / (field_max/2) - 1 at the defaults (2 m, 255), the forms used here (inputs in [-1, 1]).
+    obs = np.concatenate(
+        [2 * dist / cfg.sensor_range - 1.0, h / np.pi, (g / (cfg.field_max / 2) - 1.0)[..., None]],
+        axis=-1,
+    )
+    return obs, np.where(empty, -1, nearest), g, d
+
+
+def observe(cfg: SimConfig, grid: np.ndarray, positions: np.ndarray, headings: np.ndarray):
+    """SPEC section 3 "Sense": positions (S, N, 2), headings (S, N) ->
+    obs (S, N, 9) = [d0..d3 - 1, h0..h3 / pi, g / 127.5 - 1], neighbours (S, N, 4) int
+    (index of the robot perceived in quadrant q, -1 if empty) and g (S, N) in 0..field_max."""
+    obs, neighbours, g, _ = _observe(cfg, grid, positions, headings)
+    return obs, neighbours, g
+
+
+def _softplus(x):
+    return np.logaddexp(0.0, x)  # log(1 + e^x) without overflow
+
+
+def _sigmoid(x):
+    return np.exp(-np.logaddexp(0.0, -x))  # 1 / (1 + e^-x) without overflow
+
+
+def controller(cfg: SimConfig, obs: np.ndarray, genomes, w_hidden) -> np.ndarray:
+    """SPEC section 4: obs (S, N, 9), genomes (S, 18), w_hidden (S, 9, 9) ("original") or
+    (S, 2, 9, 9) ("paper"; an unbatched reservoir is broadcast) -> a (S, N, 2) in [0, 1]."""
+    S = obs.shape[0]
+    w = np.broadcast_to(np.asarray(w_hidden, dtype=np.float64), (S, *cfg.reservoir_shape))
+    w_out_t = np.asarray(genomes, dtype=np.float64).reshape(S, N_OUTPUTS, N_HIDDEN).swapaxes(1, 2)
+    if cfg.controller == "original":  # h = softplus(W_h s), a = sigmoid(W_out h); s as rows
+        h = _softplus(obs @ w.swapaxes(-1, -2))
+        return _sigmoid(h @ w_out_t)
+    h1 = _softplus(obs @ w[:, 0].swapaxes(-1, -2))
+    h2 = _softplus(h1 @ w[:, 1].swapaxes(-1, -2))
+    return (np.tanh(h2 @ w_out_t) + 1.0) / 2.0
+
+
+def body_velocity(cfg: SimConfig, a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """SPEC section 2: a (S, N, 2) -> v_b (S, N) m/s, omega_b (S, N) rad/s, via clipped wheels."""
+    v = cfg.max_speed * a[..., 0]
+    omega = cfg.max_turn_rate * (2.0 * a[..., 1] - 1.0)
+    half = omega * cfg.wheel_base / 2
+    v_l = np.clip(v + cfg.speed_offset - half, -cfg.max_wheel_speed, cfg.max_wheel_speed)
+    v_r = np.clip(v + cfg.speed_offset + half, -cfg.max_wheel_speed, cfg.max_wheel_speed)
+    return (v_l + v_r) / 2, (v_r - v_l) / cfg.wheel_base
+
+
+def resolve_collisions(cfg: SimConfig, positions: np.ndarray, passes: int | None = None):
+    """SPEC section 2: `collision_iterations` Jacobi passes, positions (S, N, 2) m -> new array.
+
+    Each pass moves robot i by sum_j (p_i - p_j)/d * (2r - d)/2 over j with d < 2r, all from the
+    positions at the start of the pass; coincident pairs push along +-x, lower index towards -x.
+    """
+    passes = cfg.collision_iterations if passes is None else passes
+    p = np.array(positions, dtype=np.float64)
+    n = p.shape[1]
+    two_r = 2 * cfg.robot_radius
+    other = ~np.eye(n, dtype=bool)
+    x_sign = np.where(np.arange(n)[:, None] < np.arange(n)[None, :], -1.0, 1.0)  # [i, j]
+    for _ in range(passes):
+        delta, d = _pairs(p)  # delta = p_j - p_i
+        coincident = d < COINCIDENT
+        safe = np.where(coincident, 1.0, d)
+        ux = np.where(coincident, x_sign, -delta[..., 0] / safe)
+        uy = np.where(coincident, 0.0, -delta[..., 1] / safe)
+        push = np.where((d < two_r) & other, (two_r - d) / 2, 0.0)
+        p = p + np.stack([(ux * push).sum(axis=2), (uy * push).sum(axis=2)], axis=-1)
+    return p
+
+
+def substep(cfg: SimConfig, positions, headings, v_b, w_b) -> tuple[np.ndarray, np.ndarray]:
+    """SPEC section 2, one dt: midpoint integration, wrap, collision passes, then walls if on.
+    positions (S, N, 2) m, headings (S, N) rad, v_b (S, N) m/s, w_b (S, N) rad/s."""
+    mid = headings + w_b * cfg.dt / 2
+    p = positions + (v_b * cfg.dt)[..., None] * np.stack([np.cos(mid), np.sin(mid)], axis=-1)
+    theta = wrap(headings + w_b * cfg.dt)
+    p = resolve_collisions(cfg, p)
+    if cfg.walls:
+        p = np.clip(p, cfg.robot_radius, cfg.arena_size - cfg.robot_radius)
+    return p, theta
+
+
+def _record(cfg, g, neighbours, headings, d):
+    """SPEC section 3 "Record" from sensed quantities -> f (S,), order (S,), collisions (S,)."""
+    f = g.mean(axis=1) / cfg.field_max
+    unit = np.exp(1j * headings)  # e^{i theta}, (S, N)
+    valid = neighbours >= 0
+    nb_unit = unit[np.arange(unit.shape[0])[:, None, None], np.maximum(neighbours, 0)]
+    count = valid.sum(axis=-1)
+    total = unit + np.where(valid, nb_unit, 0.0).sum(axis=-1)
+    phi = np.where(count > 0, np.abs(total) / (count + 1), 0.0)
+    upper = np.triu(np.ones(d.shape[1:], dtype=bool), k=1)  # unordered pairs i < j
+    close = (d < 2 * cfg.robot_radius + cfg.collision_margin) & upper
+    return f, phi.mean(axis=1), close.sum(axis=(1, 2)).astype(np.int64)
+
+
+def metrics(cfg: SimConfig, grid, positions, headings) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """SPEC section 3 "Record" for the state (positions (S, N, 2), headings (S, N)) ->
+    f (S,) in [0, 1], order Phi (S,) in [0, 1], collisions (S,) int (pairs < 2r + margin apart)."""
+    _, neighbours, g, d = _observe(cfg, grid, positions, headings)
+    return _record(cfg, g, neighbours, headings, d)
+
+
+def rollout(
+    cfg: SimConfig, grid, positions, headings, genomes, w_hidden, steps=None, record=False,
+    record_every=1,
+) -> dict:  # fmt: skip
+    """SPEC section 3: `steps` periods (None: cfg.n_periods) from s_0 = (positions (S, N, 2),
+    headings (S, N)). Each period senses and records s_k, acts, then runs cfg.substeps substeps.
+
+    Returns "fitness" (S,) = mean_k f_k; "mean_field" (f_k), "order", "collisions" (S, steps);
+    "final_positions" (S, N, 2), "final_headings" (S, N) = s_T; with record also "positions"
+    (S, T', N, 2) and "headings" (S, T', N) of s_k for k % record_every == 0, T' = ceil(T / every).
+    """
+    steps = cfg.n_periods if steps is None else int(steps)
+    if steps < 1 or record_every < 1:
+        raise ValueError(
+            f"rollout: steps and record_every must be >= 1, got {steps}, {record_every}"
+        )
+    p = np.array(positions, dtype=np.float64)
+    theta = wrap(np.array(headings, dtype=np.float64))
+    S, N = theta.shape
+    f, order = np.zeros((S, steps)), np.zeros((S, steps))
+    collisions = np.zeros((S, steps), dtype=np.int64)
+    n_rec = math.ceil(steps / record_every)
+    if record:
+        rec_p, rec_h = np.empty((S, n_rec, N, 2)), np.empty((S, n_rec, N))
+    for k in range(steps):
+        obs, neighbours, g, d = _observe(cfg, grid, p, theta)
+        f[:, k], order[:, k], collisions[:, k] = _record(cfg, g, neighbours, theta, d)
+        if record and k % record_every == 0:
+            rec_p[:, k // record_every], rec_h[:, k // record_every] = p, theta
+        v_b, w_b = body_velocity(cfg, controller(cfg, obs, genomes, w_hidden))
+        for _ in range(cfg.substeps):
+            p, theta = substep(cfg, p, theta, v_b, w_b)
+    out = {"fitness": f.mean(axis=1), "mean_field": f, "order": order, "collisions": collisions,
+           "final_positions": p, "final_headings": theta}  # fmt: skip
+    if record:
+        out["positions"], out["headings"] = rec_p, rec_h
+    return out
+
+
+def evaluate(cfg: SimConfig, genomes, w_hidden, seeds, reduce: str | None = "min") -> np.ndarray:
+    """SPEC section 5: genomes (P, 18), w_hidden (9, 9) / (2, 9, 9) or per candidate (P, ...),
+    seeds (P, R) -> fitness (P,) = min over R, or (P, R) with reduce=None.
+
+    Swarm p * R + r is candidate p spawned from seeds[p, r], the whole duration each."""
+    genomes = np.asarray(genomes, dtype=np.float64).reshape(-1, GENOME_SIZE)
+    P = genomes.shape[0]
+    seeds = np.asarray(seeds).reshape(P, -1)
+    R = seeds.shape[1]
+    w = np.asarray(w_hidden, dtype=np.float64)
+    if w.shape == (P, *cfg.reservoir_shape):
+        w = np.repeat(w, R, axis=0)
+    elif w.shape != cfg.reservoir_shape:
+        raise ValueError(f"w_hidden: expected {cfg.reservoir_shape} or (P, ...), got {w.shape}")
+    positions, headings = spawn(cfg, seeds.reshape(-1))
+    out = rollout(cfg, field_grid(cfg), positions, headings, np.repeat(genomes, R, axis=0), w)
+    fitness = out["fitness"].reshape(P, R)
+    if reduce is None:
+        return fitness
+    if reduce == "min":
+        return fitness.min(axis=1)
+    raise ValueError(f"reduce: expected 'min' or None, got {reduce!r}")
+
+
+__all__ = [
+    "wrap", "spawn", "sample_field", "observe", "controller", "body_velocity",
+    "resolve_collisions", "substep", "metrics", "rollout", "evaluate",
+]  # fmt: skip

@@ -1,0 +1,146 @@
+"""Seeds, spawns, reservoirs, optimiser generators and re-test keys (SPEC.md section 6), drawn
+on the host from NumPy streams.
+
+Everything random that affects results comes from here, so the same experiment seed gives the
+same spawns and reservoirs in any implementation and with any thread count or backend.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from ..config import SimConfig
+
+PURPOSES = {"evolution": 0, "crossval": 1, "scalability": 2, "behaviour": 3, "retest": 4}
+RESERVOIR_PURPOSE = 9
+OPTIMISER_PURPOSE = 10  # the generator of run k's optimiser, shared by run k of every arena
+
+
+def spawn_seed(
+    experiment_seed: int, purpose: int, run: int, generation: int, candidate: int, repetition: int
+) -> int:
+    """The spawn seed of one (run, generation, candidate, repetition) for a purpose (0..4)."""
+    ss = np.random.SeedSequence(
+        int(experiment_seed), spawn_key=(purpose, run, generation, candidate, repetition)
+    )
+    return int(ss.generate_state(1, np.uint64)[0])
+
+
+def spawn_seeds(
+    experiment_seed: int, purpose: int, runs, generation: int, candidates: int, repetitions: int
+) -> np.ndarray:
+    """Seeds for whole generations: (len(runs), candidates, repetitions) uint64."""
+    runs = list(runs)
+    out = np.empty((len(runs), candidates, repetitions), dtype=np.uint64)
+    for a, run in enumerate(runs):
+        for c in range(candidates):
+            for r in range(repetitions):
+                out[a, c, r] = spawn_seed(experiment_seed, purpose, run, generation, c, r)
+    return out
+
+
+def reservoir(cfg: SimConfig, experiment_seed: int, run: int) -> np.ndarray:
+    """The fixed hidden weights of run k: U(-s, s) of shape cfg.reservoir_shape, float64."""
+    rng = np.random.default_rng(
+        np.random.SeedSequence(int(experiment_seed), spawn_key=(RESERVOIR_PURPOSE, run))
+    )
+    s = cfg.reservoir_range
+    return rng.uniform(-s, s, size=cfg.reservoir_shape)
+
+
+def de_generator(experiment_seed: int, run: int) -> np.random.Generator:
+    """The optimiser's generator of run k: default_rng(SeedSequence(seed, spawn_key=(10, k)))."""
+    return np.random.default_rng(
+        np.random.SeedSequence(int(experiment_seed), spawn_key=(OPTIMISER_PURPOSE, run))
+    )
+
+
+def arena_millimetres(length: float) -> int:
+    """An arena size (m) as an integer seed-key component, in millimetres."""
+    return int(round(length * 1000))
+
+
+def retest_seeds(seed: int, purpose: str, arena_mm: int, candidate: int, reps: int) -> np.ndarray:
+    """(reps,) uint64 held-out spawn seeds of a re-test (SPEC 6, purposes 1-3): key
+    (q, 0, 0, arena_mm, r) for crossval (one set per test arena, shared by all controllers),
+    (q, 0, arena_mm, candidate, r) for scalability (candidate = N) and behaviour."""
+    q = PURPOSES[purpose]
+    if purpose == "crossval":
+        keys = [(0, 0, arena_mm, r) for r in range(reps)]
+    else:
+        keys = [(0, arena_mm, candidate, r) for r in range(reps)]
+    return np.array([spawn_seed(seed, q, *k) for k in keys], dtype=np.uint64)
+
+
+def wrap_angles(a) -> np.ndarray:
+    """Angles (rad) to [-pi, pi); angles already there are returned unchanged (bit for bit)."""
+    a = np.asarray(a, dtype=np.float64)
+    out = np.where((a >= -np.pi) & (a < np.pi), a, np.mod(a + np.pi, 2 * np.pi) - np.pi)
+    return np.where(out >= np.pi, out - 2 * np.pi, out)
+
+
+def spawn_box(cfg: SimConfig, rng: np.random.Generator) -> tuple[np.ndarray, float]:
+    """Step 1 of SPEC section 6: the box centre (2,) m, drawn from rng, and its side w (m)."""
+    L, w = cfg.arena_size, cfg.spawn_box_side
+    alpha = rng.uniform(0.0, 2 * np.pi)
+    centre = np.array([L / 2, L / 2]) + cfg.spawn_distance * L * np.array(
+        [math.sin(alpha), math.cos(alpha)]
+    )
+    if cfg.walls:
+        lo, hi = cfg.robot_radius + w / 2, L - cfg.robot_radius - w / 2
+        if lo > hi:
+            raise ValueError(
+                f"spawn_box: a spawn box of side {w:.3f} m for n_robots = {cfg.n_robots} does "
+                f"not fit inside the walls of a {L} m arena"
+            )
+        centre = np.clip(centre, lo, hi)
+    return centre, w
+
+
+def spawn_one(cfg: SimConfig, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """One swarm's spawn: positions (N, 2) m and headings (N,) rad in [-pi, pi), float64."""
+    rng = np.random.default_rng(int(seed))
+    n = cfg.n_robots
+    centre, w = spawn_box(cfg, rng)
+    placed = np.empty((n, 2))
+    spacing2 = cfg.spawn_spacing**2
+    for i in range(n):
+        for _ in range(cfg.spawn_max_draws):
+            p = centre + rng.uniform(-w / 2, w / 2, size=2)
+            if i == 0 or np.min(np.sum((placed[:i] - p) ** 2, axis=1)) >= spacing2:
+                placed[i] = p
+                break
+        else:
+            raise ValueError(
+                f"n_robots: cannot place {n} robots at least spawn_spacing = {cfg.spawn_spacing} m "
+                f"apart in a {w:.3f} m spawn box (robot {i} failed {cfg.spawn_max_draws} draws)"
+            )
+    headings = wrap_angles(rng.uniform(0.0, 2 * np.pi, size=n))
+    return placed, headings
+
+
+def spawn(cfg: SimConfig, seeds) -> tuple[np.ndarray, np.ndarray]:
+    """Spawns for seeds (S,): positions (S, N, 2) and headings (S, N), float64."""
+    seeds = check_seeds(seeds, ndim=1)
+    pos = np.empty((len(seeds), cfg.n_robots, 2))
+    head = np.empty((len(seeds), cfg.n_robots))
+    for s, seed in enumerate(seeds):
+        pos[s], head[s] = spawn_one(cfg, int(seed))
+    return pos, head
+
+
+def check_seeds(seeds, ndim: int, name: str = "seeds") -> np.ndarray:
+    """Seeds as a uint64 array of `ndim` dimensions; non-negative integers only."""
+    arr = np.asarray(seeds)
+    if arr.ndim != ndim or arr.size == 0:
+        want = "(S,)" if ndim == 1 else "(P, R)"
+        raise ValueError(
+            f"{name}: expected a non-empty integer array of shape {want}, got {arr.shape}"
+        )
+    if arr.dtype.kind not in "iu":
+        raise ValueError(f"{name}: expected integers, got dtype {arr.dtype}")
+    if arr.dtype.kind == "i" and np.any(arr < 0):
+        raise ValueError(f"{name}: expected non-negative integers")
+    return arr.astype(np.uint64)

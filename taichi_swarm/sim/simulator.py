@@ -1,0 +1,325 @@
+"""The batched simulator: S swarms of N robots held in Taichi arrays (SPEC.md sections 3 and 10).
+
+`Simulator.run` advances every swarm through T controller periods in chunks, one kernel launch
+per chunk: `kernels_lanes` for swarms of up to 32 robots, `kernels_general` for larger ones.
+Traces and recordings stream into chunk-sized device buffers that exist only when asked for,
+so a run without them allocates nothing per period and memory stays bounded.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterator
+from dataclasses import dataclass
+
+import numpy as np
+
+from .. import backend
+from ..config import GENOME_SIZE, N_HIDDEN, N_INPUTS, SimConfig, check_int, fail, is_int
+from . import kernels_common, kernels_general, kernels_lanes, landscapes, neighbours, seeds
+
+CHUNK_PERIODS = 500  # periods per launch; f32 chunk sums of f_k stay accurate to ~1e-6
+RECORD_BUDGET = 256 * 2**20  # bytes of device buffers for recording positions and headings
+KERNELS = ("auto", "lanes", "general")  # auto: lanes for N <= kernels_lanes.MAX_SMALL
+
+
+@dataclass
+class RunOutput:
+    """What `Simulator.run` returns. Arrays are None unless traces/record asked for them."""
+
+    fitness: np.ndarray  # (S,) F = mean f_k over the run's periods
+    mean_field: np.ndarray | None = None  # (S, T) f_k
+    order: np.ndarray | None = None  # (S, T) Phi_k
+    collisions: np.ndarray | None = None  # (S, T) int32 pairs closer than 2r + margin
+    positions: np.ndarray | None = None  # (S, T', N, 2) float32 m, T' = ceil(T / record_every)
+    headings: np.ndarray | None = None  # (S, T', N) float32 rad
+
+
+@dataclass
+class Chunk:
+    """One chunk of a run: periods [t0, t0 + n) of the call; arrays as in RunOutput."""
+
+    t0: int
+    n: int
+    fitness_sum: np.ndarray  # (S,) float64 sum of f_k over the chunk
+    mean_field: np.ndarray | None = None
+    order: np.ndarray | None = None
+    collisions: np.ndarray | None = None
+    positions: np.ndarray | None = None
+    headings: np.ndarray | None = None
+
+
+def check_array(name: str, value, shape: tuple, finite: bool = True) -> np.ndarray:
+    """float64 array of exactly `shape` (None = any size there), finite, else ValueError."""
+    try:
+        arr = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name}: expected a numeric array of shape {shape}") from None
+    pairs = zip(arr.shape, shape, strict=False)
+    if arr.ndim != len(shape) or any(w is not None and a != w for a, w in pairs):
+        want = "(" + ", ".join("any" if w is None else str(w) for w in shape) + ")"
+        raise ValueError(f"{name}: expected shape {want}, got {arr.shape}")
+    if finite and not np.all(np.isfinite(arr)):
+        raise ValueError(f"{name}: expected finite values (no NaN or inf)")
+    return arr
+
+
+def reservoir_batch(cfg: SimConfig, w_hidden, n: int, name: str = "w_hidden") -> np.ndarray:
+    """Reservoir as (n, 2, 9, 9): accepts cfg.reservoir_shape or (n,) + that shape."""
+    base = cfg.reservoir_shape
+    arr = np.asarray(w_hidden, dtype=np.float64) if w_hidden is not None else None
+    if arr is None or arr.shape not in (base, (n, *base)):
+        got = None if arr is None else arr.shape
+        raise ValueError(
+            f"{name}: expected shape {base} or {(n, *base)} for controller = "
+            f"{cfg.controller!r}, got {got}"
+        )
+    arr = check_array(name, arr, arr.shape)
+    if arr.shape == base:
+        arr = np.broadcast_to(arr, (n, *base))
+    out = np.zeros((n, 2, N_HIDDEN, N_INPUTS))
+    if cfg.controller == "original":
+        out[:, 0] = arr
+    else:
+        out[:] = arr
+    return out
+
+
+class Simulator:
+    """S swarms of cfg.n_robots robots, all with their own controller (SPEC section 10).
+
+    kernel: "lanes" runs `kernels_lanes` (robots in SIMD lanes, N <= 32, all pairs),
+    "general" runs `kernels_general` (any N, all pairs or the neighbour grid), "auto" the first
+    where it applies (so neighbour_search = "grid" always gets the grid). The two agree to
+    float32 rounding, not bit for bit (docs/model.md).
+    """
+
+    def __init__(self, cfg: SimConfig, n_swarms: int, kernel: str = "auto"):
+        if not isinstance(cfg, SimConfig):
+            raise ValueError(f"cfg: expected a SimConfig, got {type(cfg).__name__}")
+        check_int("n_swarms", n_swarms)
+        backend.ensure_init()
+        import taichi as ti
+
+        self.cfg = cfg
+        self.n_swarms = S = int(n_swarms)
+        N = cfg.n_robots
+        self.grid = landscapes.field_grid(cfg)
+        self._params = kernels_common.make_params(cfg)
+        if kernel not in KERNELS:
+            raise ValueError(f"kernel: expected one of {', '.join(KERNELS)}, got {kernel!r}")
+        if kernel == "lanes" and N > kernels_lanes.MAX_SMALL:
+            raise ValueError(
+                f"kernel: 'lanes' takes at most {kernels_lanes.MAX_SMALL} robots, got {N}"
+            )
+        if kernel == "lanes" and cfg.uses_grid:
+            raise ValueError("kernel: 'lanes' searches all pairs; neighbour_search = 'grid' "
+                             "needs kernel 'general' or 'auto'")  # fmt: skip
+        if kernel == "auto":
+            small = N <= kernels_lanes.MAX_SMALL and not cfg.uses_grid
+            kernel = "lanes" if small else "general"
+        self.kernel = kernel  # the rollout kernel that runs: "lanes" or "general"
+        self.lanes = kernels_lanes.lanes(N) if kernel == "lanes" else 0  # SIMD lane width
+        # threads that share the swarms out: a few per core on the CPU, one per swarm on a GPU
+        self._tasks = kernels_common.TASKS if backend.arch() in ("x64", "arm64") else S
+        self._pos = ti.ndarray(ti.math.vec2, (S, N))
+        self._head = ti.ndarray(ti.f32, (S, N))
+        self._wout = ti.ndarray(ti.f32, (S, 2, N_HIDDEN))
+        self._wres = ti.ndarray(ti.f32, (S, 2, N_HIDDEN, N_INPUTS))
+        self._grid = ti.ndarray(ti.f32, self.grid.shape)
+        self._grid.from_numpy(self.grid)
+        self._cmd = ti.ndarray(ti.math.vec2, (S, N))
+        self._disp = ti.ndarray(ti.math.vec2, (S, N))
+        self._fit = ti.ndarray(ti.f32, (S,))
+        # Scratch of the neighbour grid (neighbours.py), per swarm; placeholders without it.
+        g = cfg.uses_grid
+        K2 = neighbours.grid_side(N) ** 2
+        self._cells = kernels_common.GridScratch(
+            cell_start=ti.ndarray(ti.i32, (S, K2 + 1) if g else (1, 1)),
+            cell_items=ti.ndarray(ti.i32, (S, N) if g else (1, 1)),
+            robot_cell=ti.ndarray(ti.i32, (S, N) if g else (1, 1)),
+            near=ti.ndarray(ti.i32, (S, N, neighbours.MAX_NEAR + 1) if g else (1, 1, 1)),
+            ref=ti.ndarray(ti.math.vec2, (S, N) if g else (1, 1)),
+        )
+        self._arrays = kernels_common.SwarmArrays(self._pos, self._head, self._wout,
+                                                  self._wres, self._grid)  # fmt: skip
+        self._buffers: dict = {}  # trace and record buffers, made on first use
+        self._has_state = self._has_controllers = False
+
+    # State ------------------------------------------------------------------------------
+    def reset(self, seeds_) -> None:
+        """Spawn every swarm from its integer seed (S,), exactly as SPEC section 6."""
+        arr = seeds.check_seeds(seeds_, ndim=1)
+        if arr.shape != (self.n_swarms,):
+            raise ValueError(f"seeds: expected shape ({self.n_swarms},), got {arr.shape}")
+        self.set_state(*seeds.spawn(self.cfg, arr))
+
+    def set_state(self, positions, headings) -> None:
+        """positions (S, N, 2) m, headings (S, N) rad (wrapped; overlaps left as they are)."""
+        S, N = self.n_swarms, self.cfg.n_robots
+        p = check_array("positions", positions, (S, N, 2))
+        h = seeds.wrap_angles(check_array("headings", headings, (S, N))).astype(np.float32)
+        # Rounding to float32 can land on float32(pi), outside the kernels' [-pi, pi).
+        h[h >= np.float32(np.pi)] -= np.float32(2 * np.pi)
+        self._pos.from_numpy(p.astype(np.float32))
+        self._head.from_numpy(h)
+        self._has_state = True
+
+    def get_state(self) -> tuple[np.ndarray, np.ndarray]:
+        """Current positions (S, N, 2) m and headings (S, N) rad, float32 copies."""
+        self._require(state=True)
+        return self._pos.to_numpy(), self._head.to_numpy()
+
+    def set_controllers(self, genomes, w_hidden) -> None:
+        """genomes (S, 18); reservoir cfg.reservoir_shape or (S,) + it (SPEC section 4)."""
+        S = self.n_swarms
+        g = check_array("genomes", genomes, (S, GENOME_SIZE))
+        w = reservoir_batch(self.cfg, w_hidden, S)  # validate both before touching the device
+        self._wout.from_numpy(g.reshape(S, 2, N_HIDDEN).astype(np.float32))
+        self._wres.from_numpy(w.astype(np.float32))
+        self._has_controllers = True
+
+    def _require(self, state: bool = False, controllers: bool = False) -> None:
+        if state and not self._has_state:
+            raise RuntimeError("Simulator: no state yet; call reset(seeds) or set_state first")
+        if controllers and not self._has_controllers:
+            raise RuntimeError("Simulator: no controllers yet; call set_controllers first")
+
+    # Sensing ----------------------------------------------------------------------------
+    def _sense(self) -> tuple[np.ndarray, np.ndarray]:
+        import taichi as ti
+
+        S, N = self.n_swarms, self.cfg.n_robots
+        obs = self._buffer("obs", ti.f32, (S, N, N_INPUTS))
+        act = self._buffer("act", ti.f32, (S, N, 2))
+        kernels_general.observe(
+            self._pos, self._head, self._wout, self._wres, self._grid, obs, act,
+            self._params, self._tasks, self.cfg.controller == "paper", *self._cells[:3],
+            self.cfg.uses_grid,
+        )  # fmt: skip
+        return obs.to_numpy(), act.to_numpy()
+
+    def observe(self) -> np.ndarray:
+        """(S, N, 9): each robot's inputs s for the current state (SPEC section 3)."""
+        self._require(state=True)
+        if not self._has_controllers:  # inputs do not depend on the controller
+            self.set_controllers(np.zeros((self.n_swarms, GENOME_SIZE)),
+                                 np.zeros(self.cfg.reservoir_shape))  # fmt: skip
+            self._has_controllers = False
+        return self._sense()[0]
+
+    def actions(self) -> np.ndarray:
+        """(S, N, 2): the controller outputs a for the current state."""
+        self._require(state=True, controllers=True)
+        return self._sense()[1]
+
+    # Rollouts ---------------------------------------------------------------------------
+    def _buffer(self, name: str, dtype, shape: tuple):
+        import taichi as ti
+
+        buf = self._buffers.get(name)
+        if buf is None or tuple(buf.shape) != tuple(shape):
+            buf = self._buffers[name] = ti.ndarray(dtype, shape)
+        return buf
+
+    def chunk_length(self, record: bool, record_every: int) -> int:
+        """Periods per launch: CHUNK_PERIODS, fewer when recording would pass RECORD_BUDGET."""
+        n = CHUNK_PERIODS
+        if record:
+            per_row = self.n_swarms * self.cfg.n_robots * 12  # vec2 + heading, float32
+            rows = max(1, RECORD_BUDGET // per_row)
+            n = min(n, rows * record_every)
+        return max(record_every, (n // record_every) * record_every)
+
+    def _periods(self, steps, record_every) -> int:
+        """T for a run call, with one-line errors for bad arguments."""
+        T = self.cfg.n_periods if steps is None else steps
+        if not (is_int(T) and T >= 1):
+            fail("steps", "a positive integer or None", steps)
+        if not (is_int(record_every) and record_every >= 1):
+            fail("record_every", "a positive integer", record_every)
+        return int(T)
+
+    def _launch(self, mf, order, coll, rpos, rhead, n, t0, record_every, traces, record):
+        """One chunk of n periods on the kernel for this swarm size (see module docstring)."""
+        launch = kernels_common.Launch(self._fit, mf, order, coll, rpos, rhead, n, t0,
+                                       record_every, self._tasks)  # fmt: skip
+        flags = kernels_common.Flags(self.cfg.controller == "paper", self.cfg.walls, traces,
+                                     record, self.cfg.uses_grid)  # fmt: skip
+        if self.lanes:
+            kernels_lanes.run(self._arrays, self.lanes, self._params, launch, flags)
+        else:
+            kernels_general.run(self._arrays, self._cmd, self._disp, self._cells, self._params,
+                                launch, flags)  # fmt: skip
+
+    def run_chunks(
+        self, steps: int | None = None, traces: bool = False, record: bool = False,
+        record_every: int = 1,
+    ) -> Iterator[Chunk]:  # fmt: skip
+        """Like `run`, but yields each chunk as it finishes (for streaming to disk).
+
+        Arguments are checked at the call, before the first chunk is asked for."""
+        self._require(state=True, controllers=True)
+        T = self._periods(steps, record_every)
+        return self._chunks(T, bool(traces or record), bool(record), int(record_every))
+
+    def _chunks(self, T: int, traces: bool, record: bool, record_every: int) -> Iterator[Chunk]:
+        import taichi as ti
+
+        S, N = self.n_swarms, self.cfg.n_robots
+        C = self.chunk_length(record, record_every)
+        Cr = C // record_every
+        mf = self._buffer("mean_field", ti.f32, (S, C) if traces else (1, 1))
+        order = self._buffer("order", ti.f32, (S, C) if traces else (1, 1))
+        coll = self._buffer("collisions", ti.i32, (S, C) if traces else (1, 1))
+        rpos = self._buffer("rec_pos", ti.math.vec2, (S, Cr, N) if record else (1, 1, 1))
+        rhead = self._buffer("rec_head", ti.f32, (S, Cr, N) if record else (1, 1, 1))
+        for t0 in range(0, T, C):
+            n = min(C, T - t0)
+            self._launch(mf, order, coll, rpos, rhead, n, t0, record_every, traces, record)
+            chunk = Chunk(t0=t0, n=n, fitness_sum=self._fit.to_numpy().astype(np.float64))
+            if traces:
+                chunk.mean_field = mf.to_numpy()[:, :n]
+                chunk.order = order.to_numpy()[:, :n]
+                chunk.collisions = coll.to_numpy()[:, :n]
+            if record:
+                nr = math.ceil(n / record_every)
+                chunk.positions = rpos.to_numpy()[:, :nr]
+                chunk.headings = rhead.to_numpy()[:, :nr]
+            yield chunk
+
+    def run(
+        self, steps: int | None = None, traces: bool = False, record: bool = False,
+        record_every: int = 1,
+    ) -> RunOutput:  # fmt: skip
+        """T periods from the current state (None: the whole duration); SPEC sections 3, 10.
+
+        Fitness uses fresh accumulators each call. `record` implies traces.
+        """
+        chunks = self.run_chunks(steps, traces, record, record_every)
+        T = self._periods(steps, record_every)
+        S, N = self.n_swarms, self.cfg.n_robots
+        out = RunOutput(fitness=np.zeros(S))
+        want_traces = traces or record
+        if want_traces:
+            out.mean_field = np.empty((S, T), np.float32)
+            out.order = np.empty((S, T), np.float32)
+            out.collisions = np.empty((S, T), np.int32)
+        if record:
+            Tr = math.ceil(T / record_every)
+            out.positions = np.empty((S, Tr, N, 2), np.float32)
+            out.headings = np.empty((S, Tr, N), np.float32)
+        total = np.zeros(S)
+        for ch in chunks:
+            total += ch.fitness_sum
+            if want_traces:
+                sl = slice(ch.t0, ch.t0 + ch.n)
+                out.mean_field[:, sl] = ch.mean_field
+                out.order[:, sl] = ch.order
+                out.collisions[:, sl] = ch.collisions
+            if record:
+                r0 = ch.t0 // record_every
+                out.positions[:, r0 : r0 + ch.positions.shape[1]] = ch.positions
+                out.headings[:, r0 : r0 + ch.headings.shape[1]] = ch.headings
+        out.fitness = total / T
+        return out

@@ -1,0 +1,138 @@
+"""Collective-behaviour recordings (SPEC.md sections 3 and 8): each arena's best controller in
+its own arena, positions, headings, f_t, Phi(t) and collisions(t) at every controller period.
+
+`behaviour.h5` has one group per arena (`arena10`, ...) with dimensions repetition x period x
+robot x xy; datasets are chunked along time and gzip-compressed, and the rollout streams into
+them chunk by chunk (`Simulator.run_chunks`), so memory stays bounded whatever the duration.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import h5py
+import numpy as np
+
+from ..backend import backend_info
+from ..sim.seeds import arena_millimetres, retest_seeds
+from .experiment import RetestConfig
+from .h5io import atomic_file, now, provenance, scale, write_array
+from .retests import SCHEMA_VERSION
+from .rundir import best_controllers, stored_sim_config
+from .stats import describe
+
+TRACES = {"mean_field": "f4", "order": "f4", "collisions": "i4"}
+
+
+def record_behaviour(runs_dir: str | Path, rc: RetestConfig, out: str | Path | None = None,
+                     overwrite: bool = False, echo=print) -> Path:  # fmt: skip
+    """Record every selected arena's best controller; a finished file is kept unless overwrite."""
+    runs_dir = Path(runs_dir)
+    path = Path(out) if out else runs_dir / "behaviour.h5"
+    if path.exists() and not overwrite:
+        echo(f"kept the finished behaviour recording {path} (--overwrite records it again)")
+        echo(format_behaviour(read_summary(path)))
+        return path
+    exp, best = best_controllers(runs_dir)
+    arenas = [a for a in sorted(best) if rc.arenas is None or a in rc.arenas]
+    if not arenas:
+        raise ValueError(f"--arena: none of {list(rc.arenas)} has a best controller")
+    seed = exp.seed if rc.seed is None else rc.seed
+    R = rc.repetitions
+    with atomic_file(path) as f:
+        f.attrs.update(schema_version=SCHEMA_VERSION, kind="behaviour", status="complete")
+        f.attrs.update(
+            created_time=now(),
+            experiment_json=exp.to_json(),
+            retest_json=json.dumps(rc.to_dict()),
+            **provenance(backend_info()),
+        )
+        for arena in arenas:
+            cfg = exp.sim_config(arena)
+            if rc.duration is not None:
+                cfg = cfg.replace(duration=float(rc.duration))
+            ctl = best[arena]
+            g = f.create_group(f"arena{arena:g}")
+            g.attrs.update(
+                run=ctl.run, evolution_fitness=ctl.fitness, sim_config_json=cfg.to_json()
+            )
+            seeds = retest_seeds(seed, "behaviour", arena_millimetres(arena), 0, R)
+            _record(g, cfg, ctl, seeds)
+    echo(format_behaviour(read_summary(path)))
+    echo(f"written: {path}")
+    return path
+
+
+def _record(g: h5py.Group, cfg, ctl, seeds: np.ndarray) -> None:
+    from ..sim.evaluate import simulator_for  # Taichi: the report reads this module without it
+
+    R, T, N = len(seeds), cfg.n_periods, cfg.n_robots
+    for name, size in (("repetition", R), ("period", T), ("robot", N), ("xy", 2), ("gene", 18)):
+        scale(g, name, size)
+    write_array(g, "seeds", seeds, ("repetition",))
+    write_array(g, "genome", ctl.genome, ("gene",))
+    rdims = ("hidden", "input") if ctl.reservoir.ndim == 2 else ("layer", "hidden", "input")
+    write_array(g, "reservoir", ctl.reservoir, rdims)
+    chunk_t = min(T, 500)
+    ds = {
+        "positions": g.create_dataset("positions", (R, T, N, 2), "f4", chunks=(1, chunk_t, N, 2),
+                                      compression="gzip"),
+        "headings": g.create_dataset("headings", (R, T, N), "f4", chunks=(1, chunk_t, N),
+                                     compression="gzip"),
+    }  # fmt: skip
+    for name, dtype in TRACES.items():
+        ds[name] = g.create_dataset(name, (R, T), dtype, chunks=(1, chunk_t), compression="gzip")
+    dims = {"positions": ("repetition", "period", "robot", "xy"),
+            "headings": ("repetition", "period", "robot")}  # fmt: skip
+    for name, d in ds.items():
+        for axis, dim in enumerate(dims.get(name, ("repetition", "period"))):
+            d.dims[axis].attach_scale(g[dim])
+    sim = simulator_for(cfg, R)
+    sim.reset(seeds)
+    sim.set_controllers(np.repeat(ctl.genome[None], R, axis=0), ctl.reservoir)
+    fitness = np.zeros(R)
+    for ch in sim.run_chunks(record=True):
+        sl = slice(ch.t0, ch.t0 + ch.n)
+        ds["positions"][:, sl] = ch.positions
+        ds["headings"][:, sl] = ch.headings
+        for name in TRACES:
+            ds[name][:, sl] = getattr(ch, name)
+        fitness += ch.fitness_sum
+    write_array(g, "fitness", fitness / T, ("repetition",))
+
+
+def read_summary(path: str | Path) -> dict:
+    """Per arena: fitness, mean order, mean collisions and the time of the highest order."""
+
+    try:
+        with h5py.File(path, "r") as f:
+            if f.attrs.get("kind") != "behaviour":
+                raise ValueError(f"{path}: not a behaviour recording")
+            out = {}
+            for g in f.values():
+                order, cfg = g["order"][()], stored_sim_config(g.attrs)
+                out[cfg.arena_size] = {
+                    "fitness": describe(g["fitness"][()]),
+                    "order": describe(order.mean(axis=1)),
+                    "collisions": describe(g["collisions"][()].mean(axis=1)),
+                    "peak_order_s": float(np.argmax(order.mean(axis=0)) * cfg.control_period),
+                    "shape": tuple(g["positions"].shape),
+                }
+    except OSError as exc:
+        raise ValueError(f"{path}: unreadable ({exc})") from None
+    return out
+
+
+def format_behaviour(summary: dict) -> str:
+    lines = ["behaviour: best controller in its own arena (mean ± sd over repetitions)",
+             "| arena | fitness | mean order Φ | mean collisions | peak Φ at | positions |",
+             "|---:|---:|---:|---:|---:|---|"]  # fmt: skip
+    for arena, s in sorted(summary.items()):
+        lines.append(
+            f"| {arena:g} m | {s['fitness']['mean']:.3f} ± {s['fitness']['sd']:.3f} | "
+            f"{s['order']['mean']:.3f} ± {s['order']['sd']:.3f} | "
+            f"{s['collisions']['mean']:.2f} ± {s['collisions']['sd']:.2f} | "
+            f"{s['peak_order_s']:.1f} s | {s['shape']} |"
+        )
+    return "\n".join(lines)

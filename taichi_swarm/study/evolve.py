@@ -1,0 +1,191 @@
+"""The evolution driver: every run of every arena advances generation by generation.
+
+Per generation and arena, the candidates x repetitions of all runs form one batched `evaluate`
+call (SPEC.md section 7). Spawn seeds and reservoirs come from the experiment seed (section 6);
+DE generator k is `default_rng(SeedSequence(seed, spawn_key=(10, k)))`, shared by run k of every
+arena like its reservoir and spawns (a paired design across arenas). Each generation is committed
+to each run's HDF5 log atomically (`runlog`), and `resume=True` continues from the last
+generation every run has, bit for bit.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from .. import backend
+from ..config import FieldError, SimConfig
+from ..sim.evaluate import evaluate
+from ..sim.seeds import PURPOSES, de_generator, reservoir, spawn_seeds
+from . import h5io, runlog
+from .experiment import ExperimentConfig
+from .optimisers.de import DEState, DifferentialEvolution
+from .rundir import existing_outputs, load_experiment, run_paths, write_json_atomic
+
+
+def _check_resumable(out_dir: Path, exp: ExperimentConfig) -> None:
+    """The stored experiment must equal this one, except that de.generations may grow."""
+    stored, wanted = load_experiment(out_dir).to_dict(), exp.to_dict()
+    diff = [k for k in wanted if k not in ("de", "sim", "arch") and stored.get(k) != wanted[k]]
+    for table in ("sim", "de"):
+        keys = sorted(set(stored[table]) | set(wanted[table]))
+        diff += [f"{table}.{k}" for k in keys if k != "generations"
+                 and stored[table].get(k) != wanted[table].get(k)]  # fmt: skip
+    if diff:
+        raise FieldError(
+            "resume", f"{out_dir} was started with other settings ({', '.join(sorted(diff))} "
+            "differ); use the same config, or `overwrite` to start again",
+        )  # fmt: skip
+
+
+@dataclass
+class ArenaRuns:
+    """The runs of one arena: its model, files, reservoirs (runs, ...) and the DE state."""
+
+    arena: float
+    config: SimConfig
+    paths: list[Path]
+    reservoirs: np.ndarray
+    de: DifferentialEvolution
+    state: DEState | None = None
+
+
+def _state_from_runs(rows: list[dict], generations: int) -> DEState:
+    """The vectorised DE state after `generations` generations, from each run's logged rows."""
+    g = generations - 1
+    return DEState(
+        population=np.stack([r["population"][g] for r in rows]),
+        fitness=np.stack([r["population_fitness"][g] for r in rows]),
+        generation=generations,
+        rng_states=[r["rng_state"][g] for r in rows],
+        trials=None,
+        best_genome=np.stack([r["best_genome"][g] for r in rows]),
+        best_fitness=np.array([r["best_fitness"][g] for r in rows]),
+    )
+
+
+def run_evolution(
+    exp: ExperimentConfig, out_dir: str | Path, resume: bool = False, overwrite: bool = False,
+    show_progress: bool = True,
+) -> Path:  # fmt: skip
+    """Run (or resume) the experiment into out_dir; returns out_dir."""
+    out_dir = Path(out_dir)
+    if resume and overwrite:
+        raise FieldError("resume", "`resume` and `overwrite` exclude each other; choose one")
+    existing = existing_outputs(out_dir)
+    if existing and not (resume or overwrite):
+        raise FieldError(
+            "out_dir", f"{out_dir} already holds an experiment; `resume` continues it, "
+            "`overwrite` replaces it",
+        )  # fmt: skip
+    if resume and not existing:
+        raise FieldError("resume", f"{out_dir} holds no experiment to resume")
+    arenas = []
+    for arena in exp.arenas:
+        cfg = exp.sim_config(arena)
+        res = np.stack([reservoir(cfg, exp.seed, k) for k in range(exp.runs)])
+        arenas.append(ArenaRuns(arena, cfg, run_paths(out_dir, exp, arena), res,
+                                DifferentialEvolution(exp.de, exp.runs)))  # fmt: skip
+    done = {}
+    if resume:  # read and check everything before touching anything
+        _check_resumable(out_dir, exp)
+        for a in arenas:
+            for p in a.paths:
+                if p.exists():
+                    done[p] = runlog.read_run(p)
+        most = max((d["generations"] for d in done.values()), default=0)
+        if most > exp.de.generations:
+            raise FieldError(
+                "generations", f"{out_dir} already holds {most} generations; resume with at "
+                f"least that many (asked for {exp.de.generations})",
+            )  # fmt: skip
+    backend.ensure_init(exp.arch)
+    info = backend.backend_info()
+    if overwrite:
+        for p in existing:
+            p.unlink()
+    out_dir.mkdir(parents=True, exist_ok=True)
+    for stale in out_dir.glob("arena*/run*.h5.tmp"):
+        stale.unlink()  # a crash mid-commit; the committed file beside it is intact
+    write_json_atomic(out_dir / "experiment.json", exp.to_dict())
+    g_start = min((done[p]["generations"] if p in done else 0
+                   for a in arenas for p in a.paths), default=0)  # fmt: skip
+    attrs_common = {
+        "experiment_seed": exp.seed, "seed_sequence_entropy": str(exp.seed),
+        "experiment_json": exp.to_json(), "de_config_json": json.dumps(exp.de.to_dict()),
+        **h5io.provenance(info),
+    }  # fmt: skip
+    P, R = exp.de.population, exp.repetitions
+    for a in arenas:
+        for k, p in enumerate(a.paths):
+            if p not in done or g_start == 0:
+                runlog.create(
+                    p, reservoir=a.reservoirs[k], population=P, genes=exp.de.n_genes,
+                    repetitions=R, attrs={**attrs_common, "run": k,
+                                          "sim_config_json": a.config.to_json()},
+                )  # fmt: skip
+            else:
+                if done[p]["generations"] > g_start:
+                    runlog.truncate(p, g_start)
+                runlog.update_attrs(p, experiment_json=attrs_common["experiment_json"],
+                                    de_config_json=attrs_common["de_config_json"])  # fmt: skip
+        if g_start == 0:
+            a.state = a.de.init([de_generator(exp.seed, k) for k in range(exp.runs)])
+        else:
+            a.state = _state_from_runs([done[p] for p in a.paths], g_start)
+    bar = _progress(exp, g_start, show_progress)
+    for g in range(g_start, exp.de.generations):
+        t_gen = time.perf_counter()
+        stats = []
+        for a in arenas:
+            _generation(exp, a, g)
+            stats.append((a.arena, float(np.max(a.state.best_fitness)),
+                          float(np.mean(a.state.fitness))))  # fmt: skip
+        rate = len(arenas) * exp.runs * P * R / (time.perf_counter() - t_gen)
+        if bar is not None:
+            bar.set_postfix_str(
+                " ".join(f"{L:g}m best={b:.3f} mean={m:.3f}" for L, b, m in stats)
+                + f" | {rate:.0f} evals/s"
+            )
+            bar.update(1)
+    if bar is not None:
+        bar.close()
+    for a in arenas:
+        for p in a.paths:
+            runlog.mark_complete(p)
+    return out_dir
+
+
+def _generation(exp: ExperimentConfig, a: ArenaRuns, g: int) -> None:
+    """Ask, evaluate every run's candidates in one batched call, tell, commit each run."""
+    P, R, n = exp.de.population, exp.repetitions, exp.de.n_genes
+    cands, a.state = a.de.ask(a.state)
+    seeds = spawn_seeds(exp.seed, PURPOSES["evolution"], range(exp.runs), g, P, R)
+    t = time.perf_counter()
+    fit = evaluate(
+        a.config, cands.reshape(-1, n), np.repeat(a.reservoirs, P, axis=0),
+        seeds.reshape(-1, R), reduce=None,
+    ).reshape(exp.runs, P, R)  # fmt: skip
+    seconds = time.perf_counter() - t
+    a.state = a.de.tell(a.state, cands, fit.min(axis=2))
+    for k, path in enumerate(a.paths):
+        row = {
+            "candidates": cands[k], "candidate_fitness": fit[k], "seeds": seeds[k],
+            "population": a.state.population[k], "population_fitness": a.state.fitness[k],
+            "best_fitness": a.state.best_fitness[k], "best_genome": a.state.best_genome[k],
+            "evaluation_seconds": seconds,
+        }  # fmt: skip
+        runlog.append_generation(path, row, a.state.rng_states[k], g)
+
+
+def _progress(exp: ExperimentConfig, g_start: int, enabled: bool):
+    if not enabled:
+        return None
+    from tqdm import tqdm
+
+    return tqdm(total=exp.de.generations, initial=g_start, desc=f"evolve {exp.name}",
+                unit="gen", dynamic_ncols=True)  # fmt: skip

@@ -1,0 +1,218 @@
+"""Experiment settings: one TOML file in runs/ describes a whole study (SPEC.md sections 5-8).
+
+    name = "quick"              # outputs go to runs/<name>/ unless --out says otherwise
+    seed = 2022                 # the experiment seed of SPEC section 6
+    arenas = [10.0, 30.0, 45.0]
+    runs = 4                    # evolution runs per arena
+    repetitions = 2             # spawns per candidate; fitness is their minimum (section 5)
+    retest_repetitions = 10     # held-out spawns per genome in the evolution summary
+    arch = "cpu"
+    [sim]                       # SimConfig fields (arena_size comes from `arenas`)
+    duration = 600.0
+    [de]                        # DEConfig fields (section 7)
+    population = 25
+    generations = 100
+    [crossval]                  # re-tests (retests.RetestConfig): repetitions, arenas,
+    repetitions = 30            # sizes (scalability), duration, seed
+
+Unknown keys anywhere are an error that names them; so are wrong types and out-of-range values.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from ..backend import ARCHES
+from ..config import (
+    SimConfig,
+    check_choice,
+    check_int,
+    check_keys,
+    fail,
+    is_int,
+    is_number,
+    load_toml,
+)  # fmt: skip
+from .optimisers.de import DEConfig
+
+TOP_KEYS = ("name", "seed", "arenas", "runs", "repetitions", "retest_repetitions", "arch")
+RETEST_TABLES = ("crossval", "scalability", "behaviour")  # read by RetestConfig below
+# Tables of the other commands, keyed by their flags (read by the command line, `--config`).
+COMMAND_TABLES = ("summary", "report", "animate", "bench")
+
+
+@dataclass(frozen=True)
+class ExperimentConfig:
+    """A whole evolution experiment: arenas x runs of DE on the model of `sim`."""
+
+    name: str = "default"
+    seed: int = 2022
+    arenas: tuple[float, ...] = (10.0, 30.0, 45.0)
+    runs: int = 4
+    repetitions: int = 2
+    retest_repetitions: int = 10
+    arch: str = "cpu"
+    sim: dict[str, Any] = field(default_factory=dict)  # SimConfig overrides, validated
+    de: DEConfig = field(default_factory=DEConfig)
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.name, str) or not self.name or "/" in self.name:
+            fail("name", "a non-empty name without '/'", self.name)
+        if not is_int(self.seed) or self.seed < 0:
+            fail("seed", "a non-negative integer", self.seed)
+        arenas = self.arenas
+        if isinstance(arenas, int | float):
+            arenas = (arenas,)
+        if not isinstance(arenas, list | tuple) or not arenas:
+            fail("arenas", "a non-empty list of arena sizes in m", self.arenas)
+        if not all(is_number(a) and a > 0 for a in arenas):
+            fail("arenas", "positive arena sizes in m", self.arenas)
+        arenas = tuple(float(a) for a in arenas)
+        if len(set(arenas)) != len(arenas):
+            fail("arenas", "distinct arena sizes", self.arenas)
+        labels = [self.arena_folder(a) for a in arenas]
+        if len(set(labels)) != len(labels):
+            fail("arenas", "sizes that differ in their first 6 significant digits", self.arenas)
+        object.__setattr__(self, "arenas", arenas)
+        for name in ("runs", "repetitions", "retest_repetitions"):
+            check_int(name, getattr(self, name))
+        check_choice("arch", self.arch, ARCHES)
+        if not isinstance(self.sim, dict):
+            fail("sim", "a table of SimConfig fields", self.sim)
+        if "arena_size" in self.sim:
+            raise ValueError("sim.arena_size: set the arena sizes with `arenas`, not in [sim]")
+        if not isinstance(self.de, DEConfig):
+            fail("de", "a DEConfig", self.de)
+        for a in arenas:  # validate the model once per arena, so errors surface before any run
+            self.sim_config(a)
+
+    def sim_config(self, arena: float) -> SimConfig:
+        """The SimConfig of one arena; errors name the field as sim.<field>."""
+        try:
+            return SimConfig.from_dict({**self.sim, "arena_size": float(arena)}, where="sim")
+        except ValueError as exc:
+            msg = str(exc)
+            raise ValueError(msg if msg.startswith("sim") else f"sim.{msg}") from None
+
+    def arena_folder(self, arena: float) -> str:
+        """Directory name of an arena: arena10, arena30, arena12.5."""
+        return f"arena{arena:g}"
+
+    def to_dict(self) -> dict[str, Any]:
+        out = {k: getattr(self, k) for k in TOP_KEYS}
+        out["arenas"] = list(self.arenas)
+        out["sim"] = dict(self.sim)
+        out["de"] = self.de.to_dict()
+        return out
+
+    def to_json(self) -> str:
+        return json.dumps(self.to_dict(), sort_keys=True)
+
+    def replace(self, **changes: Any) -> ExperimentConfig:
+        return dataclasses.replace(self, **changes)
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any], where: str = "experiment") -> ExperimentConfig:
+        if not isinstance(data, dict):
+            raise ValueError(f"{where}: expected a table of settings")
+        tables = ("sim", "de", *RETEST_TABLES, *COMMAND_TABLES)
+        unknown = sorted(set(data) - set(TOP_KEYS) - set(tables))
+        if unknown:
+            raise ValueError(
+                f"{where}: unknown key(s) {', '.join(unknown)}; accepted: "
+                f"{', '.join(TOP_KEYS)}, [{'], ['.join(tables)}]"
+            )
+        values = {k: data[k] for k in TOP_KEYS if k in data}
+        if "arenas" in values and isinstance(values["arenas"], list):
+            values["arenas"] = tuple(values["arenas"])
+        sim = data.get("sim", {})
+        if not isinstance(sim, dict):
+            raise ValueError(f"{where}: [sim] must be a table of SimConfig fields")
+        de = data.get("de", {})
+        if not isinstance(de, dict):
+            raise ValueError(f"{where}: [de] must be a table of DEConfig fields")
+        return cls(sim=dict(sim), de=DEConfig.from_dict(de, where="de"), **values)
+
+    @classmethod
+    def from_toml(cls, path: str | Path) -> ExperimentConfig:
+        return cls.from_dict(load_toml(path), where=str(path))
+
+    @classmethod
+    def from_json(cls, text: str) -> ExperimentConfig:
+        return cls.from_dict(json.loads(text))
+
+    def with_overrides(self, **flags: Any) -> ExperimentConfig:
+        """Apply command-line flags (None = not given): arenas, runs, duration, generations,
+        population, seed, arch."""
+        top = {k: flags[k] for k in ("arenas", "runs", "seed", "arch") if flags.get(k) is not None}
+        sim = dict(self.sim)
+        if flags.get("duration") is not None:
+            sim["duration"] = float(flags["duration"])
+        de = self.de.to_dict()
+        for k in ("generations", "population"):
+            if flags.get(k) is not None:
+                de[k] = flags[k]
+        return dataclasses.replace(self, sim=sim, de=DEConfig.from_dict(de, where="de"), **top)
+
+
+RETEST_DEFAULTS = {  # held-out spawns per condition
+    "crossval": 30,
+    "scalability": 30,
+    "behaviour": 5,
+}
+
+
+@dataclass(frozen=True)
+class RetestConfig:
+    """Settings of one re-test; a `[crossval]`, `[scalability]` or `[behaviour]` TOML table."""
+
+    kind: str = "crossval"
+    repetitions: int = 30
+    arenas: tuple[float, ...] | None = None  # None: every arena of the experiment
+    sizes: tuple[int, ...] = (5, 14, 50)  # scalability only
+    duration: float | None = None  # None: the experiment's
+    seed: int | None = None  # None: the experiment's
+
+    def __post_init__(self) -> None:
+        check_choice("kind", self.kind, tuple(RETEST_DEFAULTS))
+        check_int(f"{self.kind}.repetitions", self.repetitions)
+        if self.arenas is not None:
+            a = self.arenas if isinstance(self.arenas, list | tuple) else (self.arenas,)
+            if not a or not all(is_number(x) and x > 0 for x in a):
+                fail(f"{self.kind}.arenas", "positive sizes in m", a)
+            if len(set(a)) != len(a):
+                raise ValueError(f"{self.kind}.arenas: expected distinct sizes, got {a!r}")
+            object.__setattr__(self, "arenas", tuple(float(x) for x in a))
+        s = self.sizes if isinstance(self.sizes, list | tuple) else (self.sizes,)
+        if not s or not all(is_int(n) and n >= 1 for n in s):
+            fail(f"{self.kind}.sizes", "swarm sizes >= 1", s)
+        if len(set(s)) != len(s):
+            raise ValueError(f"{self.kind}.sizes: expected distinct swarm sizes, got {s!r}")
+        object.__setattr__(self, "sizes", tuple(s))
+        d = self.duration
+        if d is not None and not (is_number(d) and d > 0):
+            fail(f"{self.kind}.duration", "seconds > 0", d)
+        if self.seed is not None and not (is_int(self.seed) and self.seed >= 0):
+            fail(f"{self.kind}.seed", "a non-negative integer", self.seed)
+
+    @classmethod
+    def load(cls, kind: str, path: str | Path | None = None, **flags: Any) -> RetestConfig:
+        """Defaults, then the TOML table [kind] of `path`, then flags that are not None."""
+        values: dict[str, Any] = {"repetitions": RETEST_DEFAULTS.get(kind, 30)}
+        if path is not None:
+            table = load_toml(path).get(kind, {})
+            check_keys(table, {f.name for f in dataclasses.fields(cls)} - {"kind"},
+                       f"{path} [{kind}]")  # fmt: skip
+            values.update(table)
+        values.update({k: v for k, v in flags.items() if v is not None})
+        for k in ("arenas", "sizes"):
+            if isinstance(values.get(k), list):
+                values[k] = tuple(values[k])
+        return cls(kind=kind, **values)
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)

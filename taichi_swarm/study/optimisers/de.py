@@ -1,0 +1,309 @@
+"""Differential Evolution of controller genomes (SPEC.md section 7), plain NumPy, ask/tell.
+
+Fitness is maximised. One `DifferentialEvolution` advances `runs` independent evolution runs at
+once; run k draws only from its own generator, so run k of a many-run DE equals a one-run DE
+given run k's generator. Shapes: R = runs, P = `population`, n = `n_genes`.
+
+Protocol: `state = de.init(rngs)`; then per generation `x, state = de.ask(state)`, evaluate x
+(R, P, n) to fitness (R, P), `state = de.tell(state, x, fitness)`. Generation 0 asks the initial
+population itself; later generations ask one trial per target. `DEState` is the single source of
+truth (the generators are rebuilt from its stored states), so `ask` is pure in the state and a
+state saved at any point resumes bit-identically.
+
+Exact draw order, per run, from that run's generator (golden tests pin it):
+
+- `init`: `rng.uniform(init_low, init_high, size=(P, n))`, the initial population.
+- `ask`, variant "original" (the study's code, rand/1/bin): for target i = 0 .. P-1 in turn,
+  `k = rng.choice(P - 1, size=3, replace=False)` and `r = k + (k >= i)` gives r0, r1, r2 (distinct,
+  != i); then `rng.random((P, n))` (crossover mask: `< CR`), then `rng.integers(0, n, size=P)`
+  (the forced gene j_rand of each target). Trial = clip(where(mask, x_r0 + F (x_r1 - x_r2), x_i)).
+- `ask`, variant "paper" (the paper's text): for trial i = 0 .. P-1 in turn,
+  `(a, b, c) = rng.choice(P, size=3, replace=False)` (distinct, may include i); then
+  `rng.random((P, n))` (mask m: `< CR`, no forced gene). Trial = clip(where(m, x_a + F (x_b - x_c),
+  x_a)).
+
+Selection in `tell` draws nothing. "original": greedy one-to-one, the trial replaces its target
+iff its fitness is strictly higher. "paper": (mu + lambda), the best P of parents then trials by a
+stable descending sort (ties keep parents first, then the lower index); the population is stored
+in that sorted order.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from typing import Any, ClassVar, NoReturn
+
+import numpy as np
+
+from ...config import check_keys, fail, is_int, is_number
+
+VARIANTS = ("original", "paper")
+
+
+def _fail(name: str, accepted: str, value: Any) -> NoReturn:
+    fail(f"DEConfig.{name}", accepted, value)
+
+
+@dataclass(frozen=True)
+class DEConfig:
+    """DE settings of SPEC section 7; `generations` counts generation 0 (25 x 100 = 2500)."""
+
+    population: int = 25
+    generations: int = 100
+    F: float = 0.5
+    CR: float = 0.9
+    lower: float = -10.0
+    upper: float = 10.0
+    init_low: float = -2.0
+    init_high: float = 2.0
+    variant: str = "original"
+    n_genes: int = 18
+
+    def __post_init__(self) -> None:
+        if self.variant not in VARIANTS:
+            _fail("variant", f"one of {', '.join(VARIANTS)}", self.variant)
+        minimum = 4 if self.variant == "original" else 3
+        if not is_int(self.population) or self.population < minimum:
+            accepted = f"an integer >= {minimum} for variant {self.variant!r}"
+            _fail("population", accepted, self.population)
+        if not is_int(self.generations) or self.generations < 1:
+            _fail("generations", "an integer >= 1", self.generations)
+        if not is_int(self.n_genes) or self.n_genes < 1:
+            _fail("n_genes", "an integer >= 1", self.n_genes)
+        for name in ("F", "CR", "lower", "upper", "init_low", "init_high"):
+            value = getattr(self, name)
+            if not is_number(value):
+                _fail(name, "a finite number", value)
+            object.__setattr__(self, name, float(value))  # TOML writes 10 for 10.0
+        if not self.F > 0:
+            _fail("F", "a number > 0", self.F)
+        if not 0 <= self.CR <= 1:
+            _fail("CR", "a number in [0, 1]", self.CR)
+        if not self.lower < self.upper:
+            _fail("upper", f"a number > lower = {self.lower}", self.upper)
+        if not self.lower <= self.init_low < self.init_high <= self.upper:
+            accepted = f"init_low < init_high inside [lower, upper] = [{self.lower}, {self.upper}]"
+            _fail("init_low/init_high", accepted, (self.init_low, self.init_high))
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any], where: str = "DEConfig") -> DEConfig:
+        """Build from a mapping; unknown keys are an error that names them."""
+        check_keys(data, {f.name for f in dataclasses.fields(cls)}, where)
+        return cls(**data)
+
+
+def _jsonable(obj: Any) -> Any:
+    if isinstance(obj, dict):
+        return {k: _jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    return obj
+
+
+def _rng_from_state(state: dict) -> np.random.Generator:
+    bit_generator = getattr(np.random, state["bit_generator"])()
+    bit_generator.state = state
+    return np.random.Generator(bit_generator)
+
+
+def _rng_state(rng: np.random.Generator) -> dict:
+    return _jsonable(rng.bit_generator.state)
+
+
+@dataclass(eq=False)
+class DEState:
+    """Everything needed to resume bit-identically. R = runs, P = population, n = genes.
+
+    population (R, P, n) float64; fitness (R, P) float64, NaN before generation 0 is told;
+    generation: generations told so far; rng_states: one JSON-serialisable bit-generator state
+    per run; trials (R, P, n), the asked candidates awaiting `tell` (None when nothing is
+    pending); best_genome (R, n) and best_fitness (R,): best so far over every evaluated
+    candidate (NaN before generation 0 is told).
+    """
+
+    ARRAYS: ClassVar[tuple[str, ...]] = (
+        "population",
+        "fitness",
+        "trials",
+        "best_genome",
+        "best_fitness",
+    )
+
+    population: np.ndarray
+    fitness: np.ndarray
+    generation: int
+    rng_states: list[dict]
+    trials: np.ndarray | None
+    best_genome: np.ndarray
+    best_fitness: np.ndarray
+
+    def to_json_dict(self) -> dict[str, Any]:
+        """`generation` and `rng_states` JSON-serialisable; the `ARRAYS` fields as array copies."""
+        out: dict[str, Any] = {"generation": int(self.generation)}
+        out["rng_states"] = [_jsonable(s) for s in self.rng_states]
+        for name in self.ARRAYS:
+            value = getattr(self, name)
+            out[name] = None if value is None else np.array(value, dtype=np.float64)
+        return out
+
+    @classmethod
+    def from_json_dict(cls, data: dict[str, Any]) -> DEState:
+        """Inverse of `to_json_dict` (arrays may come back as any array-likes, e.g. from HDF5)."""
+        arrays = {
+            name: None if data.get(name) is None else np.array(data[name], dtype=np.float64)
+            for name in cls.ARRAYS
+        }
+        if arrays["population"] is None or arrays["population"].ndim != 3:
+            raise ValueError("DEState: population must be an array (runs, P, n_genes)")
+        runs, pop, n = arrays["population"].shape
+        expected = {"fitness": (runs, pop), "trials": (runs, pop, n)}
+        expected |= {"best_genome": (runs, n), "best_fitness": (runs,)}
+        for name, shape in expected.items():
+            if (arrays[name] is None and name != "trials") or (
+                arrays[name] is not None and arrays[name].shape != shape
+            ):
+                raise ValueError(f"DEState: {name} must have shape {shape}")
+        rng_states = [dict(s) for s in data["rng_states"]]
+        if len(rng_states) != runs:
+            raise ValueError(f"DEState: expected {runs} rng_states, got {len(rng_states)}")
+        return cls(generation=int(data["generation"]), rng_states=rng_states, **arrays)
+
+
+class DifferentialEvolution:
+    """DE over `n_runs` independent runs; see the module docstring for the exact draw order."""
+
+    def __init__(self, config: DEConfig, n_runs: int) -> None:
+        if not isinstance(config, DEConfig):
+            raise ValueError(f"config: expected a DEConfig, got {type(config).__name__}")
+        if not is_int(n_runs) or n_runs < 1:
+            raise ValueError(f"n_runs: expected an integer >= 1, got {n_runs!r}")
+        self.config = config
+        self.n_runs = int(n_runs)
+
+    @property
+    def shape(self) -> tuple[int, int, int]:
+        """(runs, P, n_genes): the shape of the population and of every ask."""
+        return (self.n_runs, self.config.population, self.config.n_genes)
+
+    def init(self, rngs: list[np.random.Generator]) -> DEState:
+        """Draw each run's initial population U(init_low, init_high) from its generator.
+
+        rngs: one Generator per run, seeded by the caller; they are consumed (DE owns their
+        streams from here on, through the states it stores).
+        """
+        rngs = list(rngs)
+        if len(rngs) != self.n_runs or not all(isinstance(g, np.random.Generator) for g in rngs):
+            raise ValueError(f"rngs: expected {self.n_runs} numpy Generators, got {len(rngs)}")
+        c = self.config
+        population = np.stack(
+            [g.uniform(c.init_low, c.init_high, size=(c.population, c.n_genes)) for g in rngs]
+        )
+        runs = self.n_runs
+        return DEState(
+            population=population,
+            fitness=np.full((runs, c.population), np.nan),
+            generation=0,
+            rng_states=[_rng_state(g) for g in rngs],
+            trials=None,
+            best_genome=np.full((runs, c.n_genes), np.nan),
+            best_fitness=np.full(runs, np.nan),
+        )
+
+    def done(self, state: DEState) -> bool:
+        """True once `config.generations` generations (generation 0 included) are told."""
+        return state.generation >= self.config.generations
+
+    def ask(self, state: DEState) -> tuple[np.ndarray, DEState]:
+        """Candidates (R, P, n) to evaluate, and the state with them pending.
+
+        Generation 0: the initial population. Later: one trial per target. Pure in `state`
+        (which is not modified); a state with trials already pending returns those again.
+        """
+        self._check_state(state)
+        if state.trials is not None:
+            return state.trials.copy(), state
+        if state.generation == 0:
+            trials = state.population.copy()
+            return trials.copy(), dataclasses.replace(state, trials=trials)
+        c = self.config
+        pop, n = c.population, c.n_genes
+        rows = np.arange(pop)
+        base, diff1, diff2 = (np.empty((self.n_runs, pop), dtype=np.intp) for _ in range(3))
+        mask = np.empty((self.n_runs, pop, n), dtype=bool)
+        rng_states = []
+        for k, rng_state in enumerate(state.rng_states):
+            rng = _rng_from_state(rng_state)
+            for i in range(pop):
+                if c.variant == "original":
+                    r = rng.choice(pop - 1, size=3, replace=False)
+                    r = r + (r >= i)
+                else:
+                    r = rng.choice(pop, size=3, replace=False)
+                base[k, i], diff1[k, i], diff2[k, i] = r
+            mask[k] = rng.random((pop, n)) < c.CR
+            if c.variant == "original":
+                mask[k, rows, rng.integers(0, n, size=pop)] = True
+            rng_states.append(_rng_state(rng))
+        x = state.population
+        runs = np.arange(self.n_runs)[:, None]
+        y = x[runs, base] + c.F * (x[runs, diff1] - x[runs, diff2])
+        other = x if c.variant == "original" else x[runs, base]
+        trials = np.clip(np.where(mask, y, other), c.lower, c.upper)
+        new = dataclasses.replace(state, rng_states=rng_states, trials=trials)
+        return trials.copy(), new
+
+    def tell(self, state: DEState, candidates: np.ndarray, fitness: np.ndarray) -> DEState:
+        """Select with the fitness (R, P) of the asked `candidates` (R, P, n); generation += 1."""
+        self._check_state(state)
+        if state.trials is None:
+            raise ValueError("tell: no candidates pending; call ask first")
+        candidates = np.asarray(candidates, dtype=np.float64)
+        fitness = np.asarray(fitness, dtype=np.float64)
+        if candidates.shape != self.shape:
+            raise ValueError(
+                f"tell: candidates must have shape {self.shape}, got {candidates.shape}"
+            )
+        if fitness.shape != self.shape[:2]:
+            raise ValueError(f"tell: fitness must have shape {self.shape[:2]}, got {fitness.shape}")
+        if np.isnan(fitness).any():
+            where = [tuple(int(v) for v in ix) for ix in np.argwhere(np.isnan(fitness))[:5]]
+            raise ValueError(f"tell: fitness has NaN at (run, candidate) {where}")
+        if not np.array_equal(candidates, state.trials):
+            raise ValueError("tell: candidates differ from those the last ask returned")
+        if state.generation == 0:
+            population, pop_fitness = candidates.copy(), fitness.copy()
+        elif self.config.variant == "original":
+            better = fitness > state.fitness
+            population = np.where(better[..., None], candidates, state.population)
+            pop_fitness = np.where(better, fitness, state.fitness)
+        else:
+            both = np.concatenate([state.population, candidates], axis=1)
+            both_fitness = np.concatenate([state.fitness, fitness], axis=1)
+            order = np.argsort(-both_fitness, axis=1, kind="stable")[:, : self.config.population]
+            population = np.take_along_axis(both, order[..., None], axis=1)
+            pop_fitness = np.take_along_axis(both_fitness, order, axis=1)
+        runs = np.arange(self.n_runs)
+        top = np.argmax(fitness, axis=1)
+        improved = np.isnan(state.best_fitness) | (fitness[runs, top] > state.best_fitness)
+        best_fitness = np.where(improved, fitness[runs, top], state.best_fitness)
+        best_genome = np.where(improved[:, None], candidates[runs, top], state.best_genome)
+        return dataclasses.replace(
+            state,
+            population=population,
+            fitness=pop_fitness,
+            generation=state.generation + 1,
+            trials=None,
+            best_genome=best_genome,
+            best_fitness=best_fitness,
+        )
+
+    def _check_state(self, state: DEState) -> None:
+        if state.population.shape != self.shape or len(state.rng_states) != self.n_runs:
+            raise ValueError(
+                f"state: population {state.population.shape} and {len(state.rng_states)} rng "
+                f"states do not match this DE's shape {self.shape}"
+            )

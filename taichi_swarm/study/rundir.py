@@ -1,0 +1,145 @@
+"""The runs directory of an experiment (SPEC.md sections 8 and 10; docs/runlog.md): where each
+file lives, which runs are complete, each arena's best controller, and reading re-test files.
+
+    runs/<name>/experiment.json           the experiment (`ExperimentConfig.to_dict`)
+    runs/<name>/arena<L>/run<k>.h5        one evolution run (`runlog`)
+    runs/<name>/summary.json              `summary.summarize`
+    runs/<name>/{crossval,scalability,behaviour}.h5, report/   re-tests and the report
+
+Every reader of these paths goes through this module; an arena's folder name is derived from
+`ExperimentConfig.arena_folder`, never parsed back.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import warnings
+from dataclasses import dataclass
+from pathlib import Path
+
+import h5py
+import numpy as np
+
+from ..config import SimConfig
+from . import runlog
+from .experiment import ExperimentConfig
+
+EXPERIMENT_FILE = "experiment.json"
+SUMMARY_FILE = "summary.json"
+RETEST_FILES = ("crossval.h5", "scalability.h5", "behaviour.h5")
+RETEST_AXIS = {"crossval": "test_arena", "scalability": "n_robots"}  # the second axis of a table
+
+
+def run_paths(out_dir: Path, exp: ExperimentConfig, arena: float) -> list[Path]:
+    """runs/<name>/arena<L>/run<k>.h5 for k = 0 .. runs - 1."""
+    return [Path(out_dir) / exp.arena_folder(arena) / f"run{k}.h5" for k in range(exp.runs)]
+
+
+def existing_outputs(out_dir: Path) -> list[Path]:
+    """Files that make out_dir an experiment directory."""
+    out_dir = Path(out_dir)
+    if not out_dir.is_dir():
+        return []
+    # the re-tests and the report belong to the runs: --overwrite removes them with the runs
+    names = (EXPERIMENT_FILE, SUMMARY_FILE, *RETEST_FILES)
+    found = [out_dir / n for n in names if (out_dir / n).exists()]
+    return found + sorted(out_dir.glob("arena*/run*.h5")) + sorted(out_dir.glob("report/*.*"))
+
+
+def write_json_atomic(path: Path, data: dict) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    with open(tmp, "w") as fh:
+        json.dump(data, fh, indent=1, sort_keys=True)
+        fh.flush()
+        os.fsync(fh.fileno())
+    os.replace(tmp, path)
+
+
+def load_experiment(out_dir: Path) -> ExperimentConfig:
+    path = Path(out_dir) / EXPERIMENT_FILE
+    if not path.is_file():
+        raise ValueError(f"{out_dir}: not an experiment directory (no {EXPERIMENT_FILE})")
+    try:
+        return ExperimentConfig.from_dict(json.loads(path.read_text()), where=str(path))
+    except json.JSONDecodeError as exc:
+        raise ValueError(f"{path}: not valid JSON ({exc})") from None
+
+
+def complete_runs(out_dir: Path, exp: ExperimentConfig, arena: float) -> list[tuple[int, dict]]:
+    """(run index, run data) of the complete, readable runs of an arena; others warned about."""
+    out = []
+    for k, path in enumerate(run_paths(out_dir, exp, arena)):
+        if not path.exists():
+            warnings.warn(f"{path}: missing, skipped", stacklevel=2)
+            continue
+        try:
+            data = runlog.read_run(path)
+        except ValueError as exc:
+            warnings.warn(f"{exc}; skipped", stacklevel=2)
+            continue
+        if data["attrs"].get("status") != "complete":
+            warnings.warn(f"{path}: incomplete run (status {data['attrs'].get('status')}), skipped",
+                          stacklevel=2)  # fmt: skip
+            continue
+        out.append((k, data))
+    return out
+
+
+@dataclass
+class Controller:
+    """An arena's best controller: genome (18,), reservoir, and where it came from."""
+
+    arena: float
+    run: int
+    fitness: float  # its final best-so-far fitness during evolution
+    genome: np.ndarray
+    reservoir: np.ndarray
+
+
+def best_controllers(runs_dir: str | Path) -> tuple[ExperimentConfig, dict[float, Controller]]:
+    """The experiment and each arena's best controller over its complete runs (SPEC 8)."""
+    runs_dir = Path(runs_dir)
+    if not runs_dir.is_dir():
+        raise ValueError(f"RUNS_DIR: no such directory {str(runs_dir)!r}")
+    exp = load_experiment(runs_dir)
+    best = {}
+    for arena in exp.arenas:
+        runs = complete_runs(runs_dir, exp, arena)
+        if not runs:
+            warnings.warn(f"{runs_dir}: arena {arena:g} m has no complete run, skipped",
+                          stacklevel=2)  # fmt: skip
+            continue
+        k, d = max(runs, key=lambda kd: kd[1]["best_fitness"][-1])
+        best[arena] = Controller(arena, k, float(d["best_fitness"][-1]), d["best_genome"][-1],
+                                 d["reservoir"])  # fmt: skip
+    if not best:
+        raise ValueError(f"{runs_dir}: no complete evolution run to re-test")
+    return exp, best
+
+
+def stored_sim_config(attrs) -> SimConfig:
+    """The SimConfig a run file or a behaviour group was made with: its `sim_config_json`
+    attribute, the one record of the arena size, control period and every other model number."""
+    return SimConfig.from_dict(json.loads(runlog.plain_value(attrs["sim_config_json"])),
+                               where="sim_config_json")  # fmt: skip
+
+
+def read_retest(path: Path, kind: str) -> dict:
+    """A complete crossval.h5 / scalability.h5 as plain arrays: fitness (controller_arena,
+    axis, repetition), controller_arena (m), the axis (test_arena m or n_robots), run,
+    final_positions (scalability only) and the JSON attributes statistics, retest and
+    experiment. Raises ValueError naming the file when it is not such a file."""
+    axis = RETEST_AXIS[kind]
+    try:
+        with h5py.File(path, "r") as f:
+            if f.attrs.get("kind") != kind or f.attrs.get("status") != "complete":
+                raise ValueError(f"{kind}: {path} is not a complete {kind} re-test file")
+            out = {k: f[k][()] for k in ("fitness", "controller_arena", axis, "run")}
+            if "final_positions" in f:
+                out["final_positions"] = f["final_positions"][()]
+            for key in ("statistics", "retest", "experiment"):
+                out[key] = json.loads(f.attrs[f"{key}_json"])
+    except OSError as exc:
+        raise ValueError(f"{kind}: {path} is unreadable ({exc})") from None
+    return out

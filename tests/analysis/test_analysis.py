@@ -1,0 +1,433 @@
+"""Analysis (taichi_swarm/analysis, SPEC.md sections 8-10): loaders, the seven figures, the
+comparison table, `taichi-swarm report`, `taichi-swarm animate` and the notebooks.
+
+A tiny experiment with its re-tests (arenas 10 and 30 m x 2 runs x 3 generations x 6 candidates,
+20 s evaluations; crossval and scalability with 4 repetitions, behaviour 2 x 30 s) is made once
+in-process. The plot functions are checked on small hand-made datasets (counting lines, boxes,
+violins, points and labels of the returned Figure); the report, the animation and the notebooks
+run on the tiny experiment, the report and the animation through the command line.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import nbformat
+import numpy as np
+import pytest
+import xarray as xr
+from matplotlib.collections import PathCollection, PolyCollection
+from matplotlib.colors import to_rgba
+from matplotlib.image import AxesImage
+from matplotlib.quiver import Quiver
+from nbclient import NotebookClient
+
+from taichi_swarm import analysis as an
+from taichi_swarm import cli
+from taichi_swarm.analysis import style
+from taichi_swarm.analysis.figures_behaviour import order_peaks
+from taichi_swarm.config import SimConfig
+from taichi_swarm.study.behaviour import record_behaviour
+from taichi_swarm.study.evolve import run_evolution
+from taichi_swarm.study.experiment import ExperimentConfig, RetestConfig
+from taichi_swarm.study.optimisers.de import DEConfig
+from taichi_swarm.study.retests import run_retest
+
+ARCH = os.environ.get("TAICHI_SWARM_TEST_ARCH", "cpu")
+REPO = Path(__file__).resolve().parents[2]
+NOTEBOOKS = sorted((REPO / "notebooks").glob("*.ipynb"))
+FIGURES = (
+    "landscape",
+    "efficacy",
+    "flexibility",
+    "scalability",
+    "collective_behaviour",
+    "collisions",
+    "trajectories",
+)
+PNG, PDF, GIF = b"\x89PNG\r\n\x1a\n", b"%PDF-", (b"GIF87a", b"GIF89a")
+QUIET = lambda *a, **k: None  # noqa: E731
+
+
+def cli_run(*args: str) -> subprocess.CompletedProcess:
+    exe = Path(sys.executable).with_name("taichi-swarm")
+    cmd = [str(exe)] if exe.exists() else [sys.executable, "-m", "taichi_swarm.cli"]
+    env = {**os.environ, "MPLBACKEND": "Agg"}
+    return subprocess.run([*cmd, *args], capture_output=True, text=True, timeout=300, env=env)
+
+
+@pytest.fixture(scope="module")
+def experiment(tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("analysis") / "tiny"
+    exp = ExperimentConfig(
+        name="tiny",
+        arenas=(10.0, 30.0),
+        runs=2,
+        repetitions=2,
+        arch=ARCH,
+        de=DEConfig(population=6, generations=3),
+        sim={"duration": 20.0},
+    )
+    run_evolution(exp, out, show_progress=False)
+    run_retest(
+        "crossval", out, RetestConfig.load("crossval", repetitions=4, duration=20.0), echo=QUIET
+    )
+    run_retest(
+        "scalability",
+        out,
+        RetestConfig.load("scalability", repetitions=4, duration=20.0, sizes=(5, 14)),
+        echo=QUIET,
+    )
+    record_behaviour(out, RetestConfig.load("behaviour", repetitions=2, duration=30.0), echo=QUIET)
+    return out
+
+
+def partial_copy(src: Path, dst: Path) -> Path:
+    """The experiment without its re-tests."""
+    ignore = shutil.ignore_patterns("crossval.h5", "scalability.h5", "behaviour.h5", "report")
+    return Path(shutil.copytree(src, dst, ignore=ignore))
+
+
+# Hand-made datasets -------------------------------------------------------------------------
+def evolution_ds(arenas=(10.0, 30.0, 45.0), runs=4, gens=5, seed=0) -> xr.Dataset:
+    rng = np.random.default_rng(seed)
+    best = np.maximum.accumulate(rng.uniform(0.1, 0.5, (len(arenas), runs, gens)), axis=2)
+    return xr.Dataset(
+        {"best_fitness": (("arena", "run", "generation"), best)},
+        coords={"arena": list(arenas), "run": np.arange(runs), "generation": np.arange(gens)},
+        attrs={"duration": 20.0},
+    )
+
+
+def retest_ds(axis: str, values, shift: np.ndarray, reps=10, seed=1) -> xr.Dataset:
+    rng = np.random.default_rng(seed)
+    fit = 0.3 + shift[:, :, None] + rng.normal(0, 0.01, (*shift.shape, reps))
+    return xr.Dataset(
+        {"fitness": (("controller_arena", axis, "repetition"), fit)},
+        coords={
+            "controller_arena": [10.0, 30.0, 45.0][: shift.shape[0]],
+            axis: list(values),
+            "repetition": np.arange(reps),
+        },
+    )
+
+
+def behaviour_ds(arena: float, T=600, N=6, reps=2, seed=2) -> xr.Dataset:
+    """Five clear order peaks (at 10, 20, 30, 40, 50 s) and a swarm drifting to the centre."""
+    rng = np.random.default_rng(seed)
+    t = np.arange(T) * 0.1
+    order = 0.2 + sum(0.6 * np.exp(-(((t - c) / 1.5) ** 2)) for c in (10, 20, 30, 40, 50))
+    order = np.tile(order, (reps, 1)).astype(np.float32)
+    start = np.array([arena / 2, arena * 0.9]) + rng.uniform(-1, 1, (reps, 1, N, 2))
+    pos = start + (np.array([arena / 2, arena / 2]) - start) * (t[None, :, None, None] / t[-1])
+    cfg = SimConfig(arena_size=arena, duration=T * 0.1, n_robots=N)
+    return xr.Dataset(
+        {
+            "positions": (("repetition", "time", "robot", "xy"), pos.astype(np.float32)),
+            "headings": (("repetition", "time", "robot"), rng.uniform(-np.pi, np.pi, (reps, T, N))),
+            "mean_field": (("repetition", "time"), np.tile(np.linspace(0.2, 0.6, T), (reps, 1))),
+            "order": (("repetition", "time"), order),
+            "collisions": (("repetition", "time"), rng.integers(0, 4, (reps, T))),
+            "fitness": (("repetition",), np.full(reps, 0.4)),
+        },
+        coords={"time": t, "repetition": np.arange(reps)},
+        attrs={"sim_config_json": cfg.to_json()},
+    )
+
+
+def texts(fig) -> list[str]:
+    return [t.get_text() for ax in fig.axes for t in ax.texts]
+
+
+# Loaders ------------------------------------------------------------------------------------
+def test_loaders_read_the_experiment(experiment):
+    evo = an.load_evolution(experiment)
+    assert evo.best_fitness.dims == ("arena", "run", "generation")
+    assert evo.best_fitness.shape == (2, 2, 3) and list(evo.arena.values) == [10.0, 30.0]
+    assert np.all(np.diff(evo.best_fitness.values, axis=2) >= 0)  # best so far
+    cv, sc = an.load_crossval(experiment), an.load_scalability(experiment / "scalability.h5")
+    assert cv.fitness.dims == ("controller_arena", "test_arena", "repetition")
+    assert cv.fitness.shape == (2, 2, 4) and len(cv.attrs["statistics"]) == 2
+    assert sc.fitness.shape == (2, 2, 4) and list(sc.n_robots.values) == [5, 14]
+    assert an.behaviour_arenas(experiment) == [10.0, 30.0]
+    beh = an.load_behaviour(experiment, 30.0)
+    assert beh.positions.shape == (2, 300, 14, 2) and beh.order.shape == (2, 300)
+    assert np.allclose(np.diff(beh.time.values), 0.1)
+
+
+def test_loader_errors_name_the_option(experiment, tmp_path):
+    with pytest.raises(ValueError, match="RUNS_DIR: no such directory"):
+        an.load_evolution(tmp_path / "nowhere")
+    with pytest.raises(ValueError, match=r"--arena: 12 m is not recorded .*arenas: 10, 30"):
+        an.load_behaviour(experiment, 12.0)
+    with pytest.raises(an.MissingData, match="crossval"):
+        an.load_crossval(partial_copy(experiment, tmp_path / "partial"))
+
+
+# Figures on hand-made data ------------------------------------------------------------------
+def test_landscape():
+    fig = an.plot_landscape([SimConfig(arena_size=10.0), SimConfig(arena_size=30.0)])
+    panels = [ax for ax in fig.axes if ax.get_images()]
+    assert len(panels) == 2 and len(fig.axes) == 3  # two arenas and the colour bar
+    for ax, L in zip(panels, (10.0, 30.0), strict=True):
+        assert ax.get_xlabel() == "x (m)" and ax.get_title() == f"{L:g} m arena"
+        assert len(ax.patches) == 3  # spawn ring, spawn box, arena edge
+        ring, box = ax.patches[0], ax.patches[1]
+        assert ring.get_radius() == pytest.approx(0.4 * L) and ring.center == (L / 2, L / 2)
+        assert box.get_width() == pytest.approx(3.0) and box.get_height() == pytest.approx(3.0)
+        image = ax.get_images()[0].get_array()
+        assert image.max() == pytest.approx(255.0, abs=10) and image.min() == 0
+    assert panels[0].get_ylabel() == "y (m)" and "G" in fig.axes[2].get_ylabel()
+    edge = panels[0].patches[2].get_edgecolor()
+    assert edge == pytest.approx(to_rgba(style.arena_colour(10.0)))
+
+
+def test_efficacy():
+    evo = evolution_ds()
+    fig = an.plot_efficacy(evo)
+    (ax,) = fig.axes
+    assert len(ax.lines) == 3 and len(ax.collections) == 3  # mean line and sd band per arena
+    assert ax.get_xlabel() == "generation" and "fitness" in ax.get_ylabel()
+    for line, arena in zip(ax.lines, (10.0, 30.0, 45.0), strict=True):
+        assert np.allclose(line.get_ydata(), evo.best_fitness.sel(arena=arena).mean("run"))
+        assert line.get_color() == style.arena_colour(arena)
+    labels = [t.get_text() for t in fig.legends[0].get_texts()]
+    assert labels == ["10 m (4 runs)", "30 m (4 runs)", "45 m (4 runs)"]
+    # Once the runs reach the study's 100 generations, its final mean ± sd is drawn too.
+    fig = an.plot_efficacy(evolution_ds(gens=100))
+    assert len(fig.axes[0].containers) == 3
+
+
+def test_flexibility_boxes_means_and_marks():
+    shift = np.array([[0.2, 0.0, 0.0], [0.0, 0.0, 0.0], [0.0, 0.0, 0.0]])  # 10 m ctrl best home
+    fig = an.plot_flexibility(retest_ds("test_arena", [10.0, 30.0, 45.0], shift))
+    assert len(fig.axes) == 3
+    for ax in fig.axes:
+        assert ax.get_xlabel() == "test arena"
+        assert len(ax.patches) == 3  # one box per test arena
+        means = [ln for ln in ax.lines if ln.get_color() == style.MEAN_COLOUR]
+        assert len(means) == 1 and len(means[0].get_xdata()) == 3
+    assert fig.axes[0].get_ylabel() == "fitness F (0–1)"
+    assert [t.get_text() for t in fig.axes[0].texts] == ["***", "***"]  # 10 reps, clear gap
+    assert set(texts(fig)[2:]) <= {"ns", "*"}
+    means = [ln for ln in fig.axes[0].lines if ln.get_color() == style.MEAN_COLOUR][0]
+    assert means.get_ydata()[0] == pytest.approx(0.5, abs=0.01)
+
+
+def test_flexibility_uses_the_files_p_values():
+    ds = retest_ds("test_arena", [10.0, 30.0], np.zeros((2, 2)))
+    ds.attrs["statistics"] = [
+        {"controller_arena": 10.0, "own": 10.0, "other": 30.0, "p_value": 0.004}
+    ]
+    fig = an.plot_flexibility(ds)
+    assert [t.get_text() for t in fig.axes[0].texts] == ["**"]
+
+
+def test_scalability_violins_points_and_means():
+    shift = np.array([[0.0, 0.1, -0.05], [0.0, 0.0, 0.0]])
+    ds = retest_ds("n_robots", [5, 14, 50], shift, reps=8)
+    ds.fitness[1, 2] = 0.3  # no spread: no violin, but points and mean
+    fig = an.plot_scalability(ds)
+    assert len(fig.axes) == 2
+    for ax, n_violins in zip(fig.axes, (3, 2), strict=True):
+        assert ax.get_xlabel() == "swarm size N (robots)"
+        assert [t.get_text() for t in ax.get_xticklabels()] == ["5", "14", "50"]
+        violins = [c for c in ax.collections if isinstance(c, PolyCollection)]
+        points = [c for c in ax.collections if isinstance(c, PathCollection)]
+        assert len(violins) == n_violins
+        assert len(points) == 3 and all(len(p.get_offsets()) == 8 for p in points)
+        means = [ln for ln in ax.lines if ln.get_color() == style.MEAN_COLOUR]
+        assert len(means) == 1 and len(means[0].get_xdata()) == 3
+    assert [t.get_text() for t in fig.axes[0].texts] == ["***", "***"]
+    assert fig.axes[0].get_ylabel() == "fitness F (0–1)"
+
+
+def test_order_peaks_finds_the_five_highest():
+    t = np.arange(1000)
+    heights = [0.5, 0.9, 0.6, 0.8, 0.7, 0.95, 0.3]
+    x = sum(h * np.exp(-(((t - 70 - 140 * k) / 8.0) ** 2)) for k, h in enumerate(heights))
+    assert list(order_peaks(x, window=5)) == [210, 350, 490, 630, 770]  # the 5 highest, in order
+
+
+def test_collective_behaviour_peaks_and_snapshots():
+    data = {10.0: behaviour_ds(10.0), 30.0: behaviour_ds(30.0)}
+    fig = an.plot_collective_behaviour(data, n_peaks=5)
+    series = [ax for ax in fig.axes if ax.get_ylabel().startswith("Φ")]
+    snaps = [ax for ax in fig.axes if any(isinstance(c, Quiver) for c in ax.collections)]
+    assert len(series) == 2 and len(snaps) == 10
+    for ax in series:
+        assert len(ax.lines) == 3 + 5  # raw Φ, smoothed Φ, f_t, five peak markers
+        assert [t.get_text() for t in ax.texts] == ["1", "2", "3", "4", "5"]
+        peaks = [ln.get_xdata()[0] for ln in ax.lines[3:]]
+        assert peaks == pytest.approx([10, 20, 30, 40, 50], abs=0.3)
+    assert series[-1].get_xlabel() == "time (s)"
+    assert [t.get_text() for t in series[0].get_legend().get_texts()][2].startswith("mean field")
+    for ax in snaps:
+        (q,) = [c for c in ax.collections if isinstance(c, Quiver)]
+        assert q.N == 6 and ax.get_images()
+    assert snaps[0].get_title().startswith("1: t = 10.")
+
+
+def test_collisions():
+    data = {10.0: behaviour_ds(10.0), 30.0: behaviour_ds(30.0), 45.0: behaviour_ds(45.0)}
+    fig = an.plot_collisions(data)
+    (ax,) = fig.axes
+    assert len(ax.lines) == 3 and len(ax.collections) == 3
+    assert ax.get_xlabel() == "time (s)" and ax.get_ylabel() == "colliding pairs (count)"
+    assert [ln.get_color() for ln in ax.lines] == [style.arena_colour(a) for a in (10, 30, 45)]
+
+
+def test_trajectories():
+    data = {10.0: behaviour_ds(10.0, N=6), 30.0: behaviour_ds(30.0, N=6)}
+    fig = an.plot_trajectories(data)
+    panels = [ax for ax in fig.axes if ax.get_xlabel() == "x (m)"]
+    assert len(panels) == 2
+    for ax in panels:
+        assert isinstance(ax.get_images()[0], AxesImage)
+        paths = [ln for ln in ax.lines if ln.get_marker() in ("None", "", None)]
+        starts = [ln for ln in ax.lines if ln.get_marker() == "s" and ln.get_mfc() == "black"]
+        ends = [ln for ln in ax.lines if ln.get_marker() == "s" and ln.get_mfc() == "white"]
+        assert len(paths) == 6 and len(starts) == 1 and len(ends) == 1
+        assert len(starts[0].get_xdata()) == 6 and len(ends[0].get_xdata()) == 6
+    assert panels[0].get_ylabel() == "y (m)"
+
+
+def test_comparison_table():
+    shift = np.array([[0.2, 0.0], [0.0, 0.1]])
+    md = an.comparison_table(
+        evolution=evolution_ds(gens=100),
+        crossval=retest_ds("test_arena", [10.0, 30.0], shift),
+        scalability=retest_ds("n_robots", [5, 14, 50], np.array([[0.0, 0.1, 0.0]] * 2)),
+        behaviour={10.0: behaviour_ds(10.0)},
+    )
+    lines = md.splitlines()
+    assert lines[0].startswith("| quantity | this experiment | study")
+    assert all(ln.startswith("|") and ln.endswith("|") for ln in lines)
+    assert "0.46 ± 0.038" in md and "0.39 ± 0.055" in md and "0.33 ± 0.040" in md
+    assert "N = 14" in md and "not available" not in md
+    empty = an.comparison_table()
+    assert empty.count("not available") == 4
+
+
+# Report, animation and notebooks on the tiny experiment -------------------------------------
+def test_report_cli_writes_every_figure(experiment):
+    proc = cli_run("report", str(experiment))
+    assert proc.returncode == 0, proc.stderr
+    out = experiment / "report"
+    for name in FIGURES:
+        png, pdf = (out / f"{name}.png").read_bytes(), (out / f"{name}.pdf").read_bytes()
+        assert png.startswith(PNG) and pdf.startswith(PDF), name
+        assert len(png) > 5000 and len(pdf) > 5000, name
+    md = (out / "report.md").read_text()
+    assert "| quantity | this experiment |" in md and "![efficacy](efficacy.png)" in md
+    assert "## Flexibility" in md and "## Collective behaviour" in md
+    assert "warning" not in proc.stderr
+
+
+def test_report_skips_missing_data_with_one_line_warnings(experiment, tmp_path):
+    part = partial_copy(experiment, tmp_path / "partial")
+    proc = cli_run("report", str(part))
+    assert proc.returncode == 0, proc.stderr
+    warned = [ln for ln in proc.stderr.splitlines() if ln.startswith("warning: ")]
+    assert len(warned) == 5 and all("figure skipped" in ln for ln in warned)
+    written = sorted(p.stem for p in (part / "report").glob("*.png"))
+    assert written == ["efficacy", "landscape"]
+    assert "not available (no crossval.h5)" in (part / "report" / "report.md").read_text()
+
+
+def test_report_bad_dir_is_a_one_line_error(tmp_path, capsys):
+    assert cli.main(["report", str(tmp_path / "nowhere")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("error: RUNS_DIR: no such directory")
+
+
+def test_animate_cli_writes_a_gif(experiment, tmp_path):
+    from PIL import Image
+
+    out = tmp_path / "swarm.gif"
+    proc = cli_run(
+        "animate",
+        str(experiment / "behaviour.h5"),
+        "--arena",
+        "30",
+        "--out",
+        str(out),
+        "--every",
+        "30",
+        "--fps",
+        "10",
+        "--trail",
+        "5",
+        "--repetition",
+        "1",
+    )
+    assert proc.returncode == 0, proc.stderr
+    assert out.read_bytes()[:6] in GIF and out.stat().st_size > 5000
+    with Image.open(out) as im:
+        assert im.n_frames == 10 and im.info["duration"] == 100
+
+
+@pytest.mark.skipif(shutil.which("ffmpeg") is None, reason="ffmpeg is not on PATH")
+def test_animate_mp4(experiment, tmp_path):
+    out = an.animate(experiment / "behaviour.h5", 10.0, tmp_path / "s.mp4", every=60)
+    assert out.stat().st_size > 1000 and out.read_bytes()[4:8] == b"ftyp"
+
+
+def test_animate_bad_input(experiment, tmp_path, monkeypatch, capsys):
+    beh = experiment / "behaviour.h5"
+    cases = [
+        ((beh, 12.0, tmp_path / "a.gif"), {}, "--arena: 12 m is not recorded"),
+        ((beh, 10.0, tmp_path / "a.avi"), {}, "--out: expected a .gif or .mp4"),
+        ((tmp_path / "none.h5", 10.0, tmp_path / "a.gif"), {}, "BEHAVIOUR_H5: no such file"),
+        ((beh, 10.0, tmp_path / "a.gif"), {"repetition": 2}, "--repetition: .* 0..1"),
+        ((beh, 10.0, tmp_path / "a.gif"), {"every": 0}, "--every"),
+    ]
+    for args, kw, message in cases:
+        with pytest.raises(ValueError, match=message):
+            an.animate(*args, **kw)
+    monkeypatch.setattr("taichi_swarm.analysis.animation.shutil.which", lambda name: None)
+    with pytest.raises(ValueError, match="--out: writing .mp4 needs ffmpeg on PATH"):
+        an.animate(beh, 10.0, tmp_path / "a.mp4")
+    assert cli.main(["animate", str(beh), "--arena", "10", "--out", str(tmp_path / "a.mp4")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "error: --out: writing .mp4 needs ffmpeg" in err[0]
+    assert not list(tmp_path.glob("*.gif")) and not list(tmp_path.glob("*.mp4"))
+
+
+def execute(nb, cwd: Path):
+    client = NotebookClient(
+        nb, kernel_name="python3", timeout=240, resources={"metadata": {"path": str(cwd)}}
+    )
+    return client.execute()
+
+
+def test_notebook_kernel_is_this_python(tmp_path):
+    nb = nbformat.v4.new_notebook()
+    nb.cells = [nbformat.v4.new_code_cell("import sys; print(sys.executable)")]
+    execute(nb, tmp_path)
+    printed = nb.cells[0].outputs[0]["text"].strip()
+    assert Path(printed).resolve() == Path(sys.executable).resolve()
+
+
+def test_notebooks_are_committed_without_outputs():
+    assert len(NOTEBOOKS) == 5
+    for path in NOTEBOOKS:
+        nb = nbformat.read(path, as_version=4)
+        nbformat.validate(nb)
+        for cell in nb.cells:
+            if cell.cell_type == "code":
+                assert cell.outputs == [] and cell.execution_count is None, path.name
+
+
+@pytest.mark.parametrize("path", NOTEBOOKS, ids=lambda p: p.stem)
+def test_notebook_executes(path, experiment, monkeypatch):
+    monkeypatch.setenv("TAICHI_SWARM_EXPERIMENT", str(experiment))
+    nb = execute(nbformat.read(path, as_version=4), path.parent)
+    outputs = [o for c in nb.cells if c.cell_type == "code" for o in c.outputs]
+    assert not [o for o in outputs if o.output_type == "error"]
+    images = [o for o in outputs if "image/png" in o.get("data", {})]
+    assert len(images) >= 1, path.name

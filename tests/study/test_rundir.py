@@ -1,0 +1,97 @@
+"""rundir: the runs/<name>/ layout, complete runs, best controllers, re-test files, and the one
+record of a run's model."""
+
+from __future__ import annotations
+
+import json
+
+import h5py
+import numpy as np
+import pytest
+
+from taichi_swarm.config import SimConfig
+from taichi_swarm.study import rundir
+from taichi_swarm.study.experiment import ExperimentConfig
+from taichi_swarm.study.optimisers.de import DEConfig
+
+EXP = ExperimentConfig(name="t", arenas=(10.0, 12.5), runs=2,
+                       de=DEConfig(population=4, generations=2), sim={"duration": 2.0})  # fmt: skip
+
+
+def fake_run(path, best: float, status: str = "complete") -> None:
+    """A run file through the real writer, with made-up generations."""
+    from taichi_swarm.study import runlog
+
+    attrs = {"run": 0, "sim_config_json": SimConfig().to_json()}
+    runlog.create(path, attrs=attrs, reservoir=np.full((9, 9), best), population=4, genes=18,
+                  repetitions=2)  # fmt: skip
+    for g in range(2):
+        runlog.append_generation(path, {
+            "candidates": np.zeros((4, 18)), "candidate_fitness": np.zeros((4, 2)),
+            "seeds": np.zeros((4, 2), np.uint64), "population": np.zeros((4, 18)),
+            "population_fitness": np.zeros(4), "best_fitness": best * (g + 1) / 2,
+            "best_genome": np.full(18, best), "evaluation_seconds": 0.0,
+        }, {}, g)  # fmt: skip
+    if status == "complete":
+        runlog.mark_complete(path)
+
+
+def test_paths_are_derived_from_the_experiment(tmp_path):
+    folder = tmp_path / "arena12.5"
+    assert rundir.run_paths(tmp_path, EXP, 12.5) == [folder / "run0.h5", folder / "run1.h5"]
+    assert rundir.existing_outputs(tmp_path / "none") == []
+
+
+def test_experiment_round_trip_and_errors(tmp_path):
+    rundir.write_json_atomic(tmp_path / "experiment.json", EXP.to_dict())
+    assert rundir.load_experiment(tmp_path) == EXP
+    assert rundir.existing_outputs(tmp_path) == [tmp_path / "experiment.json"]
+    with pytest.raises(ValueError, match="not an experiment directory"):
+        rundir.load_experiment(tmp_path / "none")
+    (tmp_path / "experiment.json").write_text("{")
+    with pytest.raises(ValueError, match="not valid JSON"):
+        rundir.load_experiment(tmp_path)
+
+
+def test_complete_runs_and_the_best_controller(tmp_path):
+    rundir.write_json_atomic(tmp_path / "experiment.json", EXP.to_dict())
+    a, b = rundir.run_paths(tmp_path, EXP, 10.0)
+    fake_run(a, 0.3)
+    fake_run(b, 0.5)
+    c, d = rundir.run_paths(tmp_path, EXP, 12.5)
+    fake_run(c, 0.9, status="running")  # incomplete: never the best
+    with pytest.warns(UserWarning) as caught:
+        runs = rundir.complete_runs(tmp_path, EXP, 12.5)
+    assert ["incomplete run" in str(w.message) for w in caught] == [True, False]  # run1: missing
+    assert runs == []
+    with pytest.warns(UserWarning):
+        exp, best = rundir.best_controllers(tmp_path)
+    assert exp == EXP and set(best) == {10.0}
+    ctl = best[10.0]
+    assert (ctl.run, ctl.fitness) == (1, 0.5) and np.all(ctl.reservoir == 0.5)
+
+
+def test_stored_sim_config_is_the_one_record(tmp_path):
+    cfg = SimConfig(arena_size=30.0, control_period=0.2)
+    assert rundir.stored_sim_config({"sim_config_json": cfg.to_json()}) == cfg
+    assert rundir.stored_sim_config({"sim_config_json": cfg.to_json().encode()}) == cfg
+
+
+def test_read_retest(tmp_path):
+    path = tmp_path / "crossval.h5"
+    with h5py.File(path, "w") as f:
+        f.attrs.update(kind="crossval", status="complete", statistics_json="[]",
+                       retest_json="{}", experiment_json=json.dumps(EXP.to_dict()))  # fmt: skip
+        f["fitness"] = np.ones((1, 2, 3))
+        f["controller_arena"] = [10.0]
+        f["test_arena"] = [10.0, 30.0]
+        f["run"] = [1]
+    r = rundir.read_retest(path, "crossval")
+    assert r["fitness"].shape == (1, 2, 3) and list(r["test_arena"]) == [10.0, 30.0]
+    assert r["statistics"] == [] and r["experiment"]["name"] == "t"
+    with pytest.raises(ValueError, match="not a complete scalability re-test file"):
+        rundir.read_retest(path, "scalability")
+    bad = tmp_path / "bad.h5"
+    bad.write_bytes(b"x")
+    with pytest.raises(ValueError, match="is unreadable"):
+        rundir.read_retest(bad, "crossval")

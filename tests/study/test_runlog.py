@@ -1,0 +1,77 @@
+"""runlog: the run file's life cycle (create, append, truncate, complete) and its readers."""
+
+from __future__ import annotations
+
+import h5py
+import numpy as np
+import pytest
+
+from taichi_swarm.study import runlog
+
+P, G, R = 3, 4, 2
+
+
+def row(g: int) -> dict:
+    rng = np.random.default_rng(g)
+    return {
+        "candidates": rng.normal(size=(P, G)), "candidate_fitness": rng.random((P, R)),
+        "seeds": rng.integers(0, 2**63, (P, R), dtype=np.uint64),
+        "population": rng.normal(size=(P, G)), "population_fitness": rng.random(P),
+        "best_fitness": float(g), "best_genome": np.full(G, g, float), "evaluation_seconds": 0.1,
+    }  # fmt: skip
+
+
+@pytest.fixture
+def run_file(tmp_path):
+    path = tmp_path / "arena10" / "run0.h5"
+    runlog.create(path, attrs={"run": 0, "sim_config_json": "{}"}, reservoir=np.eye(9),
+                  population=P, genes=G, repetitions=R)  # fmt: skip
+    return path
+
+
+def test_a_new_file_has_no_generation(run_file):
+    data = runlog.read_run(run_file)
+    assert data["generations"] == 0 and data["attrs"]["status"] == "running"
+    assert data["candidates"].shape == (0, P, G) and np.array_equal(data["reservoir"], np.eye(9))
+
+
+def test_append_truncate_and_complete(run_file):
+    for g in range(3):
+        runlog.append_generation(run_file, row(g), {"state": g}, g)
+    data = runlog.read_run(run_file)
+    assert data["generations"] == 3 and data["rng_state"] == [{"state": 0}, {"state": 1},
+                                                              {"state": 2}]  # fmt: skip
+    assert np.array_equal(data["candidates"][1], row(1)["candidates"])
+    assert np.array_equal(data["seeds"][2], row(2)["seeds"])
+    with h5py.File(run_file, "r") as f:  # the checkpoint is the last generation
+        assert f["checkpoint"].attrs["generation"] == 3
+        assert np.array_equal(f["checkpoint/population"][()], row(2)["population"])
+    with pytest.raises(RuntimeError, match="holds 3 generations, cannot append 5"):
+        runlog.append_generation(run_file, row(5), {}, 5)
+    runlog.truncate(run_file, 2)
+    data = runlog.read_run(run_file)
+    assert data["generations"] == 2 and data["best_fitness"].tolist() == [0.0, 1.0]
+    runlog.mark_complete(run_file)
+    attrs = runlog.read_run(run_file)["attrs"]
+    assert attrs["status"] == "complete" and attrs["end_time"]
+
+
+def test_readers_name_a_file_that_is_no_run_log(tmp_path, run_file):
+    junk = tmp_path / "junk.h5"
+    junk.write_bytes(b"not hdf5")
+    with pytest.raises(ValueError, match="not a readable HDF5 run log"):
+        runlog.read_run(junk)
+    other = tmp_path / "other.h5"
+    with h5py.File(other, "w") as f:
+        f.attrs["kind"] = "something"
+    with pytest.raises(ValueError, match="expected a run log of kind 'evolution_run'"):
+        runlog.open_run(other)
+    with h5py.File(run_file, "a") as f:
+        del f["controller"]
+    with pytest.raises(ValueError, match="lacks its evolution/checkpoint/controller"):
+        runlog.read_run(run_file)
+
+
+def test_plain_value():
+    assert runlog.plain_value(b"x") == "x" and runlog.plain_value(np.int64(3)) == 3
+    assert isinstance(runlog.plain_value(np.float32(1.5)), float)

@@ -1,0 +1,141 @@
+"""config: SimConfig's derived quantities and the one set of validators every check uses."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from taichi_swarm import config
+from taichi_swarm.config import FieldError, SimConfig
+
+
+def test_defaults_are_the_study():
+    cfg = SimConfig()
+    assert cfg.duration == config.STUDY_DURATION == 600.0
+    assert (cfg.substeps, cfg.n_periods, cfg.n_cells) == (2, 6000, 250)
+    assert cfg.spawn_box_side == pytest.approx(3.0)
+    assert cfg.reservoir_shape == (9, 9) and cfg.reservoir_range == 1.0
+    paper = SimConfig(controller="paper")
+    assert paper.reservoir_shape == (2, 9, 9) and paper.reservoir_range == 2.0
+    assert not cfg.uses_grid and SimConfig(n_robots=config.GRID_THRESHOLD + 1).uses_grid
+
+
+def test_round_trip_through_a_dict():
+    cfg = SimConfig(arena_size=30.0, landscape="bimodal", walls=True)
+    assert SimConfig.from_dict(cfg.to_dict()) == cfg
+    assert SimConfig.from_dict({"arena_size": 30}).arena_size == 30.0  # TOML's ints
+
+
+@pytest.mark.parametrize(
+    ("check", "value", "ok"),
+    [
+        (config.is_int, 3, True), (config.is_int, np.int64(3), True), (config.is_int, True, False),
+        (config.is_int, 3.0, False), (config.is_number, 2.5, True),
+        (config.is_number, np.float32(2.5), True), (config.is_number, math.inf, False),
+        (config.is_number, math.nan, False), (config.is_number, False, False),
+        (config.is_number, "1", False),
+    ],
+)  # fmt: skip
+def test_type_predicates(check, value, ok):
+    assert check(value) is ok
+
+
+@pytest.mark.parametrize(
+    ("call", "message"),
+    [
+        (lambda: config.check_int("runs", 0), "runs: expected an integer >= 1, got 0"),
+        (lambda: config.check_int("k", 1.5, minimum=0), "k: expected an integer >= 0, got 1.5"),
+        (lambda: config.check_positive("dt", -1), "dt: expected a positive number, got -1"),
+        (lambda: config.check_non_negative("m", -0.1), "m: expected a number >= 0, got -0.1"),
+        (lambda: config.check_bool("walls", 1), "walls: expected true or false, got 1"),
+        (lambda: config.check_choice("arch", "tpu", ("cpu", "cuda")),
+         "arch: expected one of cpu, cuda, got 'tpu'"),
+    ],
+)  # fmt: skip
+def test_validators_name_the_field_and_what_is_accepted(call, message):
+    with pytest.raises(FieldError) as err:
+        call()
+    assert str(err.value) == message
+    assert err.value.field == message.split(":")[0]
+    assert isinstance(err.value, ValueError)  # callers that catch ValueError keep working
+
+
+def test_validators_return_the_checked_value():
+    assert config.check_int("n", np.int32(4)) == 4 and config.check_positive("x", 2) == 2.0
+    assert config.check_choice("c", "grid", ("grid",)) == "grid"
+
+
+def test_check_keys_names_the_strays(tmp_path):
+    with pytest.raises(ValueError, match=r"here: unknown key\(s\) b; accepted: a"):
+        config.check_keys({"a": 1, "b": 2}, {"a"}, "here")
+    with pytest.raises(ValueError, match="expected a table of settings, got list"):
+        config.check_keys([1], {"a"}, "here")
+
+
+def test_load_toml_errors(tmp_path):
+    with pytest.raises(ValueError, match="config: no such file"):
+        config.load_toml(tmp_path / "none.toml")
+    bad = tmp_path / "bad.toml"
+    bad.write_text("a = [")
+    with pytest.raises(ValueError, match="is not valid TOML"):
+        config.load_toml(bad)
+    good = tmp_path / "good.toml"
+    good.write_text("[sim]\nn_robots = 5\n")
+    assert SimConfig.from_toml(good, table="sim").n_robots == 5
+
+
+# --------------------------------------------------------------------------------------------
+# SimConfig validation
+# --------------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    ("field", "value"),
+    [
+        ("arena_size", -10.0),
+        ("arena_size", 0.0),
+        ("arena_size", math.nan),
+        ("arena_size", math.inf),
+        ("arena_size", "10"),
+        ("cell_size", -0.04),
+        ("robot_radius", -0.055),
+        ("robot_radius", 6.0),  # 2r >= L
+        ("dt", 0.0),
+        ("duration", -600.0),
+        ("duration", 0.01),  # less than one control period
+        ("control_period", 0.07),  # not a multiple of dt
+        ("sensor_range", -2.0),
+        ("spawn_spacing", -0.4),
+        ("spawn_box", 0.0),
+        ("max_wheel_speed", -1.0),
+        ("n_robots", 0),
+        ("n_robots", -14),
+        ("n_robots", 2.5),
+        ("n_robots", True),
+        ("collision_iterations", -1),
+        ("spawn_max_draws", 0),
+        ("landscape", "hill"),
+        ("controller", "lstm"),
+        ("walls", "yes"),
+        ("reservoir_scale", -1.0),
+        ("map_file", "field.npy"),  # a map file without landscape = "map"
+    ],
+)
+def test_simconfig_rejects_bad_values(field, value):
+    with pytest.raises(ValueError, match=field) as exc:
+        SimConfig(**{field: value})
+    assert "expected" in str(exc.value)  # says what is accepted
+
+
+def test_simconfig_map_needs_a_file():
+    with pytest.raises(ValueError, match="map_file"):
+        SimConfig(landscape="map")
+    with pytest.raises(ValueError, match="map_file.*npy"):
+        SimConfig(landscape="map", map_file="field.txt")
+
+
+def test_unknown_config_key_is_named():
+    with pytest.raises(ValueError, match="arena_sise"):
+        SimConfig.from_dict({"arena_sise": 10.0})
