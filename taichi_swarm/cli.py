@@ -6,6 +6,7 @@ Bad input exits with status 2 and a one-line `error: ...` (no traceback).
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 import time
 import warnings
@@ -153,6 +154,55 @@ def cmd_retest(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_calibrate(args: argparse.Namespace) -> int:
+    from .study.calibrate import CalibrationConfig, load_logged
+
+    flags = dict(evaluations=args.evaluations, seed=args.seed, repetitions=args.repetitions,
+                 fit_runs=tuple(args.fit_runs) if args.fit_runs else None,
+                 holdout_runs=tuple(args.holdout_runs) if args.holdout_runs is not None else None,
+                 generations=tuple(args.generations) if args.generations else None)  # fmt: skip
+    cc = CalibrationConfig.from_toml(args.config, **flags)
+    load_logged(args.study)  # check the data before Taichi starts
+    from .study.calibrate import calibrate
+
+    info = backend.init(args.arch or "cpu", cpu_threads=args.cpu_threads)
+    print(
+        f"calibrate {list(cc.fit)} on {args.study} (fit runs {list(cc.fit_runs)}, held out "
+        f"{list(cc.holdout_runs)}); backend {info['arch']} ({info['device']}) -> {args.out}"
+    )
+    bar = None
+    if not args.quiet:
+        from tqdm import tqdm
+
+        bar = tqdm(total=cc.evaluations + 2 * len(cc.fit), desc="calibrate", unit="eval")
+    best = [math.inf]
+
+    def progress(x, value):
+        best[0] = min(best[0], value[0])
+        if bar is not None:
+            bar.set_postfix_str(f"loss {value[0]:.2f} (best {best[0]:.2f}) worst {value[1]:.2f}")
+            bar.update(1)
+
+    t = time.perf_counter()
+    result = calibrate(args.study, args.out, cc, progress=progress,
+                       echo=(lambda s: None) if args.quiet else print)  # fmt: skip
+    if bar is not None:
+        bar.close()
+    import matplotlib
+
+    matplotlib.use("Agg")
+    from .analysis.figures_calibration import plot_calibration
+    from .analysis.style import save_figure
+
+    saved = save_figure(plot_calibration(result), Path(args.out) / "calibration")
+    print(f"calibration finished in {time.perf_counter() - t:.0f} s: {result['parameters']}")
+    print(
+        f"written: {Path(args.out) / 'calibration.json'}, residuals.md, "
+        f"{', '.join(Path(p).name for p in saved)}"
+    )
+    return 0
+
+
 def cmd_report(args: argparse.Namespace) -> int:
     import matplotlib
 
@@ -263,6 +313,24 @@ def build_parser() -> argparse.ArgumentParser:
         p.add_argument("--overwrite", action="store_true", help="recompute a finished re-test")
         _add_arch(p)
         p.set_defaults(func=cmd_retest)
+
+    p = sub.add_parser("calibrate", help="fit the model's drive mechanisms to logged fitness "
+                       "of known genomes (e.g. the study's Isaac Gym runs)")  # fmt: skip
+    p.add_argument("study", metavar="STUDY_H5", help="logged genomes and fitness, e.g. "
+                   "shared/reference/study_evolution.h5")  # fmt: skip
+    p.add_argument("--out", required=True, help="output directory (parameters, residuals, "
+                   "figure, evaluation log; a rerun replays the log)")  # fmt: skip
+    p.add_argument("--config", help="TOML file with a [calibrate] table (parameters to fit and "
+                   "their start values, the fixed model, runs, budget)")  # fmt: skip
+    p.add_argument("--evaluations", type=int, help="CMA-ES budget (loss evaluations)")
+    p.add_argument("--fit-runs", type=int, nargs="+", help="runs to fit (default 0-13)")
+    p.add_argument("--holdout-runs", type=int, nargs="*", help="runs held out (default 14-19)")
+    p.add_argument("--generations", type=int, nargs="+", help="logged generations to use")
+    p.add_argument("--repetitions", type=int, help="spawns per genome, minimum taken (2)")
+    p.add_argument("--seed", type=int, help="seed of the scoring spawns and of CMA-ES")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    _add_arch(p)
+    p.set_defaults(func=cmd_calibrate)
 
     p = sub.add_parser("report", help="figures (PNG, PDF) and report.md into RUNS_DIR/report/")
     p.add_argument("runs_dir", help="experiment directory, e.g. runs/quick")

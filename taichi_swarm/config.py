@@ -20,6 +20,7 @@ from typing import Any, NoReturn
 LANDSCAPES = ("circle", "linear", "bimodal", "map")
 CONTROLLERS = ("original", "paper")
 NEIGHBOUR_SEARCHES = ("auto", "all_pairs", "grid")
+ORDER_NEIGHBOURS = ("all", "perceived")
 # "auto" uses the uniform grid for swarms of more robots than this: at and below it all pairs are
 # as fast or faster (measured crossover, docs/model.md); the results are the same either way.
 GRID_THRESHOLD = 50
@@ -119,6 +120,14 @@ class SimConfig:
     # Sensing and recording (SPEC section 3)
     sensor_range: float = 2.0
     collision_margin: float = 0.01  # a pair counts as colliding when closer than 2r + margin
+    order_neighbours: str = "all"  # Phi over every robot closer than order_radius (the study's
+    # code), or "perceived": over the <= 4 sensed neighbours (the paper's text)
+    order_radius: float = 2.0
+    # Drive mechanisms, off by default (SPEC section 11, docs/model.md "Mechanisms"): the
+    # study's PhysX robots moved less effectively than commanded. runs/paper.toml sets them.
+    wheel_efficiency: float = 1.0  # fraction of each (clipped) wheel speed realised on the ground
+    body_wheel_base: float | None = None  # m, the wheel base that turns the body; None: wheel_base
+    heading_noise: float = 0.0  # rad/sqrt(s): heading random walk, sigma sqrt(dt) z per substep
     # Controller (SPEC section 4)
     controller: str = "original"  # one of CONTROLLERS
     reservoir_scale: float | None = None  # reservoir ~ U(-s, s); None: 1 (original), 2 (paper)
@@ -161,6 +170,12 @@ class SimConfig:
         if self.reservoir_scale is not None:
             check_positive("reservoir_scale", self.reservoir_scale)
         check_choice("neighbour_search", self.neighbour_search, NEIGHBOUR_SEARCHES)
+        check_choice("order_neighbours", self.order_neighbours, ORDER_NEIGHBOURS)
+        check_positive("order_radius", self.order_radius)
+        check_positive("wheel_efficiency", self.wheel_efficiency)
+        if self.body_wheel_base is not None:
+            check_positive("body_wheel_base", self.body_wheel_base)
+        check_non_negative("heading_noise", self.heading_noise)
         if len(self.bimodal_centres) != len(self.bimodal_peaks) or not all(
             len(c) == 2 for c in self.bimodal_centres
         ):
@@ -203,6 +218,11 @@ class SimConfig:
     def spawn_box_side(self) -> float:
         """w = spawn_box * sqrt(N / 14), in m."""
         return self.spawn_box * math.sqrt(self.n_robots / 14.0)
+
+    @property
+    def turning_wheel_base(self) -> float:
+        """The wheel base (m) that turns the body: body_wheel_base, else wheel_base."""
+        return self.wheel_base if self.body_wheel_base is None else float(self.body_wheel_base)
 
     @property
     def uses_grid(self) -> bool:
@@ -283,6 +303,7 @@ def load_toml(path: str | Path) -> dict[str, Any]:
 
 __all__ = [
     "SimConfig", "check_keys", "load_toml", "LANDSCAPES", "CONTROLLERS", "NEIGHBOUR_SEARCHES",
+    "ORDER_NEIGHBOURS",
     "GENOME_SIZE", "STUDY_DURATION", "FieldError", "fail", "is_int", "is_number", "check_int",
     "check_positive", "check_non_negative", "check_bool", "check_choice",
 ]  # fmt: skip

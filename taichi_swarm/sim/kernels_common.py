@@ -39,6 +39,11 @@ Params = ti.types.struct(
     n_cells=ti.i32,
     field_half=ti.f32,  # field_max / 2: g / 127.5 - 1 at the default
     field_max=ti.f32,
+    order_r2=ti.f32,  # order_radius^2
+    order_all=ti.i32,  # 1: Phi over every robot closer than order_radius; 0: the perceived
+    efficiency=ti.f32,  # wheel_efficiency
+    body_wheel_base=ti.f32,  # the wheel base that turns the body
+    heading_step=ti.f32,  # heading_noise * sqrt(dt): sd of one substep's heading change, rad
 )
 
 
@@ -49,7 +54,10 @@ def make_params(cfg: SimConfig):
         max_turn=cfg.max_turn_rate, offset=cfg.speed_offset, wheel_base=cfg.wheel_base,
         max_wheel=cfg.max_wheel_speed, sensor_range=cfg.sensor_range,
         coll_margin=cfg.collision_margin, cell=cfg.cell_size, n_cells=cfg.n_cells,
-        field_half=cfg.field_max / 2, field_max=cfg.field_max,
+        field_half=cfg.field_max / 2, field_max=cfg.field_max, order_r2=cfg.order_radius**2,
+        order_all=int(cfg.order_neighbours == "all"), efficiency=cfg.wheel_efficiency,
+        body_wheel_base=cfg.turning_wheel_base,
+        heading_step=cfg.heading_noise * math.sqrt(cfg.dt),
     )  # fmt: skip
 
 
@@ -83,6 +91,8 @@ class Launch:
     t0: int
     record_every: int
     tasks: int
+    noise_keys: Any = None  # (S, 2) u32: the words of each swarm's spawn seed (`noise`)
+    clock: int = 0  # periods since the swarms' reset, at the launch's first period
 
 
 @dataclass(frozen=True)
@@ -94,6 +104,7 @@ class Flags:
     traces: bool
     record: bool
     use_grid: bool = False  # the general kernel only
+    heading_noise: bool = False  # heading_noise > 0: off compiles no hashing at all
 
 
 class GridScratch(NamedTuple):
@@ -123,6 +134,7 @@ F32Array3D = ti.types.ndarray(dtype=ti.f32, ndim=3)
 F32Array4D = ti.types.ndarray(dtype=ti.f32, ndim=4)
 I32Array2D = ti.types.ndarray(dtype=ti.i32, ndim=2)
 I32Array3D = ti.types.ndarray(dtype=ti.i32, ndim=3)
+U32Array2D = ti.types.ndarray(dtype=ti.u32, ndim=2)
 
 
 @ti.func
@@ -168,12 +180,16 @@ def controller(x, w1, w2, wo, paper: ti.template()):
 
 @ti.func
 def body_velocity(a, p: ti.template()):
-    """a -> (v_b m/s, omega_b rad/s) through the clipped wheel speeds (SPEC section 2)."""
+    """a -> (v_b m/s, omega_b rad/s) through the clipped wheel speeds (SPEC section 2), of which
+    the ground realises the fraction `efficiency`; the body turns on `body_wheel_base`. (At the
+    defaults, 1 and wheel_base, both are exact no-ops: the kinematic model bit for bit.)"""
     v = p.max_speed * a[0]
     w = p.max_turn * (2.0 * a[1] - 1.0)
     vl = ti.math.clamp(v + p.offset - w * p.wheel_base * 0.5, -p.max_wheel, p.max_wheel)
     vr = ti.math.clamp(v + p.offset + w * p.wheel_base * 0.5, -p.max_wheel, p.max_wheel)
-    return ti.math.vec2((vl + vr) * 0.5, (vr - vl) / p.wheel_base)
+    vl *= p.efficiency
+    vr *= p.efficiency
+    return ti.math.vec2((vl + vr) * 0.5, (vr - vl) / p.body_wheel_base)
 
 
 @ti.func

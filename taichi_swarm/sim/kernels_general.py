@@ -16,7 +16,7 @@ all pairs, with the same results.
 import taichi as ti
 
 from ..config import N_INPUTS
-from . import neighbours
+from . import neighbours, noise
 from .kernels_common import (
     CELL_ITEMS,
     CELL_START,
@@ -35,6 +35,7 @@ from .kernels_common import (
     Launch,
     Params,
     SwarmArrays,
+    U32Array2D,
     Vec2Array2D,
     Vec2Array3D,
     body_velocity,
@@ -49,8 +50,9 @@ from .kernels_common import (
 
 @ti.func
 def sense_radius(p: ti.template()):
-    """Search radius [m] of sensing: the sensor range, and the close-pair distance of traces."""
-    return ti.max(p.sensor_range, 2.0 * p.r + p.coll_margin)
+    """Search radius [m] of sensing: the sensor range, and the close-pair distance and order
+    radius of traces."""
+    return ti.max(ti.max(p.sensor_range, 2.0 * p.r + p.coll_margin), ti.sqrt(p.order_r2))
 
 
 @ti.func
@@ -71,9 +73,10 @@ def sense(s, i, pos: ti.template(), head: ti.template(), grid: ti.template(), p:
     th = head[s, i]
     c = ti.cos(th)
     sn = ti.sin(th)
-    best_d2, best_j, n_close = neighbours.nearest(
-        s, i, pos, p.n, c, sn, p.sensor_range, 2.0 * p.r + p.coll_margin, traces, use_grid,
-        neighbours.cell_side(sense_radius(p)), cells[CELL_START], cells[CELL_ITEMS],
+    best_d2, best_j, n_close, acc = neighbours.nearest(
+        s, i, pos, head, p.n, c, sn, p.sensor_range, 2.0 * p.r + p.coll_margin, p.order_r2,
+        traces, use_grid, neighbours.cell_side(sense_radius(p)), cells[CELL_START],
+        cells[CELL_ITEMS],
     )  # fmt: skip
     out = ti.Vector.zero(ti.f32, 12)
     g = field_at(grid, pi.x, pi.y, p)
@@ -95,8 +98,13 @@ def sense(s, i, pos: ti.template(), head: ti.template(), grid: ti.template(), p:
         out[4 + qq] = hq / PI
     out[8] = g / p.field_half - 1.0
     out[9] = g
-    if ti.static(traces) and seen > 0:
-        out[10] = ti.sqrt(cx * cx + sy * sy) / (seen + 1.0)
+    if ti.static(traces):
+        if p.order_all:  # every robot closer than order_radius (SPEC section 3)
+            cx = c + acc[0]
+            sy = sn + acc[1]
+            seen = ti.cast(acc[2], ti.i32)
+        if seen > 0:
+            out[10] = ti.sqrt(cx * cx + sy * sy) / (seen + 1.0)
     out[11] = ti.cast(n_close, ti.f32)
     return out
 
@@ -104,18 +112,25 @@ def sense(s, i, pos: ti.template(), head: ti.template(), grid: ti.template(), p:
 @ti.func
 def substep(s, pos: ti.template(), head: ti.template(), cmd: ti.template(),
             disp: ti.template(), p: ti.template(), walls: ti.template(),
-            use_grid: ti.template(), cells: ti.template()):  # fmt: skip
+            use_grid: ti.template(), cells: ti.template(), heading_noise: ti.template(),
+            keys: ti.template(), step):  # fmt: skip
     """Midpoint integration, Jacobi collision passes, then walls (SPEC section 2).
 
     use_grid: each pass is `neighbours.collision_pass`, over neighbour lists kept in
-    cells = (cell_start, cell_items, robot_cell, near, ref); it gives the same sums bit for bit."""
+    cells = (cell_start, cell_items, robot_cell, near, ref); it gives the same sums bit for bit.
+    heading_noise: each heading also takes a step heading_step * z, z the deviate of
+    (keys[s], robot, step = substeps since reset, heading channel) (`noise`)."""
     for i in range(p.n):
         vb = cmd[s, i][0]
         wb = cmd[s, i][1]
         th = head[s, i]
         mid = th + wb * p.dt * 0.5
         pos[s, i] += vb * p.dt * ti.math.vec2(ti.cos(mid), ti.sin(mid))
-        head[s, i] = wrap(th + wb * p.dt)
+        th_new = th + wb * p.dt
+        if ti.static(heading_noise):
+            z = noise.normal(noise.stream(keys[s, 0], keys[s, 1], i), step, noise.CHANNEL_HEADING)
+            th_new += p.heading_step * z
+        head[s, i] = wrap(th_new)
     two_r = 2.0 * p.r
     for _ in range(p.iterations):
         overlaps = 0
@@ -156,6 +171,7 @@ def rollout_swarm(
     rec_pos: ti.template(), rec_head: ti.template(), p: ti.template(), n_periods, t0,
     record_every, paper: ti.template(), walls: ti.template(), traces: ti.template(),
     record: ti.template(), use_grid: ti.template(), cells: ti.template(),
+    heading_noise: ti.template(), keys: ti.template(), clock,
 ):  # fmt: skip
     """One swarm through n_periods periods (the body of `rollout`)."""
     w1, w2, wo = load_weights(s, wres, wout)
@@ -192,8 +208,10 @@ def rollout_swarm(
                 for i in range(p.n):
                     rec_pos[s, r, i] = pos[s, i]
                     rec_head[s, r, i] = head[s, i]
-        for _ in range(p.substeps):
-            substep(s, pos, head, cmd, disp, p, walls, use_grid, cells)
+        for sub in range(p.substeps):
+            step = (clock + k) * p.substeps + sub
+            substep(s, pos, head, cmd, disp, p, walls, use_grid, cells, heading_noise, keys,
+                    step)  # fmt: skip
     fit[s] = f_sum
 
 
@@ -227,6 +245,9 @@ def rollout(
     near: I32Array3D,
     ref: Vec2Array2D,
     use_grid: ti.template(),
+    heading_noise: ti.template(),
+    keys: U32Array2D,
+    clock: ti.i32,
 ):
     """Advance every swarm by n_periods controller periods starting at global period t0.
 
@@ -236,6 +257,8 @@ def rollout(
     use_grid: sensing and collisions through the uniform grid of `neighbours` (the same
     results as all pairs), with its scratch arrays cell_start (S, K^2 + 1), cell_items (S, N),
     robot_cell (S, N), near (S, N, MAX_NEAR + 1) i32 and ref (S, N) vec2; any shape when off.
+    heading_noise: keys (S, 2) u32 are the swarms' stream keys and clock the periods since
+    their reset at this launch's first period (`noise`).
     """
     n_swarms = pos.shape[0]
     ti.loop_config(block_dim=32)
@@ -245,7 +268,8 @@ def rollout(
             rollout_swarm(s, pos, head, wout, wres, grid, cmd, disp, fit, mean_field, order,
                           collisions, rec_pos, rec_head, p, n_periods, t0, record_every,
                           paper, walls, traces, record, use_grid,
-                          (cell_start, cell_items, robot_cell, near, ref))  # fmt: skip
+                          (cell_start, cell_items, robot_cell, near, ref), heading_noise, keys,
+                          clock)  # fmt: skip
 
 
 @ti.kernel
@@ -298,5 +322,6 @@ def run(
         arrays.pos, arrays.head, arrays.wout, arrays.wres, arrays.grid, cmd, disp, launch.fit,
         launch.mean_field, launch.order, launch.collisions, launch.rec_pos, launch.rec_head, p,
         launch.n_periods, launch.t0, launch.record_every, launch.tasks, flags.paper, flags.walls,
-        flags.traces, flags.record, *scratch, flags.use_grid,
+        flags.traces, flags.record, *scratch, flags.use_grid, flags.heading_noise,
+        launch.noise_keys, launch.clock,
     )  # fmt: skip

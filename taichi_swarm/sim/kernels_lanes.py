@@ -18,6 +18,7 @@ No `from __future__ import annotations` here: Taichi reads the annotations.
 import taichi as ti
 
 from ..config import N_HIDDEN, N_INPUTS
+from . import noise
 from .fastmath import sigmoid, sincos, softplus
 from .kernels_common import (
     COINCIDENT,
@@ -31,6 +32,7 @@ from .kernels_common import (
     Launch,
     Params,
     SwarmArrays,
+    U32Array2D,
     Vec2Array2D,
     Vec2Array3D,
     body_velocity,
@@ -61,6 +63,9 @@ def sense_lanes(px, py, th, c, sn, grid: ti.template(), p: ti.template(), nc: ti
     bd = ti.Matrix([[big] * nc] * 4)  # (quadrant, lane) squared distance of the nearest
     bj = ti.Matrix([[-1] * nc] * 4)  # and its index, -1 for none
     close = ti.Vector([0] * nc)
+    ox = ti.Vector([0.0] * nc)  # order sums over every robot closer than order_radius
+    oy = ti.Vector([0.0] * nc)
+    on = ti.Vector([0] * nc)
     for j in range(p.n):
         xj = px[j]
         yj = py[j]
@@ -79,6 +84,10 @@ def sense_lanes(px, py, th, c, sn, grid: ti.template(), p: ti.template(), nc: ti
                 bj[qq, i] = ti.select(take, j, bj[qq, i])
             if ti.static(traces):
                 close[i] += ti.select((j > i) & (d2 < coll2), 1, 0)
+                inside = (i != j) & (d2 < p.order_r2)
+                ox[i] += ti.select(inside, c[j], 0.0)
+                oy[i] += ti.select(inside, sn[j], 0.0)
+                on[i] += ti.select(inside, 1, 0)
     xs = ti.Matrix([[0.0] * nc] * N_INPUTS)  # (input, lane)
     g = ti.Vector([0.0] * nc)
     phi = ti.Vector([0.0] * nc)
@@ -96,6 +105,10 @@ def sense_lanes(px, py, th, c, sn, grid: ti.template(), p: ti.template(), nc: ti
                 sy += ti.select(found, sn[k], 0.0)
                 seen += ti.select(found, 1, 0)
         if ti.static(traces):
+            every = p.order_all != 0  # SPEC section 3: every robot closer than order_radius
+            cx = ti.select(every, c[i] + ox[i], cx)
+            sy = ti.select(every, sn[i] + oy[i], sy)
+            seen = ti.select(every, on[i], seen)
             phi[i] = ti.select(seen > 0, ti.sqrt(cx * cx + sy * sy) / (seen + 1.0), 0.0)
     for i in range(nc):
         g[i] = field_at(grid, px[i], py[i], p)
@@ -167,8 +180,15 @@ def rollout_swarm_small(
     collisions: ti.template(), rec_pos: ti.template(), rec_head: ti.template(),
     p: ti.template(), n_periods, t0, record_every, nc: ti.template(), paper: ti.template(),
     walls: ti.template(), traces: ti.template(), record: ti.template(),
+    heading_noise: ti.template(), keys: ti.template(), clock,
 ):  # fmt: skip
     w1, w2, wo = load_weights(s, wres, wout)
+    streams = ti.Vector([ti.u32(0)] * nc)  # each robot's noise stream: lane loops touch no ndarray
+    if ti.static(heading_noise):
+        key_lo = keys[s, 0]
+        key_hi = keys[s, 1]
+        for i in range(nc):
+            streams[i] = noise.stream(key_lo, key_hi, i)
     px = ti.Vector([0.0] * nc)
     py = ti.Vector([0.0] * nc)
     th = ti.Vector([0.0] * nc)
@@ -206,12 +226,17 @@ def rollout_swarm_small(
                 for i in range(p.n):
                     rec_pos[s, r, i] = ti.math.vec2(px[i], py[i])
                     rec_head[s, r, i] = th[i]
-        for _sub in range(p.substeps):
+        for sub in range(p.substeps):
+            step = ti.cast((clock + k) * p.substeps + sub, ti.u32)
             for i in range(nc):
                 sm, cm = sincos(th[i] + wb[i] * p.dt * 0.5)  # midpoint heading
                 px[i] += vb[i] * p.dt * cm
                 py[i] += vb[i] * p.dt * sm
-                th[i] = wrap(th[i] + wb[i] * p.dt)
+                th_new = th[i] + wb[i] * p.dt
+                if ti.static(heading_noise):  # integer hashing only: the lanes still vectorise
+                    z = noise.normal(streams[i], step, noise.CHANNEL_HEADING)
+                    th_new += p.heading_step * z
+                th[i] = wrap(th_new)
             for _pass in range(p.iterations):
                 dx, dy, n_hits = collide_lanes(px, py, p, nc)
                 if n_hits == 0:
@@ -252,6 +277,9 @@ def rollout_small(
     walls: ti.template(),
     traces: ti.template(),
     record: ti.template(),
+    heading_noise: ti.template(),
+    keys: U32Array2D,
+    clock: ti.i32,
 ):
     """`kernels_general.rollout` for N <= nc <= MAX_SMALL (same arguments, less the scratch arrays);
     tasks as there (`kernels_common.task_swarms`)."""
@@ -261,7 +289,8 @@ def rollout_small(
         for s in range(first, last):
             rollout_swarm_small(s, pos, head, wout, wres, grid, fit, mean_field, order,
                                 collisions, rec_pos, rec_head, p, n_periods, t0, record_every,
-                                nc, paper, walls, traces, record)  # fmt: skip
+                                nc, paper, walls, traces, record, heading_noise, keys,
+                                clock)  # fmt: skip
 
 
 def run(arrays: SwarmArrays, lane_width: int, p, launch: Launch, flags: Flags) -> None:
@@ -270,5 +299,6 @@ def run(arrays: SwarmArrays, lane_width: int, p, launch: Launch, flags: Flags) -
         arrays.pos, arrays.head, arrays.wout, arrays.wres, arrays.grid, launch.fit,
         launch.mean_field, launch.order, launch.collisions, launch.rec_pos, launch.rec_head, p,
         launch.n_periods, launch.t0, launch.record_every, launch.tasks, lane_width, flags.paper,
-        flags.walls, flags.traces, flags.record,
+        flags.walls, flags.traces, flags.record, flags.heading_noise, launch.noise_keys,
+        launch.clock,
     )  # fmt: skip

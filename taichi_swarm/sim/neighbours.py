@@ -132,18 +132,28 @@ def see(i, j, d, c, sn, best_d2, best_j, n_close, range2, coll2, traces: ti.temp
 
 
 @ti.func
-def nearest(s, i, pos: ti.template(), n, c, sn, sensor_range, close, traces: ti.template(),
-            use_grid: ti.template(), h, cell_start: ti.template(),
-            cell_items: ti.template()):  # fmt: skip
+def order_term(acc, d, hj, order_r2):
+    """Fold a robot at offset d (vec2, m) with heading hj into acc = (sum cos, sum sin, count)
+    of the robots closer than sqrt(order_r2) (SPEC section 3, order over every such robot)."""
+    inside = d.dot(d) < order_r2
+    return acc + ti.select(inside, ti.math.vec3(ti.cos(hj), ti.sin(hj), 1.0), ti.math.vec3(0.0))
+
+
+@ti.func
+def nearest(s, i, pos: ti.template(), head: ti.template(), n, c, sn, sensor_range, close,
+            order_r2, traces: ti.template(), use_grid: ti.template(), h,
+            cell_start: ti.template(), cell_items: ti.template()):  # fmt: skip
     """Robot i's nearest robot per quadrant within sensor_range [m], as (best_d2 (4,) m^2,
     best_j (4,), -1 where none), and with traces its count of robots j > i closer than close
-    [m]. use_grid: candidates from the 3 x 3 cells around i of the grid `build` made with cell
-    side h (h > both radii); otherwise every robot j in ascending order."""
+    [m] and the order sums (sum cos, sum sin, count) of the robots closer than sqrt(order_r2).
+    use_grid: candidates from the 3 x 3 cells around i of the grid `build` made with cell side
+    h (h > every radius); otherwise every robot j in ascending order."""
     range2 = sensor_range * sensor_range
     coll2 = close * close
     best_d2 = ti.Vector([range2 + 1.0, range2 + 1.0, range2 + 1.0, range2 + 1.0])
     best_j = ti.Vector([-1, -1, -1, -1])
     n_close = 0
+    acc = ti.math.vec3(0.0)
     pi = pos[s, i]
     if ti.static(use_grid):
         k = buckets_side(cell_start)
@@ -154,17 +164,22 @@ def nearest(s, i, pos: ti.template(), n, c, sn, sensor_range, close, traces: ti.
                 for t in range(cell_start[s, b0], cell_start[s, b1]):
                     j = cell_items[s, t]
                     if j != i:
+                        d = pos[s, j] - pi
                         best_d2, best_j, n_close = see(
-                            i, j, pos[s, j] - pi, c, sn, best_d2, best_j, n_close, range2,
-                            coll2, traces,
+                            i, j, d, c, sn, best_d2, best_j, n_close, range2, coll2, traces,
                         )  # fmt: skip
+                        if ti.static(traces):
+                            acc = order_term(acc, d, head[s, j], order_r2)
     else:
         for j in range(n):
             if j != i:
+                d = pos[s, j] - pi
                 best_d2, best_j, n_close = see(
-                    i, j, pos[s, j] - pi, c, sn, best_d2, best_j, n_close, range2, coll2, traces
+                    i, j, d, c, sn, best_d2, best_j, n_close, range2, coll2, traces
                 )
-    return best_d2, best_j, n_close
+                if ti.static(traces):
+                    acc = order_term(acc, d, head[s, j], order_r2)
+    return best_d2, best_j, n_close, acc
 
 
 @ti.func

@@ -17,6 +17,7 @@ import math
 import numpy as np
 
 from ..config import GENOME_SIZE, N_HIDDEN, N_OUTPUTS, SimConfig
+from . import noise
 from .landscapes import field_grid
 
 TWO_PI = 2.0 * np.pi
@@ -162,7 +163,8 @@ def body_velocity(cfg: SimConfig, a: np.ndarray) -> tuple[np.ndarray, np.ndarray
     half = omega * cfg.wheel_base / 2
     v_l = np.clip(v + cfg.speed_offset - half, -cfg.max_wheel_speed, cfg.max_wheel_speed)
     v_r = np.clip(v + cfg.speed_offset + half, -cfg.max_wheel_speed, cfg.max_wheel_speed)
-    return (v_l + v_r) / 2, (v_r - v_l) / cfg.wheel_base
+    v_l, v_r = cfg.wheel_efficiency * v_l, cfg.wheel_efficiency * v_r  # what the ground realises
+    return (v_l + v_r) / 2, (v_r - v_l) / cfg.turning_wheel_base
 
 
 def resolve_collisions(cfg: SimConfig, positions: np.ndarray, passes: int | None = None):
@@ -188,12 +190,20 @@ def resolve_collisions(cfg: SimConfig, positions: np.ndarray, passes: int | None
     return p
 
 
-def substep(cfg: SimConfig, positions, headings, v_b, w_b) -> tuple[np.ndarray, np.ndarray]:
+def substep(
+    cfg: SimConfig, positions, headings, v_b, w_b, noise_keys=None, step: int = 0
+) -> tuple[np.ndarray, np.ndarray]:
     """SPEC section 2, one dt: midpoint integration, wrap, collision passes, then walls if on.
-    positions (S, N, 2) m, headings (S, N) rad, v_b (S, N) m/s, w_b (S, N) rad/s."""
+    positions (S, N, 2) m, headings (S, N) rad, v_b (S, N) m/s, w_b (S, N) rad/s. With
+    heading_noise, each heading also steps by heading_noise sqrt(dt) z, z the deviate of
+    (noise_keys (S, 2) uint32, robot, step = substeps since the spawn, heading channel)."""
     mid = headings + w_b * cfg.dt / 2
     p = positions + (v_b * cfg.dt)[..., None] * np.stack([np.cos(mid), np.sin(mid)], axis=-1)
-    theta = wrap(headings + w_b * cfg.dt)
+    turn = w_b * cfg.dt
+    if cfg.heading_noise > 0:
+        z = noise.normal_np(noise_keys, np.arange(headings.shape[1]), step, noise.CHANNEL_HEADING)
+        turn = turn + cfg.heading_noise * math.sqrt(cfg.dt) * z
+    theta = wrap(headings + turn)
     p = resolve_collisions(cfg, p)
     if cfg.walls:
         p = np.clip(p, cfg.robot_radius, cfg.arena_size - cfg.robot_radius)
@@ -201,13 +211,19 @@ def substep(cfg: SimConfig, positions, headings, v_b, w_b) -> tuple[np.ndarray, 
 
 
 def _record(cfg, g, neighbours, headings, d):
-    """SPEC section 3 "Record" from sensed quantities -> f (S,), order (S,), collisions (S,)."""
+    """SPEC section 3 "Record" from sensed quantities -> f (S,), order (S,), collisions (S,).
+    Order: over every other robot closer than order_radius, or ("perceived") the <= 4 sensed."""
     f = g.mean(axis=1) / cfg.field_max
     unit = np.exp(1j * headings)  # e^{i theta}, (S, N)
-    valid = neighbours >= 0
-    nb_unit = unit[np.arange(unit.shape[0])[:, None, None], np.maximum(neighbours, 0)]
-    count = valid.sum(axis=-1)
-    total = unit + np.where(valid, nb_unit, 0.0).sum(axis=-1)
+    if cfg.order_neighbours == "all":
+        close = (d < cfg.order_radius) & ~np.eye(d.shape[1], dtype=bool)
+        count = close.sum(axis=-1)
+        total = unit + (close * unit[:, None, :]).sum(axis=-1)
+    else:
+        valid = neighbours >= 0
+        nb_unit = unit[np.arange(unit.shape[0])[:, None, None], np.maximum(neighbours, 0)]
+        count = valid.sum(axis=-1)
+        total = unit + np.where(valid, nb_unit, 0.0).sum(axis=-1)
     phi = np.where(count > 0, np.abs(total) / (count + 1), 0.0)
     upper = np.triu(np.ones(d.shape[1:], dtype=bool), k=1)  # unordered pairs i < j
     close = (d < 2 * cfg.robot_radius + cfg.collision_margin) & upper
@@ -223,10 +239,11 @@ def metrics(cfg: SimConfig, grid, positions, headings) -> tuple[np.ndarray, np.n
 
 def rollout(
     cfg: SimConfig, grid, positions, headings, genomes, w_hidden, steps=None, record=False,
-    record_every=1,
+    record_every=1, noise_seeds=None,
 ) -> dict:  # fmt: skip
     """SPEC section 3: `steps` periods (None: cfg.n_periods) from s_0 = (positions (S, N, 2),
     headings (S, N)). Each period senses and records s_k, acts, then runs cfg.substeps substeps.
+    noise_seeds (S,): the spawn seeds that key the noise stream (needed with heading_noise).
 
     Returns "fitness" (S,) = mean_k f_k; "mean_field" (f_k), "order", "collisions" (S, steps);
     "final_positions" (S, N, 2), "final_headings" (S, N) = s_T; with record also "positions"
@@ -240,6 +257,11 @@ def rollout(
     p = np.array(positions, dtype=np.float64)
     theta = wrap(np.array(headings, dtype=np.float64))
     S, N = theta.shape
+    keys = None
+    if cfg.heading_noise > 0:
+        if noise_seeds is None:
+            raise ValueError("noise_seeds: heading_noise > 0 needs the spawn seeds (S,)")
+        keys = noise.split_seed(np.asarray(noise_seeds, dtype=np.uint64).reshape(S))
     f, order = np.zeros((S, steps)), np.zeros((S, steps))
     collisions = np.zeros((S, steps), dtype=np.int64)
     n_rec = math.ceil(steps / record_every)
@@ -251,8 +273,8 @@ def rollout(
         if record and k % record_every == 0:
             rec_p[:, k // record_every], rec_h[:, k // record_every] = p, theta
         v_b, w_b = body_velocity(cfg, controller(cfg, obs, genomes, w_hidden))
-        for _ in range(cfg.substeps):
-            p, theta = substep(cfg, p, theta, v_b, w_b)
+        for sub in range(cfg.substeps):
+            p, theta = substep(cfg, p, theta, v_b, w_b, keys, k * cfg.substeps + sub)
     out = {"fitness": f.mean(axis=1), "mean_field": f, "order": order, "collisions": collisions,
            "final_positions": p, "final_headings": theta}  # fmt: skip
     if record:
@@ -275,7 +297,8 @@ def evaluate(cfg: SimConfig, genomes, w_hidden, seeds, reduce: str | None = "min
     elif w.shape != cfg.reservoir_shape:
         raise ValueError(f"w_hidden: expected {cfg.reservoir_shape} or (P, ...), got {w.shape}")
     positions, headings = spawn(cfg, seeds.reshape(-1))
-    out = rollout(cfg, field_grid(cfg), positions, headings, np.repeat(genomes, R, axis=0), w)
+    out = rollout(cfg, field_grid(cfg), positions, headings, np.repeat(genomes, R, axis=0), w,
+                  noise_seeds=seeds.reshape(-1))  # fmt: skip
     fitness = out["fitness"].reshape(P, R)
     if reduce is None:
         return fitness

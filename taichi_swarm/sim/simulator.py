@@ -16,7 +16,7 @@ import numpy as np
 
 from .. import backend
 from ..config import GENOME_SIZE, N_HIDDEN, N_INPUTS, SimConfig, check_int, fail, is_int
-from . import kernels_common, kernels_general, kernels_lanes, landscapes, neighbours, seeds
+from . import kernels_common, kernels_general, kernels_lanes, landscapes, neighbours, noise, seeds
 
 CHUNK_PERIODS = 500  # periods per launch; f32 chunk sums of f_k stay accurate to ~1e-6
 RECORD_BUDGET = 256 * 2**20  # bytes of device buffers for recording positions and headings
@@ -131,6 +131,11 @@ class Simulator:
         self._cmd = ti.ndarray(ti.math.vec2, (S, N))
         self._disp = ti.ndarray(ti.math.vec2, (S, N))
         self._fit = ti.ndarray(ti.f32, (S,))
+        # The noise stream's keys (each swarm's spawn seed as two u32 words) and clock (periods
+        # since reset): noise is a function of (seed, robot, substep), whatever the chunking.
+        self._noise_keys = ti.ndarray(ti.u32, (S, 2))
+        self._noise_keys.from_numpy(np.zeros((S, 2), np.uint32))
+        self._clock = 0
         # Scratch of the neighbour grid (neighbours.py), per swarm; placeholders without it.
         g = cfg.uses_grid
         K2 = neighbours.grid_side(N) ** 2
@@ -152,10 +157,19 @@ class Simulator:
         arr = seeds.check_seeds(seeds_, ndim=1)
         if arr.shape != (self.n_swarms,):
             raise ValueError(f"seeds: expected shape ({self.n_swarms},), got {arr.shape}")
-        self.set_state(*seeds.spawn(self.cfg, arr))
+        self.set_state(*seeds.spawn(self.cfg, arr), noise_seeds=arr)
 
-    def set_state(self, positions, headings) -> None:
-        """positions (S, N, 2) m, headings (S, N) rad (wrapped; overlaps left as they are)."""
+    def set_state(self, positions, headings, noise_seeds=None) -> None:
+        """positions (S, N, 2) m, headings (S, N) rad (wrapped; overlaps left as they are).
+
+        noise_seeds (S,) integers, if given, key the model's noise stream (`reset` passes the
+        spawn seeds) and restart its clock; otherwise the stream goes on where it was."""
+        if noise_seeds is not None:
+            keys = seeds.check_seeds(noise_seeds, ndim=1)
+            if keys.shape != (self.n_swarms,):
+                raise ValueError(
+                    f"noise_seeds: expected shape ({self.n_swarms},), got {keys.shape}"
+                )
         S, N = self.n_swarms, self.cfg.n_robots
         p = check_array("positions", positions, (S, N, 2))
         h = seeds.wrap_angles(check_array("headings", headings, (S, N))).astype(np.float32)
@@ -163,6 +177,9 @@ class Simulator:
         h[h >= np.float32(np.pi)] -= np.float32(2 * np.pi)
         self._pos.from_numpy(p.astype(np.float32))
         self._head.from_numpy(h)
+        if noise_seeds is not None:
+            self._noise_keys.from_numpy(noise.split_seed(keys))
+            self._clock = 0
         self._has_state = True
 
     def get_state(self) -> tuple[np.ndarray, np.ndarray]:
@@ -243,9 +260,11 @@ class Simulator:
     def _launch(self, mf, order, coll, rpos, rhead, n, t0, record_every, traces, record):
         """One chunk of n periods on the kernel for this swarm size (see module docstring)."""
         launch = kernels_common.Launch(self._fit, mf, order, coll, rpos, rhead, n, t0,
-                                       record_every, self._tasks)  # fmt: skip
-        flags = kernels_common.Flags(self.cfg.controller == "paper", self.cfg.walls, traces,
-                                     record, self.cfg.uses_grid)  # fmt: skip
+                                       record_every, self._tasks, self._noise_keys,
+                                       self._clock)  # fmt: skip
+        cfg = self.cfg
+        flags = kernels_common.Flags(cfg.controller == "paper", cfg.walls, traces, record,
+                                     cfg.uses_grid, cfg.heading_noise > 0)  # fmt: skip
         if self.lanes:
             kernels_lanes.run(self._arrays, self.lanes, self._params, launch, flags)
         else:
@@ -277,6 +296,7 @@ class Simulator:
         for t0 in range(0, T, C):
             n = min(C, T - t0)
             self._launch(mf, order, coll, rpos, rhead, n, t0, record_every, traces, record)
+            self._clock += n
             chunk = Chunk(t0=t0, n=n, fitness_sum=self._fit.to_numpy().astype(np.float64))
             if traces:
                 chunk.mean_field = mf.to_numpy()[:, :n]
