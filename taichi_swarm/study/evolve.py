@@ -55,11 +55,14 @@ class ArenaRuns:
 
 
 def _state_from_runs(rows: list[dict], generations: int) -> DEState:
-    """The vectorised DE state after `generations` generations, from each run's logged rows."""
+    """The vectorised DE state after `generations` (>= 1) generations, from each run's logged
+    rows: the last row, and the population before its selection (the row before; after
+    generation 0 alone, the initial population), which "original" builds trials from."""
     g = generations - 1
     return DEState(
         population=np.stack([r["population"][g] for r in rows]),
         fitness=np.stack([r["population_fitness"][g] for r in rows]),
+        previous=np.stack([r["population"][max(g - 1, 0)] for r in rows]),
         generation=generations,
         rng_states=[r["rng_state"][g] for r in rows],
         trials=None,

@@ -10,22 +10,36 @@ population itself; later generations ask one trial per target. `DEState` is the 
 truth (the generators are rebuilt from its stored states), so `ask` is pure in the state and a
 state saved at any point resumes bit-identically.
 
+Variants. "original" (the study's code, in its order): in each later generation, for target
+i = 0 .. P-1 in turn, target i is selected (the trial i of the previous generation replaces it
+iff strictly fitter), then trial i is built from the population as it stands at that moment.
+`tell` does all those selections at once (selecting i depends only on x_i and trial i), so the
+told population `S` is the population after the loop; trial i's pool is then rows < i and row i
+from `S` and rows > i from `DEState.previous`, the population before that selection. The final
+`tell` is the study's final selection pass. "rand1bin": the same operators, all targets
+selected first and every trial built from `S`. "paper" (the paper's text): random base vector in
+the crossover, no forced gene, (mu + lambda) selection.
+
 Exact draw order, per run, from that run's generator (golden tests pin it):
 
 - `init`: `rng.uniform(init_low, init_high, size=(P, n))`, the initial population.
-- `ask`, variant "original" (the study's code, rand/1/bin): for target i = 0 .. P-1 in turn,
-  `k = rng.choice(P - 1, size=3, replace=False)` and `r = k + (k >= i)` gives r0, r1, r2 (distinct,
-  != i); then `rng.random((P, n))` (crossover mask: `< CR`), then `rng.integers(0, n, size=P)`
-  (the forced gene j_rand of each target). Trial = clip(where(mask, x_r0 + F (x_r1 - x_r2), x_i)).
-- `ask`, variant "paper" (the paper's text): for trial i = 0 .. P-1 in turn,
-  `(a, b, c) = rng.choice(P, size=3, replace=False)` (distinct, may include i); then
-  `rng.random((P, n))` (mask m: `< CR`, no forced gene). Trial = clip(where(m, x_a + F (x_b - x_c),
-  x_a)).
+- `ask`, "original": for target i = 0 .. P-1 in turn: `k = rng.choice(P - 1, size=3,
+  replace=False)` and `r = k + (k >= i)` gives r0, r1, r2 (distinct, != i); then the crossover
+  mask row `rng.random(n) < CR`; then the forced gene `j_rand = rng.integers(0, n)`. With
+  `z_j = S_j if j < i else previous_j` (j != i): trial i = clip(where(mask_i, z_r0 + F (z_r1 -
+  z_r2), S_i)).
+- `ask`, "rand1bin": for target i = 0 .. P-1 in turn, `k = rng.choice(P - 1, size=3,
+  replace=False)`, `r = k + (k >= i)`; then, once for all targets, `rng.random((P, n))` (mask:
+  `< CR`), then `rng.integers(0, n, size=P)` (j_rand of each target). Trial i =
+  clip(where(mask_i, S_r0 + F (S_r1 - S_r2), S_i)).
+- `ask`, "paper": for trial i = 0 .. P-1 in turn, `(a, b, c) = rng.choice(P, size=3,
+  replace=False)` (distinct, may include i); then `rng.random((P, n))` (mask m: `< CR`, no forced
+  gene). Trial i = clip(where(m_i, S_a + F (S_b - S_c), S_a)).
 
-Selection in `tell` draws nothing. "original": greedy one-to-one, the trial replaces its target
-iff its fitness is strictly higher. "paper": (mu + lambda), the best P of parents then trials by a
-stable descending sort (ties keep parents first, then the lower index); the population is stored
-in that sorted order.
+Selection in `tell` draws nothing. "original" and "rand1bin": greedy one-to-one, the trial
+replaces its target iff its fitness is strictly higher. "paper": (mu + lambda), the best P of
+parents then trials by a stable descending sort (ties keep parents first, then the lower index);
+the population is stored in that sorted order. Best so far: over every evaluated candidate.
 """
 
 from __future__ import annotations
@@ -38,7 +52,7 @@ import numpy as np
 
 from ...config import check_keys, fail, is_int, is_number
 
-VARIANTS = ("original", "paper")
+VARIANTS = ("original", "rand1bin", "paper")
 
 
 def _fail(name: str, accepted: str, value: Any) -> NoReturn:
@@ -47,7 +61,17 @@ def _fail(name: str, accepted: str, value: Any) -> NoReturn:
 
 @dataclass(frozen=True)
 class DEConfig:
-    """DE settings of SPEC section 7; `generations` counts generation 0 (25 x 100 = 2500)."""
+    """DE settings of SPEC section 7; `generations` counts generation 0 (25 x 100 = 2500).
+
+    variant: "original" (default; the study's code, in its order: per target i in turn, select
+    i, then build trial i from the population as it stands), "rand1bin" (select all, then build
+    all trials) or "paper" (the paper's text). Draws per run and later generation, target i in
+    turn: "original" `rng.choice(P - 1, 3, replace=False)` (shifted past i), `rng.random(n)`,
+    `rng.integers(0, n)`; "rand1bin" the P choices, then `rng.random((P, n))`, then
+    `rng.integers(0, n, size=P)`; "paper" P times `rng.choice(P, 3, replace=False)`, then
+    `rng.random((P, n))`. Population: >= 4 for "original" and "rand1bin" (3 donors besides i),
+    >= 3 for "paper".
+    """
 
     population: int = 25
     generations: int = 100
@@ -63,7 +87,7 @@ class DEConfig:
     def __post_init__(self) -> None:
         if self.variant not in VARIANTS:
             _fail("variant", f"one of {', '.join(VARIANTS)}", self.variant)
-        minimum = 4 if self.variant == "original" else 3
+        minimum = 3 if self.variant == "paper" else 4
         if not is_int(self.population) or self.population < minimum:
             accepted = f"an integer >= {minimum} for variant {self.variant!r}"
             _fail("population", accepted, self.population)
@@ -118,7 +142,9 @@ def _rng_state(rng: np.random.Generator) -> dict:
 class DEState:
     """Everything needed to resume bit-identically. R = runs, P = population, n = genes.
 
-    population (R, P, n) float64; fitness (R, P) float64, NaN before generation 0 is told;
+    population (R, P, n) float64, after the last selection; fitness (R, P) float64, NaN before
+    generation 0 is told; previous (R, P, n) float64, the population before the last selection
+    (at first the initial population), whose rows above i "original" builds trial i from;
     generation: generations told so far; rng_states: one JSON-serialisable bit-generator state
     per run; trials (R, P, n), the asked candidates awaiting `tell` (None when nothing is
     pending); best_genome (R, n) and best_fitness (R,): best so far over every evaluated
@@ -128,6 +154,7 @@ class DEState:
     ARRAYS: ClassVar[tuple[str, ...]] = (
         "population",
         "fitness",
+        "previous",
         "trials",
         "best_genome",
         "best_fitness",
@@ -135,6 +162,7 @@ class DEState:
 
     population: np.ndarray
     fitness: np.ndarray
+    previous: np.ndarray
     generation: int
     rng_states: list[dict]
     trials: np.ndarray | None
@@ -160,7 +188,7 @@ class DEState:
         if arrays["population"] is None or arrays["population"].ndim != 3:
             raise ValueError("DEState: population must be an array (runs, P, n_genes)")
         runs, pop, n = arrays["population"].shape
-        expected = {"fitness": (runs, pop), "trials": (runs, pop, n)}
+        expected = {"fitness": (runs, pop), "previous": (runs, pop, n), "trials": (runs, pop, n)}
         expected |= {"best_genome": (runs, n), "best_fitness": (runs,)}
         for name, shape in expected.items():
             if (arrays[name] is None and name != "trials") or (
@@ -206,6 +234,7 @@ class DifferentialEvolution:
         return DEState(
             population=population,
             fitness=np.full((runs, c.population), np.nan),
+            previous=population.copy(),
             generation=0,
             rng_states=[_rng_state(g) for g in rngs],
             trials=None,
@@ -229,6 +258,42 @@ class DifferentialEvolution:
         if state.generation == 0:
             trials = state.population.copy()
             return trials.copy(), dataclasses.replace(state, trials=trials)
+        if self.config.variant == "original":
+            trials, rng_states = self._ask_in_loop(state)
+        else:
+            trials, rng_states = self._ask_all_at_once(state)
+        new = dataclasses.replace(state, rng_states=rng_states, trials=trials)
+        return trials.copy(), new
+
+    def _ask_in_loop(self, state: DEState) -> tuple[np.ndarray, list[dict]]:
+        """Trials (R, P, n) of "original": trial i from rows < i and i of the selected population
+        and rows > i of the previous one; each run draws per target in turn."""
+        c = self.config
+        pop, n = c.population, c.n_genes
+        donors = np.empty((self.n_runs, pop, 3), dtype=np.intp)
+        mask = np.empty((self.n_runs, pop, n), dtype=bool)
+        rng_states = []
+        for k, rng_state in enumerate(state.rng_states):
+            rng = _rng_from_state(rng_state)
+            for i in range(pop):
+                r = rng.choice(pop - 1, size=3, replace=False)
+                donors[k, i] = r + (r >= i)
+                mask[k, i] = rng.random(n) < c.CR
+                mask[k, i, rng.integers(0, n)] = True
+            rng_states.append(_rng_state(rng))
+        runs = np.arange(self.n_runs)[:, None, None]
+        # donor j of trial i is already selected iff j < i (the study selects target j, then
+        # builds trial j, in index order); j == i never occurs
+        selected = donors < np.arange(pop)[None, :, None]
+        z = np.where(
+            selected[..., None], state.population[runs, donors], state.previous[runs, donors]
+        )  # (R, P, 3, n)
+        y = z[:, :, 0] + c.F * (z[:, :, 1] - z[:, :, 2])
+        trials = np.clip(np.where(mask, y, state.population), c.lower, c.upper)
+        return trials, rng_states
+
+    def _ask_all_at_once(self, state: DEState) -> tuple[np.ndarray, list[dict]]:
+        """Trials (R, P, n) of "rand1bin" and "paper", all built from the selected population."""
         c = self.config
         pop, n = c.population, c.n_genes
         rows = np.arange(pop)
@@ -238,23 +303,22 @@ class DifferentialEvolution:
         for k, rng_state in enumerate(state.rng_states):
             rng = _rng_from_state(rng_state)
             for i in range(pop):
-                if c.variant == "original":
+                if c.variant == "rand1bin":
                     r = rng.choice(pop - 1, size=3, replace=False)
                     r = r + (r >= i)
                 else:
                     r = rng.choice(pop, size=3, replace=False)
                 base[k, i], diff1[k, i], diff2[k, i] = r
             mask[k] = rng.random((pop, n)) < c.CR
-            if c.variant == "original":
+            if c.variant == "rand1bin":
                 mask[k, rows, rng.integers(0, n, size=pop)] = True
             rng_states.append(_rng_state(rng))
         x = state.population
         runs = np.arange(self.n_runs)[:, None]
         y = x[runs, base] + c.F * (x[runs, diff1] - x[runs, diff2])
-        other = x if c.variant == "original" else x[runs, base]
+        other = x if c.variant == "rand1bin" else x[runs, base]
         trials = np.clip(np.where(mask, y, other), c.lower, c.upper)
-        new = dataclasses.replace(state, rng_states=rng_states, trials=trials)
-        return trials.copy(), new
+        return trials, rng_states
 
     def tell(self, state: DEState, candidates: np.ndarray, fitness: np.ndarray) -> DEState:
         """Select with the fitness (R, P) of the asked `candidates` (R, P, n); generation += 1."""
@@ -276,7 +340,7 @@ class DifferentialEvolution:
             raise ValueError("tell: candidates differ from those the last ask returned")
         if state.generation == 0:
             population, pop_fitness = candidates.copy(), fitness.copy()
-        elif self.config.variant == "original":
+        elif self.config.variant in ("original", "rand1bin"):
             better = fitness > state.fitness
             population = np.where(better[..., None], candidates, state.population)
             pop_fitness = np.where(better, fitness, state.fitness)
@@ -295,6 +359,7 @@ class DifferentialEvolution:
             state,
             population=population,
             fitness=pop_fitness,
+            previous=state.population,
             generation=state.generation + 1,
             trials=None,
             best_genome=best_genome,
@@ -302,8 +367,9 @@ class DifferentialEvolution:
         )
 
     def _check_state(self, state: DEState) -> None:
-        if state.population.shape != self.shape or len(state.rng_states) != self.n_runs:
+        shapes = (state.population.shape, state.previous.shape)
+        if shapes != (self.shape, self.shape) or len(state.rng_states) != self.n_runs:
             raise ValueError(
-                f"state: population {state.population.shape} and {len(state.rng_states)} rng "
-                f"states do not match this DE's shape {self.shape}"
+                f"state: population {shapes[0]}, previous {shapes[1]} and "
+                f"{len(state.rng_states)} rng states do not match this DE's shape {self.shape}"
             )
