@@ -23,8 +23,9 @@ import taichi_swarm as ts
 from taichi_swarm.config import SimConfig
 from taichi_swarm.sim import seeds
 from taichi_swarm.study import runlog
+from taichi_swarm.study.evolve import _state_from_runs
 from taichi_swarm.study.experiment import ExperimentConfig
-from taichi_swarm.study.optimisers.de import DEConfig
+from taichi_swarm.study.optimisers.de import VARIANTS, DEConfig, DifferentialEvolution
 
 ARCH = os.environ.get("TAICHI_SWARM_TEST_ARCH", "cpu")
 REPO = Path(__file__).resolve().parents[2]
@@ -212,6 +213,64 @@ def test_selection_uses_min_over_repetitions(logs, index):
         np.testing.assert_array_equal(
             d["best_genome"][g], d["candidates"][: g + 1].reshape(-1, GENES)[i]
         )
+
+
+@pytest.mark.parametrize("index", range(len(ARENAS) * RUNS))
+def test_candidates_are_what_the_logged_state_asks(logs, index):
+    """Every later generation's candidates are the default ("original", the study's in-loop
+    order) DE's asks from the state rebuilt from the rows before it, as `--resume` rebuilds it."""
+    assert EXPECTED.de.variant == "original"
+    arena, k, _ = run_paths(Path("."))[index]
+    d = logs[(arena, k)]
+    de = DifferentialEvolution(EXPECTED.de, 1)
+    for g in range(1, GENERATIONS):
+        x, _ = de.ask(_state_from_runs([d], g))
+        np.testing.assert_array_equal(x[0], d["candidates"][g], err_msg=str(g))
+
+
+def _log_rows(tmp_path: Path, config: DEConfig, runs: int, generations: int):
+    """Run a DE on a fixed fitness, committing each run's rows as evolve does; returns the
+    rows read back (runlog.read_run) and every state the uninterrupted DE asked from."""
+    de = DifferentialEvolution(config, runs)
+    state = de.init([np.random.default_rng(s) for s in range(runs)])
+    P, n = config.population, config.n_genes
+    paths = [tmp_path / f"{config.variant}{k}.h5" for k in range(runs)]
+    for p in paths:
+        runlog.create(p, attrs={}, reservoir=np.zeros((9, 9)), population=P, genes=n,
+                      repetitions=1)  # fmt: skip
+    asked_from = []
+    for g in range(generations):
+        asked_from.append(state)
+        x, state = de.ask(state)
+        fit = -((x - 0.3) ** 2).sum(-1)
+        state = de.tell(state, x, fit)
+        for k, p in enumerate(paths):
+            row = {
+                "candidates": x[k], "candidate_fitness": fit[k][:, None],
+                "seeds": np.zeros((P, 1), np.uint64), "population": state.population[k],
+                "population_fitness": state.fitness[k], "best_fitness": state.best_fitness[k],
+                "best_genome": state.best_genome[k], "evaluation_seconds": 0.0,
+            }  # fmt: skip
+            runlog.append_generation(p, row, state.rng_states[k], g)
+    asked_from.append(state)
+    return [runlog.read_run(p) for p in paths], asked_from
+
+
+@pytest.mark.parametrize("variant", VARIANTS)
+def test_state_from_logged_rows_resumes_bit_identically(tmp_path, variant):
+    """At every generation, the state rebuilt from the logged rows equals the uninterrupted one
+    (the population before the last selection included) and asks exactly what it asks."""
+    config = DEConfig(population=5, n_genes=3, generations=7, CR=0.5, variant=variant)
+    de = DifferentialEvolution(config, 2)
+    rows, asked_from = _log_rows(tmp_path, config, runs=2, generations=7)
+    for g in range(1, 7):
+        rebuilt, straight = _state_from_runs(rows, g), asked_from[g]
+        for name in ("population", "fitness", "previous", "best_genome", "best_fitness"):
+            assert np.array_equal(getattr(rebuilt, name), getattr(straight, name)), (g, name)
+        assert rebuilt.rng_states == straight.rng_states and rebuilt.generation == g
+        a, _ = de.ask(rebuilt)
+        b, _ = de.ask(straight)
+        assert np.array_equal(a, b), g
 
 
 @pytest.mark.parametrize("index", range(len(ARENAS) * RUNS))

@@ -119,6 +119,8 @@ def resumed(tmp_path_factory) -> Path:
 
 
 def test_reference_is_complete(straight):
+    # the default DE, the study's in-loop order: trials built from the previous population too
+    assert json.loads((straight.out / "experiment.json").read_text())["de"]["variant"] == "original"
     for rel in RUN_FILES:
         d = runlog.read_run(straight.out / rel)
         assert d["generations"] == GENERATIONS
