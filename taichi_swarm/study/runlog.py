@@ -18,7 +18,9 @@ Schema (version 1) of `runs/<experiment>/arena<L>/run<k>.h5`; read it with h5py 
   state after the generation as JSON; evaluation_seconds (generation) wall time.
 - group `controller`: reservoir (hidden, input) for "original", (layer, hidden, input) "paper".
 - group `checkpoint`: population, fitness, best_genome, best_fitness of the last generation,
-  attributes generation (generations told) and rng_state (JSON): what `--resume` reads.
+  attributes generation (generations told) and rng_state (JSON), a copy of the last row.
+  `--resume` rebuilds the DE state from the rows: the last one, and the population row before
+  it (the population before the last selection, which DE "original" builds trials from).
 
 Every commit writes a temporary copy, fsyncs it and `os.replace`s it over the old file, so a
 crash leaves either the previous generation's file or the new one, never a half-written file.
