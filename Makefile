@@ -7,7 +7,8 @@ EXPERIMENT ?= quick
 RUNS_DIR ?= runs/$(EXPERIMENT)
 ARCH ?= cpu
 
-.PHONY: venv test lint format bench bench-gpu evolve summary crossval scalability behaviour report clean
+.PHONY: venv test lint format bench bench-gpu evolve summary crossval scalability behaviour report clean \
+	calibrate reproduce
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -34,7 +35,7 @@ BENCH_DIR ?= runs/bench
 BENCH_ARGS ?=
 bench: $(STAMP)
 	mkdir -p $(BENCH_DIR)
-	$(BIN)/taichi-swarm bench --arch $(ARCH) --suite main growth memory \
+	$(BIN)/taichi-swarm bench --arch $(ARCH) --suite main growth memory --preset runs/paper.toml \
 		--out $(BENCH_DIR)/bench-$(ARCH).json $(BENCH_ARGS)
 
 # make bench-gpu: the same suites on a GPU, with the growth over S up to 15000 swarms, then the
@@ -74,3 +75,20 @@ clean:
 
 crossval scalability behaviour: $(STAMP)
 	$(BIN)/taichi-swarm $@ $(RUNS_DIR) --config runs/$(EXPERIMENT).toml --arch $(ARCH)
+
+# make calibrate: fit the drive mechanisms to the study's logged Isaac Gym fitness of its own
+# genomes (runs/calibration.toml; ~20 min on 2 cores); a rerun replays the logged evaluations.
+STUDY_H5 ?= ../shared/reference/study_evolution.h5
+calibrate: $(STAMP)
+	$(BIN)/taichi-swarm calibrate $(STUDY_H5) --config runs/calibration.toml --out runs/calibration
+
+# make reproduce: the whole study with the calibrated model (runs/paper.toml), then every re-test,
+# and the report (evolve writes the summary); the same command resumes an interrupted one.
+REPRODUCE ?= paper
+reproduce: $(STAMP)
+	if [ -f runs/$(REPRODUCE)/experiment.json ]; then resume=--resume; else resume=; fi; \
+	$(BIN)/taichi-swarm evolve --config runs/$(REPRODUCE).toml --arch $(ARCH) $$resume
+	for step in crossval scalability behaviour; do \
+		$(BIN)/taichi-swarm $$step runs/$(REPRODUCE) --config runs/$(REPRODUCE).toml --arch $(ARCH) \
+			|| exit 1; done
+	$(BIN)/taichi-swarm report runs/$(REPRODUCE)

@@ -57,7 +57,21 @@ def cmd_bench(args: argparse.Namespace) -> int:
         cases = DEFAULT_CASES
         if args.swarms or args.robots:
             cases = [(s, n) for s in (args.swarms or [500]) for n in (args.robots or [14])]
-        rows = run_bench(cases, duration=args.duration, ref_duration=ref_duration)
+        presets = {}
+        for path in args.preset or []:
+            from .study.experiment import ExperimentConfig
+
+            exp = ExperimentConfig.from_toml(path)
+            presets[exp.name] = {k: v for k, v in exp.sim.items() if k != "duration"}
+        rows = run_bench(cases, duration=args.duration, ref_duration=ref_duration,
+                         presets=presets)  # fmt: skip
+        for name in presets:
+            kin, pre = [r for r in rows if r.model in ("kinematic", name)][-2:]
+            print(
+                f"{name}'s model at S = {pre.n_swarms}: {pre.taichi_evals_per_s:.1f} evals/s, "
+                f"{pre.taichi_evals_per_s / kin.taichi_evals_per_s:.0%} of the kinematic "
+                f"model's {kin.taichi_evals_per_s:.1f} (timed back to back)"
+            )
         payload.update(duration_seconds=args.duration, ref_duration_seconds=ref_duration,
                        rows=[dataclasses.asdict(r) for r in rows])  # fmt: skip
     if "growth" in suites:
@@ -250,6 +264,8 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--ref-duration", type=float, default=5.0, help="simulated s (reference)")
     p.add_argument("--no-reference", action="store_true", help="skip the NumPy reference")
+    p.add_argument("--preset", nargs="+", metavar="TOML", help="experiment TOMLs whose [sim] "
+                   "model is timed beside the kinematic one (S = 1500, N = 14)")  # fmt: skip
     g = p.add_argument_group("growth", "the cost-growth table (--suite growth)")
     g.add_argument("--growth-swarms", type=int, nargs="+", default=[1, 10, 100, 1000, 10000],
                    metavar="S", help="batch sizes at N = 14 (default 1 10 ... 10000)")  # fmt: skip

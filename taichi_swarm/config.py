@@ -128,6 +128,8 @@ class SimConfig:
     wheel_efficiency: float = 1.0  # fraction of each (clipped) wheel speed realised on the ground
     body_wheel_base: float | None = None  # m, the wheel base that turns the body; None: wheel_base
     heading_noise: float = 0.0  # rad/sqrt(s): heading random walk, sigma sqrt(dt) z per substep
+    contact_friction: float = 0.0  # mu: a robot touching another (centres < 2r + collision_margin
+    # at the substep's start) realises only (1 - mu) of its forward motion in that substep
     # Controller (SPEC section 4)
     controller: str = "original"  # one of CONTROLLERS
     reservoir_scale: float | None = None  # reservoir ~ U(-s, s); None: 1 (original), 2 (paper)
@@ -176,6 +178,8 @@ class SimConfig:
         if self.body_wheel_base is not None:
             check_positive("body_wheel_base", self.body_wheel_base)
         check_non_negative("heading_noise", self.heading_noise)
+        if not (is_number(self.contact_friction) and 0 <= self.contact_friction < 1):
+            fail("contact_friction", "a number in [0, 1)", self.contact_friction)
         if len(self.bimodal_centres) != len(self.bimodal_peaks) or not all(
             len(c) == 2 for c in self.bimodal_centres
         ):

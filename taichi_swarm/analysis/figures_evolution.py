@@ -99,8 +99,10 @@ def _evolution(source) -> xr.Dataset:
 @styled
 def plot_efficacy(source, show_study: bool = True) -> Figure:
     """Efficacy: best-so-far fitness F (mean field value / G_max, 0-1) against generation,
-    per arena the mean over runs (line) and mean ± sd (band). With `show_study`, and once the
-    runs reach the study's 100 generations, its final mean ± sd (SPEC section 9) as error bars.
+    per arena the mean over runs (line) and mean ± sd (band). With `show_study`, the study's
+    logged mean best-so-far over its 30 runs (dashed) and its mean ± sd (hatched band) over the
+    generations drawn (SPEC section 9; `study_numbers.study_curves`), and, once the runs reach
+    100 generations, the paper text's final mean ± sd as error bars.
 
     `source`: an experiment directory or `load_evolution`'s Dataset.
     """
@@ -109,6 +111,7 @@ def plot_efficacy(source, show_study: bool = True) -> Figure:
     fig = new_figure(5.4, 3.1)
     ax = fig.subplots()
     g = evo.generation.values
+    study = study_numbers.study_curves() if show_study else {}
     for arena in arenas:
         curves = evo.best_fitness.sel(arena=arena).values
         curves = curves[~np.all(np.isnan(curves), axis=1)]
@@ -120,6 +123,13 @@ def plot_efficacy(source, show_study: bool = True) -> Figure:
         col = arena_colour(arena, arenas)
         ax.fill_between(g, mean - sd, mean + sd, color=col, alpha=0.22, lw=0)
         ax.plot(g, mean, color=col, label=f"{arena_label(arena)} ({len(curves)} runs)")
+        if arena in study:
+            gs = g[g < len(study[arena]["best_so_far_mean"])]
+            m, s = study[arena]["best_so_far_mean"][gs], study[arena]["best_so_far_sd"][gs]
+            ax.plot(gs, m, color=col, ls="--", lw=1.0,
+                    label=f"study, {arena_label(arena)} (30 runs)")  # fmt: skip
+            ax.fill_between(gs, m - s, m + s, facecolor="none", edgecolor=col, alpha=0.5,
+                            hatch="////", lw=0)  # fmt: skip
     if show_study and len(g) >= study_numbers.GENERATIONS:
         for i, arena in enumerate(a for a in arenas if a in study_numbers.PAPER_FINAL_BEST):
             m, s = study_numbers.PAPER_FINAL_BEST[arena]
@@ -133,7 +143,7 @@ def plot_efficacy(source, show_study: bool = True) -> Figure:
                 mec="black",
                 mew=0.6,
                 capsize=2,
-                label=f"study, {arena_label(arena)}" if i == 0 else None,
+                label="paper's text, final" if i == 0 else None,
             )
     ax.set_xlabel("generation")
     ax.set_ylabel("best fitness so far F (0–1)")

@@ -8,6 +8,11 @@ study_evolution.h5`), and the best trial of its final generation (`LOGGED_FINAL_
 
 from __future__ import annotations
 
+import json
+from pathlib import Path
+
+import numpy as np
+
 from ..config import STUDY_DURATION
 
 RUNS = 30  # evolution runs per arena
@@ -16,14 +21,23 @@ DURATION = STUDY_DURATION  # s, one evaluation
 
 # Mean and sd of the best fitness after 100 generations over 30 runs, as the paper's text gives it.
 PAPER_FINAL_BEST = {10.0: (0.46, 0.038), 30.0: (0.39, 0.055), 45.0: (0.33, 0.040)}
+
+
+def study_curves() -> dict[float, dict[str, np.ndarray]]:
+    """The study's logged curves per arena (m), over generations 0-99 (study_curves.json,
+    derived from shared/reference/study_evolution.h5): best_so_far_mean, best_so_far_sd (over
+    its 30 runs) and generation_best_mean (the best trial of each generation, mean over runs)."""
+    data = json.loads((Path(__file__).with_name("study_curves.json")).read_text())
+    return {float(a): {k: np.asarray(v) for k, v in c.items()} for a, c in data["arenas"].items()}
+
+
+_CURVES = study_curves()
 # Mean best-so-far over the 30 logged runs, at generations 0, 25, 50 and after the last (99).
-LOGGED_BEST_SO_FAR = {
-    10.0: {0: 0.269, 25: 0.416, 50: 0.483, 99: 0.536},
-    30.0: {0: 0.238, 25: 0.344, 50: 0.406, 99: 0.467},
-    45.0: {0: 0.222, 25: 0.300, 50: 0.345, 99: 0.392},
-}
+LOGGED_BEST_SO_FAR = {a: {g: float(round(c["best_so_far_mean"][g], 3)) for g in (0, 25, 50, 99)}
+                      for a, c in _CURVES.items()}  # fmt: skip
 # Mean over runs of the best trial of the final generation (nearer the paper's text).
-LOGGED_FINAL_GENERATION_BEST = {10.0: 0.479, 30.0: 0.403, 45.0: 0.337}
+LOGGED_FINAL_GENERATION_BEST = {a: float(round(c["generation_best_mean"][-1], 3))
+                                for a, c in _CURVES.items()}  # fmt: skip
 
 # The qualitative findings, as the comparison table words them.
 FINDINGS = {

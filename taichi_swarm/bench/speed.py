@@ -46,6 +46,7 @@ class BenchRow:
     ref_evals_per_s: float | None = None
     ratio: float | None = None
     search: str | None = None  # neighbour search that ran, where the config has that field
+    model: str = "kinematic"  # the SimConfig: SPEC's kinematic model, or a preset's [sim]
 
 
 # Shared pieces ---------------------------------------------------------------------------------
@@ -153,20 +154,22 @@ def bench_case(
     duration: float = PAPER_DURATION,
     ref_duration: float | None = 5.0,
     arena: float = 10.0,
+    model: tuple[str, dict] = ("kinematic", {}),
 ) -> BenchRow:
-    """Time one (S, N) case (the fastest of `fastest_run`'s runs); ref_duration None skips the
-    reference."""
-    cfg = SimConfig(arena_size=arena, n_robots=N, duration=duration)
+    """Time one (S, N) case (the fastest of `fastest_run`'s runs) of a model (name, SimConfig
+    overrides); ref_duration None skips the reference."""
+    cfg = SimConfig.from_dict({**model[1], "arena_size": arena, "n_robots": N,
+                               "duration": duration}, where=f"{model[0]} [sim]")  # fmt: skip
     genomes, w, pos, head = _workload(cfg, S)
     sim = Simulator(cfg, S)
-    sim.set_state(pos, head)
+    sim.set_state(pos, head, noise_seeds=np.arange(S))
     sim.set_controllers(genomes, w)
     sim.run(steps=1)  # compile outside the timing
     secs, _ = fastest_run(sim, pos, head)
     substeps = S * N * cfg.n_periods * cfg.substeps
     # Rates are in paper evaluations (600 s) per second, whatever `duration` was simulated.
     row = BenchRow(S, N, secs, S / secs * duration / PAPER_DURATION, substeps / secs)
-    row.search = search_used(sim)
+    row.search, row.model = search_used(sim), model[0]
     if ref_duration:
         row.ref_seconds = time_reference(cfg.replace(duration=ref_duration), pos, head, genomes, w)
         row.ref_evals_per_s = S / row.ref_seconds * ref_duration / PAPER_DURATION
@@ -177,35 +180,47 @@ def bench_case(
 def format_table(rows: list[BenchRow], env: dict) -> str:
     """The README's markdown table, after a line that names the backend and the commit."""
     search = any(r.search for r in rows)
+    models = any(r.model != "kinematic" for r in rows)
     lines = [
         f"Benchmark: paper evaluation (one swarm for 600 s = 6000 periods x 2 substeps); "
         f"{format_environment(env)}",
         "",
-        "| S swarms | N robots | Taichi evals/s | Taichi robot-substeps/s | NumPy reference "
-        "evals/s | ratio |" + (" search |" if search else ""),
-        "|---:|---:|---:|---:|---:|---:|" + ("---|" if search else ""),
+        ("| model " if models else "") + "| S swarms | N robots | Taichi evals/s | Taichi "
+        "robot-substeps/s | NumPy reference evals/s | ratio |" + (" search |" if search else ""),
+        ("|---" if models else "") + "|---:|---:|---:|---:|---:|---:|" + ("---|" if search else ""),
     ]
     for r in rows:
         lines.append(
-            f"| {r.n_swarms} | {r.n_robots} | {format_rate(r.taichi_evals_per_s)} | "
+            (f"| {r.model} " if models else "") + f"| {r.n_swarms} | {r.n_robots} | "
+            f"{format_rate(r.taichi_evals_per_s)} | "
             f"{format_sci(r.taichi_robot_substeps_per_s)} | {format_rate(r.ref_evals_per_s)} | "
             f"{format_ratio(r.ratio)} |" + (f" {r.search or '-'} |" if search else "")
         )
     return "\n".join(lines)
 
 
+PRESET_CASE = (1500, 14)  # where a preset's model is timed beside the kinematic one
+
+
 def run_bench(
     cases=DEFAULT_CASES, duration: float = PAPER_DURATION, ref_duration: float | None = 5.0,
-    progress=print,
+    progress=print, presets: dict[str, dict] | None = None,
 ) -> list[BenchRow]:  # fmt: skip
-    """Run every (S, N) case and print the table; Taichi must be initialised."""
+    """Run every (S, N) case and print the table; then each preset's model (name -> SimConfig
+    overrides) at PRESET_CASE beside the kinematic model there, timed back to back (no
+    reference: it is the kinematic model's). Taichi must be initialised."""
     rows = []
-    for S, N in cases:
-        row = bench_case(S, N, duration=duration, ref_duration=ref_duration)
+    plan = [(S, N, ("kinematic", {}), ref_duration) for S, N in cases]
+    for name, sim in (presets or {}).items():
+        plan += [(*PRESET_CASE, ("kinematic", {}), None), (*PRESET_CASE, (name, sim), None)]
+    for S, N, model, ref_d in plan:
+        row = bench_case(S, N, duration=duration, ref_duration=ref_d, model=model)
+        row.model = model[0]
         ref = ""
         if row.ratio:
             ref = f", reference {row.ref_evals_per_s:.3g} evals/s, {row.ratio:.0f}x"
-        progress(f"S={S:5d} N={N:4d}: taichi {row.taichi_evals_per_s:8.1f} evals/s{ref}")
+        progress(f"{model[0]} S={S:5d} N={N:4d}: taichi {row.taichi_evals_per_s:8.1f} "
+                 f"evals/s{ref}")  # fmt: skip
         sys.stdout.flush()
         rows.append(row)
     progress(format_table(rows, environment()))

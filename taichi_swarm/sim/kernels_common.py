@@ -44,6 +44,7 @@ Params = ti.types.struct(
     efficiency=ti.f32,  # wheel_efficiency
     body_wheel_base=ti.f32,  # the wheel base that turns the body
     heading_step=ti.f32,  # heading_noise * sqrt(dt): sd of one substep's heading change, rad
+    contact_keep=ti.f32,  # 1 - contact_friction
 )
 
 
@@ -57,7 +58,7 @@ def make_params(cfg: SimConfig):
         field_half=cfg.field_max / 2, field_max=cfg.field_max, order_r2=cfg.order_radius**2,
         order_all=int(cfg.order_neighbours == "all"), efficiency=cfg.wheel_efficiency,
         body_wheel_base=cfg.turning_wheel_base,
-        heading_step=cfg.heading_noise * math.sqrt(cfg.dt),
+        heading_step=cfg.heading_noise * math.sqrt(cfg.dt), contact_keep=1 - cfg.contact_friction,
     )  # fmt: skip
 
 
@@ -105,6 +106,7 @@ class Flags:
     record: bool
     use_grid: bool = False  # the general kernel only
     heading_noise: bool = False  # heading_noise > 0: off compiles no hashing at all
+    contact_friction: bool = False  # contact_friction > 0: off compiles no contact test
 
 
 class GridScratch(NamedTuple):

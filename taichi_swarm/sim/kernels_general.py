@@ -113,15 +113,28 @@ def sense(s, i, pos: ti.template(), head: ti.template(), grid: ti.template(), p:
 def substep(s, pos: ti.template(), head: ti.template(), cmd: ti.template(),
             disp: ti.template(), p: ti.template(), walls: ti.template(),
             use_grid: ti.template(), cells: ti.template(), heading_noise: ti.template(),
-            keys: ti.template(), step):  # fmt: skip
+            keys: ti.template(), step, contact: ti.template()):  # fmt: skip
     """Midpoint integration, Jacobi collision passes, then walls (SPEC section 2).
 
     use_grid: each pass is `neighbours.collision_pass`, over neighbour lists kept in
     cells = (cell_start, cell_items, robot_cell, near, ref); it gives the same sums bit for bit.
     heading_noise: each heading also takes a step heading_step * z, z the deviate of
-    (keys[s], robot, step = substeps since reset, heading channel) (`noise`)."""
+    (keys[s], robot, step = substeps since reset, heading channel) (`noise`). contact: a robot
+    touching another at the substep's start (centres < 2r + collision_margin, over all pairs)
+    realises contact_keep of its forward motion; the fractions go through disp, free here."""
+    if ti.static(contact):
+        reach2 = (2.0 * p.r + p.coll_margin) ** 2
+        for i in range(p.n):
+            pi = pos[s, i]
+            keep = 1.0
+            for j in range(p.n):
+                if j != i and (pos[s, j] - pi).norm_sqr() < reach2:
+                    keep = p.contact_keep
+            disp[s, i] = ti.math.vec2(keep, 0.0)
     for i in range(p.n):
         vb = cmd[s, i][0]
+        if ti.static(contact):
+            vb *= disp[s, i][0]
         wb = cmd[s, i][1]
         th = head[s, i]
         mid = th + wb * p.dt * 0.5
@@ -171,7 +184,7 @@ def rollout_swarm(
     rec_pos: ti.template(), rec_head: ti.template(), p: ti.template(), n_periods, t0,
     record_every, paper: ti.template(), walls: ti.template(), traces: ti.template(),
     record: ti.template(), use_grid: ti.template(), cells: ti.template(),
-    heading_noise: ti.template(), keys: ti.template(), clock,
+    heading_noise: ti.template(), keys: ti.template(), clock, contact: ti.template(),
 ):  # fmt: skip
     """One swarm through n_periods periods (the body of `rollout`)."""
     w1, w2, wo = load_weights(s, wres, wout)
@@ -211,7 +224,7 @@ def rollout_swarm(
         for sub in range(p.substeps):
             step = (clock + k) * p.substeps + sub
             substep(s, pos, head, cmd, disp, p, walls, use_grid, cells, heading_noise, keys,
-                    step)  # fmt: skip
+                    step, contact)  # fmt: skip
     fit[s] = f_sum
 
 
@@ -248,6 +261,7 @@ def rollout(
     heading_noise: ti.template(),
     keys: U32Array2D,
     clock: ti.i32,
+    contact: ti.template(),
 ):
     """Advance every swarm by n_periods controller periods starting at global period t0.
 
@@ -269,7 +283,7 @@ def rollout(
                           collisions, rec_pos, rec_head, p, n_periods, t0, record_every,
                           paper, walls, traces, record, use_grid,
                           (cell_start, cell_items, robot_cell, near, ref), heading_noise, keys,
-                          clock)  # fmt: skip
+                          clock, contact)  # fmt: skip
 
 
 @ti.kernel
@@ -323,5 +337,5 @@ def run(
         launch.mean_field, launch.order, launch.collisions, launch.rec_pos, launch.rec_head, p,
         launch.n_periods, launch.t0, launch.record_every, launch.tasks, flags.paper, flags.walls,
         flags.traces, flags.record, *scratch, flags.use_grid, flags.heading_noise,
-        launch.noise_keys, launch.clock,
+        launch.noise_keys, launch.clock, flags.contact_friction,
     )  # fmt: skip

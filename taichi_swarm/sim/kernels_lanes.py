@@ -174,13 +174,30 @@ def collide_lanes(px, py, p: ti.template(), nc: ti.template()):
 
 
 @ti.func
+def keep_lanes(px, py, p: ti.template(), nc: ti.template()):
+    """Per lane, the fraction of its forward motion a robot realises this substep: contact_keep
+    when another robot's centre is closer than 2r + collision_margin, else 1 (contact friction)."""
+    reach = 2.0 * p.r + p.coll_margin
+    keep = ti.Vector([1.0] * nc)
+    for j in range(p.n):
+        xj = px[j]
+        yj = py[j]
+        for i in range(nc):
+            dx = xj - px[i]
+            dy = yj - py[i]
+            touch = (i != j) & (dx * dx + dy * dy < reach * reach)
+            keep[i] = ti.select(touch, p.contact_keep, keep[i])
+    return keep
+
+
+@ti.func
 def rollout_swarm_small(
     s, pos: ti.template(), head: ti.template(), wout: ti.template(), wres: ti.template(),
     grid: ti.template(), fit: ti.template(), mean_field: ti.template(), order: ti.template(),
     collisions: ti.template(), rec_pos: ti.template(), rec_head: ti.template(),
     p: ti.template(), n_periods, t0, record_every, nc: ti.template(), paper: ti.template(),
     walls: ti.template(), traces: ti.template(), record: ti.template(),
-    heading_noise: ti.template(), keys: ti.template(), clock,
+    heading_noise: ti.template(), keys: ti.template(), clock, contact: ti.template(),
 ):  # fmt: skip
     w1, w2, wo = load_weights(s, wres, wout)
     streams = ti.Vector([ti.u32(0)] * nc)  # each robot's noise stream: lane loops touch no ndarray
@@ -228,10 +245,16 @@ def rollout_swarm_small(
                     rec_head[s, r, i] = th[i]
         for sub in range(p.substeps):
             step = ti.cast((clock + k) * p.substeps + sub, ti.u32)
+            keep = ti.Vector([1.0] * nc)
+            if ti.static(contact):
+                keep = keep_lanes(px, py, p, nc)
             for i in range(nc):
                 sm, cm = sincos(th[i] + wb[i] * p.dt * 0.5)  # midpoint heading
-                px[i] += vb[i] * p.dt * cm
-                py[i] += vb[i] * p.dt * sm
+                v = vb[i]
+                if ti.static(contact):
+                    v *= keep[i]
+                px[i] += v * p.dt * cm
+                py[i] += v * p.dt * sm
                 th_new = th[i] + wb[i] * p.dt
                 if ti.static(heading_noise):  # integer hashing only: the lanes still vectorise
                     z = noise.normal(streams[i], step, noise.CHANNEL_HEADING)
@@ -280,6 +303,7 @@ def rollout_small(
     heading_noise: ti.template(),
     keys: U32Array2D,
     clock: ti.i32,
+    contact: ti.template(),
 ):
     """`kernels_general.rollout` for N <= nc <= MAX_SMALL (same arguments, less the scratch arrays);
     tasks as there (`kernels_common.task_swarms`)."""
@@ -290,7 +314,7 @@ def rollout_small(
             rollout_swarm_small(s, pos, head, wout, wres, grid, fit, mean_field, order,
                                 collisions, rec_pos, rec_head, p, n_periods, t0, record_every,
                                 nc, paper, walls, traces, record, heading_noise, keys,
-                                clock)  # fmt: skip
+                                clock, contact)  # fmt: skip
 
 
 def run(arrays: SwarmArrays, lane_width: int, p, launch: Launch, flags: Flags) -> None:
@@ -300,5 +324,5 @@ def run(arrays: SwarmArrays, lane_width: int, p, launch: Launch, flags: Flags) -
         launch.mean_field, launch.order, launch.collisions, launch.rec_pos, launch.rec_head, p,
         launch.n_periods, launch.t0, launch.record_every, launch.tasks, lane_width, flags.paper,
         flags.walls, flags.traces, flags.record, flags.heading_noise, launch.noise_keys,
-        launch.clock,
+        launch.clock, flags.contact_friction,
     )  # fmt: skip

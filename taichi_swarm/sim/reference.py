@@ -197,6 +197,11 @@ def substep(
     positions (S, N, 2) m, headings (S, N) rad, v_b (S, N) m/s, w_b (S, N) rad/s. With
     heading_noise, each heading also steps by heading_noise sqrt(dt) z, z the deviate of
     (noise_keys (S, 2) uint32, robot, step = substeps since the spawn, heading channel)."""
+    if cfg.contact_friction > 0:  # touching at the substep's start: forward motion (1 - mu)
+        _, d = _pairs(positions)
+        reach = 2 * cfg.robot_radius + cfg.collision_margin
+        touch = ((d < reach) & ~np.eye(d.shape[1], dtype=bool)).any(axis=2)
+        v_b = np.where(touch, (1 - cfg.contact_friction) * v_b, v_b)
     mid = headings + w_b * cfg.dt / 2
     p = positions + (v_b * cfg.dt)[..., None] * np.stack([np.cos(mid), np.sin(mid)], axis=-1)
     turn = w_b * cfg.dt

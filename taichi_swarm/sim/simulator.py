@@ -264,7 +264,8 @@ class Simulator:
                                        self._clock)  # fmt: skip
         cfg = self.cfg
         flags = kernels_common.Flags(cfg.controller == "paper", cfg.walls, traces, record,
-                                     cfg.uses_grid, cfg.heading_noise > 0)  # fmt: skip
+                                     cfg.uses_grid, cfg.heading_noise > 0,
+                                     cfg.contact_friction > 0)  # fmt: skip
         if self.lanes:
             kernels_lanes.run(self._arrays, self.lanes, self._params, launch, flags)
         else:

@@ -40,6 +40,7 @@ TOLERANCES = {"mean": 0.025, "sd": 0.025, "best": 0.04}
 PARAMETERS = {
     "wheel_efficiency": (0.2, 1.0),
     "heading_noise": (0.0, 1.5),
+    "contact_friction": (0.0, 0.95),
     "max_turn_rate": (0.05, 0.6283),
     "body_wheel_base": (0.06, 0.2),
 }
@@ -335,8 +336,6 @@ def calibrate(study: str | Path, out: str | Path, cc: CalibrationConfig, progres
                                  "residuals": residual_rows(ours, logged, gens)}  # fmt: skip
     (out / "calibration.json").write_text(json.dumps(result, indent=1))
     (out / "residuals.md").write_text(residual_markdown(result))
-    from .h5io import atomic_file  # noqa: F401  (the log above is written through it)
-
     echo(residual_markdown(result))
     return result
 

@@ -151,3 +151,27 @@ print("FIT:" + f.tobytes().hex())
 def test_noisy_runs_are_the_same_on_1_and_2_threads():
     one, two = marked_outputs(THREADS, [1, 2], "FIT:")
     assert one == two
+
+
+@pytest.mark.parametrize("kernel", ["lanes", "general"])
+def test_contact_friction_slows_touching_robots_only(kernel):
+    """Zero weights: every robot drives straight at 0.075 m/s. Robots 0 and 1 start side by side
+    0.11 m apart (touching: < 2r + margin = 0.12 m), robot 2 alone: after one period the pair
+    has moved (1 - mu) as far as the lone robot, and the reference agrees."""
+    mu = 0.75
+    pos = np.array([[[2.0, 2.0], [2.0, 2.11], [6.0, 6.0]]])
+    head = np.zeros((1, 3))
+    moved = {}
+    for friction in (0.0, mu):
+        cfg = ts.SimConfig(n_robots=3, contact_friction=friction)
+        sim = ts.Simulator(cfg, 1, kernel=kernel)
+        sim.set_state(pos, head)
+        sim.set_controllers(np.zeros((1, 18)), np.zeros((9, 9)))
+        sim.run(steps=1)
+        moved[friction] = sim.get_state()[0][0, :, 0] - pos[0, :, 0]
+        want = ref.rollout(cfg, field_grid(cfg), pos, head, np.zeros((1, 18)), np.zeros((1, 9, 9)),
+                           steps=1)["final_positions"][0, :, 0] - pos[0, :, 0]  # fmt: skip
+        np.testing.assert_allclose(moved[friction], want, atol=1e-6)
+    lone = 0.075 * 0.1
+    assert moved[0.0] == pytest.approx([lone] * 3, rel=1e-4)
+    assert moved[mu] == pytest.approx([(1 - mu) * lone] * 2 + [lone], rel=1e-4)

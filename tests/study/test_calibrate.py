@@ -1,0 +1,138 @@
+"""calibrate: statistics, loss, the logged-data reader, the config, and an end-to-end fit that
+recovers a known wheel efficiency from synthetic logs (and replays its log on a rerun)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import h5py
+import numpy as np
+import pytest
+
+import taichi_swarm as ts
+from taichi_swarm.study import calibrate as cal
+
+
+def test_statistics_by_hand():
+    f = np.array([[[0.1, 0.3], [0.2, 0.6]], [[0.5, 0.1], [0.4, 0.4]]])  # (runs 2, G 2, P 2)
+    s = cal.statistics(f)
+    assert s["mean"] == pytest.approx([0.25, 0.4])
+    assert s["sd"] == pytest.approx(
+        [np.std([0.1, 0.3, 0.5, 0.1], ddof=1), np.std([0.2, 0.6, 0.4, 0.4], ddof=1)]
+    )
+    assert s["best"] == pytest.approx([(0.3 + 0.5) / 2, (0.6 + 0.4) / 2])
+
+
+def test_loss_in_tolerances():
+    logged = {10.0: {"mean": np.array([0.2]), "sd": np.array([0.1]), "best": np.array([0.3])}}
+    ours = {10.0: {"mean": np.array([0.225]), "sd": np.array([0.1]), "best": np.array([0.22])}}
+    total, worst = cal.loss(ours, logged)
+    assert total == pytest.approx(1.0 + 0.0 + 4.0) and worst == pytest.approx(2.0)
+
+
+def write_study(path, genomes, reservoirs, fitness, runs, gens, arena=10.0):
+    with h5py.File(path, "w") as f:
+        f.attrs["runs"], f.attrs["generations_with_genomes"] = runs, gens
+        g = f.create_group(f"arena{arena:g}")
+        g.attrs["arena_size"] = arena
+        g["genomes"], g["genome_fitness"], g["reservoir"] = genomes, fitness, reservoirs
+
+
+def test_reader_names_what_is_wrong(tmp_path):
+    with pytest.raises(ValueError, match="STUDY_H5: no such file"):
+        cal.load_logged(tmp_path / "none.h5")
+    bad = tmp_path / "bad.h5"
+    bad.write_bytes(b"nope")
+    with pytest.raises(ValueError, match="not a readable HDF5 file"):
+        cal.load_logged(bad)
+    short = tmp_path / "short.h5"
+    write_study(short, np.zeros((2, 3, 4, 18)), np.zeros((2, 9, 9)), np.zeros((2, 3, 4)),
+                runs=[0, 1], gens=[0, 5])  # fmt: skip
+    with pytest.raises(ValueError, match="do not match 2 runs x 2 generations"):
+        cal.load_logged(short)
+    empty = tmp_path / "empty.h5"
+    with h5py.File(empty, "w") as f:
+        f.attrs["runs"], f.attrs["generations_with_genomes"] = [0], [0]
+    with pytest.raises(ValueError, match="holds no arena"):
+        cal.load_logged(empty)
+
+
+@pytest.mark.parametrize(("values", "field"), [
+    ({"fit": {"gravity": 1.0}}, "calibrate.fit"),
+    ({"fit": {"wheel_efficiency": 3.0}}, "calibrate.fit.wheel_efficiency"),
+    ({"fit_runs": [0, 1], "holdout_runs": [1]}, "calibrate.holdout_runs"),
+    ({"evaluations": 0}, "calibrate.evaluations"),
+    ({"sim": {"n_robots": 0}}, "n_robots"),
+])  # fmt: skip
+def test_config_errors_name_the_field(values, field):
+    with pytest.raises(ValueError, match=field):
+        cal.CalibrationConfig(**values)
+
+
+def test_score_seeds_are_fixed_and_distinct():
+    a = cal.score_seeds(1, 10.0, [0, 1], [0, 5], 3, 2)
+    assert np.array_equal(a, cal.score_seeds(1, 10.0, [0, 1], [0, 5], 3, 2))
+    assert len(np.unique(a)) == a.size and not np.array_equal(
+        a, cal.score_seeds(1, 30.0, [0, 1], [0, 5], 3, 2)
+    )
+
+
+def test_a_fit_recovers_a_known_efficiency_and_replays(tmp_path):
+    """Synthetic logs: the fitness of random genomes scored here with wheel_efficiency 0.5;
+    fitting from 0.9 must come back to about 0.5, and a rerun must simulate nothing."""
+    rng = np.random.default_rng(0)
+    runs, gens, P = [0, 1, 2], [0, 1], 6
+    genomes = rng.uniform(-3, 3, (3, 2, P, 18))
+    reservoirs = rng.uniform(-1, 1, (3, 9, 9))
+    cc = cal.CalibrationConfig(fit={"wheel_efficiency": 0.9}, sim={"duration": 8.0},
+                               fit_runs=(0, 1, 2), holdout_runs=(), evaluations=14,
+                               seed=3)  # fmt: skip
+    truth = cal.LoggedRuns(10.0, np.array(runs), np.array(gens), genomes, reservoirs,
+                           np.zeros((3, 2, P)))  # fmt: skip
+    logged = cal.score(cc, {"wheel_efficiency": 0.5}, truth)
+    study = tmp_path / "study.h5"
+    write_study(study, genomes, reservoirs, logged, runs, gens)
+    out = tmp_path / "cal"
+    result = cal.calibrate(study, out, cc, echo=lambda s: None)
+    assert result["parameters"]["wheel_efficiency"] == pytest.approx(0.5, abs=0.04)
+    assert result["sets"]["fit"]["worst"] < 0.5
+    assert json.loads((out / "calibration.json").read_text())["parameters"] == result["parameters"]
+    assert "| 10 m | 0 |" in (out / "residuals.md").read_text()
+    calls = []
+    real = cal.score
+    try:
+        cal.score = lambda *a: calls.append(1) or real(*a)
+        again = cal.calibrate(study, out, cc, echo=lambda s: None)
+    finally:
+        cal.score = real
+    assert again["parameters"] == result["parameters"]
+    assert len(calls) == 1  # only the final scoring of the fit set; every loss was replayed
+    assert ts.SimConfig(**{**cc.sim, **result["parameters"]}).wheel_efficiency < 0.6
+
+
+FIXTURE = Path(__file__).resolve().parents[1] / "fixtures" / "study_slice.h5"
+PAPER = Path(__file__).resolve().parents[2] / "runs" / "paper.toml"
+
+
+def slice_deviation(sim: dict) -> dict[str, np.ndarray]:
+    """(ours - logged) / tolerance per statistic at generations 0 and 99 of the held-out slice."""
+    cc = cal.CalibrationConfig(fit={"wheel_efficiency": 1.0}, sim=sim, fit_runs=(14,),
+                               holdout_runs=())  # fmt: skip
+    data = cal.load_logged(FIXTURE)[10.0]
+    ours, logged = cal.statistics(cal.score(cc, {}, data)), cal.statistics(data.fitness)
+    return {k: (ours[k] - logged[k]) / cal.TOLERANCES[k] for k in cal.STATISTICS}
+
+
+@pytest.mark.slow
+def test_the_preset_reproduces_the_study_where_kinematics_does_not():
+    """The study's own held-out genomes (10 m, runs 14-19, generations 0 and 99) scored with
+    runs/paper.toml's model match the fitness Isaac Gym logged for them, within the targets'
+    tolerances, and SPEC's ideal kinematic model does not: this test sees a calibration error."""
+    from taichi_swarm.study.experiment import ExperimentConfig
+
+    preset = ExperimentConfig.from_toml(PAPER).sim
+    dev = slice_deviation(preset)
+    assert all(np.all(np.abs(d) <= 1.0) for d in dev.values()), dev
+    kinematic = slice_deviation({"duration": preset.get("duration", 600.0)})
+    assert max(np.abs(d).max() for d in kinematic.values()) > 1.0, kinematic
