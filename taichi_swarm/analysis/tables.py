@@ -40,13 +40,21 @@ def evolution_rows(evo: xr.Dataset | None) -> list[tuple[str, str, str, str]]:
     finals = {a: f for a, f in final_best(evo).items() if len(f)}
     G, dur = evo.sizes["generation"], evo.attrs.get("duration", float("nan"))
     rows = []
+    curves = study.study_curves()
     for arena, f in finals.items():
-        paper = study.PAPER_FINAL_BEST.get(arena)
+        # like with like: our best-so-far against the study's logged best-so-far at the same
+        # generation (its 30 runs); the paper's text (a different statistic) as a note
         cell = f"{_ms(f)} ({len(f)} runs, {G} generations, {dur:g} s)"
-        ref = f"{paper[0]:.2f} ± {paper[1]:.3f} ({study.budget()})" if paper else "—"
-        ok = None
-        if paper and G >= study.GENERATIONS:
-            ok = abs(float(np.mean(f)) - paper[0]) <= 2 * paper[1]
+        ref, ok = "—", None
+        if arena in curves and G <= len(curves[arena]["best_so_far_mean"]):
+            m = curves[arena]["best_so_far_mean"][G - 1]
+            sd = curves[arena]["best_so_far_sd"][G - 1]
+            ref = f"{m:.3f} ± {sd:.3f} (logged best-so-far, 30 runs, generation {G - 1})"
+            if G == study.GENERATIONS:
+                p = mann_whitney(f, curves[arena]["best_so_far_final"])["p_value"]
+                paper = study.PAPER_FINAL_BEST[arena]
+                ref += f"; Mann–Whitney p = {p:.2g}; paper's text {paper[0]:.2f}"
+                ok = abs(float(np.mean(f)) - m) <= 0.03 and p > 0.05
         rows.append((f"best fitness after {G} generations, {arena:g} m", cell, ref, _verdict(ok)))
     order = sorted(finals, key=lambda a: -float(np.mean(finals[a])))
     pvals = {

@@ -204,15 +204,15 @@ PRESET_CASE = (1500, 14)  # where a preset's model is timed beside the kinematic
 
 def run_bench(
     cases=DEFAULT_CASES, duration: float = PAPER_DURATION, ref_duration: float | None = 5.0,
-    progress=print, presets: dict[str, dict] | None = None,
+    progress=print, presets: dict[str, dict] | None = None, preset_case=PRESET_CASE,
 ) -> list[BenchRow]:  # fmt: skip
     """Run every (S, N) case and print the table; then each preset's model (name -> SimConfig
-    overrides) at PRESET_CASE beside the kinematic model there, timed back to back (no
+    overrides) at preset_case (S, N) beside the kinematic model there, timed back to back (no
     reference: it is the kinematic model's). Taichi must be initialised."""
     rows = []
     plan = [(S, N, ("kinematic", {}), ref_duration) for S, N in cases]
     for name, sim in (presets or {}).items():
-        plan += [(*PRESET_CASE, ("kinematic", {}), None), (*PRESET_CASE, (name, sim), None)]
+        plan += [(*preset_case, ("kinematic", {}), None), (*preset_case, (name, sim), None)]
     for S, N, model, ref_d in plan:
         row = bench_case(S, N, duration=duration, ref_duration=ref_d, model=model)
         row.model = model[0]

@@ -28,7 +28,7 @@ from nbclient import NotebookClient
 
 from taichi_swarm import analysis as an
 from taichi_swarm import cli
-from taichi_swarm.analysis import style
+from taichi_swarm.analysis import study_numbers, style
 from taichi_swarm.analysis.figures_behaviour import order_peaks
 from taichi_swarm.config import SimConfig
 from taichi_swarm.study.behaviour import record_behaviour
@@ -188,7 +188,7 @@ def test_landscape():
 
 def test_efficacy():
     evo = evolution_ds()
-    fig = an.plot_efficacy(evo)
+    fig = an.plot_efficacy(evo, show_study=False)
     (ax,) = fig.axes
     assert len(ax.lines) == 3 and len(ax.collections) == 3  # mean line and sd band per arena
     assert ax.get_xlabel() == "generation" and "fitness" in ax.get_ylabel()
@@ -197,7 +197,14 @@ def test_efficacy():
         assert line.get_color() == style.arena_colour(arena)
     labels = [t.get_text() for t in fig.legends[0].get_texts()]
     assert labels == ["10 m (4 runs)", "30 m (4 runs)", "45 m (4 runs)"]
-    # Once the runs reach the study's 100 generations, its final mean ± sd is drawn too.
+    # the study's logged mean best-so-far (dashed, 30 runs) over the same generations
+    fig = an.plot_efficacy(evo)
+    study = [ln for ln in fig.axes[0].lines if ln.get_linestyle() == "--"]
+    assert len(study) == 3 and len(fig.axes[0].collections) == 6
+    curves = study_numbers.study_curves()
+    assert np.allclose(study[0].get_ydata(), curves[10.0]["best_so_far_mean"][:5])
+    assert study[0].get_ydata()[0] == pytest.approx(0.269, abs=5e-4)  # SPEC section 9
+    # Once the runs reach the study's 100 generations, the paper text's final mean ± sd too.
     fig = an.plot_efficacy(evolution_ds(gens=100))
     assert len(fig.axes[0].containers) == 3
 
@@ -307,7 +314,9 @@ def test_comparison_table():
     lines = md.splitlines()
     assert lines[0].startswith("| quantity | this experiment | study")
     assert all(ln.startswith("|") and ln.endswith("|") for ln in lines)
-    assert "0.46 ± 0.038" in md and "0.39 ± 0.055" in md and "0.33 ± 0.040" in md
+    # like with like: the study's logged best-so-far after 100 generations, with Mann-Whitney
+    assert "0.536 ± " in md and "0.467 ± " in md and "0.392 ± " in md
+    assert md.count("Mann–Whitney p = ") == 3 and "paper's text 0.46" in md
     assert "N = 14" in md and "not available" not in md
     empty = an.comparison_table()
     assert empty.count("not available") == 4

@@ -109,3 +109,15 @@ def test_memory_measurement_in_a_subprocess():
     assert "| recording_chunk | 4 x 14 | 2 s |" in memory.format_memory([row])
     with pytest.raises(ValueError, match="memory case"):
         memory.measure("nothing")
+
+
+def test_a_preset_is_timed_beside_the_kinematic_model():
+    preset = {"wheel_efficiency": 0.6, "body_wheel_base": 0.095, "contact_friction": 0.8}
+    lines = []
+    rows = bench.run_bench([(2, 5)], duration=1.0, ref_duration=None, progress=lines.append,
+                           presets={"paper": preset}, preset_case=(3, 5))  # fmt: skip
+    assert [(r.model, r.n_swarms) for r in rows] == [("kinematic", 2), ("kinematic", 3),
+                                                      ("paper", 3)]  # fmt: skip
+    assert all(r.taichi_evals_per_s > 0 and r.ref_evals_per_s is None for r in rows[1:])
+    table = lines[-1]
+    assert "| model | S swarms |" in table and "| paper | 3 | 5 |" in table
