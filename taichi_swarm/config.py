@@ -13,6 +13,7 @@ import json
 import math
 import numbers
 import tomllib
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, NoReturn
@@ -276,9 +277,18 @@ def load_toml(path: str | Path) -> dict[str, Any]:
         raise ValueError(f"config: no such file {str(path)!r}")
     try:
         with path.open("rb") as fh:
-            return tomllib.load(fh)
+            data = tomllib.load(fh)
     except tomllib.TOMLDecodeError as exc:
         raise ValueError(f"config: {path} is not valid TOML ({exc})") from None
+    except UnicodeDecodeError as exc:
+        raise ValueError(f"config: {path} is not UTF-8 text, so not a TOML file (byte "
+                         f"{exc.start} cannot be decoded)") from None  # fmt: skip
+    except OSError as exc:
+        raise ValueError(f"config: {path} cannot be read ({exc.strerror or exc})") from None
+    if not data:
+        warnings.warn(f"config: {path} holds no settings; the built-in defaults apply",
+                      stacklevel=2)  # fmt: skip
+    return data
 
 
 __all__ = [

@@ -86,6 +86,22 @@ def test_load_toml_errors(tmp_path):
     assert SimConfig.from_toml(good, table="sim").n_robots == 5
 
 
+def test_a_binary_file_is_named_not_decoded(tmp_path):
+    binary = tmp_path / "model.toml"
+    binary.write_bytes(b"\x89PNG\r\n\x1a\n\xff\xfe\x00")
+    with pytest.raises(ValueError) as exc:
+        config.load_toml(binary)
+    assert str(exc.value).startswith(f"config: {binary} is not UTF-8 text")
+    assert "codec" not in str(exc.value)
+
+
+def test_an_empty_file_says_that_the_defaults_apply(tmp_path):
+    empty = tmp_path / "empty.toml"
+    empty.write_text("# nothing set yet\n")
+    with pytest.warns(UserWarning, match=f"config: {empty} holds no settings; the built-in"):
+        assert config.load_toml(empty) == {}
+
+
 # --------------------------------------------------------------------------------------------
 # SimConfig validation
 # --------------------------------------------------------------------------------------------
