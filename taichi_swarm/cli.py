@@ -96,6 +96,9 @@ def cmd_evolve(args: argparse.Namespace) -> int:
         seed=args.seed, arch=args.arch,
     )  # fmt: skip
     out = Path(args.out) if args.out else Path("runs") / exp.name
+    from .sim.limits import check_fits
+
+    check_fits(exp.simulators())  # memory, before Taichi starts and before any file is written
     from .study.evolve import run_evolution  # imports Taichi: only once the input is checked
     from .study.summary import format_summary, summarize
 

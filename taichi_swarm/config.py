@@ -24,6 +24,9 @@ NEIGHBOUR_SEARCHES = ("auto", "all_pairs", "grid")
 # "auto" uses the uniform grid for swarms of more robots than this: at and below it all pairs are
 # as fast or faster (measured crossover, docs/model.md); the results are the same either way.
 GRID_THRESHOLD = 50
+# The most robots in one swarm (docs/model.md, "Limits"): spawning and the neighbour grid scale
+# linearly, but a 600 s rollout of 10 000 robots already takes about 20 s per swarm on 2 cores.
+MAX_ROBOTS = 10_000
 N_INPUTS = 9  # s = [d0..d3 - 1, h0..h3 / pi, g / 127.5 - 1]   (SPEC section 3)
 N_HIDDEN = 9
 N_OUTPUTS = 2
@@ -147,6 +150,9 @@ class SimConfig:
         ):  # fmt: skip
             check_non_negative(name, getattr(self, name))
         check_int("n_robots", self.n_robots)
+        if self.n_robots > MAX_ROBOTS:
+            fail("n_robots", f"at most {MAX_ROBOTS} robots (MAX_ROBOTS, docs/model.md)",
+                 self.n_robots)  # fmt: skip
         check_int("collision_iterations", self.collision_iterations, minimum=0)
         check_int("spawn_max_draws", self.spawn_max_draws)
         check_bool("walls", self.walls)
@@ -294,5 +300,5 @@ def load_toml(path: str | Path) -> dict[str, Any]:
 __all__ = [
     "SimConfig", "check_keys", "load_toml", "LANDSCAPES", "CONTROLLERS", "NEIGHBOUR_SEARCHES",
     "GENOME_SIZE", "STUDY_DURATION", "FieldError", "fail", "is_int", "is_number", "check_int",
-    "check_positive", "check_non_negative", "check_bool", "check_choice",
+    "check_positive", "check_non_negative", "check_bool", "check_choice", "MAX_ROBOTS",
 ]  # fmt: skip

@@ -130,6 +130,7 @@ def test_an_empty_file_says_that_the_defaults_apply(tmp_path):
         ("n_robots", -14),
         ("n_robots", 2.5),
         ("n_robots", True),
+        ("n_robots", config.MAX_ROBOTS + 1),
         ("collision_iterations", -1),
         ("spawn_max_draws", 0),
         ("landscape", "hill"),

@@ -105,12 +105,13 @@ def spawn_one(cfg: SimConfig, seed: int) -> tuple[np.ndarray, np.ndarray]:
     n = cfg.n_robots
     centre, w = spawn_box(cfg, rng)
     placed = np.empty((n, 2))
-    spacing2 = cfg.spawn_spacing**2
+    near = _SpacingGrid(centre - w / 2, cfg.spawn_spacing)
     for i in range(n):
         for _ in range(cfg.spawn_max_draws):
             p = centre + rng.uniform(-w / 2, w / 2, size=2)
-            if i == 0 or np.min(np.sum((placed[:i] - p) ** 2, axis=1)) >= spacing2:
+            if near.free(p):
                 placed[i] = p
+                near.add(p)
                 break
         else:
             raise ValueError(
@@ -119,6 +120,42 @@ def spawn_one(cfg: SimConfig, seed: int) -> tuple[np.ndarray, np.ndarray]:
             )
     headings = wrap_angles(rng.uniform(0.0, 2 * np.pi, size=n))
     return placed, headings
+
+
+class _SpacingGrid:
+    """The robots placed so far, in square cells a little wider than the spacing, so that the
+    spacing test of a draw looks at the 3 x 3 cells around it instead of every robot (linear
+    instead of quadratic in N). The test is the all-pairs one, bit for bit: a robot in another
+    cell is more than a cell side, hence more than the spacing, away along one axis, and every
+    robot it does look at gives the same d^2 = dx^2 + dy^2 in float64 as the all-pairs test."""
+
+    def __init__(self, origin: np.ndarray, spacing: float):
+        self.x0, self.y0 = float(origin[0]), float(origin[1])
+        self.spacing2 = spacing**2
+        self.side = spacing * 1.001 + 1e-9
+        self.cells: dict[tuple[int, int], list[tuple[float, float]]] = {}
+
+    def _cell(self, x: float, y: float) -> tuple[int, int]:
+        return math.floor((x - self.x0) / self.side), math.floor((y - self.y0) / self.side)
+
+    def free(self, p: np.ndarray) -> bool:
+        """Whether p is at least the spacing from every robot placed (d^2 >= spacing^2)."""
+        if self.spacing2 == 0.0:
+            return True
+        x, y = float(p[0]), float(p[1])
+        cx, cy = self._cell(x, y)
+        for gx in (cx - 1, cx, cx + 1):
+            for gy in (cy - 1, cy, cy + 1):
+                for qx, qy in self.cells.get((gx, gy), ()):
+                    dx, dy = qx - x, qy - y
+                    if dx * dx + dy * dy < self.spacing2:
+                        return False
+        return True
+
+    def add(self, p: np.ndarray) -> None:
+        if self.spacing2 > 0.0:
+            x, y = float(p[0]), float(p[1])
+            self.cells.setdefault(self._cell(x, y), []).append((x, y))
 
 
 def spawn(cfg: SimConfig, seeds) -> tuple[np.ndarray, np.ndarray]:

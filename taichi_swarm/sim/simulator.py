@@ -16,7 +16,7 @@ import numpy as np
 
 from .. import backend
 from ..config import GENOME_SIZE, N_HIDDEN, N_INPUTS, SimConfig, check_int, fail, is_int
-from . import kernels_common, kernels_general, kernels_lanes, landscapes, neighbours, seeds
+from . import kernels_common, kernels_general, kernels_lanes, landscapes, limits, neighbours, seeds
 
 CHUNK_PERIODS = 500  # periods per launch; f32 chunk sums of f_k stay accurate to ~1e-6
 RECORD_BUDGET = 256 * 2**20  # bytes of device buffers for recording positions and headings
@@ -104,6 +104,7 @@ class Simulator:
         self.cfg = cfg
         self.n_swarms = S = int(n_swarms)
         N = cfg.n_robots
+        limits.check_fits([(cfg, S)])  # the field grid and arrays, before allocating any
         self.grid = landscapes.field_grid(cfg)
         self._params = kernels_common.make_params(cfg)
         if kernel not in KERNELS:

@@ -15,6 +15,7 @@ import h5py
 import numpy as np
 
 from ..backend import backend_info
+from ..sim.limits import check_fits
 from ..sim.seeds import arena_millimetres, retest_seeds
 from .experiment import RetestConfig
 from .h5io import atomic_file, now, provenance, scale, write_array
@@ -40,6 +41,11 @@ def record_behaviour(runs_dir: str | Path, rc: RetestConfig, out: str | Path | N
         raise ValueError(f"--arena: none of {list(rc.arenas)} has a best controller")
     seed = exp.seed if rc.seed is None else rc.seed
     R = rc.repetitions
+    cfgs = {}
+    for arena in arenas:
+        cfg = exp.sim_config(arena)
+        cfgs[arena] = cfg if rc.duration is None else cfg.replace(duration=float(rc.duration))
+        check_fits([(cfgs[arena], R)])  # memory of every arena, before the first one runs
     with atomic_file(path) as f:
         f.attrs.update(schema_version=SCHEMA_VERSION, kind="behaviour", status="complete")
         f.attrs.update(
@@ -49,9 +55,7 @@ def record_behaviour(runs_dir: str | Path, rc: RetestConfig, out: str | Path | N
             **provenance(backend_info()),
         )
         for arena in arenas:
-            cfg = exp.sim_config(arena)
-            if rc.duration is not None:
-                cfg = cfg.replace(duration=float(rc.duration))
+            cfg = cfgs[arena]
             ctl = best[arena]
             g = f.create_group(f"arena{arena:g}")
             g.attrs.update(

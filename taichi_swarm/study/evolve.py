@@ -20,6 +20,7 @@ import numpy as np
 from .. import backend
 from ..config import FieldError, SimConfig
 from ..sim.evaluate import evaluate
+from ..sim.limits import check_fits
 from ..sim.seeds import PURPOSES, de_generator, reservoir, spawn_seeds
 from . import h5io, runlog
 from .experiment import ExperimentConfig
@@ -84,6 +85,7 @@ def run_evolution(
         )  # fmt: skip
     if resume and not existing:
         raise FieldError("resume", f"{out_dir} holds no experiment to resume")
+    check_fits(exp.simulators())  # field grids and arrays, before any file is written
     arenas = []
     for arena in exp.arenas:
         cfg = exp.sim_config(arena)

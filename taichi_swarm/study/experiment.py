@@ -28,6 +28,7 @@ from typing import Any
 
 from ..backend import ARCHES
 from ..config import (
+    MAX_ROBOTS,
     SimConfig,
     check_choice,
     check_int,
@@ -97,6 +98,12 @@ class ExperimentConfig:
         except ValueError as exc:
             msg = str(exc)
             raise ValueError(msg if msg.startswith("sim") else f"sim.{msg}") from None
+
+    def simulators(self) -> list[tuple[SimConfig, int]]:
+        """(model, swarms) of the batched simulator each arena's evolution runs: every run's
+        candidates x repetitions at once (what `sim.limits.check_fits` checks up front)."""
+        swarms = self.runs * self.de.population * self.repetitions
+        return [(self.sim_config(a), swarms) for a in self.arenas]
 
     def arena_folder(self, arena: float) -> str:
         """Directory name of an arena: arena10, arena30, arena12.5."""
@@ -188,8 +195,8 @@ class RetestConfig:
                 raise ValueError(f"{self.kind}.arenas: expected distinct sizes, got {a!r}")
             object.__setattr__(self, "arenas", tuple(float(x) for x in a))
         s = self.sizes if isinstance(self.sizes, list | tuple) else (self.sizes,)
-        if not s or not all(is_int(n) and n >= 1 for n in s):
-            fail(f"{self.kind}.sizes", "swarm sizes >= 1", s)
+        if not s or not all(is_int(n) and 1 <= n <= MAX_ROBOTS for n in s):
+            fail(f"{self.kind}.sizes", f"swarm sizes from 1 to {MAX_ROBOTS}", s)
         if len(set(s)) != len(s):
             raise ValueError(f"{self.kind}.sizes: expected distinct swarm sizes, got {s!r}")
         object.__setattr__(self, "sizes", tuple(s))

@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from ..backend import backend_info
+from ..sim.limits import check_fits
 from ..sim.seeds import arena_millimetres, retest_seeds
 from .experiment import ExperimentConfig, RetestConfig
 from .h5io import atomic_file, now, provenance, write_array
@@ -45,6 +46,8 @@ def crossval(exp: ExperimentConfig, best: dict[float, Controller], rc: RetestCon
     ctrl = sorted(best)
     genomes = np.stack([best[a].genome for a in ctrl])
     reservoirs = np.stack([best[a].reservoir for a in ctrl])
+    for arena in tests:  # memory of every condition, before the first one runs
+        check_fits([(_cfg(exp, arena, rc), len(ctrl) * rc.repetitions)])
     fit = np.empty((len(ctrl), len(tests), rc.repetitions))
     seeds = np.empty((len(tests), rc.repetitions), dtype=np.uint64)
     for t, arena in enumerate(tests):
@@ -62,6 +65,9 @@ def scalability(exp: ExperimentConfig, best: dict[float, Controller], rc: Retest
     if not ctrl:
         raise ValueError(f"--arena: none of {list(rc.arenas)} has a best controller")
     R, nmax = rc.repetitions, max(rc.sizes)
+    for a in ctrl:  # memory of every condition, before the first one runs
+        for N in rc.sizes:
+            check_fits([(_cfg(exp, a, rc).replace(n_robots=N), R)])
     fit = np.empty((len(ctrl), len(rc.sizes), R))
     final = np.full((len(ctrl), len(rc.sizes), R, nmax, 2), np.nan, dtype=np.float32)
     seeds = np.empty((len(ctrl), len(rc.sizes), R), dtype=np.uint64)

@@ -95,6 +95,52 @@ def test_impossible_spawn_is_a_clear_error():
     np.testing.assert_array_equal(pos, p0.astype(np.float32))
 
 
+def all_pairs_spawn(cfg: ts.SimConfig, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """SPEC section 6 with the spacing test against every robot placed (the earlier code)."""
+    rng = np.random.default_rng(int(seed))
+    centre, w = seedlib.spawn_box(cfg, rng)
+    placed = np.empty((cfg.n_robots, 2))
+    for i in range(cfg.n_robots):
+        for _ in range(cfg.spawn_max_draws):
+            p = centre + rng.uniform(-w / 2, w / 2, size=2)
+            if i == 0 or np.min(np.sum((placed[:i] - p) ** 2, axis=1)) >= cfg.spawn_spacing**2:
+                placed[i] = p
+                break
+    return placed, seedlib.wrap_angles(rng.uniform(0.0, 2 * np.pi, size=cfg.n_robots))
+
+
+@pytest.mark.parametrize(("n", "spacing", "box", "walls"), [
+    (14, 0.4, 3.0, False), (50, 0.4, 3.0, True), (300, 0.4, 3.0, False),
+    (80, 0.55, 2.5, False),  # dense: many rejected draws
+    (40, 0.0, 3.0, False),  # no spacing at all
+])  # fmt: skip
+def test_spawn_grid_gives_the_all_pairs_spawn_bit_for_bit(n, spacing, box, walls):
+    cfg = ts.SimConfig(arena_size=30.0, n_robots=n, spawn_spacing=spacing, spawn_box=box,
+                       walls=walls)  # fmt: skip
+    for seed in [*SEEDS.tolist(), *range(100, 110)]:
+        got, want = seedlib.spawn_one(cfg, seed), all_pairs_spawn(cfg, seed)
+        np.testing.assert_array_equal(got[0], want[0])
+        np.testing.assert_array_equal(got[1], want[1])
+
+
+def test_spawning_scales_linearly_in_n():
+    """The spacing test looks at nearby cells only: 8x the robots cost about 8x, not 64x."""
+    import time
+
+    def seconds(n: int) -> float:
+        cfg = ts.SimConfig(arena_size=30.0, n_robots=n)
+        best = math.inf
+        for seed in range(3):
+            t = time.perf_counter()
+            seedlib.spawn_one(cfg, seed)
+            best = min(best, time.perf_counter() - t)
+        return best
+
+    small, large = seconds(1000), seconds(8000)
+    assert large < 24 * small, (small, large)
+    assert large < 2.0  # the all-pairs test took about 2 s here
+
+
 def test_same_seed_same_spawn_and_independent_of_batch():
     cfg = ts.SimConfig(arena_size=30.0)
     a = seedlib.spawn(cfg, [5, 6, 7])

@@ -775,6 +775,7 @@ BAD = [
     ("scalability", "repetitions", -3),
     ("scalability", "sizes", [0]),
     ("scalability", "sizes", []),
+    ("scalability", "sizes", [14, 100_000]),  # above MAX_ROBOTS
     ("behaviour", "duration", -1),
     ("crossval", "duration", 0),
     ("crossval", "arenas", [-10.0]),
