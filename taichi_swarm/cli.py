@@ -80,8 +80,9 @@ def cmd_bench(args: argparse.Namespace) -> int:
 
             payload["agreement"] = run_agreement("cpu", arch)
     if args.out:
-        with open(args.out, "w") as fh:
-            json.dump(payload, fh, indent=1, default=float)
+        from .study.fsio import write_atomic
+
+        write_atomic(args.out, json.dumps(payload, indent=1, default=float))
         print(f"written: {args.out}")
     return 0
 
@@ -343,8 +344,14 @@ def main(argv: list[str] | None = None) -> int:
     try:
         apply_config(parser, argv, args)
         return int(args.func(args) or 0)
-    except (ValueError, RuntimeError, FileExistsError, FileNotFoundError) as exc:
+    except (ValueError, RuntimeError) as exc:
         print(f"error: {_flag_words(exc)}", file=sys.stderr)
+        return 2
+    except OSError as exc:  # the file system: one line naming the path, as PathError does
+        from .study.fsio import path_error
+
+        where = exc.filename or exc.filename2 or "file system"
+        print(f"error: {_flag_words(path_error(exc, where))}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)

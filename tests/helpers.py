@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import errno
 import os
 import platform
 import subprocess
@@ -59,3 +60,50 @@ def assert_versions(attrs) -> None:
     assert attrs["numpy_version"] == np.__version__
     assert attrs["h5py_version"] == h5py.__version__
     assert attrs["hdf5_version"] == h5py.version.hdf5_version
+
+
+class FullDisk:
+    """os.write as on a disk with `budget` bytes left: a write past it writes what fits and
+    raises ENOSPC (monkeypatched in; `written` counts the bytes that went through)."""
+
+    def __init__(self, monkeypatch, budget: float = float("inf")):
+        self.budget, self.written, self._write = budget, 0, os.write
+        monkeypatch.setattr(os, "write", self)
+
+    def __call__(self, fd, data) -> int:
+        room = self.budget - self.written
+        if room <= 0:
+            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+        n = self._write(fd, bytes(data[: int(min(room, len(data)))]))
+        self.written += n
+        return n
+
+
+def read_only(monkeypatch, root: Path) -> None:
+    """Every change under `root` fails with EROFS, as on a read-only mount (chmod does not
+    stop root): os.open for writing, mkdir, rename, replace, unlink, rmdir."""
+    root = str(Path(root).resolve())
+
+    def under(path) -> bool:
+        return str(Path(os.fsdecode(path)).resolve()).startswith(root)
+
+    def refuse(path):
+        raise OSError(errno.EROFS, os.strerror(errno.EROFS), os.fsdecode(path))
+
+    real_open = os.open
+    writing = os.O_WRONLY | os.O_RDWR | os.O_CREAT | os.O_TRUNC
+
+    def fake_open(path, flags, *args, **kwargs):
+        if flags & writing and under(path):
+            refuse(path)
+        return real_open(path, flags, *args, **kwargs)
+
+    monkeypatch.setattr(os, "open", fake_open)
+    for name in ("mkdir", "unlink", "rmdir", "remove"):
+        real = getattr(os, name)
+        monkeypatch.setattr(os, name, lambda p, *a, _real=real, **k: refuse(p) if under(p)
+                            else _real(p, *a, **k))  # fmt: skip
+    for name in ("replace", "rename"):
+        real = getattr(os, name)
+        monkeypatch.setattr(os, name, lambda s, d, *a, _real=real, **k: refuse(d) if under(d)
+                            else _real(s, d, *a, **k))  # fmt: skip

@@ -7,6 +7,7 @@ title. GIF through Pillow; MP4 through ffmpeg, which must be on PATH.
 from __future__ import annotations
 
 import shutil
+import subprocess
 from pathlib import Path
 
 import numpy as np
@@ -15,6 +16,7 @@ from matplotlib.collections import LineCollection
 from matplotlib.patches import Rectangle
 
 from ..config import fail, is_int, is_number
+from ..study import fsio, interrupts
 from .figures_behaviour import _towards_centre, draw_field, draw_robots, square_view
 from .loaders import load_behaviour, sim_config_of
 from .style import arena_colour, new_figure, styled
@@ -131,7 +133,7 @@ def animate(
     update(int(frames[0]))
     fig.canvas.draw()  # lay out once (constrained), then keep that layout for every frame
     fig.set_layout_engine("none")
-    out.parent.mkdir(parents=True, exist_ok=True)
+    fsio.make_dirs(out.parent)
     tmp = out.with_name(f".{out.stem}.part{out.suffix}")
     writer = _GifWriter(fps=fps) if out.suffix.lower() == ".gif" else FFMpegWriter(fps=fps)
     try:
@@ -139,9 +141,15 @@ def animate(
             for k in frames:
                 update(int(k))
                 writer.grab_frame()
-        tmp.replace(out)
+        with interrupts.deferred():
+            tmp.replace(out)
+    except OSError as exc:
+        raise fsio.path_error(exc, out) from None
+    except subprocess.CalledProcessError:  # ffmpeg failed: say why, if the disk knows
+        why = fsio.probe(tmp)
+        raise fsio.PathError(out, fsio.REASONS.get(why, "ffmpeg could not write it")) from None
     finally:
-        tmp.unlink(missing_ok=True)
+        fsio.discard(tmp)
     return out
 
 

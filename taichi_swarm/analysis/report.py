@@ -13,7 +13,7 @@ import warnings
 from collections.abc import Callable, Iterable
 from pathlib import Path
 
-from ..study import retests
+from ..study import fsio, retests
 from ..study.behaviour import format_behaviour, read_summary
 from ..study.rundir import RETEST_AXIS, load_experiment
 from . import study_numbers
@@ -81,7 +81,7 @@ def write_report(
         if fmt not in ("png", "pdf", "svg"):
             raise ValueError(f"--formats: expected png, pdf or svg, got {fmt!r}")
     out = Path(out) if out is not None else runs_dir / "report"
-    out.mkdir(parents=True, exist_ok=True)
+    fsio.make_dirs(out)
     data, missing = load_all(runs_dir)
     written = []
     for name, func, key in FIGURES:
@@ -97,7 +97,7 @@ def write_report(
         written.append((name, func, paths))
         echo(f"figure: {', '.join(str(p) for p in paths)}")
     md = report_markdown(runs_dir, exp, data, missing, written, formats)
-    (out / "report.md").write_text(md)
+    fsio.write_atomic(out / "report.md", md)
     echo(f"written: {out / 'report.md'}")
     return out
 

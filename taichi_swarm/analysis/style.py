@@ -10,6 +10,7 @@ in a notebook (after `%matplotlib inline`) like any other figure.
 from __future__ import annotations
 
 import functools
+import io
 from collections.abc import Callable, Iterable
 from pathlib import Path
 
@@ -18,6 +19,8 @@ import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.colors import LinearSegmentedColormap
 from matplotlib.figure import Figure
+
+from ..study import fsio
 
 # Okabe-Ito palette (https://jfly.uni-koeln.de/color/), colour-blind safe.
 OKABE_ITO = {
@@ -120,14 +123,16 @@ def significance_mark(p: float) -> str:
 
 
 def save_figure(fig: Figure, stem: str | Path, formats: Iterable[str] = ("png", "pdf")) -> list:
-    """Write fig as stem.png, stem.pdf, ...; returns the paths."""
+    """Write fig as stem.png, stem.pdf, ...; returns the paths. Each file is rendered in
+    memory and written atomically (`fsio.write_atomic`): a full disk leaves no partial file."""
     stem = Path(stem)
-    stem.parent.mkdir(parents=True, exist_ok=True)
     paths = []
     for fmt in formats:
         path = stem.with_suffix(f".{fmt}")
+        buf = io.BytesIO()
         with matplotlib.rc_context(RC):
-            fig.savefig(path, format=fmt, dpi=DPI, metadata=_metadata(fmt))
+            fig.savefig(buf, format=fmt, dpi=DPI, metadata=_metadata(fmt))
+        fsio.write_atomic(path, buf.getbuffer())
         paths.append(path)
     return paths
 

@@ -22,7 +22,7 @@ from ..config import FieldError, SimConfig
 from ..sim.evaluate import evaluate
 from ..sim.limits import check_fits
 from ..sim.seeds import PURPOSES, de_generator, reservoir, spawn_seeds
-from . import h5io, runlog
+from . import fsio, h5io, runlog
 from .experiment import ExperimentConfig
 from .optimisers.de import DEState, DifferentialEvolution
 from .rundir import existing_outputs, load_experiment, run_paths, write_json_atomic
@@ -110,9 +110,9 @@ def run_evolution(
     if overwrite:
         for p in existing:
             p.unlink()
-    out_dir.mkdir(parents=True, exist_ok=True)
+    fsio.make_dirs(out_dir)
     for stale in out_dir.glob("arena*/run*.h5.tmp"):
-        stale.unlink()  # a crash mid-commit; the committed file beside it is intact
+        fsio.discard(stale)  # a crash mid-commit; the committed file beside it is intact
     write_json_atomic(out_dir / "experiment.json", exp.to_dict())
     g_start = min((done[p]["generations"] if p in done else 0
                    for a in arenas for p in a.paths), default=0)  # fmt: skip

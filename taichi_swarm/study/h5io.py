@@ -1,23 +1,30 @@
-"""Shared HDF5 plumbing: atomic file replacement, provenance attributes, dimension scales.
+"""Shared HDF5 plumbing: atomic files, provenance attributes, dimension scales.
 
-Every file the package writes (run logs, re-tests) goes through `atomic_replace`: the data is
-written to a temporary file beside the target, fsynced, and renamed over it, so a reader never
-sees a half-written file and a crash never destroys the previous one.
+Every HDF5 file the package writes (run logs, re-tests) goes through `atomic_file`: the file
+is built (or edited) in memory and its bytes go through `fsio.write_atomic` (a temporary file
+beside the target, fsynced, renamed over it), so a reader never sees a half-written file, a
+crash never destroys the previous one, and a full disk or a read-only file system is one clean
+error naming the file: HDF5 itself never writes to the disk, so it never meets a failed write
+(on which it prints raw text, leaks handles and can crash the process).
 """
 
 from __future__ import annotations
 
 import contextlib
 import datetime as _dt
+import gc
+import io
 import os
 import platform
-import shutil
 import subprocess
+import sys
 from pathlib import Path
 from typing import Any
 
 import h5py
 import numpy as np
+
+from . import fsio, interrupts
 
 
 def now() -> str:
@@ -86,37 +93,75 @@ def attach(ds: h5py.Dataset, group: h5py.Group, dims: tuple[str, ...]) -> None:
         ds.dims[axis].attach_scale(group[dim])
 
 
-def atomic_replace(tmp: Path, path: Path) -> None:
-    with open(tmp, "rb+") as fh:
-        os.fsync(fh.fileno())
-    os.replace(tmp, path)
-    try:
-        fd = os.open(path.parent, os.O_RDONLY)
-        try:
-            os.fsync(fd)
-        finally:
-            os.close(fd)
-    except OSError:  # some filesystems cannot fsync a directory
-        pass
+IN_MEMORY_BYTES = 256 * 2**20  # files up to this size are built in memory (all but huge ones)
 
 
 @contextlib.contextmanager
-def atomic_file(path: str | Path, mode: str = "w"):
-    """Write the HDF5 file at `path` atomically: yields an open temporary file, new (mode "w")
-    or a copy of the existing one to edit (mode "a"), and renames it over `path` on success;
-    on failure the temporary file is removed and `path` is untouched."""
+def atomic_file(path: str | Path, mode: str = "w", size_hint: int = 0):
+    """Write the HDF5 file at `path` atomically: yields an open file, new (mode "w") or the
+    existing one to edit (mode "a"), and replaces `path` with it when the block succeeds; on
+    failure `path` is untouched and no temporary file is left. Files are built in memory and
+    written by `fsio.write_atomic`; a new file expected to pass IN_MEMORY_BYTES (`size_hint`,
+    uncompressed bytes) is streamed to its temporary file instead, after a check that the disk
+    has room for it. Errors of the file system are `fsio.PathError`s naming `path`."""
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    if mode == "a":
-        shutil.copyfile(path, tmp)
-    try:
-        with h5py.File(tmp, mode) as f:
+    if mode == "w" and size_hint > IN_MEMORY_BYTES:
+        with _streamed(path, size_hint) as f:
             yield f
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
-    atomic_replace(tmp, path)
+        return
+    data = fsio.read_bytes(path) if mode == "a" else b""
+    buf = io.BytesIO(data)
+    try:
+        f = h5py.File(buf, "r+" if mode == "a" else "w")
+    except OSError as exc:
+        raise ValueError(f"{path}: not a readable HDF5 file ({exc})") from None
+    with f:
+        yield f
+    fsio.write_atomic(path, buf.getbuffer())
+
+
+@contextlib.contextmanager
+def _streamed(path: Path, size_hint: int):
+    """atomic_file for a big new file: HDF5 writes its temporary file directly."""
+    fsio.make_dirs(path.parent)
+    free = fsio.free_bytes(path.parent)
+    if free is not None and free < size_hint:
+        raise fsio.PathError(path, f"no space left on device (it may need {size_hint / 2**20:.0f} "
+                             f"MiB; {free / 2**20:.0f} MiB are free)")  # fmt: skip
+    tmp = fsio.temporary(path)
+    hook = sys.unraisablehook
+    sys.unraisablehook = _quiet_h5py(hook)  # a failed HDF5 write also fails in its deallocators
+    try:
+        try:
+            f = h5py.File(tmp, "w")
+            try:
+                yield f
+            finally:
+                with interrupts.deferred():
+                    f.close()
+            with interrupts.deferred():
+                with open(tmp, "rb+") as fh:
+                    os.fsync(fh.fileno())
+                os.replace(tmp, path)
+                fsio.fsync_dir(path.parent)
+        except (OSError, RuntimeError) as exc:
+            if isinstance(exc, RuntimeError) and fsio.probe(tmp) is None:
+                raise  # not the file system's doing
+            error = fsio.path_error(exc, path)
+            raise error from None
+        finally:
+            fsio.discard(tmp)
+            gc.collect()
+    finally:
+        sys.unraisablehook = hook
+
+
+def _quiet_h5py(hook):
+    def quiet(unraisable):
+        if "h5py" not in repr(getattr(unraisable, "object", "")):
+            hook(unraisable)
+
+    return quiet
 
 
 def write_array(group: h5py.Group, name: str, data, dims: tuple[str, ...], **kw) -> h5py.Dataset:

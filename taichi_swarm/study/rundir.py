@@ -13,7 +13,6 @@ Every reader of these paths goes through this module; an arena's folder name is 
 from __future__ import annotations
 
 import json
-import os
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
@@ -22,7 +21,7 @@ import h5py
 import numpy as np
 
 from ..config import SimConfig
-from . import runlog
+from . import fsio, runlog
 from .experiment import ExperimentConfig
 
 EXPERIMENT_FILE = "experiment.json"
@@ -48,12 +47,7 @@ def existing_outputs(out_dir: Path) -> list[Path]:
 
 
 def write_json_atomic(path: Path, data: dict) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "w") as fh:
-        json.dump(data, fh, indent=1, sort_keys=True)
-        fh.flush()
-        os.fsync(fh.fileno())
-    os.replace(tmp, path)
+    fsio.write_atomic(path, json.dumps(data, indent=1, sort_keys=True))
 
 
 def load_experiment(out_dir: Path) -> ExperimentConfig:

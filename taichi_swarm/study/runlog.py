@@ -20,8 +20,9 @@ Schema (version 1) of `runs/<experiment>/arena<L>/run<k>.h5`; read it with h5py 
 - group `checkpoint`: population, fitness, best_genome, best_fitness of the last generation,
   attributes generation (generations told) and rng_state (JSON): what `--resume` reads.
 
-Every commit writes a temporary copy, fsyncs it and `os.replace`s it over the old file, so a
-crash leaves either the previous generation's file or the new one, never a half-written file.
+Every commit builds the new file in memory, writes it to a temporary file, fsyncs it and
+`os.replace`s it over the old file (`h5io.atomic_file`), so a crash leaves either the previous
+generation's file or the new one, never a half-written file.
 """
 
 from __future__ import annotations
