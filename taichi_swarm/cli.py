@@ -6,6 +6,7 @@ Bad input exits with status 2 and a one-line `error: ...` (no traceback).
 from __future__ import annotations
 
 import argparse
+import signal
 import sys
 import time
 import warnings
@@ -13,7 +14,7 @@ from pathlib import Path
 
 from . import backend
 from .config import STUDY_DURATION, FieldError
-from .study.experiment import COMMAND_TABLES
+from .study import interrupts
 
 
 def _add_arch(p: argparse.ArgumentParser) -> None:
@@ -100,10 +101,12 @@ def cmd_evolve(args: argparse.Namespace) -> int:
     from .sim.limits import check_fits
 
     check_fits(exp.simulators())  # memory, before Taichi starts and before any file is written
-    from .study.evolve import run_evolution  # imports Taichi: only once the input is checked
-    from .study.summary import format_summary, summarize
+    with interrupts.deferred():  # imports Taichi: only once the input is checked
+        from .study.evolve import run_evolution, saved_generations
+        from .study.fsio import PathError
+        from .study.summary import format_summary, summarize
 
-    backend.init(exp.arch, cpu_threads=args.cpu_threads)
+        backend.init(exp.arch, cpu_threads=args.cpu_threads)
     info = backend.backend_info()
     print(f"experiment {exp.name!r}: arenas {list(exp.arenas)}, {exp.runs} runs, "
           f"{exp.de.generations} generations x {exp.de.population} candidates x "
@@ -113,30 +116,59 @@ def cmd_evolve(args: argparse.Namespace) -> int:
     try:
         run_evolution(exp, out, resume=args.resume, overwrite=args.overwrite,
                       show_progress=not args.quiet)  # fmt: skip
-    except KeyboardInterrupt:
-        print(f"interrupted: every finished generation is saved; continue with --resume "
-              f"--out {out}", file=sys.stderr)  # fmt: skip
-        return 130
-    print(f"evolution finished in {time.perf_counter() - t:.1f} s")
-    print(format_summary(summarize(out)))
+        print(f"evolution finished in {time.perf_counter() - t:.1f} s")
+        print(format_summary(summarize(out)))
+    except BaseException as exc:
+        signum = interrupts.received()
+        if signum is None and not isinstance(exc, PathError):
+            raise
+        state = _saved(out, saved_generations(out, exp), exp.de.generations)
+        if signum is None:  # a full disk or a read-only file system: and what is saved
+            raise PathError(exc.field, f"{exc.message} ({state[1]})") from None
+        print(f"interrupted ({signal.Signals(signum).name}){state[0]}", file=sys.stderr)
+        return 128 + signum
     print(f"run logs: {out}/arena*/run*.h5; summary: {out / 'summary.json'}")
     return 0
 
 
+def _saved(out: Path, held: tuple[int, int] | None, planned: int) -> tuple[str, str]:
+    """What an interrupted or failed `evolve` leaves in `out` (from the fewest and most
+    generations its runs hold), in words that are true now: the end of the line after
+    "interrupted (SIGINT)", and the same for the parentheses after an error."""
+    resume = f"--resume --out {out}"
+    if held is None:
+        return " before anything was written", "nothing was written"
+    fewest, most = held
+    if fewest == 0:
+        again = f"{resume} starts at generation 0"
+        if most == 0:
+            return f" before any generation was saved; {again}", f"no generation is saved; {again}"
+        return (f" before every run had saved a generation; {again}",
+                f"not every run has saved a generation; {again}")  # fmt: skip
+    if fewest >= planned:
+        text = f"all {fewest} generations are saved; {resume} finishes the experiment"
+        return f": {text}", text
+    which = f"generations 0–{fewest - 1} are" if fewest > 1 else "generation 0 is"
+    return f": {which} saved; continue with {resume}", f"{which} saved; continue with {resume}"
+
+
 def cmd_summary(args: argparse.Namespace) -> int:
-    from .study.rundir import load_experiment
-    from .study.summary import format_summary, summarize
+    with interrupts.deferred():
+        from .study.rundir import load_experiment
+        from .study.summary import format_summary, summarize
 
     exp = load_experiment(args.runs_dir)
-    backend.init(args.arch or exp.arch, cpu_threads=args.cpu_threads)
+    with interrupts.deferred():
+        backend.init(args.arch or exp.arch, cpu_threads=args.cpu_threads)
     print(format_summary(summarize(args.runs_dir)))
     print(f"written: {Path(args.runs_dir) / 'summary.json'}")
     return 0
 
 
 def cmd_retest(args: argparse.Namespace) -> int:
-    from .study.experiment import RetestConfig
-    from .study.rundir import load_experiment
+    with interrupts.deferred():
+        from .study.experiment import RetestConfig
+        from .study.rundir import load_experiment
 
     flags = dict(repetitions=args.repetitions, duration=args.duration, seed=args.seed,
                  arenas=tuple(args.arena) if args.arena else None)  # fmt: skip
@@ -144,13 +176,13 @@ def cmd_retest(args: argparse.Namespace) -> int:
         flags["sizes"] = tuple(args.sizes) if args.sizes else None
     rc = RetestConfig.load(args.command, args.config, **flags)
     exp = load_experiment(args.runs_dir)
-    from .study.retests import run_retest  # imports Taichi: only once the input is checked
+    with interrupts.deferred():  # imports Taichi: only once the input is checked
+        from .study.behaviour import record_behaviour
+        from .study.retests import run_retest
 
-    info = backend.init(args.arch or exp.arch, cpu_threads=args.cpu_threads)
+        info = backend.init(args.arch or exp.arch, cpu_threads=args.cpu_threads)
     print(f"backend: {info['arch']} ({info['device']})")
     if args.command == "behaviour":
-        from .study.behaviour import record_behaviour
-
         record_behaviour(args.runs_dir, rc, out=args.out, overwrite=args.overwrite)
     else:
         run_retest(args.command, args.runs_dir, rc, out=args.out, overwrite=args.overwrite)
@@ -158,21 +190,23 @@ def cmd_retest(args: argparse.Namespace) -> int:
 
 
 def cmd_report(args: argparse.Namespace) -> int:
-    import matplotlib
+    with interrupts.deferred():
+        import matplotlib
 
-    matplotlib.use("Agg")
-    from .analysis.report import write_report
+        matplotlib.use("Agg")
+        from .analysis.report import write_report
 
     write_report(args.runs_dir, out=args.out, formats=args.formats)
     return 0
 
 
 def cmd_animate(args: argparse.Namespace) -> int:
-    import matplotlib
+    with interrupts.deferred():
+        import matplotlib
 
-    matplotlib.use("Agg")
-    from .analysis.animation import animate
-    from .analysis.loaders import behaviour_arenas
+        matplotlib.use("Agg")
+        from .analysis.animation import animate
+        from .analysis.loaders import behaviour_arenas
 
     src = Path(args.behaviour)
     if not (src.is_file() or (src / "behaviour.h5").is_file()):
@@ -297,6 +331,8 @@ def _add_config(p: argparse.ArgumentParser, table: str) -> None:
 def apply_config(parser: argparse.ArgumentParser, argv: list[str] | None, args) -> None:
     """Fill the flags of `summary`, `report`, `animate` and `bench` that the command line did
     not give from the [command] table of --config (SPEC section 10: --config everywhere)."""
+    from .study.experiment import COMMAND_TABLES
+
     if args.command not in COMMAND_TABLES or not args.config:
         return
     from .config import check_keys, load_toml
@@ -338,6 +374,22 @@ def _flag_words(exc: Exception) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """The command line: one command, with SIGINT and SIGTERM handled alike throughout
+    (`study.interrupts`): an interrupt exits with 128 + the signal's number and one line, never a
+    traceback, and leaves no file half-written."""
+    with interrupts.handling():
+        try:
+            return _run(argv)
+        except BaseException as exc:
+            signum = interrupts.received()
+            if signum is None or isinstance(exc, SystemExit):
+                raise
+            print(f"interrupted ({signal.Signals(signum).name}); no file was left half-written",
+                  file=sys.stderr)  # fmt: skip
+            return 128 + signum
+
+
+def _run(argv: list[str] | None) -> int:
     warnings.showwarning = _one_line_warning
     parser = build_parser()
     args = parser.parse_args(argv)
@@ -345,17 +397,18 @@ def main(argv: list[str] | None = None) -> int:
         apply_config(parser, argv, args)
         return int(args.func(args) or 0)
     except (ValueError, RuntimeError) as exc:
+        if interrupts.received():
+            raise
         print(f"error: {_flag_words(exc)}", file=sys.stderr)
         return 2
     except OSError as exc:  # the file system: one line naming the path, as PathError does
+        if interrupts.received():
+            raise
         from .study.fsio import path_error
 
         where = exc.filename or exc.filename2 or "file system"
         print(f"error: {_flag_words(path_error(exc, where))}", file=sys.stderr)
         return 2
-    except KeyboardInterrupt:
-        print("interrupted", file=sys.stderr)
-        return 130
 
 
 if __name__ == "__main__":

@@ -15,6 +15,7 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
+import h5py
 import numpy as np
 
 from .. import backend
@@ -182,6 +183,24 @@ def _generation(exp: ExperimentConfig, a: ArenaRuns, g: int) -> None:
             "evaluation_seconds": seconds,
         }  # fmt: skip
         runlog.append_generation(path, row, a.state.rng_states[k], g)
+
+
+def saved_generations(out_dir: str | Path, exp: ExperimentConfig) -> tuple[int, int] | None:
+    """(fewest, most) generations the runs of the experiment in out_dir hold now (resume
+    continues from the fewest); None where out_dir holds no experiment.json. Reads only
+    attributes, without HDF5 file locks, so it is quick and safe after an interrupt."""
+    out_dir = Path(out_dir)
+    if not (out_dir / "experiment.json").is_file():
+        return None
+    held = []
+    for arena in exp.arenas:
+        for path in run_paths(out_dir, exp, arena):
+            try:
+                with h5py.File(path, "r", locking=False) as f:
+                    held.append(int(f.attrs.get("generations_complete", 0)))
+            except (OSError, ValueError, TypeError):
+                held.append(0)
+    return min(held), max(held)
 
 
 def _progress(exp: ExperimentConfig, g_start: int, enabled: bool):

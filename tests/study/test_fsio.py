@@ -155,7 +155,11 @@ def test_evolve_on_a_full_disk_at_every_stage_then_resume(tmp_path, monkeypatch,
             FullDisk(m, budget=int(fraction * total.written))
             rc, err = run(capsys, "evolve", *TINY, "--out", str(out))
         assert rc == 2 and len(err) == 1 and "Traceback" not in err[0], err
-        assert err[0].startswith(f"error: {out}") and "no space left on device" in err[0], err
+        assert err[0].startswith(f"error: {out}") and "no space left on device (" in err[0], err
+        if (out / "experiment.json").exists():  # and says what is saved, truly
+            assert f"--resume --out {out}" in err[0], err
+        else:
+            assert err[0].endswith("(nothing was written)"), err
         no_temporary_files(out) if out.exists() else None
         resume = ["--resume"] if (out / "experiment.json").exists() else []
         assert cli.main(["evolve", *TINY, "--out", str(out), *resume]) == 0
