@@ -101,6 +101,13 @@ def cmd_evolve(args: argparse.Namespace) -> int:
     from .sim.limits import check_fits
 
     check_fits(exp.simulators())  # memory, before Taichi starts and before any file is written
+    from .study.lock import experiment_lock
+
+    with experiment_lock(out, "evolve"):  # a second writer is refused before Taichi starts
+        return _evolve(args, exp, out)
+
+
+def _evolve(args: argparse.Namespace, exp, out: Path) -> int:
     with interrupts.deferred():  # imports Taichi: only once the input is checked
         from .study.evolve import run_evolution, saved_generations
         from .study.fsio import PathError
@@ -154,21 +161,23 @@ def _saved(out: Path, held: tuple[int, int] | None, planned: int) -> tuple[str, 
 
 def cmd_summary(args: argparse.Namespace) -> int:
     with interrupts.deferred():
-        from .study.rundir import load_experiment
+        from .study.rundir import load_experiment, writer_lock
         from .study.summary import format_summary, summarize
 
     exp = load_experiment(args.runs_dir)
-    with interrupts.deferred():
-        backend.init(args.arch or exp.arch, cpu_threads=args.cpu_threads)
-    print(format_summary(summarize(args.runs_dir)))
-    print(f"written: {Path(args.runs_dir) / 'summary.json'}")
+    path = Path(args.runs_dir) / "summary.json"
+    with writer_lock(args.runs_dir, "summary", path):  # refused at once, before Taichi starts
+        with interrupts.deferred():
+            backend.init(args.arch or exp.arch, cpu_threads=args.cpu_threads)
+        print(format_summary(summarize(args.runs_dir)))
+    print(f"written: {path}")
     return 0
 
 
 def cmd_retest(args: argparse.Namespace) -> int:
     with interrupts.deferred():
         from .study.experiment import RetestConfig
-        from .study.rundir import load_experiment
+        from .study.rundir import load_experiment, writer_lock
 
     flags = dict(repetitions=args.repetitions, duration=args.duration, seed=args.seed,
                  arenas=tuple(args.arena) if args.arena else None)  # fmt: skip
@@ -176,16 +185,18 @@ def cmd_retest(args: argparse.Namespace) -> int:
         flags["sizes"] = tuple(args.sizes) if args.sizes else None
     rc = RetestConfig.load(args.command, args.config, **flags)
     exp = load_experiment(args.runs_dir)
-    with interrupts.deferred():  # imports Taichi: only once the input is checked
-        from .study.behaviour import record_behaviour
-        from .study.retests import run_retest
+    out = Path(args.out) if args.out else Path(args.runs_dir) / f"{args.command}.h5"
+    with writer_lock(args.runs_dir, args.command, out):  # refused at once, before Taichi starts
+        with interrupts.deferred():  # imports Taichi: only once the input is checked
+            from .study.behaviour import record_behaviour
+            from .study.retests import run_retest
 
-        info = backend.init(args.arch or exp.arch, cpu_threads=args.cpu_threads)
-    print(f"backend: {info['arch']} ({info['device']})")
-    if args.command == "behaviour":
-        record_behaviour(args.runs_dir, rc, out=args.out, overwrite=args.overwrite)
-    else:
-        run_retest(args.command, args.runs_dir, rc, out=args.out, overwrite=args.overwrite)
+            info = backend.init(args.arch or exp.arch, cpu_threads=args.cpu_threads)
+        print(f"backend: {info['arch']} ({info['device']})")
+        if args.command == "behaviour":
+            record_behaviour(args.runs_dir, rc, out=out, overwrite=args.overwrite)
+        else:
+            run_retest(args.command, args.runs_dir, rc, out=out, overwrite=args.overwrite)
     return 0
 
 

@@ -15,7 +15,7 @@ from pathlib import Path
 
 from ..study import fsio, retests
 from ..study.behaviour import format_behaviour, read_summary
-from ..study.rundir import RETEST_AXIS, load_experiment
+from ..study.rundir import RETEST_AXIS, load_experiment, writer_lock
 from . import study_numbers
 from .figures_behaviour import plot_collective_behaviour, plot_collisions, plot_trajectories
 from .figures_evolution import final_best, plot_efficacy, plot_landscape
@@ -81,6 +81,11 @@ def write_report(
         if fmt not in ("png", "pdf", "svg"):
             raise ValueError(f"--formats: expected png, pdf or svg, got {fmt!r}")
     out = Path(out) if out is not None else runs_dir / "report"
+    with writer_lock(runs_dir, "report", out):
+        return _write_report(runs_dir, exp, out, formats, echo)
+
+
+def _write_report(runs_dir: Path, exp, out: Path, formats: tuple[str, ...], echo) -> Path:
     fsio.make_dirs(out)
     data, missing = load_all(runs_dir)
     written = []

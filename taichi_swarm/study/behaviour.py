@@ -20,7 +20,7 @@ from ..sim.seeds import arena_millimetres, retest_seeds
 from .experiment import RetestConfig
 from .h5io import atomic_file, now, provenance, scale, write_array
 from .retests import SCHEMA_VERSION
-from .rundir import best_controllers, stored_sim_config
+from .rundir import best_controllers, stored_sim_config, writer_lock
 from .stats import describe
 
 TRACES = {"mean_field": "f4", "order": "f4", "collisions": "i4"}
@@ -31,6 +31,12 @@ def record_behaviour(runs_dir: str | Path, rc: RetestConfig, out: str | Path | N
     """Record every selected arena's best controller; a finished file is kept unless overwrite."""
     runs_dir = Path(runs_dir)
     path = Path(out) if out else runs_dir / "behaviour.h5"
+    with writer_lock(runs_dir, "behaviour", path):
+        return _record_behaviour(runs_dir, rc, path, overwrite, echo)
+
+
+def _record_behaviour(runs_dir: Path, rc: RetestConfig, path: Path, overwrite: bool,
+                      echo) -> Path:  # fmt: skip
     if path.exists() and not overwrite:
         echo(f"kept the finished behaviour recording {path} (--overwrite records it again)")
         echo(format_behaviour(read_summary(path)))

@@ -25,6 +25,7 @@ from ..sim.limits import check_fits
 from ..sim.seeds import PURPOSES, de_generator, reservoir, spawn_seeds
 from . import fsio, h5io, runlog
 from .experiment import ExperimentConfig
+from .lock import experiment_lock
 from .optimisers.de import DEState, DifferentialEvolution
 from .rundir import existing_outputs, load_experiment, run_paths, write_json_atomic
 
@@ -74,10 +75,19 @@ def run_evolution(
     exp: ExperimentConfig, out_dir: str | Path, resume: bool = False, overwrite: bool = False,
     show_progress: bool = True,
 ) -> Path:  # fmt: skip
-    """Run (or resume) the experiment into out_dir; returns out_dir."""
+    """Run (or resume) the experiment into out_dir, holding its lock; returns out_dir."""
     out_dir = Path(out_dir)
     if resume and overwrite:
         raise FieldError("resume", "`resume` and `overwrite` exclude each other; choose one")
+    check_fits(exp.simulators())  # field grids and arrays, before any file is written
+    with experiment_lock(out_dir, "evolve"):  # one writer: what follows reads and writes it
+        _run_evolution(exp, out_dir, resume, overwrite, show_progress)
+    return out_dir
+
+
+def _run_evolution(
+    exp: ExperimentConfig, out_dir: Path, resume: bool, overwrite: bool, show_progress: bool
+) -> None:
     existing = existing_outputs(out_dir)
     if existing and not (resume or overwrite):
         raise FieldError(
@@ -86,7 +96,6 @@ def run_evolution(
         )  # fmt: skip
     if resume and not existing:
         raise FieldError("resume", f"{out_dir} holds no experiment to resume")
-    check_fits(exp.simulators())  # field grids and arrays, before any file is written
     arenas = []
     for arena in exp.arenas:
         cfg = exp.sim_config(arena)
@@ -160,7 +169,6 @@ def run_evolution(
     for a in arenas:
         for p in a.paths:
             runlog.mark_complete(p)
-    return out_dir
 
 
 def _generation(exp: ExperimentConfig, a: ArenaRuns, g: int) -> None:

@@ -20,7 +20,7 @@ from ..sim.limits import check_fits
 from ..sim.seeds import arena_millimetres, retest_seeds
 from .experiment import ExperimentConfig, RetestConfig
 from .h5io import atomic_file, now, provenance, write_array
-from .rundir import Controller, best_controllers, read_retest
+from .rundir import Controller, best_controllers, read_retest, writer_lock
 from .stats import describe, mann_whitney
 
 
@@ -164,6 +164,12 @@ def run_retest(kind: str, runs_dir: str | Path, rc: RetestConfig, out: str | Pat
     """Compute, write and print a crossval or scalability re-test; a finished one is kept."""
     runs_dir = Path(runs_dir)
     path = Path(out) if out else runs_dir / f"{kind}.h5"
+    with writer_lock(runs_dir, kind, path):
+        return _run_retest(kind, runs_dir, rc, path, overwrite, echo)
+
+
+def _run_retest(kind: str, runs_dir: Path, rc: RetestConfig, path: Path, overwrite: bool,
+                echo) -> Path:  # fmt: skip
     if path.exists() and not overwrite:
         kept = read_retest(path, kind)
         echo(f"kept the finished {kind} re-test {path} (--overwrite recomputes it)")

@@ -12,6 +12,7 @@ Every reader of these paths goes through this module; an arena's folder name is 
 
 from __future__ import annotations
 
+import contextlib
 import json
 import warnings
 from dataclasses import dataclass
@@ -23,6 +24,7 @@ import numpy as np
 from ..config import SimConfig
 from . import fsio, runlog
 from .experiment import ExperimentConfig
+from .lock import experiment_lock, inside
 
 EXPERIMENT_FILE = "experiment.json"
 SUMMARY_FILE = "summary.json"
@@ -44,6 +46,17 @@ def existing_outputs(out_dir: Path) -> list[Path]:
     names = (EXPERIMENT_FILE, SUMMARY_FILE, *RETEST_FILES)
     found = [out_dir / n for n in names if (out_dir / n).exists()]
     return found + sorted(out_dir.glob("arena*/run*.h5")) + sorted(out_dir.glob("report/*.*"))
+
+
+def writer_lock(runs_dir: str | Path, command: str, *paths: str | Path):
+    """The lock of the experiment in runs_dir (`lock.experiment_lock`) for a command that
+    writes `paths`, when one of them lies inside it (a no-op context otherwise)."""
+    runs_dir = Path(runs_dir)
+    if not runs_dir.is_dir():
+        raise ValueError(f"RUNS_DIR: no such directory {str(runs_dir)!r}")
+    if any(inside(p, runs_dir) for p in paths):
+        return experiment_lock(runs_dir, command)
+    return contextlib.nullcontext()
 
 
 def write_json_atomic(path: Path, data: dict) -> None:

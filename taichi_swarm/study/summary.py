@@ -16,13 +16,21 @@ import numpy as np
 from .. import backend
 from ..sim.evaluate import evaluate
 from ..sim.seeds import PURPOSES, spawn_seed
-from .rundir import complete_runs, load_experiment, write_json_atomic
+from .rundir import complete_runs, load_experiment, write_json_atomic, writer_lock
 from .stats import mann_whitney
 
 
 def summarize(out_dir: str | Path, write: bool = True) -> dict[str, Any]:
-    """Compute (and write to out_dir/summary.json) the summary of an evolution experiment."""
+    """Compute (and write to out_dir/summary.json, holding the experiment's lock) the summary
+    of an evolution experiment."""
     out_dir = Path(out_dir)
+    if write:
+        with writer_lock(out_dir, "summary", out_dir / "summary.json"):
+            return _summarize(out_dir, write)
+    return _summarize(out_dir, write)
+
+
+def _summarize(out_dir: Path, write: bool) -> dict[str, Any]:
     exp = load_experiment(out_dir)
     backend.ensure_init()
     R = exp.retest_repetitions
