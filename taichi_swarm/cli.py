@@ -110,7 +110,7 @@ def cmd_evolve(args: argparse.Namespace) -> int:
 def _evolve(args: argparse.Namespace, exp, out: Path) -> int:
     with interrupts.deferred():  # imports Taichi: only once the input is checked
         from .study.evolve import run_evolution, saved_generations
-        from .study.fsio import PathError
+        from .study.fsio import FileSystemError
         from .study.summary import format_summary, summarize
 
         backend.init(exp.arch, cpu_threads=args.cpu_threads)
@@ -127,11 +127,11 @@ def _evolve(args: argparse.Namespace, exp, out: Path) -> int:
         print(format_summary(summarize(out)))
     except BaseException as exc:
         signum = interrupts.received()
-        if signum is None and not isinstance(exc, PathError):
+        if signum is None and not isinstance(exc, FileSystemError):
             raise
         state = _saved(out, saved_generations(out, exp), exp.de.generations)
         if signum is None:  # a full disk or a read-only file system: and what is saved
-            raise PathError(exc.field, f"{exc.message} ({state[1]})") from None
+            raise FileSystemError(exc.field, f"{exc.message} ({state[1]})") from None
         print(f"interrupted ({signal.Signals(signum).name}){state[0]}", file=sys.stderr)
         return 128 + signum
     print(f"run logs: {out}/arena*/run*.h5; summary: {out / 'summary.json'}")

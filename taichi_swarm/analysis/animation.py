@@ -147,7 +147,9 @@ def animate(
         raise fsio.path_error(exc, out) from None
     except subprocess.CalledProcessError:  # ffmpeg failed: say why, if the disk knows
         why = fsio.probe(tmp)
-        raise fsio.PathError(out, fsio.REASONS.get(why, "ffmpeg could not write it")) from None
+        raise fsio.FileSystemError(
+            out, fsio.REASONS.get(why, "ffmpeg could not write it")
+        ) from None
     finally:
         fsio.discard(tmp)
     return out

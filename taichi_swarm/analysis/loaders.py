@@ -64,6 +64,7 @@ def load_evolution(runs_dir: str | Path) -> xr.Dataset:
                 continue
             try:
                 with runlog.open_run(path) as f:
+                    runlog.verify(f, path)  # a damaged file is skipped, with its reason
                     curves[arena, k] = f["evolution/best_fitness"][()]
                     status[arena, k] = str(runlog.plain_value(f.attrs.get("status", "")))
             except ValueError as exc:

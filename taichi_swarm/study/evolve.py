@@ -25,9 +25,16 @@ from ..sim.limits import check_fits
 from ..sim.seeds import PURPOSES, de_generator, reservoir, spawn_seeds
 from . import fsio, h5io, runlog
 from .experiment import ExperimentConfig
+from .fsio import PathError
 from .lock import experiment_lock
 from .optimisers.de import DEState, DifferentialEvolution
-from .rundir import existing_outputs, load_experiment, run_paths, write_json_atomic
+from .rundir import (
+    existing_outputs,
+    load_experiment,
+    run_paths,
+    stored_sim_config,
+    write_json_atomic,
+)
 
 
 def _check_resumable(out_dir: Path, exp: ExperimentConfig) -> None:
@@ -55,6 +62,37 @@ class ArenaRuns:
     reservoirs: np.ndarray
     de: DifferentialEvolution
     state: DEState | None = None
+
+
+def _read_for_resume(path: Path, exp: ExperimentConfig, a: ArenaRuns, k: int) -> dict:
+    """A run file that resume may continue: whole (`runlog.verify`: every dataset one row per
+    generation, every row its checksum) and run k of this experiment (its run index, seed,
+    model, reservoir and sizes); otherwise a PathError saying what is wrong."""
+    try:
+        d = runlog.read_run(path)
+    except PathError as exc:
+        raise PathError(exc.path, f"{exc.message}; `resume` trusts none of it: restore the file, "
+                        "or start again with `overwrite`") from None  # fmt: skip
+    attrs, wrong = d["attrs"], []
+    if attrs.get("run") != k:
+        wrong.append(f"it is run {attrs.get('run')!r}")
+    if attrs.get("experiment_seed") != exp.seed:
+        wrong.append(f"its seed is {attrs.get('experiment_seed')!r}, not {exp.seed}")
+    try:
+        same_model = stored_sim_config(attrs) == a.config
+    except (KeyError, ValueError):
+        same_model = False
+    if not same_model:
+        wrong.append("its model (sim_config_json) is another")
+    if not np.array_equal(d["reservoir"], a.reservoirs[k]):
+        wrong.append("its reservoir is another")
+    sizes = (d["candidates"].shape[1:], d["candidate_fitness"].shape[2:])
+    if sizes != ((exp.de.population, exp.de.n_genes), (exp.repetitions,)):
+        wrong.append(f"its population x genes, repetitions are {sizes}")
+    if wrong:
+        raise PathError(path, f"not run {k} of this experiment ({'; '.join(wrong)}); `resume` "
+                        "cannot continue it")  # fmt: skip
+    return d
 
 
 def _state_from_runs(rows: list[dict], generations: int) -> DEState:
@@ -106,9 +144,9 @@ def _run_evolution(
     if resume:  # read and check everything before touching anything
         _check_resumable(out_dir, exp)
         for a in arenas:
-            for p in a.paths:
+            for k, p in enumerate(a.paths):
                 if p.exists():
-                    done[p] = runlog.read_run(p)
+                    done[p] = _read_for_resume(p, exp, a, k)
         most = max((d["generations"] for d in done.values()), default=0)
         if most > exp.de.generations:
             raise FieldError(
@@ -126,10 +164,11 @@ def _run_evolution(
     write_json_atomic(out_dir / "experiment.json", exp.to_dict())
     g_start = min((done[p]["generations"] if p in done else 0
                    for a in arenas for p in a.paths), default=0)  # fmt: skip
+    provenance = h5io.provenance(info)  # this segment's: resumes record their own
     attrs_common = {
         "experiment_seed": exp.seed, "seed_sequence_entropy": str(exp.seed),
         "experiment_json": exp.to_json(), "de_config_json": json.dumps(exp.de.to_dict()),
-        **h5io.provenance(info),
+        **provenance,
     }  # fmt: skip
     P, R = exp.de.population, exp.repetitions
     for a in arenas:
@@ -139,12 +178,14 @@ def _run_evolution(
                     p, reservoir=a.reservoirs[k], population=P, genes=exp.de.n_genes,
                     repetitions=R, attrs={**attrs_common, "run": k,
                                           "sim_config_json": a.config.to_json()},
+                    segment=provenance,
                 )  # fmt: skip
             else:
                 if done[p]["generations"] > g_start:
                     runlog.truncate(p, g_start)
-                runlog.update_attrs(p, experiment_json=attrs_common["experiment_json"],
-                                    de_config_json=attrs_common["de_config_json"])  # fmt: skip
+                runlog.begin_segment(p, g_start, provenance,
+                                     experiment_json=attrs_common["experiment_json"],
+                                     de_config_json=attrs_common["de_config_json"])  # fmt: skip
         if g_start == 0:
             a.state = a.de.init([de_generator(exp.seed, k) for k in range(exp.runs)])
         else:

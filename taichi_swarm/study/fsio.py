@@ -46,6 +46,11 @@ class PathError(FieldError):
         self.path = Path(path)
 
 
+class FileSystemError(PathError):
+    """A PathError that the file system raised (a full disk, a read-only mount, a folder in the
+    way), as opposed to a file whose contents are wrong."""
+
+
 def error_number(exc: BaseException) -> int | None:
     """The errno of an OSError, or the one HDF5 names in its message ("errno = 28")."""
     number = getattr(exc, "errno", None)
@@ -96,7 +101,7 @@ def reason(exc: BaseException, path: str | Path | None = None) -> str:
     return first[:200]
 
 
-def path_error(exc: BaseException, path: str | Path) -> PathError:
+def path_error(exc: BaseException, path: str | Path) -> FileSystemError:
     """A PathError naming `path` (the file the caller meant to write, not its temporary copy)
     for exc; "not a directory" names the file that stands where a folder should be."""
     path = Path(path)
@@ -105,9 +110,9 @@ def path_error(exc: BaseException, path: str | Path) -> PathError:
         for parent in (path, *path.parents):
             if parent.exists() and not parent.is_dir():
                 if parent == path:
-                    return PathError(path, "is a file, not a directory")
-                return PathError(path, f"{parent} is a file, not a directory")
-    return PathError(path, reason(exc, path))
+                    return FileSystemError(path, "is a file, not a directory")
+                return FileSystemError(path, f"{parent} is a file, not a directory")
+    return FileSystemError(path, reason(exc, path))
 
 
 def make_dirs(path: str | Path) -> Path:

@@ -103,7 +103,7 @@ def atomic_file(path: str | Path, mode: str = "w", size_hint: int = 0):
     failure `path` is untouched and no temporary file is left. Files are built in memory and
     written by `fsio.write_atomic`; a new file expected to pass IN_MEMORY_BYTES (`size_hint`,
     uncompressed bytes) is streamed to its temporary file instead, after a check that the disk
-    has room for it. Errors of the file system are `fsio.PathError`s naming `path`."""
+    has room for it. Errors of the file system are `fsio.FileSystemError`s naming `path`."""
     path = Path(path)
     if mode == "w" and size_hint > IN_MEMORY_BYTES:
         with _streamed(path, size_hint) as f:
@@ -126,8 +126,8 @@ def _streamed(path: Path, size_hint: int):
     fsio.make_dirs(path.parent)
     free = fsio.free_bytes(path.parent)
     if free is not None and free < size_hint:
-        raise fsio.PathError(path, f"no space left on device (it may need {size_hint / 2**20:.0f} "
-                             f"MiB; {free / 2**20:.0f} MiB are free)")  # fmt: skip
+        need = f"it may need {size_hint / 2**20:.0f} MiB; {free / 2**20:.0f} MiB are free"
+        raise fsio.FileSystemError(path, f"no space left on device ({need})")
     tmp = fsio.temporary(path)
     hook = sys.unraisablehook
     sys.unraisablehook = _quiet_h5py(hook)  # a failed HDF5 write also fails in its deallocators

@@ -16,6 +16,11 @@ Schema (version 1) of `runs/<experiment>/arena<L>/run<k>.h5`; read it with h5py 
   the spawn seeds; population / population_fitness after selection; best_fitness (generation)
   and best_genome (generation, gene) best so far; rng_state (generation) the DE generator
   state after the generation as JSON; evaluation_seconds (generation) wall time.
+  row_sha256 (generation) the SHA-256 of each generation's row (every dataset above but the
+  timing, and rng_state), checked by every reader: resume trusts no row that fails it.
+- dataset `provenance` (segment): one JSON record per segment of the run (the first, then one
+  per resume): first_generation, start_time and the provenance attributes of the process that
+  computed generations first_generation.. (the root attributes are the first segment's).
 - group `controller`: reservoir (hidden, input) for "original", (layer, hidden, input) "paper".
 - group `checkpoint`: population, fitness, best_genome, best_fitness of the last generation,
   attributes generation (generations told) and rng_state (JSON): what `--resume` reads.
@@ -27,6 +32,7 @@ generation's file or the new one, never a half-written file.
 
 from __future__ import annotations
 
+import hashlib
 import json
 from pathlib import Path
 from typing import Any
@@ -34,6 +40,7 @@ from typing import Any
 import h5py
 import numpy as np
 
+from .fsio import PathError
 from .h5io import atomic_file, attach, now, scale, write_array
 
 SCHEMA_VERSION = 1
@@ -49,13 +56,34 @@ ROW_DATASETS = {
     "best_genome": (("gene",), "f8"),
     "evaluation_seconds": ((), "f8"),
 }
+# What a row's checksum covers: every dataset of the row but the timing, then rng_state.
+CHECKSUMMED = tuple(name for name in ROW_DATASETS if name != "evaluation_seconds")
+GROWING = (*ROW_DATASETS, "rng_state", "row_sha256", "generation")  # one entry per generation
+
+
+def row_checksum(row: dict[str, Any], rng_state_json: str) -> str:
+    """SHA-256 (hex) of one generation's row as stored: each dataset of CHECKSUMMED in its
+    stored dtype, C order, with its name and shape, then the rng_state JSON."""
+    h = hashlib.sha256()
+    for name in CHECKSUMMED:
+        a = np.ascontiguousarray(row[name], dtype=ROW_DATASETS[name][1])
+        h.update(f"{name}{a.shape}".encode())
+        h.update(a.tobytes())
+    h.update(rng_state_json.encode())
+    return h.hexdigest()
+
+
+def _segment(first_generation: int, record: dict[str, Any]) -> str:
+    return json.dumps({"first_generation": int(first_generation), "start_time": now(),
+                       **record}, sort_keys=True)  # fmt: skip
 
 
 def create(
     path: Path, *, attrs: dict[str, Any], reservoir: np.ndarray, population: int,
-    genes: int, repetitions: int,
+    genes: int, repetitions: int, segment: dict[str, Any] | None = None,
 ) -> None:  # fmt: skip
-    """Write a new run file with no generation yet (status "running")."""
+    """Write a new run file with no generation yet (status "running"); `segment` is the
+    provenance record of its first segment (default: none)."""
     with atomic_file(path) as f:
         f.attrs.update(schema_version=SCHEMA_VERSION, kind=KIND, status="running")
         f.attrs.update(generations_complete=0, start_time=now(), end_time="")
@@ -73,10 +101,16 @@ def create(
                 chunks=(16, *shape), compression="gzip",
             )  # fmt: skip
             attach(ds, evo, ("generation", *dims))
-        ds = evo.create_dataset(
-            "rng_state", shape=(0,), maxshape=(None,), dtype=h5py.string_dtype(), chunks=(16,)
-        )
-        attach(ds, evo, ("generation",))
+        for name in ("rng_state", "row_sha256"):
+            ds = evo.create_dataset(
+                name, shape=(0,), maxshape=(None,), dtype=h5py.string_dtype(), chunks=(16,)
+            )
+            attach(ds, evo, ("generation",))
+        seg = f.create_dataset("provenance", shape=(0,), maxshape=(None,),
+                               dtype=h5py.string_dtype(), chunks=(16,))  # fmt: skip
+        if segment is not None:
+            seg.resize(1, axis=0)
+            seg[0] = _segment(0, segment)
         dims = ("hidden", "input") if reservoir.ndim == 2 else ("layer", "hidden", "input")
         write_array(f.create_group("controller"), "reservoir", reservoir, dims)
         f.create_group("checkpoint").attrs.update(generation=0, rng_state="")
@@ -99,35 +133,82 @@ def _write_checkpoint(f: h5py.File, g: int) -> None:
 
 
 def append_generation(path: Path, row: dict[str, Any], rng_state: dict, generation: int) -> None:
-    """Commit one generation's row (arrays named as ROW_DATASETS) and the checkpoint."""
+    """Commit one generation's row (arrays named as ROW_DATASETS), its checksum and the
+    checkpoint."""
     with atomic_file(path, "a") as f:
         evo = f["evolution"]
         g = evo["generation"].shape[0]
         if g != generation:
             raise RuntimeError(f"{path}: holds {g} generations, cannot append {generation}")
-        for name in (*ROW_DATASETS, "rng_state", "generation"):
+        _add_checksums(evo, g)
+        state = json.dumps(rng_state)
+        for name in GROWING:
             evo[name].resize(g + 1, axis=0)
         evo["generation"][g] = g
         for name in ROW_DATASETS:
             evo[name][g] = row[name]
-        evo["rng_state"][g] = json.dumps(rng_state)
+        evo["rng_state"][g] = state
+        evo["row_sha256"][g] = row_checksum(row, state)
         _write_checkpoint(f, g + 1)
         f.attrs.update(status="running", end_time="")
+
+
+def _add_checksums(evo: h5py.Group, g: int) -> None:
+    """Give a file written before row checksums existed its row_sha256 (of the rows as they
+    are: its readers checked their lengths)."""
+    if "row_sha256" in evo:
+        return
+    ds = evo.create_dataset("row_sha256", shape=(g,), maxshape=(None,), chunks=(16,),
+                            dtype=h5py.string_dtype())  # fmt: skip
+    attach(ds, evo, ("generation",))
+    for k in range(g):
+        row = {name: evo[name][k] for name in CHECKSUMMED}
+        ds[k] = row_checksum(row, _str(evo["rng_state"][k]))
 
 
 def truncate(path: Path, generations: int) -> None:
     """Drop generations beyond `generations` (resume brings all runs to the same generation)."""
     with atomic_file(path, "a") as f:
         evo = f["evolution"]
-        for name in (*ROW_DATASETS, "rng_state", "generation"):
+        _add_checksums(evo, evo["generation"].shape[0])
+        for name in GROWING:
             evo[name].resize(generations, axis=0)
         _write_checkpoint(f, generations)
         f.attrs.update(status="running", end_time="")
 
 
-def update_attrs(path: Path, **attrs: Any) -> None:
-    """Set root attributes (e.g. the experiment settings after a resume that extends it)."""
+def reseal(path: Path) -> None:
+    """Recompute every row's checksum and the checkpoint of a run file whose rows were changed
+    on purpose (by a tool or a test); after it, readers take the changed rows as written."""
     with atomic_file(path, "a") as f:
+        evo = f["evolution"]
+        g = evo["generation"].shape[0]
+        if "row_sha256" in evo:
+            del evo["row_sha256"]
+        _add_checksums(evo, g)
+        _write_checkpoint(f, g)
+
+
+def begin_segment(path: Path, first_generation: int, record: dict[str, Any],
+                  **attrs: Any) -> None:  # fmt: skip
+    """Record the provenance of a new segment (a resume from `first_generation`) and set root
+    attributes `attrs`. Segments that start at or after first_generation computed nothing that
+    is kept (their generations were dropped, or they made none) and are replaced."""
+    with atomic_file(path, "a") as f:
+        if "provenance" not in f:  # a file from before segments: its first one is its root's
+            seg = f.create_dataset("provenance", shape=(0,), maxshape=(None,),
+                                   dtype=h5py.string_dtype(), chunks=(16,))  # fmt: skip
+            first = {k: plain_value(v) for k, v in f.attrs.items() if k in record}
+            seg.resize(1, axis=0)
+            seg[0] = json.dumps({"first_generation": 0,
+                                 "start_time": plain_value(f.attrs.get("start_time", "")),
+                                 **first}, sort_keys=True)  # fmt: skip
+        seg = f["provenance"]
+        kept = [s for s in (_str(v) for v in seg[()])
+                if json.loads(s)["first_generation"] < first_generation]  # fmt: skip
+        seg.resize(len(kept) + 1, axis=0)
+        for i, s in enumerate([*kept, _segment(first_generation, record)]):
+            seg[i] = s
         f.attrs.update(attrs)
 
 
@@ -142,33 +223,33 @@ def open_run(path: Path) -> h5py.File:
     try:
         f = h5py.File(path, "r")
     except OSError as exc:
-        raise ValueError(
-            f"{path}: not a readable HDF5 run log (corrupt or truncated: {exc})"
-        ) from None
+        why = f"not a readable HDF5 run log (corrupt or truncated: {exc})"
+        raise PathError(path, why) from None
     kind, version = f.attrs.get("kind"), f.attrs.get("schema_version")
     if kind != KIND or version != SCHEMA_VERSION:
         f.close()
-        raise ValueError(
-            f"{path}: expected a run log of kind {KIND!r} schema_version {SCHEMA_VERSION}, "
-            f"got kind {kind!r} schema_version {version!r}"
+        got = f"got kind {kind!r} schema_version {version!r}"
+        raise PathError(
+            path, f"expected a run log of kind {KIND!r} schema_version {SCHEMA_VERSION}, {got}"
         )
     if "evolution" not in f or "checkpoint" not in f or "controller" not in f:
         f.close()
-        raise ValueError(f"{path}: run log lacks its evolution/checkpoint/controller groups")
+        raise PathError(path, "run log lacks its evolution/checkpoint/controller groups")
     return f
 
 
 def read_run(path: Path) -> dict[str, Any]:
-    """Everything of a run file as NumPy arrays and plain attributes (ValueError if any part
-    of it cannot be read)."""
+    """Everything of a run file as NumPy arrays and plain attributes, checked (`verify`); a
+    PathError (a ValueError) naming the file and what is wrong if any part of it is not right."""
     try:
         return _read_run(path)
     except (OSError, KeyError, json.JSONDecodeError) as exc:
-        raise ValueError(f"{path}: run log is damaged and cannot be read ({exc})") from None
+        raise PathError(path, f"run log is damaged and cannot be read ({exc})") from None
 
 
 def _read_run(path: Path) -> dict[str, Any]:
     with open_run(path) as f:
+        verify(f, path)
         out: dict[str, Any] = {"attrs": {k: plain_value(v) for k, v in f.attrs.items()}}
         evo = f["evolution"]
         for name in ROW_DATASETS:
@@ -176,7 +257,55 @@ def _read_run(path: Path) -> dict[str, Any]:
         out["rng_state"] = [json.loads(_str(s)) for s in evo["rng_state"][()]]
         out["reservoir"] = f["controller/reservoir"][()]
         out["generations"] = evo["generation"].shape[0]
+        out["provenance"] = [json.loads(_str(s)) for s in f["provenance"][()]] if (
+            "provenance" in f) else []  # fmt: skip
     return out
+
+
+def verify(f: h5py.File, path: Path) -> None:
+    """Check that an open run file is whole: every dataset holds one entry per generation
+    (generations_complete, evolution/generation, the checkpoint), of the right shape, and every
+    row matches its checksum (files from before checksums: the lengths only). Raises a
+    PathError "<path>: damaged run log: <what>"."""
+
+    def damaged(what: str):
+        raise PathError(path, f"damaged run log: {what}")
+
+    evo = f["evolution"]
+    g = evo["generation"].shape[0]
+    recorded = plain_value(f.attrs.get("generations_complete"))
+    if recorded != g:
+        damaged(f"generations_complete = {recorded!r} but evolution/generation holds {g}")
+    if not np.array_equal(evo["generation"][()], np.arange(g)):
+        damaged(f"evolution/generation is not 0..{g - 1}")
+    sizes = {d: evo[d].shape[0] for d in ("candidate", "gene", "repetition") if d in evo}
+    rows = {**{n: dims for n, (dims, _) in ROW_DATASETS.items()}, "rng_state": ()}
+    if "row_sha256" in evo:
+        rows["row_sha256"] = ()
+    for name, dims in rows.items():
+        if name not in evo:
+            damaged(f"evolution/{name} is missing")
+        shape, want = evo[name].shape, (g, *(sizes.get(d) for d in dims))
+        if shape[:1] != want[:1]:
+            held = f"{shape[0]} generation{'' if shape[0] == 1 else 's'}"
+            damaged(f"evolution/{name} holds {held}, the file {g}")
+        if shape != want:
+            damaged(f"evolution/{name} has shape {shape}, expected {want}")
+    ck = f["checkpoint"]
+    if plain_value(ck.attrs.get("generation")) != g:
+        damaged(f"checkpoint generation = {plain_value(ck.attrs.get('generation'))!r}, not {g}")
+    if "row_sha256" not in evo:
+        return
+    data = {name: evo[name][()] for name in CHECKSUMMED}
+    states, sums = evo["rng_state"][()], evo["row_sha256"][()]
+    for k in range(g):
+        row = {name: data[name][k] for name in CHECKSUMMED}
+        if row_checksum(row, _str(states[k])) != _str(sums[k]):
+            damaged(f"generation {k} does not match its checksum (evolution/row_sha256): its "
+                    "data changed after it was written")  # fmt: skip
+    for name, src in CHECKPOINT.items():
+        if g and not np.array_equal(ck[name][()], data[src][g - 1]):
+            damaged(f"checkpoint/{name} is not generation {g - 1}'s {src}")
 
 
 def _str(v) -> str:

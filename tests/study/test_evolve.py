@@ -348,3 +348,15 @@ def test_evolve_with_cpu_threads(tmp_path):
     with h5py.File(out / "arena10" / "run0.h5", "r") as f:
         assert f.attrs["backend_cpu_threads"] == 1
         assert f.attrs["status"] == "complete"
+    # a resume on two threads records its own segment; the root keeps the first one's
+    proc = cli(
+        "evolve", "--population", "4", "--generations", "3", "--duration", "5", "--runs", "2",
+        "--arena", "10", "--arch", "cpu", "--cpu-threads", "2", "--out", str(out), "--quiet",
+        "--resume", cwd=tmp_path,
+    )  # fmt: skip
+    assert proc.returncode == 0, proc.stderr
+    d = runlog.read_run(out / "arena10" / "run1.h5")
+    assert d["attrs"]["backend_cpu_threads"] == 1 and d["generations"] == 3
+    segments = [(s["first_generation"], s["backend_cpu_threads"]) for s in d["provenance"]]
+    assert segments == [(0, 1), (2, 2)]
+    assert {"git_commit", "taichi_version", "start_time"} <= set(d["provenance"][1])

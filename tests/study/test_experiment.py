@@ -17,6 +17,7 @@ import numpy as np
 import pytest
 from helpers import cli
 
+from taichi_swarm.cli import main as cli_main
 from taichi_swarm.study import runlog
 from taichi_swarm.study.experiment import ExperimentConfig
 from taichi_swarm.study.optimisers.de import DEConfig
@@ -258,6 +259,33 @@ def test_resume_refuses_a_run_file_with_a_corrupt_data_chunk(copy):
                cwd=copy.parent)  # fmt: skip
     assert snapshot(copy) == before, "a refused --resume changed files"
     assert_cli_error(proc, str(bad))
+
+
+@pytest.mark.parametrize("name", ["candidates", "population_fitness", "best_genome"])
+def test_resume_refuses_a_run_file_with_a_dataset_short_of_a_generation(copy, capsys, name):
+    """Resume read such files as they were: zeros in place of a generation's candidates in a
+    file marked complete, or an IndexError."""
+    bad = copy / "arena10" / "run1.h5"
+    with h5py.File(bad, "a") as f:
+        f[f"evolution/{name}"].resize(1, axis=0)
+    before = snapshot(copy)
+    argv = ["evolve", *SMALL, "--generations", "3", "--out", str(copy), "--resume"]
+    assert cli_main(argv) == 2
+    assert capsys.readouterr().err.strip().splitlines() == [
+        f"error: {bad}: damaged run log: evolution/{name} holds 1 generation, the file 2; "
+        "--resume trusts none of it: restore the file, or start again with --overwrite"
+    ]
+    assert snapshot(copy) == before
+
+
+def test_resume_refuses_a_run_file_of_another_run(copy, capsys):
+    shutil.copy(copy / "arena10" / "run0.h5", copy / "arena10" / "run1.h5")
+    before = snapshot(copy)
+    assert cli_main(["evolve", *SMALL, "--generations", "3", "--out", str(copy), "--resume"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == [f"error: {copy / 'arena10/run1.h5'}: not run 1 of this experiment (it is "
+                   "run 0; its reservoir is another); --resume cannot continue it"]  # fmt: skip
+    assert snapshot(copy) == before
 
 
 def test_summary_skips_an_unreadable_run_file(copy):

@@ -58,12 +58,13 @@ def timing(name: str) -> bool:
 
 
 def contents(path: Path) -> dict:
-    """Every non-timing dataset and the checkpoint attributes of a run file."""
+    """Every non-timing dataset and the checkpoint attributes of a run file; `provenance` (one
+    record per segment: a resumed run has more) is who computed the results, not a result."""
     out = {}
     with h5py.File(path, "r") as f:
 
         def visit(name, obj):
-            if isinstance(obj, h5py.Dataset) and not timing(name):
+            if isinstance(obj, h5py.Dataset) and not timing(name) and name != "provenance":
                 out[name] = obj[()]
 
         f.visititems(visit)

@@ -28,7 +28,7 @@ from scipy.stats import mannwhitneyu
 
 from taichi_swarm.sim.seeds import spawn
 from taichi_swarm.sim.simulator import Simulator
-from taichi_swarm.study import stats
+from taichi_swarm.study import runlog, stats
 from taichi_swarm.study.behaviour import record_behaviour
 from taichi_swarm.study.evolve import run_evolution
 from taichi_swarm.study.experiment import ExperimentConfig, RetestConfig
@@ -358,8 +358,10 @@ def test_best_run_follows_the_highest_final_best_fitness(experiment, runs, tmp_p
     want = {}
     for arena in ARENAS:
         k = 1 - best_run(runs, arena)
-        with h5py.File(exp_dir / f"arena{arena:g}" / f"run{k}.h5", "a") as f:
+        path = exp_dir / f"arena{arena:g}" / f"run{k}.h5"
+        with h5py.File(path, "a") as f:
             f["evolution/best_fitness"][-1] = 0.99
+        runlog.reseal(path)  # changed on purpose: its checksums follow
         want[arena] = k
     exp, best = best_controllers(exp_dir)
     assert exp == EXP

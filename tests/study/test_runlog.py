@@ -75,3 +75,84 @@ def test_readers_name_a_file_that_is_no_run_log(tmp_path, run_file):
 def test_plain_value():
     assert runlog.plain_value(b"x") == "x" and runlog.plain_value(np.int64(3)) == 3
     assert isinstance(runlog.plain_value(np.float32(1.5)), float)
+
+
+def filled(run_file, n: int = 3):
+    for g in range(n):
+        runlog.append_generation(run_file, row(g), {"state": g}, g)
+    return run_file
+
+
+def shorten(path, name: str) -> None:
+    """Drop the last generation of one dataset, in place (as a bad copy or tool would)."""
+    with h5py.File(path, "a") as f:
+        ds = f[f"evolution/{name}"]
+        ds.resize(ds.shape[0] - 1, axis=0)
+
+
+@pytest.mark.parametrize("name", ["candidates", "population", "rng_state", "row_sha256"])
+def test_every_dataset_must_hold_every_generation(run_file, name):
+    shorten(filled(run_file), name)
+    with pytest.raises(ValueError) as exc:
+        runlog.read_run(run_file)
+    assert str(exc.value) == (f"{run_file}: damaged run log: evolution/{name} holds 2 "
+                              "generations, the file 3")  # fmt: skip
+
+
+def test_a_changed_value_fails_its_row_checksum(run_file):
+    filled(run_file)
+    with h5py.File(run_file, "a") as f:
+        f["evolution/candidate_fitness"][1, 0, 0] += 1e-12
+    with pytest.raises(ValueError, match=r"damaged run log: generation 1 does not match its "
+                       r"checksum \(evolution/row_sha256\)"):  # fmt: skip
+        runlog.read_run(run_file)
+
+
+def test_the_recorded_counts_must_agree(run_file):
+    filled(run_file)
+    with h5py.File(run_file, "a") as f:
+        f.attrs["generations_complete"] = 4
+    with pytest.raises(ValueError, match="generations_complete = 4 but evolution/generation "
+                       "holds 3"):  # fmt: skip
+        runlog.read_run(run_file)
+
+
+def test_a_file_from_before_checksums_gets_them(run_file):
+    filled(run_file, 2)
+    with h5py.File(run_file, "a") as f:
+        del f["evolution/row_sha256"]
+    assert runlog.read_run(run_file)["generations"] == 2  # lengths checked, no checksums yet
+    runlog.append_generation(run_file, row(2), {"state": 2}, 2)
+    with h5py.File(run_file, "r") as f:
+        sums = [s.decode() for s in f["evolution/row_sha256"][()]]
+    assert sums == [runlog.row_checksum(row(g), f'{{"state": {g}}}') for g in range(3)]
+
+
+def test_one_provenance_record_per_segment(run_file):
+    two = {"backend_cpu_threads": 2}
+    runlog.create(run_file, attrs={"run": 0, **two}, reservoir=np.eye(9), population=P, genes=G,
+                  repetitions=R, segment=two)  # fmt: skip
+    filled(run_file, 3)
+    runlog.begin_segment(run_file, 3, {"backend_cpu_threads": 1})  # a resume, one thread
+    runlog.begin_segment(run_file, 3, {"backend_cpu_threads": 4})  # it saved nothing: replaced
+    runlog.append_generation(run_file, row(3), {"state": 3}, 3)
+    segments = runlog.read_run(run_file)["provenance"]
+    assert [(s["first_generation"], s["backend_cpu_threads"]) for s in segments] == [(0, 2), (3, 4)]
+    assert all(s["start_time"] for s in segments)
+    runlog.truncate(run_file, 2)  # resume brought it back to generation 2
+    runlog.begin_segment(run_file, 2, {"backend_cpu_threads": 1})
+    segments = runlog.read_run(run_file)["provenance"]
+    assert [(s["first_generation"], s["backend_cpu_threads"]) for s in segments] == [(0, 2), (2, 1)]
+
+
+def test_reseal_takes_a_change_made_on_purpose(run_file):
+    filled(run_file)
+    with h5py.File(run_file, "a") as f:
+        f["evolution/best_fitness"][-1] = 0.99
+    with pytest.raises(ValueError, match="generation 2 does not match its checksum"):
+        runlog.read_run(run_file)
+    runlog.reseal(run_file)
+    data = runlog.read_run(run_file)
+    assert data["best_fitness"][-1] == 0.99
+    with h5py.File(run_file, "r") as f:
+        assert f["checkpoint/best_fitness"][()] == 0.99
