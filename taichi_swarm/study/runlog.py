@@ -106,11 +106,7 @@ def create(
                 name, shape=(0,), maxshape=(None,), dtype=h5py.string_dtype(), chunks=(16,)
             )
             attach(ds, evo, ("generation",))
-        seg = f.create_dataset("provenance", shape=(0,), maxshape=(None,),
-                               dtype=h5py.string_dtype(), chunks=(16,))  # fmt: skip
-        if segment is not None:
-            seg.resize(1, axis=0)
-            seg[0] = _segment(0, segment)
+        _set_segments(f, [] if segment is None else [_segment(0, segment)])
         dims = ("hidden", "input") if reservoir.ndim == 2 else ("layer", "hidden", "input")
         write_array(f.create_group("controller"), "reservoir", reservoir, dims)
         f.create_group("checkpoint").attrs.update(generation=0, rng_state="")
@@ -195,21 +191,27 @@ def begin_segment(path: Path, first_generation: int, record: dict[str, Any],
     attributes `attrs`. Segments that start at or after first_generation computed nothing that
     is kept (their generations were dropped, or they made none) and are replaced."""
     with atomic_file(path, "a") as f:
-        if "provenance" not in f:  # a file from before segments: its first one is its root's
-            seg = f.create_dataset("provenance", shape=(0,), maxshape=(None,),
-                                   dtype=h5py.string_dtype(), chunks=(16,))  # fmt: skip
+        if "provenance" in f:
+            kept = [s for s in (_str(v) for v in f["provenance"][()])
+                    if json.loads(s)["first_generation"] < first_generation]  # fmt: skip
+        else:  # a file from before segments: its first segment is the one of its root
             first = {k: plain_value(v) for k, v in f.attrs.items() if k in record}
-            seg.resize(1, axis=0)
-            seg[0] = json.dumps({"first_generation": 0,
-                                 "start_time": plain_value(f.attrs.get("start_time", "")),
-                                 **first}, sort_keys=True)  # fmt: skip
-        seg = f["provenance"]
-        kept = [s for s in (_str(v) for v in seg[()])
-                if json.loads(s)["first_generation"] < first_generation]  # fmt: skip
-        seg.resize(len(kept) + 1, axis=0)
-        for i, s in enumerate([*kept, _segment(first_generation, record)]):
-            seg[i] = s
+            start = plain_value(f.attrs.get("start_time", ""))
+            kept = [json.dumps({"first_generation": 0, "start_time": start, **first},
+                               sort_keys=True)] if first_generation > 0 else []  # fmt: skip
+        _set_segments(f, [*kept, _segment(first_generation, record)])
         f.attrs.update(attrs)
+
+
+def _set_segments(f: h5py.File, records: list[str]) -> None:
+    """The root dataset `provenance` (dimension `segment`): one JSON record per segment."""
+    for name in ("provenance", "segment"):
+        if name in f:
+            del f[name]
+    scale(f, "segment", len(records))
+    ds = f.create_dataset("provenance", data=np.array(records, dtype=object),
+                          dtype=h5py.string_dtype(), shape=(len(records),))  # fmt: skip
+    attach(ds, f, ("segment",))
 
 
 def mark_complete(path: Path) -> None:

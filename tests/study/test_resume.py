@@ -59,12 +59,14 @@ def timing(name: str) -> bool:
 
 def contents(path: Path) -> dict:
     """Every non-timing dataset and the checkpoint attributes of a run file; `provenance` (one
-    record per segment: a resumed run has more) is who computed the results, not a result."""
+    record per segment, on dimension `segment`: a resumed run has more) is who computed the
+    results, not a result."""
     out = {}
     with h5py.File(path, "r") as f:
 
         def visit(name, obj):
-            if isinstance(obj, h5py.Dataset) and not timing(name) and name != "provenance":
+            who = name in ("provenance", "segment")
+            if isinstance(obj, h5py.Dataset) and not timing(name) and not who:
                 out[name] = obj[()]
 
         f.visititems(visit)
