@@ -15,7 +15,7 @@ from pathlib import Path
 
 from ..study import fsio, retests
 from ..study.behaviour import format_behaviour, read_summary
-from ..study.rundir import RETEST_AXIS, load_experiment, writer_lock
+from ..study.rundir import RETEST_AXIS, load_experiment, record_written, writer_lock
 from . import study_numbers
 from .figures_behaviour import plot_collective_behaviour, plot_collisions, plot_trajectories
 from .figures_evolution import final_best, plot_efficacy, plot_landscape
@@ -86,6 +86,8 @@ def write_report(
 
 
 def _write_report(runs_dir: Path, exp, out: Path, formats: tuple[str, ...], echo) -> Path:
+    names = [f"{name}.{fmt}" for name, _, _ in FIGURES for fmt in formats]
+    record_written(runs_dir, *(out / n for n in (*names, "report.md")))  # before writing
     fsio.make_dirs(out)
     data, missing = load_all(runs_dir)
     written = []

@@ -20,7 +20,7 @@ from ..sim.seeds import arena_millimetres, retest_seeds
 from .experiment import RetestConfig
 from .h5io import atomic_file, now, provenance, scale, write_array
 from .retests import SCHEMA_VERSION
-from .rundir import best_controllers, stored_sim_config, writer_lock
+from .rundir import best_controllers, record_written, stored_sim_config, writer_lock
 from .stats import describe
 
 TRACES = {"mean_field": "f4", "order": "f4", "collisions": "i4"}
@@ -52,6 +52,7 @@ def _record_behaviour(runs_dir: Path, rc: RetestConfig, path: Path, overwrite: b
         cfg = exp.sim_config(arena)
         cfgs[arena] = cfg if rc.duration is None else cfg.replace(duration=float(rc.duration))
         check_fits([(cfgs[arena], R)])  # memory of every arena, before the first one runs
+    record_written(runs_dir, path)
     with atomic_file(path) as f:
         f.attrs.update(schema_version=SCHEMA_VERSION, kind="behaviour", status="complete")
         f.attrs.update(

@@ -30,10 +30,12 @@ from .lock import experiment_lock
 from .optimisers.de import DEState, DifferentialEvolution
 from .rundir import (
     existing_outputs,
+    foreign_files,
     load_experiment,
+    remove_owned,
     run_paths,
     stored_sim_config,
-    write_json_atomic,
+    write_experiment,
 )
 
 
@@ -134,6 +136,15 @@ def _run_evolution(
         )  # fmt: skip
     if resume and not existing:
         raise FieldError("resume", f"{out_dir} holds no experiment to resume")
+    if overwrite and existing:  # remove only what the old experiment wrote (its manifest)
+        foreign = foreign_files(out_dir)
+        if foreign:
+            more = f" and {len(foreign) - 8} more" if len(foreign) > 8 else ""
+            raise FieldError(
+                "overwrite", f"{out_dir} holds files its experiment did not write: "
+                f"{', '.join(foreign[:8])}{more}; `overwrite` removes only the files "
+                "experiment.json lists: move these away, or choose another `out_dir`",
+            )  # fmt: skip
     arenas = []
     for arena in exp.arenas:
         cfg = exp.sim_config(arena)
@@ -155,13 +166,13 @@ def _run_evolution(
             )  # fmt: skip
     backend.ensure_init(exp.arch)
     info = backend.backend_info()
-    if overwrite:
-        for p in existing:
-            p.unlink()
+    if overwrite and existing:
+        remove_owned(out_dir)
     fsio.make_dirs(out_dir)
     for stale in out_dir.glob("arena*/run*.h5.tmp"):
         fsio.discard(stale)  # a crash mid-commit; the committed file beside it is intact
-    write_json_atomic(out_dir / "experiment.json", exp.to_dict())
+    runs = [str(p.relative_to(out_dir)) for a in arenas for p in a.paths]
+    write_experiment(out_dir, exp, written=runs)  # lists the run files before they exist
     g_start = min((done[p]["generations"] if p in done else 0
                    for a in arenas for p in a.paths), default=0)  # fmt: skip
     provenance = h5io.provenance(info)  # this segment's: resumes record their own

@@ -20,7 +20,7 @@ from ..sim.limits import check_fits
 from ..sim.seeds import arena_millimetres, retest_seeds
 from .experiment import ExperimentConfig, RetestConfig
 from .h5io import atomic_file, now, provenance, write_array
-from .rundir import Controller, best_controllers, read_retest, writer_lock
+from .rundir import Controller, best_controllers, read_retest, record_written, writer_lock
 from .stats import describe, mann_whitney
 
 
@@ -178,6 +178,7 @@ def _run_retest(kind: str, runs_dir: Path, rc: RetestConfig, path: Path, overwri
     exp, best = best_controllers(runs_dir)
     result = (crossval if kind == "crossval" else scalability)(exp, best, rc)
     stats = statistics(kind, result, exp.sim_config(exp.arenas[0]).n_robots)
+    record_written(runs_dir, path)
     write(path, kind, result, exp, best, rc, stats)
     echo(format_table(kind, result, stats))
     echo(f"written: {path}")

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import os
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
@@ -24,7 +25,7 @@ import numpy as np
 from ..config import SimConfig
 from . import fsio, runlog
 from .experiment import ExperimentConfig
-from .lock import experiment_lock, inside
+from .lock import LOCK_FILE, experiment_lock, inside
 
 EXPERIMENT_FILE = "experiment.json"
 SUMMARY_FILE = "summary.json"
@@ -42,10 +43,98 @@ def existing_outputs(out_dir: Path) -> list[Path]:
     out_dir = Path(out_dir)
     if not out_dir.is_dir():
         return []
-    # the re-tests and the report belong to the runs: --overwrite removes them with the runs
     names = (EXPERIMENT_FILE, SUMMARY_FILE, *RETEST_FILES)
     found = [out_dir / n for n in names if (out_dir / n).exists()]
-    return found + sorted(out_dir.glob("arena*/run*.h5")) + sorted(out_dir.glob("report/*.*"))
+    return found + sorted(out_dir.glob("arena*/run*.h5"))
+
+
+# The manifest: experiment.json lists every file the experiment wrote into its directory, as
+# paths relative to it, and only those are removed by `evolve --overwrite`. A writer records a
+# file before it writes it (a crash in between leaves a listed file that is not there, never an
+# unlisted one), under the experiment's lock; experiment.json is replaced atomically each time.
+MANIFEST_KEY = "written_files"
+REPORT_SUFFIXES = (".png", ".pdf", ".svg")
+
+
+def _read_json(out_dir: Path) -> dict:
+    path = Path(out_dir) / EXPERIMENT_FILE
+    if not path.is_file():
+        raise ValueError(f"{out_dir}: not an experiment directory (no {EXPERIMENT_FILE})")
+    try:
+        data = json.loads(fsio.read_bytes(path))
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise ValueError(f"{path}: not valid JSON ({exc})") from None
+    if not isinstance(data, dict):
+        raise ValueError(f"{path}: expected a table of settings")
+    return data
+
+
+def manifest(out_dir: str | Path) -> list[str]:
+    """The files (relative paths) the experiment in out_dir wrote there, experiment.json
+    included. An experiment.json from before the manifest names none: then its files are
+    taken to be those the package writes (its runs, summary, re-tests and report figures)."""
+    out_dir = Path(out_dir)
+    data = _read_json(out_dir)
+    if MANIFEST_KEY in data:
+        return sorted({EXPERIMENT_FILE, *data[MANIFEST_KEY]})
+    exp = ExperimentConfig.from_dict({k: v for k, v in data.items() if k != MANIFEST_KEY},
+                                     where=str(out_dir / EXPERIMENT_FILE))  # fmt: skip
+    names = {EXPERIMENT_FILE, SUMMARY_FILE, *RETEST_FILES}
+    names |= {str(p.relative_to(out_dir)) for a in exp.arenas for p in run_paths(out_dir, exp, a)}
+    report = out_dir / "report"
+    if report.is_dir():
+        names |= {f"report/{p.name}" for p in report.iterdir()
+                  if p.suffix in REPORT_SUFFIXES or p.name == "report.md"}  # fmt: skip
+    return sorted(n for n in names if (out_dir / n).exists())
+
+
+def write_experiment(out_dir: Path, exp: ExperimentConfig, written: list[str] = ()) -> None:
+    """experiment.json: the experiment's settings and its manifest (kept, plus `written`)."""
+    out_dir = Path(out_dir)
+    kept = manifest(out_dir) if (out_dir / EXPERIMENT_FILE).is_file() else []
+    names = sorted({*kept, *written} - {EXPERIMENT_FILE})
+    write_json_atomic(out_dir / EXPERIMENT_FILE, {**exp.to_dict(), MANIFEST_KEY: names})
+
+
+def record_written(out_dir: str | Path, *paths: str | Path) -> None:
+    """Add the paths that lie inside out_dir to its manifest, before they are written."""
+    out_dir = Path(out_dir)
+    mine = [os.path.relpath(os.path.realpath(p), os.path.realpath(out_dir)) for p in paths
+            if inside(p, out_dir)]  # fmt: skip
+    if not mine:
+        return
+    data = _read_json(out_dir)
+    names = set(manifest(out_dir)) - {EXPERIMENT_FILE}
+    new = names | {Path(m).as_posix() for m in mine}
+    if new != names or MANIFEST_KEY not in data:
+        write_json_atomic(out_dir / EXPERIMENT_FILE, {**data, MANIFEST_KEY: sorted(new)})
+
+
+def foreign_files(out_dir: str | Path) -> list[str]:
+    """Files in out_dir that its experiment did not write (not in its manifest, not the
+    temporary file of one, not the lock): what `evolve --overwrite` refuses to remove."""
+    out_dir = Path(out_dir)
+    owned = set(manifest(out_dir)) | {LOCK_FILE}
+    owned |= {f"{n}.tmp" for n in owned}
+    found = (str(p.relative_to(out_dir)) for p in out_dir.rglob("*") if not p.is_dir())
+    return sorted(n for n in found if Path(n).as_posix() not in owned)
+
+
+def remove_owned(out_dir: str | Path) -> None:
+    """Remove the files of the experiment's manifest (and their temporary files), then the
+    folders that became empty; experiment.json goes last."""
+    out_dir = Path(out_dir)
+    names = manifest(out_dir)
+    for name in sorted(names, key=lambda n: n == EXPERIMENT_FILE):
+        for path in (out_dir / name, fsio.temporary(out_dir / name)):
+            try:
+                path.unlink(missing_ok=True)
+            except OSError as exc:
+                raise fsio.path_error(exc, path) from None
+    for folder in sorted({(out_dir / n).parent for n in names}, key=lambda p: -len(p.parts)):
+        if folder != out_dir:
+            with contextlib.suppress(OSError):
+                folder.rmdir()  # only if empty
 
 
 def writer_lock(runs_dir: str | Path, command: str, *paths: str | Path):
@@ -64,13 +153,10 @@ def write_json_atomic(path: Path, data: dict) -> None:
 
 
 def load_experiment(out_dir: Path) -> ExperimentConfig:
-    path = Path(out_dir) / EXPERIMENT_FILE
-    if not path.is_file():
-        raise ValueError(f"{out_dir}: not an experiment directory (no {EXPERIMENT_FILE})")
-    try:
-        return ExperimentConfig.from_dict(json.loads(path.read_text()), where=str(path))
-    except json.JSONDecodeError as exc:
-        raise ValueError(f"{path}: not valid JSON ({exc})") from None
+    """The experiment of out_dir/experiment.json (its manifest aside)."""
+    data = _read_json(Path(out_dir))
+    data.pop(MANIFEST_KEY, None)
+    return ExperimentConfig.from_dict(data, where=str(Path(out_dir) / EXPERIMENT_FILE))
 
 
 def complete_runs(out_dir: Path, exp: ExperimentConfig, arena: float) -> list[tuple[int, dict]]:

@@ -16,7 +16,7 @@ import numpy as np
 from .. import backend
 from ..sim.evaluate import evaluate
 from ..sim.seeds import PURPOSES, spawn_seed
-from .rundir import complete_runs, load_experiment, write_json_atomic, writer_lock
+from .rundir import complete_runs, load_experiment, record_written, write_json_atomic, writer_lock
 from .stats import mann_whitney
 
 
@@ -66,6 +66,7 @@ def _summarize(out_dir: Path, write: bool) -> dict[str, Any]:
         for a, b in itertools.combinations(finals, 2)
     }
     if write:
+        record_written(out_dir, out_dir / "summary.json")
         write_json_atomic(out_dir / "summary.json", result)
     return result
 

@@ -31,6 +31,7 @@ from taichi_swarm import cli
 from taichi_swarm.analysis import style
 from taichi_swarm.analysis.figures_behaviour import order_peaks
 from taichi_swarm.config import SimConfig
+from taichi_swarm.study import rundir
 from taichi_swarm.study.behaviour import record_behaviour
 from taichi_swarm.study.evolve import run_evolution
 from taichi_swarm.study.experiment import ExperimentConfig, RetestConfig
@@ -326,6 +327,9 @@ def test_report_cli_writes_every_figure(experiment):
     assert "| quantity | this experiment |" in md and "![efficacy](efficacy.png)" in md
     assert "## Flexibility" in md and "## Collective behaviour" in md
     assert "warning" not in proc.stderr
+    # the experiment's manifest lists every file its commands wrote, the report's too
+    present = {p.relative_to(experiment).as_posix() for p in experiment.rglob("*") if p.is_file()}
+    assert set(rundir.manifest(experiment)) == present
 
 
 def test_report_skips_missing_data_with_one_line_warnings(experiment, tmp_path):

@@ -22,7 +22,7 @@ from helpers import assert_versions, cli, plain
 import taichi_swarm as ts
 from taichi_swarm.config import SimConfig
 from taichi_swarm.sim import seeds
-from taichi_swarm.study import runlog
+from taichi_swarm.study import rundir, runlog
 from taichi_swarm.study.experiment import ExperimentConfig
 from taichi_swarm.study.optimisers.de import DEConfig
 
@@ -96,8 +96,9 @@ def test_exit_code_and_files(exp):
     found = {str(p.relative_to(exp.out)) for p in exp.out.rglob("*") if p.is_file()}
     assert found == expected  # no temporary files left behind either
     assert not (exp.root / "runs").exists(), "--out was not honoured"
-    stored = ExperimentConfig.from_dict(json.loads((exp.out / "experiment.json").read_text()))
-    assert stored == EXPECTED
+    assert rundir.load_experiment(exp.out) == EXPECTED
+    written = json.loads((exp.out / "experiment.json").read_text())["written_files"]
+    assert written == sorted(expected - {"experiment.json"})  # its manifest: every file it wrote
 
 
 def test_stdout_prints_the_summary_table(exp):

@@ -18,7 +18,7 @@ import pytest
 from helpers import cli
 
 from taichi_swarm.cli import main as cli_main
-from taichi_swarm.study import runlog
+from taichi_swarm.study import rundir, runlog
 from taichi_swarm.study.experiment import ExperimentConfig
 from taichi_swarm.study.optimisers.de import DEConfig
 
@@ -331,7 +331,9 @@ def test_resume_of_nothing_is_refused(tmp_path):
 
 def test_overwrite_replaces_the_experiment(copy):
     old = runlog.read_run(copy / "arena10/run0.h5")
-    # re-tests and a report of the old runs must not survive beside the new ones
+    # re-tests and a report of the old runs (in its manifest, as their commands list them)
+    # must not survive beside the new ones
+    rundir.record_written(copy, copy / "crossval.h5", copy / "report/report.md")
     (copy / "crossval.h5").write_bytes(b"old re-test")
     (copy / "report").mkdir()
     (copy / "report/report.md").write_text("old report")
@@ -339,11 +341,27 @@ def test_overwrite_replaces_the_experiment(copy):
                cwd=copy.parent)  # fmt: skip
     assert proc.returncode == 0, proc.stderr
     assert sorted(snapshot(copy)) == ["arena10/run0.h5", "experiment.json", "summary.json"]
-    assert ExperimentConfig.from_json((copy / "experiment.json").read_text()).seed == 6
+    assert rundir.load_experiment(copy).seed == 6
+    assert not (copy / "report").exists()
     new = runlog.read_run(copy / "arena10/run0.h5")
     assert new["attrs"]["experiment_seed"] == 6 and new["attrs"]["status"] == "complete"
     assert not np.array_equal(new["seeds"], old["seeds"])
     assert not np.array_equal(new["candidates"], old["candidates"])
+
+
+def test_overwrite_removes_only_what_the_experiment_wrote(copy, capsys):
+    """A foreign run file and a user's notes are named, and nothing is removed."""
+    (copy / "arena10/run7.h5").write_bytes(b"someone else's run")
+    (copy / "report").mkdir()
+    (copy / "report/my_notes.txt").write_text("mine")
+    before = snapshot(copy)
+    assert cli_main(["evolve", *SMALL, "--out", str(copy), "--overwrite"]) == 2
+    assert capsys.readouterr().err.strip().splitlines() == [
+        f"error: --overwrite: {copy} holds files its experiment did not write: "
+        "arena10/run7.h5, report/my_notes.txt; --overwrite removes only the files "
+        "experiment.json lists: move these away, or choose another --out"
+    ]
+    assert snapshot(copy) == before
 
 
 @pytest.mark.parametrize(

@@ -174,7 +174,7 @@ def test_evolve_on_a_full_disk_at_every_stage_then_resume(tmp_path, monkeypatch,
     (["summary", "{exp}"], "{exp}/summary.json"),
     (["crossval", "{exp}", "--overwrite", *RETEST], "{exp}/crossval.h5"),
     (["behaviour", "{exp}", "--overwrite", *RETEST], "{exp}/behaviour.h5"),
-    (["report", "{exp}", "--formats", "png"], "{exp}/report"),
+    (["report", "{exp}", "--formats", "png"], "{exp}/experiment.json"),  # lists them first
 ])  # fmt: skip
 @pytest.mark.parametrize("failure", ["full disk", "read-only"])
 def test_commands_on_a_full_or_read_only_disk(exp, monkeypatch, capsys, argv, target, failure):

@@ -95,3 +95,33 @@ def test_read_retest(tmp_path):
     bad.write_bytes(b"x")
     with pytest.raises(ValueError, match="is unreadable"):
         rundir.read_retest(bad, "crossval")
+
+
+def test_the_manifest_lists_what_the_experiment_wrote(tmp_path):
+    rundir.write_experiment(tmp_path, EXP, written=["arena10/run0.h5"])
+    assert rundir.load_experiment(tmp_path) == EXP  # the manifest is no setting
+    rundir.record_written(tmp_path, tmp_path / "summary.json", tmp_path / "report" / "a.png",
+                          tmp_path.parent / "elsewhere.h5")  # fmt: skip
+    assert rundir.manifest(tmp_path) == ["arena10/run0.h5", "experiment.json", "report/a.png",
+                                         "summary.json"]  # fmt: skip
+    rundir.write_experiment(tmp_path, EXP)  # a resume keeps it
+    assert "summary.json" in rundir.manifest(tmp_path)
+    for name in ("arena10/run0.h5", "arena10/run0.h5.tmp", "report/a.png", "report/notes.txt"):
+        (tmp_path / name).parent.mkdir(exist_ok=True)
+        (tmp_path / name).write_text("x")
+    assert rundir.foreign_files(tmp_path) == ["report/notes.txt"]
+    (tmp_path / "report/notes.txt").unlink()
+    rundir.remove_owned(tmp_path)
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_an_experiment_from_before_the_manifest_owns_what_the_package_writes(tmp_path):
+    rundir.write_json_atomic(tmp_path / "experiment.json", EXP.to_dict())  # no manifest
+    for name in ("arena10/run1.h5", "arena10/run7.h5", "summary.json", "report/efficacy.png",
+                 "report/report.md", "report/my_notes.txt"):  # fmt: skip
+        (tmp_path / name).parent.mkdir(exist_ok=True)
+        (tmp_path / name).write_text("x")
+    assert rundir.manifest(tmp_path) == ["arena10/run1.h5", "experiment.json",
+                                         "report/efficacy.png", "report/report.md",
+                                         "summary.json"]  # fmt: skip
+    assert rundir.foreign_files(tmp_path) == ["arena10/run7.h5", "report/my_notes.txt"]
