@@ -110,7 +110,7 @@ def _retest(src: str | Path, kind: str) -> xr.Dataset:
         data["final_positions"] = ((*dims, "robot", "xy"), r["final_positions"])
     coords = {"controller_arena": r["controller_arena"].astype(float), axis: r[axis],
               "repetition": np.arange(r["fitness"].shape[2])}  # fmt: skip
-    attrs = {k: r[k] for k in ("statistics", "retest", "experiment")}
+    attrs = {k: r[k] for k in ("statistics", "retest", "experiment", "sources")}
     attrs.update(path=str(path), run=r["run"].tolist())
     return xr.Dataset(data, coords=coords, attrs=attrs)
 

@@ -13,9 +13,17 @@ import warnings
 from collections.abc import Callable, Iterable
 from pathlib import Path
 
+import numpy as np
+
 from ..study import fsio, retests
-from ..study.behaviour import format_behaviour, read_summary
-from ..study.rundir import RETEST_AXIS, load_experiment, record_written, writer_lock
+from ..study.behaviour import format_behaviour, read_sources, read_summary
+from ..study.rundir import (
+    RETEST_AXIS,
+    changed_sources,
+    load_experiment,
+    record_written,
+    writer_lock,
+)
 from . import study_numbers
 from .figures_behaviour import plot_collective_behaviour, plot_collisions, plot_trajectories
 from .figures_evolution import final_best, plot_efficacy, plot_landscape
@@ -27,7 +35,7 @@ from .loaders import (
     load_evolution,
     load_scalability,
 )
-from .style import save_figure
+from .style import save_figure, stamp
 from .tables import comparison_table
 
 # name of the figure, its function, the data it needs (a key of `load_all`).
@@ -85,11 +93,46 @@ def write_report(
         return _write_report(runs_dir, exp, out, formats, echo)
 
 
+def incomplete(evolution, exp) -> str | None:
+    """ "incomplete: 3 of 10 generations" when some run of the experiment holds fewer than it
+    plans (a missing run holds none), "incomplete: ..." when a run is not marked complete; None
+    for a finished experiment."""
+    planned = exp.de.generations
+    fewest = 0
+    if evolution is not None and set(exp.arenas) <= set(evolution.arena.values.tolist()):
+        fewest = int((~np.isnan(evolution.best_fitness.values)).sum(axis=-1).min())
+    if fewest < planned:
+        return f"incomplete: {fewest} of {planned} generations"
+    unfinished = int((evolution.status.values != "complete").sum())
+    if unfinished:
+        return f"incomplete: {unfinished} run{'s' if unfinished > 1 else ''} not marked complete"
+    return None
+
+
+def stale(runs_dir: Path, data: dict) -> list[str]:
+    """One line per re-test whose run files changed since it was computed."""
+    lines = []
+    for kind in ("crossval", "scalability"):
+        if kind in data:
+            lines += changed_sources(runs_dir, data[kind].attrs.get("sources"), f"{kind}.h5")
+    if "behaviour" in data:
+        path = next(iter(data["behaviour"].values())).attrs["path"]
+        lines += changed_sources(runs_dir, read_sources(path), "behaviour.h5")
+    return lines
+
+
 def _write_report(runs_dir: Path, exp, out: Path, formats: tuple[str, ...], echo) -> Path:
     names = [f"{name}.{fmt}" for name, _, _ in FIGURES for fmt in formats]
     record_written(runs_dir, *(out / n for n in (*names, "report.md")))  # before writing
     fsio.make_dirs(out)
     data, missing = load_all(runs_dir)
+    note = incomplete(data.get("evolution"), exp)
+    if note:
+        warnings.warn(f"report: {runs_dir} is {note}; every figure and report.md say so",
+                      stacklevel=3)  # fmt: skip
+    notes = stale(runs_dir, data)
+    for line in notes:
+        warnings.warn(f"report: {line}", stacklevel=3)
     written = []
     for name, func, key in FIGURES:
         if key in missing:
@@ -100,10 +143,12 @@ def _write_report(runs_dir: Path, exp, out: Path, formats: tuple[str, ...], echo
         except ValueError as exc:
             warnings.warn(f"report: {name} figure skipped ({exc})", stacklevel=2)
             continue
+        if note:
+            stamp(fig, note)
         paths = save_figure(fig, out / name, formats)
         written.append((name, func, paths))
         echo(f"figure: {', '.join(str(p) for p in paths)}")
-    md = report_markdown(runs_dir, exp, data, missing, written, formats)
+    md = report_markdown(runs_dir, exp, data, missing, written, formats, note, notes)
     fsio.write_atomic(out / "report.md", md)
     echo(f"written: {out / 'report.md'}")
     return out
@@ -122,12 +167,17 @@ def _md_block(text: str) -> str:
 
 
 def report_markdown(
-    runs_dir: Path, exp, data: dict, missing: dict, written: list, formats: tuple[str, ...]
-) -> str:
+    runs_dir: Path, exp, data: dict, missing: dict, written: list, formats: tuple[str, ...],
+    note: str | None = None, notes: list[str] = (),
+) -> str:  # fmt: skip
     cfg = exp.sim_config(exp.arenas[0])
-    lines = [
-        f"# Report: experiment `{exp.name}`",
-        "",
+    lines = [f"# Report: experiment `{exp.name}`", ""]
+    if note:
+        lines += [f"**{note[0].upper()}{note[1:]}.** The evolution is not finished: every figure "
+                  "and table below shows only what its runs hold so far.", ""]  # fmt: skip
+    if notes:
+        lines += [*(f"- **stale:** {line}" for line in notes), ""]
+    lines += [
         f"Arenas {', '.join(f'{a:g} m' for a in exp.arenas)}; {exp.runs} runs per arena; "
         f"{exp.de.generations} generations of {exp.de.population} candidates, each the minimum "
         f"over {exp.repetitions} spawns of {cfg.duration:g} s with N = {cfg.n_robots} robots; "

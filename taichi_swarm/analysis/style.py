@@ -122,6 +122,15 @@ def significance_mark(p: float) -> str:
     return "***" if p < 0.001 else "**" if p < 0.01 else "*" if p < 0.05 else "ns"
 
 
+WARNING_COLOUR = "#b2182b"
+
+
+def stamp(fig: Figure, text: str) -> None:
+    """A line in red under the figure (its layout makes room), such as "incomplete: 3 of 10
+    generations", so that the figure says it wherever it is shown."""
+    fig.supxlabel(text, color=WARNING_COLOUR, fontsize=9, fontweight="bold")
+
+
 def save_figure(fig: Figure, stem: str | Path, formats: Iterable[str] = ("png", "pdf")) -> list:
     """Write fig as stem.png, stem.pdf, ...; returns the paths. Each file is rendered in
     memory and written atomically (`fsio.write_atomic`): a full disk leaves no partial file."""

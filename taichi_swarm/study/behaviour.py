@@ -9,6 +9,7 @@ them chunk by chunk (`Simulator.run_chunks`), so memory stays bounded whatever t
 from __future__ import annotations
 
 import json
+import warnings
 from pathlib import Path
 
 import h5py
@@ -20,7 +21,14 @@ from ..sim.seeds import arena_millimetres, retest_seeds
 from .experiment import RetestConfig
 from .h5io import atomic_file, now, provenance, scale, write_array
 from .retests import SCHEMA_VERSION
-from .rundir import best_controllers, record_written, stored_sim_config, writer_lock
+from .rundir import (
+    best_controllers,
+    changed_sources,
+    record_written,
+    run_sources,
+    stored_sim_config,
+    writer_lock,
+)
 from .stats import describe
 
 TRACES = {"mean_field": "f4", "order": "f4", "collisions": "i4"}
@@ -39,9 +47,12 @@ def _record_behaviour(runs_dir: Path, rc: RetestConfig, path: Path, overwrite: b
                       echo) -> Path:  # fmt: skip
     if path.exists() and not overwrite:
         echo(f"kept the finished behaviour recording {path} (--overwrite records it again)")
+        for line in changed_sources(runs_dir, read_sources(path), path.name):
+            warnings.warn(line, stacklevel=3)
         echo(format_behaviour(read_summary(path)))
         return path
     exp, best = best_controllers(runs_dir)
+    sources = run_sources(runs_dir, exp)  # what the controllers came from
     arenas = [a for a in sorted(best) if rc.arenas is None or a in rc.arenas]
     if not arenas:
         raise ValueError(f"--arena: none of {list(rc.arenas)} has a best controller")
@@ -53,12 +64,14 @@ def _record_behaviour(runs_dir: Path, rc: RetestConfig, path: Path, overwrite: b
         cfgs[arena] = cfg if rc.duration is None else cfg.replace(duration=float(rc.duration))
         check_fits([(cfgs[arena], R)])  # memory of every arena, before the first one runs
     record_written(runs_dir, path)
-    with atomic_file(path) as f:
+    raw = sum(R * c.n_periods * (12 * c.n_robots + 12) for c in cfgs.values())  # uncompressed
+    with atomic_file(path, size_hint=raw) as f:  # in memory unless huge: see h5io.atomic_file
         f.attrs.update(schema_version=SCHEMA_VERSION, kind="behaviour", status="complete")
         f.attrs.update(
             created_time=now(),
             experiment_json=exp.to_json(),
             retest_json=json.dumps(rc.to_dict()),
+            sources_json=json.dumps(sources, sort_keys=True),
             **provenance(backend_info()),
         )
         for arena in arenas:
@@ -111,6 +124,16 @@ def _record(g: h5py.Group, cfg, ctl, seeds: np.ndarray) -> None:
             ds[name][:, sl] = getattr(ch, name)
         fitness += ch.fitness_sum
     write_array(g, "fitness", fitness / T, ("repetition",))
+
+
+def read_sources(path: str | Path) -> dict[str, str] | None:
+    """The run-file hashes a behaviour.h5 recorded (`rundir.run_sources`; None if none)."""
+    try:
+        with h5py.File(path, "r") as f:
+            sources = f.attrs.get("sources_json")
+    except OSError as exc:
+        raise ValueError(f"{path}: unreadable ({exc})") from None
+    return None if sources is None else json.loads(sources)
 
 
 def read_summary(path: str | Path) -> dict:

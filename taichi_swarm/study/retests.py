@@ -11,6 +11,7 @@ so controllers are compared on identical spawns, and disjoint from evolution's (
 from __future__ import annotations
 
 import json
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -20,7 +21,15 @@ from ..sim.limits import check_fits
 from ..sim.seeds import arena_millimetres, retest_seeds
 from .experiment import ExperimentConfig, RetestConfig
 from .h5io import atomic_file, now, provenance, write_array
-from .rundir import Controller, best_controllers, read_retest, record_written, writer_lock
+from .rundir import (
+    Controller,
+    best_controllers,
+    changed_sources,
+    read_retest,
+    record_written,
+    run_sources,
+    writer_lock,
+)
 from .stats import describe, mann_whitney
 
 
@@ -131,14 +140,17 @@ def format_table(kind: str, result: dict, stats: list[dict]) -> str:
 
 
 def write(path: Path, kind: str, result: dict, exp: ExperimentConfig,
-          best: dict[float, Controller], rc: RetestConfig, stats: list[dict]) -> None:  # fmt: skip
-    """`crossval.h5` / `scalability.h5`: the fitness table, seeds, controllers, provenance."""
+          best: dict[float, Controller], rc: RetestConfig, stats: list[dict],
+          sources: dict[str, str] | None = None) -> None:  # fmt: skip
+    """`crossval.h5` / `scalability.h5`: the fitness table, seeds, controllers, provenance, and
+    `sources_json`, the content hash of every run file it came from (`rundir.run_sources`)."""
     dims = {"crossval": ("controller_arena", "test_arena", "repetition"),
             "scalability": ("controller_arena", "n_robots", "repetition")}[kind]  # fmt: skip
     with atomic_file(path) as f:
         f.attrs.update(schema_version=SCHEMA_VERSION, kind=kind, status="complete",
                        created_time=now(), experiment_json=exp.to_json(),
                        retest_json=json.dumps(rc.to_dict()), statistics_json=json.dumps(stats),
+                       sources_json=json.dumps(sources or {}, sort_keys=True),
                        **provenance(backend_info()))  # fmt: skip
         for d in dims[:2]:
             f.create_dataset(d, data=result[d]).make_scale(d)
@@ -173,13 +185,16 @@ def _run_retest(kind: str, runs_dir: Path, rc: RetestConfig, path: Path, overwri
     if path.exists() and not overwrite:
         kept = read_retest(path, kind)
         echo(f"kept the finished {kind} re-test {path} (--overwrite recomputes it)")
+        for line in changed_sources(runs_dir, kept["sources"], path.name):
+            warnings.warn(line, stacklevel=3)
         echo(format_table(kind, kept, kept["statistics"]))
         return path
     exp, best = best_controllers(runs_dir)
+    sources = run_sources(runs_dir, exp)  # what the controllers came from
     result = (crossval if kind == "crossval" else scalability)(exp, best, rc)
     stats = statistics(kind, result, exp.sim_config(exp.arenas[0]).n_robots)
     record_written(runs_dir, path)
-    write(path, kind, result, exp, best, rc, stats)
+    write(path, kind, result, exp, best, rc, stats, sources)
     echo(format_table(kind, result, stats))
     echo(f"written: {path}")
     return path

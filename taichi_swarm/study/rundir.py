@@ -179,6 +179,42 @@ def complete_runs(out_dir: Path, exp: ExperimentConfig, arena: float) -> list[tu
     return out
 
 
+def run_sources(runs_dir: str | Path, exp: ExperimentConfig) -> dict[str, str]:
+    """What each run file of the experiment holds now, for a re-test to record: relative path
+    -> `runlog.content_hash` of its data, or "missing", or "damaged: <why>"."""
+    runs_dir = Path(runs_dir)
+    out = {}
+    for arena in exp.arenas:
+        for path in run_paths(runs_dir, exp, arena):
+            key = path.relative_to(runs_dir).as_posix()
+            if not path.exists():
+                out[key] = "missing"
+                continue
+            try:
+                out[key] = runlog.content_hash(runlog.read_run(path))
+            except ValueError as exc:
+                out[key] = f"damaged: {getattr(exc, 'message', exc)}"
+    return out
+
+
+def changed_sources(runs_dir: str | Path, stored: dict[str, str] | None, what: str) -> list[str]:
+    """One-line warnings for a re-test file `what` whose run files changed since it was
+    computed (`stored`: the `run_sources` it recorded; None: it recorded none)."""
+    runs_dir = Path(runs_dir)
+    if stored is None:
+        return [f"{what}: records no hashes of the run files it came from (an earlier "
+                "version wrote it), so whether they changed since is unknown"]  # fmt: skip
+    now = run_sources(runs_dir, load_experiment(runs_dir))
+    lines = []
+    for name in sorted(set(stored) | set(now)):
+        before, after = stored.get(name, "missing"), now.get(name, "missing")
+        if before != after:
+            now_is = "changed" if len(after) == 64 else f"is {after}"  # a hash, or what is wrong
+            lines.append(f"{what}: {runs_dir / name} {now_is} since {what} was computed; "
+                         "--overwrite recomputes it")  # fmt: skip
+    return lines
+
+
 @dataclass
 class Controller:
     """An arena's best controller: genome (18,), reservoir, and where it came from."""
@@ -233,6 +269,8 @@ def read_retest(path: Path, kind: str) -> dict:
                 out["final_positions"] = f["final_positions"][()]
             for key in ("statistics", "retest", "experiment"):
                 out[key] = json.loads(f.attrs[f"{key}_json"])
+            sources = f.attrs.get("sources_json")
+            out["sources"] = None if sources is None else json.loads(sources)
     except OSError as exc:
         raise ValueError(f"{kind}: {path} is unreadable ({exc})") from None
     return out

@@ -310,6 +310,21 @@ def verify(f: h5py.File, path: Path) -> None:
             damaged(f"checkpoint/{name} is not generation {g - 1}'s {src}")
 
 
+def content_hash(data: dict[str, Any]) -> str:
+    """SHA-256 (hex) of what a run file holds for its readers (`read_run`'s data): its status,
+    run, seed, model and reservoir, and every generation's row; not its timings or provenance,
+    so a file that is only re-marked complete keeps its hash."""
+    h = hashlib.sha256()
+    attrs = data["attrs"]
+    for key in ("status", "run", "experiment_seed", "sim_config_json"):
+        h.update(f"{key}={attrs.get(key)!r};".encode())
+    h.update(np.ascontiguousarray(data["reservoir"], dtype="f8").tobytes())
+    for g in range(data["generations"]):
+        row = {name: data[name][g] for name in CHECKSUMMED}
+        h.update(row_checksum(row, json.dumps(data["rng_state"][g])).encode())
+    return h.hexdigest()
+
+
 def _str(v) -> str:
     return v.decode() if isinstance(v, bytes) else str(v)
 

@@ -343,6 +343,38 @@ def test_report_skips_missing_data_with_one_line_warnings(experiment, tmp_path):
     assert "not available (no crossval.h5)" in (part / "report" / "report.md").read_text()
 
 
+def test_a_half_finished_experiment_says_so_on_every_figure(experiment, tmp_path, monkeypatch):
+    """2 of 3 generations (and re-tests computed before the runs were cut back): every figure
+    and report.md say "incomplete", and the re-tests are named stale."""
+    from taichi_swarm.analysis import report
+    from taichi_swarm.study import runlog
+
+    half = Path(shutil.copytree(experiment, tmp_path / "half", ignore=shutil.ignore_patterns(
+        "report")))  # fmt: skip
+    for path in sorted(half.glob("arena*/run*.h5")):
+        runlog.truncate(path, 2)
+    stamped = {}
+    real = report.save_figure
+
+    def spy(fig, stem, formats):
+        stamped[Path(stem).name] = fig.get_supxlabel()
+        return real(fig, stem, formats)
+
+    monkeypatch.setattr(report, "save_figure", spy)
+    with pytest.warns(UserWarning) as caught:
+        an.write_report(half, formats=("png",), echo=QUIET)
+    assert stamped == dict.fromkeys(FIGURES, "incomplete: 2 of 3 generations")
+    said = [str(w.message) for w in caught]
+    whole = f"report: {half} is incomplete: 2 of 3 generations; every figure and report.md say so"
+    assert whole in said
+    run0 = half / "arena10/run0.h5"
+    assert (f"report: crossval.h5: {run0} changed since crossval.h5 was computed; --overwrite "
+            "recomputes it") in said  # fmt: skip
+    md = (half / "report" / "report.md").read_text()
+    assert md.splitlines()[2].startswith("**Incomplete: 2 of 3 generations.** ")
+    assert "- **stale:** behaviour.h5: " in md
+
+
 def test_report_bad_dir_is_a_one_line_error(tmp_path, capsys):
     assert cli.main(["report", str(tmp_path / "nowhere")]) == 2
     err = capsys.readouterr().err.strip().splitlines()

@@ -16,6 +16,7 @@ import math
 import os
 import shutil
 import subprocess
+import warnings
 from pathlib import Path
 from types import SimpleNamespace
 
@@ -233,6 +234,32 @@ def test_default_output_is_in_runs_dir(experiment, tmp_path):
                             echo=[].append)  # fmt: skip
     assert path == exp_dir / "behaviour.h5" and path.is_file()
     assert not list(exp_dir.rglob("*.tmp"))
+
+
+def test_a_kept_retest_says_when_its_run_files_changed(experiment, tmp_path):
+    """A finished re-test records the content hash of every run file; kept, it names each run
+    file that changed, was damaged or went missing since."""
+    exp_dir = copy_experiment(experiment, tmp_path / "tiny")
+    rc = config("crossval", repetitions=2, duration=5.0)
+    path = run_retest("crossval", exp_dir, rc, echo=[].append)
+    with h5py.File(path, "r") as f:
+        sources = json.loads(f.attrs["sources_json"])
+    assert sorted(sources) == [f"arena{a:g}/run{k}.h5" for a in ARENAS for k in range(RUNS)]
+    assert all(len(h) == 64 for h in sources.values())
+    runlog.mark_complete(exp_dir / "arena10/run0.h5")  # a new end_time only: the same content
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # unchanged: nothing to say
+        run_retest("crossval", exp_dir, rc, echo=[].append)
+    longer = EXP.replace(de=DEConfig(population=EXP.de.population, generations=4))
+    run_evolution(longer, exp_dir, resume=True, show_progress=False)  # one generation more
+    (exp_dir / "arena30/run1.h5").write_bytes(b"corrupt")
+    with pytest.warns(UserWarning) as caught:
+        run_retest("crossval", exp_dir, rc, echo=[].append)
+    said = sorted(str(w.message) for w in caught)
+    assert said[0] == (f"crossval.h5: {exp_dir / 'arena10/run0.h5'} changed since crossval.h5 was "
+                       "computed; --overwrite recomputes it")  # fmt: skip
+    assert said[-1].startswith(f"crossval.h5: {exp_dir / 'arena30/run1.h5'} is damaged: not a "
+                               "readable HDF5 run log")  # fmt: skip
 
 
 # File layout (xarray, named dimensions) ----------------------------------------------------
