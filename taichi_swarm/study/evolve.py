@@ -29,6 +29,7 @@ from .fsio import PathError
 from .lock import experiment_lock
 from .optimisers.de import DEState, DifferentialEvolution
 from .rundir import (
+    discard_temporaries,
     existing_outputs,
     foreign_files,
     load_experiment,
@@ -169,8 +170,7 @@ def _run_evolution(
     if overwrite and existing:
         remove_owned(out_dir)
     fsio.make_dirs(out_dir)
-    for stale in out_dir.glob("arena*/run*.h5.tmp"):
-        fsio.discard(stale)  # a crash mid-commit; the committed file beside it is intact
+    discard_temporaries(out_dir, [p for a in arenas for p in a.paths])  # a crash mid-commit
     runs = [str(p.relative_to(out_dir)) for a in arenas for p in a.paths]
     write_experiment(out_dir, exp, written=runs)  # lists the run files before they exist
     g_start = min((done[p]["generations"] if p in done else 0

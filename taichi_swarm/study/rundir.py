@@ -120,6 +120,15 @@ def foreign_files(out_dir: str | Path) -> list[str]:
     return sorted(n for n in found if Path(n).as_posix() not in owned)
 
 
+def discard_temporaries(out_dir: str | Path, also: list[Path] = ()) -> None:
+    """Remove what a SIGKILL mid-commit leaves: the `.tmp` files of the experiment's files (its
+    manifest, and `also`); the committed file beside each is intact."""
+    out_dir = Path(out_dir)
+    names = manifest(out_dir) if (out_dir / EXPERIMENT_FILE).is_file() else [EXPERIMENT_FILE]
+    for path in [*(out_dir / n for n in names), *also]:
+        fsio.discard(fsio.temporary(Path(path)))
+
+
 def remove_owned(out_dir: str | Path) -> None:
     """Remove the files of the experiment's manifest (and their temporary files), then the
     folders that became empty; experiment.json goes last."""

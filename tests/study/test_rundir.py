@@ -125,3 +125,13 @@ def test_an_experiment_from_before_the_manifest_owns_what_the_package_writes(tmp
                                          "report/efficacy.png", "report/report.md",
                                          "summary.json"]  # fmt: skip
     assert rundir.foreign_files(tmp_path) == ["arena10/run7.h5", "report/my_notes.txt"]
+
+
+def test_what_a_sigkill_mid_commit_leaves_is_cleaned_up(tmp_path):
+    rundir.write_experiment(tmp_path, EXP, written=["summary.json"])
+    for name in ("experiment.json.tmp", "summary.json.tmp", "arena10/run1.h5.tmp", "mine.tmp"):
+        (tmp_path / name).parent.mkdir(exist_ok=True)
+        (tmp_path / name).write_text("half")
+    rundir.discard_temporaries(tmp_path, [tmp_path / "arena10/run1.h5"])
+    left = sorted(str(p.relative_to(tmp_path)) for p in tmp_path.rglob("*") if p.is_file())
+    assert left == ["experiment.json", "mine.tmp"]  # not ours: left alone
