@@ -125,8 +125,9 @@ def _evolve(args: argparse.Namespace, exp, out: Path) -> int:
                       show_progress=not args.quiet)  # fmt: skip
         print(f"evolution finished in {time.perf_counter() - t:.1f} s")
         print(format_summary(summarize(out)))
+        interrupts.check()  # a signal whose exception Python swallowed still ends it here
     except BaseException as exc:
-        signum = interrupts.received()
+        signum = interrupts.caught() if interrupts.received() else None
         if signum is None and not isinstance(exc, FileSystemError):
             raise
         state = _saved(out, saved_generations(out, exp), exp.de.generations)
@@ -388,16 +389,20 @@ def main(argv: list[str] | None = None) -> int:
     """The command line: one command, with SIGINT and SIGTERM handled alike throughout
     (`study.interrupts`): an interrupt exits with 128 + the signal's number and one line, never a
     traceback, and leaves no file half-written."""
-    with interrupts.handling():
+    with interrupts.handling(program=argv is None) as box:  # argv None: the program itself
         try:
-            return _run(argv)
+            box["exit_status"] = _run(argv)
+            interrupts.check()  # a signal whose exception Python swallowed
+            interrupts.finished()
         except BaseException as exc:
-            signum = interrupts.received()
+            interrupts.finished()
+            signum = interrupts.caught() if interrupts.received() else None
             if signum is None or isinstance(exc, SystemExit):
                 raise
             print(f"interrupted ({signal.Signals(signum).name}); no file was left half-written",
                   file=sys.stderr)  # fmt: skip
-            return 128 + signum
+            box["exit_status"] = 128 + signum
+    return box["exit_status"]
 
 
 def _run(argv: list[str] | None) -> int:

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..study import fsio, retests
+from ..study import fsio, interrupts, retests
 from ..study.behaviour import format_behaviour, read_sources, read_summary
 from ..study.rundir import (
     RETEST_AXIS,
@@ -135,6 +135,7 @@ def _write_report(runs_dir: Path, exp, out: Path, formats: tuple[str, ...], echo
         warnings.warn(f"report: {line}", stacklevel=3)
     written = []
     for name, func, key in FIGURES:
+        interrupts.check()
         if key in missing:
             warnings.warn(f"report: {name} figure skipped ({missing[key]})", stacklevel=2)
             continue

@@ -18,6 +18,7 @@ import numpy as np
 from ..backend import backend_info
 from ..sim.limits import check_fits
 from ..sim.seeds import arena_millimetres, retest_seeds
+from . import interrupts
 from .experiment import RetestConfig
 from .h5io import atomic_file, now, provenance, scale, write_array
 from .retests import SCHEMA_VERSION
@@ -117,6 +118,7 @@ def _record(g: h5py.Group, cfg, ctl, seeds: np.ndarray) -> None:
     sim.set_controllers(np.repeat(ctl.genome[None], R, axis=0), ctl.reservoir)
     fitness = np.zeros(R)
     for ch in sim.run_chunks(record=True):
+        interrupts.check()
         sl = slice(ch.t0, ch.t0 + ch.n)
         ds["positions"][:, sl] = ch.positions
         ds["headings"][:, sl] = ch.headings

@@ -23,7 +23,7 @@ from ..config import FieldError, SimConfig
 from ..sim.evaluate import evaluate
 from ..sim.limits import check_fits
 from ..sim.seeds import PURPOSES, de_generator, reservoir, spawn_seeds
-from . import fsio, h5io, runlog
+from . import fsio, h5io, interrupts, runlog
 from .experiment import ExperimentConfig
 from .fsio import PathError
 from .lock import experiment_lock
@@ -206,6 +206,7 @@ def _run_evolution(
         t_gen = time.perf_counter()
         stats = []
         for a in arenas:
+            interrupts.check()
             _generation(exp, a, g)
             stats.append((a.arena, float(np.max(a.state.best_fitness)),
                           float(np.mean(a.state.fitness))))  # fmt: skip

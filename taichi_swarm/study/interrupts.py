@@ -11,11 +11,13 @@ commit is done or undone but never half done and no temporary file is left. Outs
 from __future__ import annotations
 
 import contextlib
+import os
 import signal
+import sys
 import threading
 
 SIGNALS = (signal.SIGINT, signal.SIGTERM)
-_state: dict = {"depth": 0, "pending": None, "received": None}
+_state: dict = {"depth": 0, "pending": None, "received": None, "caught": False}
 
 
 class Interrupted(KeyboardInterrupt):
@@ -46,11 +48,27 @@ def received() -> int | None:
     return _state["received"]
 
 
+def check() -> None:
+    """Raise `Interrupted` again if a signal arrived but its exception was swallowed: raised
+    inside a finaliser or a weakref callback, Python prints "Exception ignored" and goes on.
+    Called between generations, re-test conditions, chunks and figures."""
+    if _state["received"] is not None and not _state["caught"] and _state["depth"] == 0:
+        raise Interrupted(_state["received"])
+
+
+def caught() -> int | None:
+    """The command line has caught the interrupt (no `check` raises it again); its signal."""
+    _state["caught"] = True
+    return _state["received"]
+
+
 @contextlib.contextmanager
-def handling():
+def handling(program: bool = False):
     """Handle SIGINT and SIGTERM alike until the block ends (then the old handlers return).
     A signal that the process was started with ignored (nohup, `&` in some shells) stays
-    ignored."""
+    ignored. With `program` (the command line run as a program), the block may set
+    `box["exit_status"]`; after it, a signal that arrives while Python shuts down (Taichi's exit
+    hooks) ends the process at once with that status: the command's work is done."""
     previous = {}
     if threading.current_thread() is threading.main_thread():
         for sig in SIGNALS:
@@ -58,13 +76,30 @@ def handling():
             if old is not signal.SIG_IGN:
                 previous[sig] = old
                 signal.signal(sig, _handler)
-    _state.update(depth=0, pending=None, received=None)
+    _state.update(depth=0, pending=None, received=None, caught=False)
+    box: dict = {"exit_status": None}
     try:
-        yield
+        yield box
     finally:
+        status = box["exit_status"]
         for sig, old in previous.items():
-            signal.signal(sig, old)
+            signal.signal(sig, old if not program or status is None else _exit_with(status))
         _state.update(depth=0, pending=None)
+
+
+def finished() -> None:
+    """The command is done: a signal from here to the end of `handling()` is noted only."""
+    _state["depth"] += 1
+
+
+def _exit_with(status: int):
+    def handler(signum, frame):
+        for stream in (sys.stdout, sys.stderr):
+            with contextlib.suppress(Exception):
+                stream.flush()
+        os._exit(status)
+
+    return handler
 
 
 @contextlib.contextmanager

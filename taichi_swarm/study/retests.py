@@ -19,6 +19,7 @@ import numpy as np
 from ..backend import backend_info
 from ..sim.limits import check_fits
 from ..sim.seeds import arena_millimetres, retest_seeds
+from . import interrupts
 from .experiment import ExperimentConfig, RetestConfig
 from .h5io import atomic_file, now, provenance, write_array
 from .rundir import (
@@ -60,6 +61,7 @@ def crossval(exp: ExperimentConfig, best: dict[float, Controller], rc: RetestCon
     fit = np.empty((len(ctrl), len(tests), rc.repetitions))
     seeds = np.empty((len(tests), rc.repetitions), dtype=np.uint64)
     for t, arena in enumerate(tests):
+        interrupts.check()
         seeds[t] = retest_seeds(seed, "crossval", arena_millimetres(arena), 0, rc.repetitions)
         fit[:, t] = evaluate(_cfg(exp, arena, rc), genomes, reservoirs,
                              np.tile(seeds[t], (len(ctrl), 1)), reduce=None)  # fmt: skip
@@ -82,6 +84,7 @@ def scalability(exp: ExperimentConfig, best: dict[float, Controller], rc: Retest
     seeds = np.empty((len(ctrl), len(rc.sizes), R), dtype=np.uint64)
     for c, a in enumerate(ctrl):
         for n, N in enumerate(rc.sizes):
+            interrupts.check()
             cfg = _cfg(exp, a, rc).replace(n_robots=N)
             seeds[c, n] = retest_seeds(seed, "scalability", arena_millimetres(a), N, R)
             fit[c, n], pos = simulate(cfg, best[a].genome, best[a].reservoir, seeds[c, n])

@@ -16,6 +16,7 @@ import numpy as np
 from .. import backend
 from ..sim.evaluate import evaluate
 from ..sim.seeds import PURPOSES, spawn_seed
+from . import interrupts
 from .rundir import complete_runs, load_experiment, record_written, write_json_atomic, writer_lock
 from .stats import mann_whitney
 
@@ -37,6 +38,7 @@ def _summarize(out_dir: Path, write: bool) -> dict[str, Any]:
     result: dict[str, Any] = {"experiment": exp.name, "retest_repetitions": R, "arenas": {}}
     finals: dict[float, np.ndarray] = {}
     for arena in exp.arenas:
+        interrupts.check()
         runs = complete_runs(out_dir, exp, arena)
         if not runs:
             continue

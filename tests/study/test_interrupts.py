@@ -69,6 +69,20 @@ def test_a_deferred_section_holds_the_signal_until_it_ends():
     assert signal.getsignal(signal.SIGTERM) is signal.SIG_DFL  # the old handlers are back
 
 
+@pytest.mark.filterwarnings("ignore::pytest.PytestUnraisableExceptionWarning")
+def test_a_signal_swallowed_by_a_finaliser_is_raised_again_at_the_next_check():
+    class Finalised:
+        def __del__(self):
+            kill_self(signal.SIGTERM)  # its Interrupted is "ignored" by Python, not raised
+
+    with interrupts.handling():
+        Finalised()
+        with pytest.raises(interrupts.Interrupted):
+            interrupts.check()
+        assert interrupts.caught() == signal.SIGTERM
+        interrupts.check()  # caught: not again
+
+
 def test_a_signal_mid_write_lets_the_write_finish(tmp_path, monkeypatch):
     path, h5 = tmp_path / "f.json", tmp_path / "g.h5"
     fsio.write_atomic(path, "old")
