@@ -189,9 +189,13 @@ def signals(n: int, ref: Path, work: Path, rng: random.Random, seconds: float) -
         clean = proc.returncode == 128 + sig and len(said) == 1 and said[0].startswith(
             f"interrupted ({sig.name})")  # fmt: skip
         c["one line, exit 128 + signal"] += clean
-        c["died before Python ran the command (nothing written)"] += (
-            proc.returncode == -sig and not (out / "experiment.json").exists()
-        )
+        early = proc.returncode == -sig and not (out / "experiment.json").exists()
+        late = proc.returncode == -sig and held(out) == GENERATIONS and not said
+        c["died before Python ran the command (nothing written)"] += early
+        c["died in Python's last milliseconds, the work saved"] += late
+        if not (clean or early or late):
+            c["anything else"] += 1
+            print(f"  signal case {i}: {sig.name}, exit {proc.returncode}, said {said}")
         if clean:
             c["message true of what is saved"] += true_of(said[0], out)
         if (out / "experiment.json").exists():
