@@ -78,9 +78,17 @@ def handling(program: bool = False):
                 signal.signal(sig, _handler)
     _state.update(depth=0, pending=None, received=None, caught=False)
     box: dict = {"exit_status": None}
+    hook = sys.unraisablehook
+
+    def quiet(unraisable):  # an Interrupted raised in a finaliser: `check` raises it again
+        if not isinstance(unraisable.exc_value, Interrupted):
+            hook(unraisable)
+
+    sys.unraisablehook = quiet
     try:
         yield box
     finally:
+        sys.unraisablehook = hook
         status = box["exit_status"]
         for sig, old in previous.items():
             signal.signal(sig, old if not program or status is None else _exit_with(status))

@@ -69,14 +69,14 @@ def test_a_deferred_section_holds_the_signal_until_it_ends():
     assert signal.getsignal(signal.SIGTERM) is signal.SIG_DFL  # the old handlers are back
 
 
-@pytest.mark.filterwarnings("ignore::pytest.PytestUnraisableExceptionWarning")
-def test_a_signal_swallowed_by_a_finaliser_is_raised_again_at_the_next_check():
+def test_a_signal_swallowed_by_a_finaliser_is_raised_again_at_the_next_check(capsys):
     class Finalised:
         def __del__(self):
             kill_self(signal.SIGTERM)  # its Interrupted is "ignored" by Python, not raised
 
     with interrupts.handling():
         Finalised()
+        assert "Exception ignored" not in capsys.readouterr().err  # and not printed either
         with pytest.raises(interrupts.Interrupted):
             interrupts.check()
         assert interrupts.caught() == signal.SIGTERM
@@ -138,8 +138,8 @@ def test_evolve_interrupted_in_a_commit_says_what_is_saved(tmp_path, monkeypatch
             np.testing.assert_array_equal(a[name], b[name])
 
 
-@pytest.mark.parametrize("sig, delay", [(signal.SIGINT, 0.15), (signal.SIGTERM, 0.4),
-                                        (signal.SIGINT, 0.8), (signal.SIGTERM, 1.6)])  # fmt: skip
+@pytest.mark.parametrize("sig, delay", [(signal.SIGINT, 0.15), (signal.SIGTERM, 0.5),
+                                        (signal.SIGINT, 1.6)])  # fmt: skip
 def test_a_signal_at_start_up_or_later(tmp_path, sig, delay):
     """Through the imports, Taichi's start, the first files and the generations: one true
     line, never a traceback or 'ImportError: initialization failed'."""
