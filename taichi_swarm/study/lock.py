@@ -167,8 +167,13 @@ def experiment_lock(directory: str | Path, command: str):
         finally:
             _held[key].depth -= 1
         return
-    with interrupts.deferred():
-        lock = _held[key] = _acquire(directory, command)
+    try:
+        with interrupts.deferred():
+            lock = _held[key] = _acquire(directory, command)
+    except BaseException:  # a signal while it was taken: give it back at once
+        if key in _held:
+            _release(_held.pop(key))
+        raise
     try:
         yield
     finally:
