@@ -148,3 +148,12 @@ def test_a_killed_writer_leaves_a_stale_lock_that_resume_takes_over(tiny, tmp_pa
     assert cli.main(["evolve", *TINY, "--out", str(exp), "--resume"]) == 0
     err = capsys.readouterr().err
     assert f"warning: {exp}: taking over the stale lock of pid {dead.pid} on this host" in err
+
+
+def test_a_report_elsewhere_reads_a_locked_experiment(tiny, tmp_path, holder, capsys):
+    exp = tmp_path / "exp"
+    shutil.copytree(tiny, exp)
+    holder(exp)
+    peek = tmp_path / "peek"
+    assert cli.main(["report", str(exp), "--out", str(peek), "--formats", "png"]) == 0
+    assert (peek / "report.md").is_file() and not (exp / "report").exists()
