@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import signal
 import sys
 import time
 import warnings
@@ -14,7 +15,7 @@ from pathlib import Path
 
 from . import backend
 from .config import STUDY_DURATION, FieldError
-from .study.experiment import COMMAND_TABLES
+from .study import interrupts
 
 
 def _add_arch(p: argparse.ArgumentParser) -> None:
@@ -95,8 +96,9 @@ def cmd_bench(args: argparse.Namespace) -> int:
 
             payload["agreement"] = run_agreement("cpu", arch)
     if args.out:
-        with open(args.out, "w") as fh:
-            json.dump(payload, fh, indent=1, default=float)
+        from .study.fsio import write_atomic
+
+        write_atomic(args.out, json.dumps(payload, indent=1, default=float))
         print(f"written: {args.out}")
     return 0
 
@@ -111,10 +113,22 @@ def cmd_evolve(args: argparse.Namespace) -> int:
         seed=args.seed, arch=args.arch,
     )  # fmt: skip
     out = Path(args.out) if args.out else Path("runs") / exp.name
-    from .study.evolve import run_evolution  # imports Taichi: only once the input is checked
-    from .study.summary import format_summary, summarize
+    from .sim.limits import check_fits
 
-    backend.init(exp.arch, cpu_threads=args.cpu_threads)
+    check_fits(exp.simulators())  # memory, before Taichi starts and before any file is written
+    from .study.lock import experiment_lock
+
+    with experiment_lock(out, "evolve"):  # a second writer is refused before Taichi starts
+        return _evolve(args, exp, out)
+
+
+def _evolve(args: argparse.Namespace, exp, out: Path) -> int:
+    with interrupts.deferred():  # imports Taichi: only once the input is checked
+        from .study.evolve import run_evolution, saved_generations
+        from .study.fsio import FileSystemError
+        from .study.summary import format_summary, summarize
+
+        backend.init(exp.arch, cpu_threads=args.cpu_threads)
     info = backend.backend_info()
     print(f"experiment {exp.name!r}: arenas {list(exp.arenas)}, {exp.runs} runs, "
           f"{exp.de.generations} generations x {exp.de.population} candidates x "
@@ -124,30 +138,62 @@ def cmd_evolve(args: argparse.Namespace) -> int:
     try:
         run_evolution(exp, out, resume=args.resume, overwrite=args.overwrite,
                       show_progress=not args.quiet)  # fmt: skip
-    except KeyboardInterrupt:
-        print(f"interrupted: every finished generation is saved; continue with --resume "
-              f"--out {out}", file=sys.stderr)  # fmt: skip
-        return 130
-    print(f"evolution finished in {time.perf_counter() - t:.1f} s")
-    print(format_summary(summarize(out)))
+        print(f"evolution finished in {time.perf_counter() - t:.1f} s")
+        print(format_summary(summarize(out)))
+        interrupts.check()  # a signal whose exception Python swallowed still ends it here
+    except BaseException as exc:
+        signum = interrupts.caught() if interrupts.received() else None
+        if signum is None and not isinstance(exc, FileSystemError):
+            raise
+        state = _saved(out, saved_generations(out, exp), exp.de.generations)
+        if signum is None:  # a full disk or a read-only file system: and what is saved
+            raise FileSystemError(exc.field, f"{exc.message} ({state[1]})") from None
+        print(f"interrupted ({signal.Signals(signum).name}){state[0]}", file=sys.stderr)
+        return 128 + signum
     print(f"run logs: {out}/arena*/run*.h5; summary: {out / 'summary.json'}")
     return 0
 
 
+def _saved(out: Path, held: tuple[int, int] | None, planned: int) -> tuple[str, str]:
+    """What an interrupted or failed `evolve` leaves in `out` (from the fewest and most
+    generations its runs hold), in words that are true now: the end of the line after
+    "interrupted (SIGINT)", and the same for the parentheses after an error."""
+    resume = f"--resume --out {out}"
+    if held is None:
+        return " before anything was written", "nothing was written"
+    fewest, most = held
+    if fewest == 0:
+        again = f"{resume} starts at generation 0"
+        if most == 0:
+            return f" before any generation was saved; {again}", f"no generation is saved; {again}"
+        return (f" before every run had saved a generation; {again}",
+                f"not every run has saved a generation; {again}")  # fmt: skip
+    if fewest >= planned:
+        text = f"all {fewest} generations are saved; {resume} finishes the experiment"
+        return f": {text}", text
+    which = f"generations 0–{fewest - 1} are" if fewest > 1 else "generation 0 is"
+    return f": {which} saved; continue with {resume}", f"{which} saved; continue with {resume}"
+
+
 def cmd_summary(args: argparse.Namespace) -> int:
-    from .study.rundir import load_experiment
-    from .study.summary import format_summary, summarize
+    with interrupts.deferred():
+        from .study.rundir import load_experiment, writer_lock
+        from .study.summary import format_summary, summarize
 
     exp = load_experiment(args.runs_dir)
-    backend.init(args.arch or exp.arch, cpu_threads=args.cpu_threads)
-    print(format_summary(summarize(args.runs_dir)))
-    print(f"written: {Path(args.runs_dir) / 'summary.json'}")
+    path = Path(args.runs_dir) / "summary.json"
+    with writer_lock(args.runs_dir, "summary", path):  # refused at once, before Taichi starts
+        with interrupts.deferred():
+            backend.init(args.arch or exp.arch, cpu_threads=args.cpu_threads)
+        print(format_summary(summarize(args.runs_dir)))
+    print(f"written: {path}")
     return 0
 
 
 def cmd_retest(args: argparse.Namespace) -> int:
-    from .study.experiment import RetestConfig
-    from .study.rundir import load_experiment
+    with interrupts.deferred():
+        from .study.experiment import RetestConfig
+        from .study.rundir import load_experiment, writer_lock
 
     flags = dict(repetitions=args.repetitions, duration=args.duration, seed=args.seed,
                  arenas=tuple(args.arena) if args.arena else None)  # fmt: skip
@@ -155,16 +201,18 @@ def cmd_retest(args: argparse.Namespace) -> int:
         flags["sizes"] = tuple(args.sizes) if args.sizes else None
     rc = RetestConfig.load(args.command, args.config, **flags)
     exp = load_experiment(args.runs_dir)
-    from .study.retests import run_retest  # imports Taichi: only once the input is checked
+    out = Path(args.out) if args.out else Path(args.runs_dir) / f"{args.command}.h5"
+    with writer_lock(args.runs_dir, args.command, out):  # refused at once, before Taichi starts
+        with interrupts.deferred():  # imports Taichi: only once the input is checked
+            from .study.behaviour import record_behaviour
+            from .study.retests import run_retest
 
-    info = backend.init(args.arch or exp.arch, cpu_threads=args.cpu_threads)
-    print(f"backend: {info['arch']} ({info['device']})")
-    if args.command == "behaviour":
-        from .study.behaviour import record_behaviour
-
-        record_behaviour(args.runs_dir, rc, out=args.out, overwrite=args.overwrite)
-    else:
-        run_retest(args.command, args.runs_dir, rc, out=args.out, overwrite=args.overwrite)
+            info = backend.init(args.arch or exp.arch, cpu_threads=args.cpu_threads)
+        print(f"backend: {info['arch']} ({info['device']})")
+        if args.command == "behaviour":
+            record_behaviour(args.runs_dir, rc, out=out, overwrite=args.overwrite)
+        else:
+            run_retest(args.command, args.runs_dir, rc, out=out, overwrite=args.overwrite)
     return 0
 
 
@@ -218,21 +266,23 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
 
 
 def cmd_report(args: argparse.Namespace) -> int:
-    import matplotlib
+    with interrupts.deferred():
+        import matplotlib
 
-    matplotlib.use("Agg")
-    from .analysis.report import write_report
+        matplotlib.use("Agg")
+        from .analysis.report import write_report
 
     write_report(args.runs_dir, out=args.out, formats=args.formats)
     return 0
 
 
 def cmd_animate(args: argparse.Namespace) -> int:
-    import matplotlib
+    with interrupts.deferred():
+        import matplotlib
 
-    matplotlib.use("Agg")
-    from .analysis.animation import animate
-    from .analysis.loaders import behaviour_arenas
+        matplotlib.use("Agg")
+        from .analysis.animation import animate
+        from .analysis.loaders import behaviour_arenas
 
     src = Path(args.behaviour)
     if not (src.is_file() or (src / "behaviour.h5").is_file()):
@@ -377,6 +427,8 @@ def _add_config(p: argparse.ArgumentParser, table: str) -> None:
 def apply_config(parser: argparse.ArgumentParser, argv: list[str] | None, args) -> None:
     """Fill the flags of `summary`, `report`, `animate` and `bench` that the command line did
     not give from the [command] table of --config (SPEC section 10: --config everywhere)."""
+    from .study.experiment import COMMAND_TABLES
+
     if args.command not in COMMAND_TABLES or not args.config:
         return
     from .config import check_keys, load_toml
@@ -418,18 +470,45 @@ def _flag_words(exc: Exception) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """The command line: one command, with SIGINT and SIGTERM handled alike throughout
+    (`study.interrupts`): an interrupt exits with 128 + the signal's number and one line, never a
+    traceback, and leaves no file half-written."""
+    with interrupts.handling(program=argv is None) as box:  # argv None: the program itself
+        try:
+            box["exit_status"] = _run(argv)
+            interrupts.check()  # a signal whose exception Python swallowed
+            interrupts.finished()
+        except BaseException as exc:
+            interrupts.finished()
+            signum = interrupts.caught() if interrupts.received() else None
+            if signum is None or isinstance(exc, SystemExit):
+                raise
+            print(f"interrupted ({signal.Signals(signum).name}); no file was left half-written",
+                  file=sys.stderr)  # fmt: skip
+            box["exit_status"] = 128 + signum
+    return box["exit_status"]
+
+
+def _run(argv: list[str] | None) -> int:
     warnings.showwarning = _one_line_warning
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
         apply_config(parser, argv, args)
         return int(args.func(args) or 0)
-    except (ValueError, RuntimeError, FileExistsError, FileNotFoundError) as exc:
+    except (ValueError, RuntimeError) as exc:
+        if interrupts.received():
+            raise
         print(f"error: {_flag_words(exc)}", file=sys.stderr)
         return 2
-    except KeyboardInterrupt:
-        print("interrupted", file=sys.stderr)
-        return 130
+    except OSError as exc:  # the file system: one line naming the path, as PathError does
+        if interrupts.received():
+            raise
+        from .study.fsio import path_error
+
+        where = exc.filename or exc.filename2 or "file system"
+        print(f"error: {_flag_words(path_error(exc, where))}", file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":

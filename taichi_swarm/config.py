@@ -13,6 +13,7 @@ import json
 import math
 import numbers
 import tomllib
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, NoReturn
@@ -24,6 +25,9 @@ ORDER_NEIGHBOURS = ("all", "perceived")
 # "auto" uses the uniform grid for swarms of more robots than this: at and below it all pairs are
 # as fast or faster (measured crossover, docs/model.md); the results are the same either way.
 GRID_THRESHOLD = 50
+# The most robots in one swarm (docs/model.md, "Limits"): spawning and the neighbour grid scale
+# linearly, but a 600 s rollout of 10 000 robots already takes about 20 s per swarm on 2 cores.
+MAX_ROBOTS = 10_000
 N_INPUTS = 9  # s = [d0..d3 - 1, h0..h3 / pi, g / 127.5 - 1]   (SPEC section 3)
 N_HIDDEN = 9
 N_OUTPUTS = 2
@@ -157,6 +161,9 @@ class SimConfig:
         ):  # fmt: skip
             check_non_negative(name, getattr(self, name))
         check_int("n_robots", self.n_robots)
+        if self.n_robots > MAX_ROBOTS:
+            fail("n_robots", f"at most {MAX_ROBOTS} robots (MAX_ROBOTS, docs/model.md)",
+                 self.n_robots)  # fmt: skip
         check_int("collision_iterations", self.collision_iterations, minimum=0)
         check_int("spawn_max_draws", self.spawn_max_draws)
         check_bool("walls", self.walls)
@@ -300,14 +307,23 @@ def load_toml(path: str | Path) -> dict[str, Any]:
         raise ValueError(f"config: no such file {str(path)!r}")
     try:
         with path.open("rb") as fh:
-            return tomllib.load(fh)
+            data = tomllib.load(fh)
     except tomllib.TOMLDecodeError as exc:
         raise ValueError(f"config: {path} is not valid TOML ({exc})") from None
+    except UnicodeDecodeError as exc:
+        raise ValueError(f"config: {path} is not UTF-8 text, so not a TOML file (byte "
+                         f"{exc.start} cannot be decoded)") from None  # fmt: skip
+    except OSError as exc:
+        raise ValueError(f"config: {path} cannot be read ({exc.strerror or exc})") from None
+    if not data:
+        warnings.warn(f"config: {path} holds no settings; the built-in defaults apply",
+                      stacklevel=2)  # fmt: skip
+    return data
 
 
 __all__ = [
     "SimConfig", "check_keys", "load_toml", "LANDSCAPES", "CONTROLLERS", "NEIGHBOUR_SEARCHES",
     "ORDER_NEIGHBOURS",
     "GENOME_SIZE", "STUDY_DURATION", "FieldError", "fail", "is_int", "is_number", "check_int",
-    "check_positive", "check_non_negative", "check_bool", "check_choice",
+    "check_positive", "check_non_negative", "check_bool", "check_choice", "MAX_ROBOTS",
 ]  # fmt: skip

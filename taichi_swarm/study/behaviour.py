@@ -9,17 +9,27 @@ them chunk by chunk (`Simulator.run_chunks`), so memory stays bounded whatever t
 from __future__ import annotations
 
 import json
+import warnings
 from pathlib import Path
 
 import h5py
 import numpy as np
 
 from ..backend import backend_info
+from ..sim.limits import check_fits
 from ..sim.seeds import arena_millimetres, retest_seeds
+from . import interrupts
 from .experiment import RetestConfig
 from .h5io import atomic_file, now, provenance, scale, write_array
 from .retests import SCHEMA_VERSION
-from .rundir import best_controllers, stored_sim_config
+from .rundir import (
+    best_controllers,
+    changed_sources,
+    record_written,
+    run_sources,
+    stored_sim_config,
+    writer_lock,
+)
 from .stats import describe
 
 TRACES = {"mean_field": "f4", "order": "f4", "collisions": "i4"}
@@ -30,28 +40,43 @@ def record_behaviour(runs_dir: str | Path, rc: RetestConfig, out: str | Path | N
     """Record every selected arena's best controller; a finished file is kept unless overwrite."""
     runs_dir = Path(runs_dir)
     path = Path(out) if out else runs_dir / "behaviour.h5"
+    with writer_lock(runs_dir, "behaviour", path):
+        return _record_behaviour(runs_dir, rc, path, overwrite, echo)
+
+
+def _record_behaviour(runs_dir: Path, rc: RetestConfig, path: Path, overwrite: bool,
+                      echo) -> Path:  # fmt: skip
     if path.exists() and not overwrite:
         echo(f"kept the finished behaviour recording {path} (--overwrite records it again)")
+        for line in changed_sources(runs_dir, read_sources(path), path.name):
+            warnings.warn(line, stacklevel=3)
         echo(format_behaviour(read_summary(path)))
         return path
     exp, best = best_controllers(runs_dir)
+    sources = run_sources(runs_dir, exp)  # what the controllers came from
     arenas = [a for a in sorted(best) if rc.arenas is None or a in rc.arenas]
     if not arenas:
         raise ValueError(f"--arena: none of {list(rc.arenas)} has a best controller")
     seed = exp.seed if rc.seed is None else rc.seed
     R = rc.repetitions
-    with atomic_file(path) as f:
+    cfgs = {}
+    for arena in arenas:
+        cfg = exp.sim_config(arena)
+        cfgs[arena] = cfg if rc.duration is None else cfg.replace(duration=float(rc.duration))
+        check_fits([(cfgs[arena], R)])  # memory of every arena, before the first one runs
+    record_written(runs_dir, path)
+    raw = sum(R * c.n_periods * (12 * c.n_robots + 12) for c in cfgs.values())  # uncompressed
+    with atomic_file(path, size_hint=raw) as f:  # in memory unless huge: see h5io.atomic_file
         f.attrs.update(schema_version=SCHEMA_VERSION, kind="behaviour", status="complete")
         f.attrs.update(
             created_time=now(),
             experiment_json=exp.to_json(),
             retest_json=json.dumps(rc.to_dict()),
+            sources_json=json.dumps(sources, sort_keys=True),
             **provenance(backend_info()),
         )
         for arena in arenas:
-            cfg = exp.sim_config(arena)
-            if rc.duration is not None:
-                cfg = cfg.replace(duration=float(rc.duration))
+            cfg = cfgs[arena]
             ctl = best[arena]
             g = f.create_group(f"arena{arena:g}")
             g.attrs.update(
@@ -93,6 +118,7 @@ def _record(g: h5py.Group, cfg, ctl, seeds: np.ndarray) -> None:
     sim.set_controllers(np.repeat(ctl.genome[None], R, axis=0), ctl.reservoir)
     fitness = np.zeros(R)
     for ch in sim.run_chunks(record=True):
+        interrupts.check()
         sl = slice(ch.t0, ch.t0 + ch.n)
         ds["positions"][:, sl] = ch.positions
         ds["headings"][:, sl] = ch.headings
@@ -100,6 +126,16 @@ def _record(g: h5py.Group, cfg, ctl, seeds: np.ndarray) -> None:
             ds[name][:, sl] = getattr(ch, name)
         fitness += ch.fitness_sum
     write_array(g, "fitness", fitness / T, ("repetition",))
+
+
+def read_sources(path: str | Path) -> dict[str, str] | None:
+    """The run-file hashes a behaviour.h5 recorded (`rundir.run_sources`; None if none)."""
+    try:
+        with h5py.File(path, "r") as f:
+            sources = f.attrs.get("sources_json")
+    except OSError as exc:
+        raise ValueError(f"{path}: unreadable ({exc})") from None
+    return None if sources is None else json.loads(sources)
 
 
 def read_summary(path: str | Path) -> dict:

@@ -15,16 +15,29 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
+import h5py
 import numpy as np
 
 from .. import backend
 from ..config import FieldError, SimConfig
 from ..sim.evaluate import evaluate
+from ..sim.limits import check_fits
 from ..sim.seeds import PURPOSES, de_generator, reservoir, spawn_seeds
-from . import h5io, runlog
+from . import fsio, h5io, interrupts, runlog
 from .experiment import ExperimentConfig
+from .fsio import PathError
+from .lock import experiment_lock
 from .optimisers.de import DEState, DifferentialEvolution
-from .rundir import existing_outputs, load_experiment, run_paths, write_json_atomic
+from .rundir import (
+    discard_temporaries,
+    existing_outputs,
+    foreign_files,
+    load_experiment,
+    remove_owned,
+    run_paths,
+    stored_sim_config,
+    write_experiment,
+)
 
 
 def _check_resumable(out_dir: Path, exp: ExperimentConfig) -> None:
@@ -54,6 +67,37 @@ class ArenaRuns:
     state: DEState | None = None
 
 
+def _read_for_resume(path: Path, exp: ExperimentConfig, a: ArenaRuns, k: int) -> dict:
+    """A run file that resume may continue: whole (`runlog.verify`: every dataset one row per
+    generation, every row its checksum) and run k of this experiment (its run index, seed,
+    model, reservoir and sizes); otherwise a PathError saying what is wrong."""
+    try:
+        d = runlog.read_run(path)
+    except PathError as exc:
+        raise PathError(exc.path, f"{exc.message}; `resume` trusts none of it: restore the file, "
+                        "or start again with `overwrite`") from None  # fmt: skip
+    attrs, wrong = d["attrs"], []
+    if attrs.get("run") != k:
+        wrong.append(f"it is run {attrs.get('run')!r}")
+    if attrs.get("experiment_seed") != exp.seed:
+        wrong.append(f"its seed is {attrs.get('experiment_seed')!r}, not {exp.seed}")
+    try:
+        same_model = stored_sim_config(attrs) == a.config
+    except (KeyError, ValueError):
+        same_model = False
+    if not same_model:
+        wrong.append("its model (sim_config_json) is another")
+    if not np.array_equal(d["reservoir"], a.reservoirs[k]):
+        wrong.append("its reservoir is another")
+    sizes = (d["candidates"].shape[1:], d["candidate_fitness"].shape[2:])
+    if sizes != ((exp.de.population, exp.de.n_genes), (exp.repetitions,)):
+        wrong.append(f"its population x genes, repetitions are {sizes}")
+    if wrong:
+        raise PathError(path, f"not run {k} of this experiment ({'; '.join(wrong)}); `resume` "
+                        "cannot continue it")  # fmt: skip
+    return d
+
+
 def _state_from_runs(rows: list[dict], generations: int) -> DEState:
     """The vectorised DE state after `generations` (>= 1) generations, from each run's logged
     rows: the last row, and the population before its selection (the row before; after
@@ -75,10 +119,19 @@ def run_evolution(
     exp: ExperimentConfig, out_dir: str | Path, resume: bool = False, overwrite: bool = False,
     show_progress: bool = True,
 ) -> Path:  # fmt: skip
-    """Run (or resume) the experiment into out_dir; returns out_dir."""
+    """Run (or resume) the experiment into out_dir, holding its lock; returns out_dir."""
     out_dir = Path(out_dir)
     if resume and overwrite:
         raise FieldError("resume", "`resume` and `overwrite` exclude each other; choose one")
+    check_fits(exp.simulators())  # field grids and arrays, before any file is written
+    with experiment_lock(out_dir, "evolve"):  # one writer: what follows reads and writes it
+        _run_evolution(exp, out_dir, resume, overwrite, show_progress)
+    return out_dir
+
+
+def _run_evolution(
+    exp: ExperimentConfig, out_dir: Path, resume: bool, overwrite: bool, show_progress: bool
+) -> None:
     existing = existing_outputs(out_dir)
     if existing and not (resume or overwrite):
         raise FieldError(
@@ -87,6 +140,15 @@ def run_evolution(
         )  # fmt: skip
     if resume and not existing:
         raise FieldError("resume", f"{out_dir} holds no experiment to resume")
+    if overwrite and existing:  # remove only what the old experiment wrote (its manifest)
+        foreign = foreign_files(out_dir)
+        if foreign:
+            more = f" and {len(foreign) - 8} more" if len(foreign) > 8 else ""
+            raise FieldError(
+                "overwrite", f"{out_dir} holds files its experiment did not write: "
+                f"{', '.join(foreign[:8])}{more}; `overwrite` removes only the files "
+                "experiment.json lists: move these away, or choose another `out_dir`",
+            )  # fmt: skip
     arenas = []
     for arena in exp.arenas:
         cfg = exp.sim_config(arena)
@@ -97,9 +159,9 @@ def run_evolution(
     if resume:  # read and check everything before touching anything
         _check_resumable(out_dir, exp)
         for a in arenas:
-            for p in a.paths:
+            for k, p in enumerate(a.paths):
                 if p.exists():
-                    done[p] = runlog.read_run(p)
+                    done[p] = _read_for_resume(p, exp, a, k)
         most = max((d["generations"] for d in done.values()), default=0)
         if most > exp.de.generations:
             raise FieldError(
@@ -108,19 +170,19 @@ def run_evolution(
             )  # fmt: skip
     backend.ensure_init(exp.arch)
     info = backend.backend_info()
-    if overwrite:
-        for p in existing:
-            p.unlink()
-    out_dir.mkdir(parents=True, exist_ok=True)
-    for stale in out_dir.glob("arena*/run*.h5.tmp"):
-        stale.unlink()  # a crash mid-commit; the committed file beside it is intact
-    write_json_atomic(out_dir / "experiment.json", exp.to_dict())
+    if overwrite and existing:
+        remove_owned(out_dir)
+    fsio.make_dirs(out_dir)
+    discard_temporaries(out_dir, [p for a in arenas for p in a.paths])  # a crash mid-commit
+    runs = [str(p.relative_to(out_dir)) for a in arenas for p in a.paths]
+    write_experiment(out_dir, exp, written=runs)  # lists the run files before they exist
     g_start = min((done[p]["generations"] if p in done else 0
                    for a in arenas for p in a.paths), default=0)  # fmt: skip
+    provenance = h5io.provenance(info)  # this segment's: resumes record their own
     attrs_common = {
         "experiment_seed": exp.seed, "seed_sequence_entropy": str(exp.seed),
         "experiment_json": exp.to_json(), "de_config_json": json.dumps(exp.de.to_dict()),
-        **h5io.provenance(info),
+        **provenance,
     }  # fmt: skip
     P, R = exp.de.population, exp.repetitions
     for a in arenas:
@@ -130,12 +192,14 @@ def run_evolution(
                     p, reservoir=a.reservoirs[k], population=P, genes=exp.de.n_genes,
                     repetitions=R, attrs={**attrs_common, "run": k,
                                           "sim_config_json": a.config.to_json()},
+                    segment=provenance,
                 )  # fmt: skip
             else:
                 if done[p]["generations"] > g_start:
                     runlog.truncate(p, g_start)
-                runlog.update_attrs(p, experiment_json=attrs_common["experiment_json"],
-                                    de_config_json=attrs_common["de_config_json"])  # fmt: skip
+                runlog.begin_segment(p, g_start, provenance,
+                                     experiment_json=attrs_common["experiment_json"],
+                                     de_config_json=attrs_common["de_config_json"])  # fmt: skip
         if g_start == 0:
             a.state = a.de.init([de_generator(exp.seed, k) for k in range(exp.runs)])
         else:
@@ -145,6 +209,7 @@ def run_evolution(
         t_gen = time.perf_counter()
         stats = []
         for a in arenas:
+            interrupts.check()
             _generation(exp, a, g)
             stats.append((a.arena, float(np.max(a.state.best_fitness)),
                           float(np.mean(a.state.fitness))))  # fmt: skip
@@ -160,7 +225,6 @@ def run_evolution(
     for a in arenas:
         for p in a.paths:
             runlog.mark_complete(p)
-    return out_dir
 
 
 def _generation(exp: ExperimentConfig, a: ArenaRuns, g: int) -> None:
@@ -183,6 +247,24 @@ def _generation(exp: ExperimentConfig, a: ArenaRuns, g: int) -> None:
             "evaluation_seconds": seconds,
         }  # fmt: skip
         runlog.append_generation(path, row, a.state.rng_states[k], g)
+
+
+def saved_generations(out_dir: str | Path, exp: ExperimentConfig) -> tuple[int, int] | None:
+    """(fewest, most) generations the runs of the experiment in out_dir hold now (resume
+    continues from the fewest); None where out_dir holds no experiment.json. Reads only
+    attributes, without HDF5 file locks, so it is quick and safe after an interrupt."""
+    out_dir = Path(out_dir)
+    if not (out_dir / "experiment.json").is_file():
+        return None
+    held = []
+    for arena in exp.arenas:
+        for path in run_paths(out_dir, exp, arena):
+            try:
+                with h5py.File(path, "r", locking=False) as f:
+                    held.append(int(f.attrs.get("generations_complete", 0)))
+            except (OSError, ValueError, TypeError):
+                held.append(0)
+    return min(held), max(held)
 
 
 def _progress(exp: ExperimentConfig, g_start: int, enabled: bool):

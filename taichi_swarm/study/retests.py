@@ -11,15 +11,26 @@ so controllers are compared on identical spawns, and disjoint from evolution's (
 from __future__ import annotations
 
 import json
+import warnings
 from pathlib import Path
 
 import numpy as np
 
 from ..backend import backend_info
+from ..sim.limits import check_fits
 from ..sim.seeds import arena_millimetres, retest_seeds
+from . import interrupts
 from .experiment import ExperimentConfig, RetestConfig
 from .h5io import atomic_file, now, provenance, write_array
-from .rundir import Controller, best_controllers, read_retest
+from .rundir import (
+    Controller,
+    best_controllers,
+    changed_sources,
+    read_retest,
+    record_written,
+    run_sources,
+    writer_lock,
+)
 from .stats import describe, mann_whitney
 
 
@@ -45,9 +56,12 @@ def crossval(exp: ExperimentConfig, best: dict[float, Controller], rc: RetestCon
     ctrl = sorted(best)
     genomes = np.stack([best[a].genome for a in ctrl])
     reservoirs = np.stack([best[a].reservoir for a in ctrl])
+    for arena in tests:  # memory of every condition, before the first one runs
+        check_fits([(_cfg(exp, arena, rc), len(ctrl) * rc.repetitions)])
     fit = np.empty((len(ctrl), len(tests), rc.repetitions))
     seeds = np.empty((len(tests), rc.repetitions), dtype=np.uint64)
     for t, arena in enumerate(tests):
+        interrupts.check()
         seeds[t] = retest_seeds(seed, "crossval", arena_millimetres(arena), 0, rc.repetitions)
         fit[:, t] = evaluate(_cfg(exp, arena, rc), genomes, reservoirs,
                              np.tile(seeds[t], (len(ctrl), 1)), reduce=None)  # fmt: skip
@@ -62,11 +76,15 @@ def scalability(exp: ExperimentConfig, best: dict[float, Controller], rc: Retest
     if not ctrl:
         raise ValueError(f"--arena: none of {list(rc.arenas)} has a best controller")
     R, nmax = rc.repetitions, max(rc.sizes)
+    for a in ctrl:  # memory of every condition, before the first one runs
+        for N in rc.sizes:
+            check_fits([(_cfg(exp, a, rc).replace(n_robots=N), R)])
     fit = np.empty((len(ctrl), len(rc.sizes), R))
     final = np.full((len(ctrl), len(rc.sizes), R, nmax, 2), np.nan, dtype=np.float32)
     seeds = np.empty((len(ctrl), len(rc.sizes), R), dtype=np.uint64)
     for c, a in enumerate(ctrl):
         for n, N in enumerate(rc.sizes):
+            interrupts.check()
             cfg = _cfg(exp, a, rc).replace(n_robots=N)
             seeds[c, n] = retest_seeds(seed, "scalability", arena_millimetres(a), N, R)
             fit[c, n], pos = simulate(cfg, best[a].genome, best[a].reservoir, seeds[c, n])
@@ -125,14 +143,17 @@ def format_table(kind: str, result: dict, stats: list[dict]) -> str:
 
 
 def write(path: Path, kind: str, result: dict, exp: ExperimentConfig,
-          best: dict[float, Controller], rc: RetestConfig, stats: list[dict]) -> None:  # fmt: skip
-    """`crossval.h5` / `scalability.h5`: the fitness table, seeds, controllers, provenance."""
+          best: dict[float, Controller], rc: RetestConfig, stats: list[dict],
+          sources: dict[str, str] | None = None) -> None:  # fmt: skip
+    """`crossval.h5` / `scalability.h5`: the fitness table, seeds, controllers, provenance, and
+    `sources_json`, the content hash of every run file it came from (`rundir.run_sources`)."""
     dims = {"crossval": ("controller_arena", "test_arena", "repetition"),
             "scalability": ("controller_arena", "n_robots", "repetition")}[kind]  # fmt: skip
     with atomic_file(path) as f:
         f.attrs.update(schema_version=SCHEMA_VERSION, kind=kind, status="complete",
                        created_time=now(), experiment_json=exp.to_json(),
                        retest_json=json.dumps(rc.to_dict()), statistics_json=json.dumps(stats),
+                       sources_json=json.dumps(sources or {}, sort_keys=True),
                        **provenance(backend_info()))  # fmt: skip
         for d in dims[:2]:
             f.create_dataset(d, data=result[d]).make_scale(d)
@@ -158,15 +179,25 @@ def run_retest(kind: str, runs_dir: str | Path, rc: RetestConfig, out: str | Pat
     """Compute, write and print a crossval or scalability re-test; a finished one is kept."""
     runs_dir = Path(runs_dir)
     path = Path(out) if out else runs_dir / f"{kind}.h5"
+    with writer_lock(runs_dir, kind, path):
+        return _run_retest(kind, runs_dir, rc, path, overwrite, echo)
+
+
+def _run_retest(kind: str, runs_dir: Path, rc: RetestConfig, path: Path, overwrite: bool,
+                echo) -> Path:  # fmt: skip
     if path.exists() and not overwrite:
         kept = read_retest(path, kind)
         echo(f"kept the finished {kind} re-test {path} (--overwrite recomputes it)")
+        for line in changed_sources(runs_dir, kept["sources"], path.name):
+            warnings.warn(line, stacklevel=3)
         echo(format_table(kind, kept, kept["statistics"]))
         return path
     exp, best = best_controllers(runs_dir)
+    sources = run_sources(runs_dir, exp)  # what the controllers came from
     result = (crossval if kind == "crossval" else scalability)(exp, best, rc)
     stats = statistics(kind, result, exp.sim_config(exp.arenas[0]).n_robots)
-    write(path, kind, result, exp, best, rc, stats)
+    record_written(runs_dir, path)
+    write(path, kind, result, exp, best, rc, stats, sources)
     echo(format_table(kind, result, stats))
     echo(f"written: {path}")
     return path

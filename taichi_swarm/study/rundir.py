@@ -12,6 +12,7 @@ Every reader of these paths goes through this module; an arena's folder name is 
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import warnings
@@ -22,8 +23,9 @@ import h5py
 import numpy as np
 
 from ..config import SimConfig
-from . import runlog
+from . import fsio, runlog
 from .experiment import ExperimentConfig
+from .lock import LOCK_FILE, experiment_lock, inside
 
 EXPERIMENT_FILE = "experiment.json"
 SUMMARY_FILE = "summary.json"
@@ -41,29 +43,129 @@ def existing_outputs(out_dir: Path) -> list[Path]:
     out_dir = Path(out_dir)
     if not out_dir.is_dir():
         return []
-    # the re-tests and the report belong to the runs: --overwrite removes them with the runs
     names = (EXPERIMENT_FILE, SUMMARY_FILE, *RETEST_FILES)
     found = [out_dir / n for n in names if (out_dir / n).exists()]
-    return found + sorted(out_dir.glob("arena*/run*.h5")) + sorted(out_dir.glob("report/*.*"))
+    return found + sorted(out_dir.glob("arena*/run*.h5"))
 
 
-def write_json_atomic(path: Path, data: dict) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "w") as fh:
-        json.dump(data, fh, indent=1, sort_keys=True)
-        fh.flush()
-        os.fsync(fh.fileno())
-    os.replace(tmp, path)
+# The manifest: experiment.json lists every file the experiment wrote into its directory, as
+# paths relative to it, and only those are removed by `evolve --overwrite`. A writer records a
+# file before it writes it (a crash in between leaves a listed file that is not there, never an
+# unlisted one), under the experiment's lock; experiment.json is replaced atomically each time.
+MANIFEST_KEY = "written_files"
+REPORT_SUFFIXES = (".png", ".pdf", ".svg")
 
 
-def load_experiment(out_dir: Path) -> ExperimentConfig:
+def _read_json(out_dir: Path) -> dict:
     path = Path(out_dir) / EXPERIMENT_FILE
     if not path.is_file():
         raise ValueError(f"{out_dir}: not an experiment directory (no {EXPERIMENT_FILE})")
     try:
-        return ExperimentConfig.from_dict(json.loads(path.read_text()), where=str(path))
-    except json.JSONDecodeError as exc:
+        data = json.loads(fsio.read_bytes(path))
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
         raise ValueError(f"{path}: not valid JSON ({exc})") from None
+    if not isinstance(data, dict):
+        raise ValueError(f"{path}: expected a table of settings")
+    return data
+
+
+def manifest(out_dir: str | Path) -> list[str]:
+    """The files (relative paths) the experiment in out_dir wrote there, experiment.json
+    included. An experiment.json from before the manifest names none: then its files are
+    taken to be those the package writes (its runs, summary, re-tests and report figures)."""
+    out_dir = Path(out_dir)
+    data = _read_json(out_dir)
+    if MANIFEST_KEY in data:
+        return sorted({EXPERIMENT_FILE, *data[MANIFEST_KEY]})
+    exp = ExperimentConfig.from_dict({k: v for k, v in data.items() if k != MANIFEST_KEY},
+                                     where=str(out_dir / EXPERIMENT_FILE))  # fmt: skip
+    names = {EXPERIMENT_FILE, SUMMARY_FILE, *RETEST_FILES}
+    names |= {str(p.relative_to(out_dir)) for a in exp.arenas for p in run_paths(out_dir, exp, a)}
+    report = out_dir / "report"
+    if report.is_dir():
+        names |= {f"report/{p.name}" for p in report.iterdir()
+                  if p.suffix in REPORT_SUFFIXES or p.name == "report.md"}  # fmt: skip
+    return sorted(n for n in names if (out_dir / n).exists())
+
+
+def write_experiment(out_dir: Path, exp: ExperimentConfig, written: list[str] = ()) -> None:
+    """experiment.json: the experiment's settings and its manifest (kept, plus `written`)."""
+    out_dir = Path(out_dir)
+    kept = manifest(out_dir) if (out_dir / EXPERIMENT_FILE).is_file() else []
+    names = sorted({*kept, *written} - {EXPERIMENT_FILE})
+    write_json_atomic(out_dir / EXPERIMENT_FILE, {**exp.to_dict(), MANIFEST_KEY: names})
+
+
+def record_written(out_dir: str | Path, *paths: str | Path) -> None:
+    """Add the paths that lie inside out_dir to its manifest, before they are written."""
+    out_dir = Path(out_dir)
+    mine = [os.path.relpath(os.path.realpath(p), os.path.realpath(out_dir)) for p in paths
+            if inside(p, out_dir)]  # fmt: skip
+    if not mine:
+        return
+    data = _read_json(out_dir)
+    names = set(manifest(out_dir)) - {EXPERIMENT_FILE}
+    new = names | {Path(m).as_posix() for m in mine}
+    if new != names or MANIFEST_KEY not in data:
+        write_json_atomic(out_dir / EXPERIMENT_FILE, {**data, MANIFEST_KEY: sorted(new)})
+
+
+def foreign_files(out_dir: str | Path) -> list[str]:
+    """Files in out_dir that its experiment did not write (not in its manifest, not the
+    temporary file of one, not the lock): what `evolve --overwrite` refuses to remove."""
+    out_dir = Path(out_dir)
+    owned = set(manifest(out_dir)) | {LOCK_FILE}
+    owned |= {f"{n}.tmp" for n in owned}
+    found = (str(p.relative_to(out_dir)) for p in out_dir.rglob("*") if not p.is_dir())
+    return sorted(n for n in found if Path(n).as_posix() not in owned)
+
+
+def discard_temporaries(out_dir: str | Path, also: list[Path] = ()) -> None:
+    """Remove what a SIGKILL mid-commit leaves: the `.tmp` files of the experiment's files (its
+    manifest, and `also`); the committed file beside each is intact."""
+    out_dir = Path(out_dir)
+    names = manifest(out_dir) if (out_dir / EXPERIMENT_FILE).is_file() else [EXPERIMENT_FILE]
+    for path in [*(out_dir / n for n in names), *also]:
+        fsio.discard(fsio.temporary(Path(path)))
+
+
+def remove_owned(out_dir: str | Path) -> None:
+    """Remove the files of the experiment's manifest (and their temporary files), then the
+    folders that became empty; experiment.json goes last."""
+    out_dir = Path(out_dir)
+    names = manifest(out_dir)
+    for name in sorted(names, key=lambda n: n == EXPERIMENT_FILE):
+        for path in (out_dir / name, fsio.temporary(out_dir / name)):
+            try:
+                path.unlink(missing_ok=True)
+            except OSError as exc:
+                raise fsio.path_error(exc, path) from None
+    for folder in sorted({(out_dir / n).parent for n in names}, key=lambda p: -len(p.parts)):
+        if folder != out_dir:
+            with contextlib.suppress(OSError):
+                folder.rmdir()  # only if empty
+
+
+def writer_lock(runs_dir: str | Path, command: str, *paths: str | Path):
+    """The lock of the experiment in runs_dir (`lock.experiment_lock`) for a command that
+    writes `paths`, when one of them lies inside it (a no-op context otherwise)."""
+    runs_dir = Path(runs_dir)
+    if not runs_dir.is_dir():
+        raise ValueError(f"RUNS_DIR: no such directory {str(runs_dir)!r}")
+    if any(inside(p, runs_dir) for p in paths):
+        return experiment_lock(runs_dir, command)
+    return contextlib.nullcontext()
+
+
+def write_json_atomic(path: Path, data: dict) -> None:
+    fsio.write_atomic(path, json.dumps(data, indent=1, sort_keys=True))
+
+
+def load_experiment(out_dir: Path) -> ExperimentConfig:
+    """The experiment of out_dir/experiment.json (its manifest aside)."""
+    data = _read_json(Path(out_dir))
+    data.pop(MANIFEST_KEY, None)
+    return ExperimentConfig.from_dict(data, where=str(Path(out_dir) / EXPERIMENT_FILE))
 
 
 def complete_runs(out_dir: Path, exp: ExperimentConfig, arena: float) -> list[tuple[int, dict]]:
@@ -84,6 +186,42 @@ def complete_runs(out_dir: Path, exp: ExperimentConfig, arena: float) -> list[tu
             continue
         out.append((k, data))
     return out
+
+
+def run_sources(runs_dir: str | Path, exp: ExperimentConfig) -> dict[str, str]:
+    """What each run file of the experiment holds now, for a re-test to record: relative path
+    -> `runlog.content_hash` of its data, or "missing", or "damaged: <why>"."""
+    runs_dir = Path(runs_dir)
+    out = {}
+    for arena in exp.arenas:
+        for path in run_paths(runs_dir, exp, arena):
+            key = path.relative_to(runs_dir).as_posix()
+            if not path.exists():
+                out[key] = "missing"
+                continue
+            try:
+                out[key] = runlog.content_hash(runlog.read_run(path))
+            except ValueError as exc:
+                out[key] = f"damaged: {getattr(exc, 'message', exc)}"
+    return out
+
+
+def changed_sources(runs_dir: str | Path, stored: dict[str, str] | None, what: str) -> list[str]:
+    """One-line warnings for a re-test file `what` whose run files changed since it was
+    computed (`stored`: the `run_sources` it recorded; None: it recorded none)."""
+    runs_dir = Path(runs_dir)
+    if stored is None:
+        return [f"{what}: records no hashes of the run files it came from (an earlier "
+                "version wrote it), so whether they changed since is unknown"]  # fmt: skip
+    now = run_sources(runs_dir, load_experiment(runs_dir))
+    lines = []
+    for name in sorted(set(stored) | set(now)):
+        before, after = stored.get(name, "missing"), now.get(name, "missing")
+        if before != after:
+            now_is = "changed" if len(after) == 64 else f"is {after}"  # a hash, or what is wrong
+            lines.append(f"{what}: {runs_dir / name} {now_is} since {what} was computed; "
+                         "--overwrite recomputes it")  # fmt: skip
+    return lines
 
 
 @dataclass
@@ -140,6 +278,8 @@ def read_retest(path: Path, kind: str) -> dict:
                 out["final_positions"] = f["final_positions"][()]
             for key in ("statistics", "retest", "experiment"):
                 out[key] = json.loads(f.attrs[f"{key}_json"])
+            sources = f.attrs.get("sources_json")
+            out["sources"] = None if sources is None else json.loads(sources)
     except OSError as exc:
         raise ValueError(f"{kind}: {path} is unreadable ({exc})") from None
     return out

@@ -31,6 +31,7 @@ from taichi_swarm import cli
 from taichi_swarm.analysis import study_numbers, style
 from taichi_swarm.analysis.figures_behaviour import order_peaks
 from taichi_swarm.config import SimConfig
+from taichi_swarm.study import rundir
 from taichi_swarm.study.behaviour import record_behaviour
 from taichi_swarm.study.evolve import run_evolution
 from taichi_swarm.study.experiment import ExperimentConfig, RetestConfig
@@ -335,6 +336,9 @@ def test_report_cli_writes_every_figure(experiment):
     assert "| quantity | this experiment |" in md and "![efficacy](efficacy.png)" in md
     assert "## Flexibility" in md and "## Collective behaviour" in md
     assert "warning" not in proc.stderr
+    # the experiment's manifest lists every file its commands wrote, the report's too
+    present = {p.relative_to(experiment).as_posix() for p in experiment.rglob("*") if p.is_file()}
+    assert set(rundir.manifest(experiment)) == present
 
 
 def test_report_skips_missing_data_with_one_line_warnings(experiment, tmp_path):
@@ -346,6 +350,38 @@ def test_report_skips_missing_data_with_one_line_warnings(experiment, tmp_path):
     written = sorted(p.stem for p in (part / "report").glob("*.png"))
     assert written == ["efficacy", "landscape"]
     assert "not available (no crossval.h5)" in (part / "report" / "report.md").read_text()
+
+
+def test_a_half_finished_experiment_says_so_on_every_figure(experiment, tmp_path, monkeypatch):
+    """2 of 3 generations (and re-tests computed before the runs were cut back): every figure
+    and report.md say "incomplete", and the re-tests are named stale."""
+    from taichi_swarm.analysis import report
+    from taichi_swarm.study import runlog
+
+    half = Path(shutil.copytree(experiment, tmp_path / "half", ignore=shutil.ignore_patterns(
+        "report")))  # fmt: skip
+    for path in sorted(half.glob("arena*/run*.h5")):
+        runlog.truncate(path, 2)
+    stamped = {}
+    real = report.save_figure
+
+    def spy(fig, stem, formats):
+        stamped[Path(stem).name] = fig.get_supxlabel()
+        return real(fig, stem, formats)
+
+    monkeypatch.setattr(report, "save_figure", spy)
+    with pytest.warns(UserWarning) as caught:
+        an.write_report(half, formats=("png",), echo=QUIET)
+    assert stamped == dict.fromkeys(FIGURES, "incomplete: 2 of 3 generations")
+    said = [str(w.message) for w in caught]
+    whole = f"report: {half} is incomplete: 2 of 3 generations; every figure and report.md say so"
+    assert whole in said
+    run0 = half / "arena10/run0.h5"
+    assert (f"report: crossval.h5: {run0} changed since crossval.h5 was computed; --overwrite "
+            "recomputes it") in said  # fmt: skip
+    md = (half / "report" / "report.md").read_text()
+    assert md.splitlines()[2].startswith("**Incomplete: 2 of 3 generations.** ")
+    assert "- **stale:** behaviour.h5: " in md
 
 
 def test_report_bad_dir_is_a_one_line_error(tmp_path, capsys):

@@ -22,7 +22,7 @@ from helpers import assert_versions, cli, plain
 import taichi_swarm as ts
 from taichi_swarm.config import SimConfig
 from taichi_swarm.sim import seeds
-from taichi_swarm.study import runlog
+from taichi_swarm.study import rundir, runlog
 from taichi_swarm.study.evolve import _state_from_runs
 from taichi_swarm.study.experiment import ExperimentConfig
 from taichi_swarm.study.optimisers.de import VARIANTS, DEConfig, DifferentialEvolution
@@ -97,8 +97,9 @@ def test_exit_code_and_files(exp):
     found = {str(p.relative_to(exp.out)) for p in exp.out.rglob("*") if p.is_file()}
     assert found == expected  # no temporary files left behind either
     assert not (exp.root / "runs").exists(), "--out was not honoured"
-    stored = ExperimentConfig.from_dict(json.loads((exp.out / "experiment.json").read_text()))
-    assert stored == EXPECTED
+    assert rundir.load_experiment(exp.out) == EXPECTED
+    written = json.loads((exp.out / "experiment.json").read_text())["written_files"]
+    assert written == sorted(expected - {"experiment.json"})  # its manifest: every file it wrote
 
 
 def test_stdout_prints_the_summary_table(exp):
@@ -407,3 +408,15 @@ def test_evolve_with_cpu_threads(tmp_path):
     with h5py.File(out / "arena10" / "run0.h5", "r") as f:
         assert f.attrs["backend_cpu_threads"] == 1
         assert f.attrs["status"] == "complete"
+    # a resume on two threads records its own segment; the root keeps the first one's
+    proc = cli(
+        "evolve", "--population", "4", "--generations", "3", "--duration", "5", "--runs", "2",
+        "--arena", "10", "--arch", "cpu", "--cpu-threads", "2", "--out", str(out), "--quiet",
+        "--resume", cwd=tmp_path,
+    )  # fmt: skip
+    assert proc.returncode == 0, proc.stderr
+    d = runlog.read_run(out / "arena10" / "run1.h5")
+    assert d["attrs"]["backend_cpu_threads"] == 1 and d["generations"] == 3
+    segments = [(s["first_generation"], s["backend_cpu_threads"]) for s in d["provenance"]]
+    assert segments == [(0, 1), (2, 2)]
+    assert {"git_commit", "taichi_version", "start_time"} <= set(d["provenance"][1])

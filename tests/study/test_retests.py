@@ -16,6 +16,7 @@ import math
 import os
 import shutil
 import subprocess
+import warnings
 from pathlib import Path
 from types import SimpleNamespace
 
@@ -28,7 +29,7 @@ from scipy.stats import mannwhitneyu
 
 from taichi_swarm.sim.seeds import spawn
 from taichi_swarm.sim.simulator import Simulator
-from taichi_swarm.study import stats
+from taichi_swarm.study import runlog, stats
 from taichi_swarm.study.behaviour import record_behaviour
 from taichi_swarm.study.evolve import run_evolution
 from taichi_swarm.study.experiment import ExperimentConfig, RetestConfig
@@ -235,6 +236,32 @@ def test_default_output_is_in_runs_dir(experiment, tmp_path):
     assert not list(exp_dir.rglob("*.tmp"))
 
 
+def test_a_kept_retest_says_when_its_run_files_changed(experiment, tmp_path):
+    """A finished re-test records the content hash of every run file; kept, it names each run
+    file that changed, was damaged or went missing since."""
+    exp_dir = copy_experiment(experiment, tmp_path / "tiny")
+    rc = config("crossval", repetitions=2, duration=5.0)
+    path = run_retest("crossval", exp_dir, rc, echo=[].append)
+    with h5py.File(path, "r") as f:
+        sources = json.loads(f.attrs["sources_json"])
+    assert sorted(sources) == [f"arena{a:g}/run{k}.h5" for a in ARENAS for k in range(RUNS)]
+    assert all(len(h) == 64 for h in sources.values())
+    runlog.mark_complete(exp_dir / "arena10/run0.h5")  # a new end_time only: the same content
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # unchanged: nothing to say
+        run_retest("crossval", exp_dir, rc, echo=[].append)
+    longer = EXP.replace(de=DEConfig(population=EXP.de.population, generations=4))
+    run_evolution(longer, exp_dir, resume=True, show_progress=False)  # one generation more
+    (exp_dir / "arena30/run1.h5").write_bytes(b"corrupt")
+    with pytest.warns(UserWarning) as caught:
+        run_retest("crossval", exp_dir, rc, echo=[].append)
+    said = sorted(str(w.message) for w in caught)
+    assert said[0] == (f"crossval.h5: {exp_dir / 'arena10/run0.h5'} changed since crossval.h5 was "
+                       "computed; --overwrite recomputes it")  # fmt: skip
+    assert said[-1].startswith(f"crossval.h5: {exp_dir / 'arena30/run1.h5'} is damaged: not a "
+                               "readable HDF5 run log")  # fmt: skip
+
+
 # File layout (xarray, named dimensions) ----------------------------------------------------
 def test_crossval_layout(files):
     with xr.open_dataset(files["crossval"], engine="h5netcdf") as ds:
@@ -358,8 +385,10 @@ def test_best_run_follows_the_highest_final_best_fitness(experiment, runs, tmp_p
     want = {}
     for arena in ARENAS:
         k = 1 - best_run(runs, arena)
-        with h5py.File(exp_dir / f"arena{arena:g}" / f"run{k}.h5", "a") as f:
+        path = exp_dir / f"arena{arena:g}" / f"run{k}.h5"
+        with h5py.File(path, "a") as f:
             f["evolution/best_fitness"][-1] = 0.99
+        runlog.reseal(path)  # changed on purpose: its checksums follow
         want[arena] = k
     exp, best = best_controllers(exp_dir)
     assert exp == EXP
@@ -775,6 +804,7 @@ BAD = [
     ("scalability", "repetitions", -3),
     ("scalability", "sizes", [0]),
     ("scalability", "sizes", []),
+    ("scalability", "sizes", [14, 100_000]),  # above MAX_ROBOTS
     ("behaviour", "duration", -1),
     ("crossval", "duration", 0),
     ("crossval", "arenas", [-10.0]),
