@@ -1,7 +1,7 @@
-"""The counter-based noise stream of the model (SPEC.md section 6: no `ti.random` in anything
-that affects results): a pure function of (spawn seed, robot, step, channel), the same on every
-backend and thread count, in Taichi (`normal`) and in NumPy (`normal_np`, for the reference and
-the tests).
+"""The counter-based noise stream of the model (SPEC.md section 6: no Taichi random generator
+in anything that affects results): a pure function of (spawn seed, robot, step, channel), the
+same on every backend and thread count, in Taichi (`normal`) and in NumPy (`normal_np`, for the
+reference and the tests).
 
 Each draw hashes its key with `lowbias32` (C. Wellons' 32-bit integer hash, a bijection with
 full avalanche) chained over the key's words in the order seed low, seed high, robot (the
