@@ -21,6 +21,7 @@ evaluations (CMA-ES is seeded, so it asks the same points again) instead of simu
 
 from __future__ import annotations
 
+import functools
 import json
 import math
 from dataclasses import dataclass, field
@@ -32,6 +33,7 @@ import numpy as np
 
 from ..config import SimConfig, check_int, check_keys, fail, is_number, load_toml
 from ..sim.seeds import arena_millimetres
+from .fsio import write_atomic
 
 CALIBRATION_PURPOSE = 5  # spawn seeds of calibration scoring (SPEC section 6 purposes 0-4 taken)
 STATISTICS = ("mean", "sd", "best")
@@ -182,8 +184,22 @@ class CalibrationConfig:
                 for k, v in self.__dict__.items()}  # fmt: skip
 
 
+@functools.lru_cache(maxsize=16)
+def _score_seeds(seed: int, arena: float, runs: tuple, generations: tuple, population: int,
+                 reps: int) -> np.ndarray:  # fmt: skip
+    # the same seeds for every loss evaluation of a fit: drawn once, not per evaluation
+    out = _draw_score_seeds(seed, arena, runs, generations, population, reps)
+    out.flags.writeable = False
+    return out
+
+
 def score_seeds(seed: int, arena: float, runs, generations, population: int, reps: int):
-    """(runs, G, P, R) uint64: the fixed spawn seeds of calibration scoring."""
+    """(runs, G, P, R) uint64: the fixed spawn seeds of calibration scoring (cached)."""
+    return _score_seeds(int(seed), float(arena), tuple(int(r) for r in runs),
+                        tuple(int(g) for g in generations), int(population), int(reps))  # fmt: skip
+
+
+def _draw_score_seeds(seed: int, arena: float, runs, generations, population: int, reps: int):
     a = arena_millimetres(arena)
     out = np.empty((len(runs), len(generations), population, reps), dtype=np.uint64)
     for i, r in enumerate(runs):
@@ -334,8 +350,8 @@ def calibrate(study: str | Path, out: str | Path, cc: CalibrationConfig, progres
         gens = next(iter(data.values())).generations
         result["sets"][label] = {"runs": list(runs), "loss": total, "worst": worst,
                                  "residuals": residual_rows(ours, logged, gens)}  # fmt: skip
-    (out / "calibration.json").write_text(json.dumps(result, indent=1))
-    (out / "residuals.md").write_text(residual_markdown(result))
+    write_atomic(out / "calibration.json", json.dumps(result, indent=1))
+    write_atomic(out / "residuals.md", residual_markdown(result))
     echo(residual_markdown(result))
     return result
 
