@@ -136,6 +136,11 @@ class SimConfig:
     # at the substep's start) realises only (1 - mu) of its forward motion in that substep
     # Controller (SPEC section 4)
     controller: str = "original"  # one of CONTROLLERS
+    # Heterogeneous swarms (SPEC-followups section A): robots 0 .. groups[0] - 1 form group 0,
+    # and so on; each group has its own W_out (the genome concatenates them) and reservoir.
+    # None: one controller for every robot. Sizes may be 0 (a re-test's group mix) but must
+    # add up to n_robots.
+    groups: tuple[int, ...] | None = None
     reservoir_scale: float | None = None  # reservoir ~ U(-s, s); None: 1 (original), 2 (paper)
     # Implementation (does not change results, only speed; see docs/model.md)
     neighbour_search: str = "auto"  # one of NEIGHBOUR_SEARCHES; "auto": grid if N > 50
@@ -149,6 +154,8 @@ class SimConfig:
         # TOML gives lists; keep the frozen value hashable and comparable.
         object.__setattr__(self, "bimodal_centres", tuple(tuple(c) for c in self.bimodal_centres))
         object.__setattr__(self, "bimodal_peaks", tuple(self.bimodal_peaks))
+        if isinstance(self.groups, list):
+            object.__setattr__(self, "groups", tuple(self.groups))
         for name in (
             "arena_size", "cell_size", "field_max", "robot_radius", "max_speed", "wheel_base",
             "max_wheel_speed", "dt", "control_period", "duration", "sensor_range",
@@ -176,6 +183,12 @@ class SimConfig:
         elif self.map_file is not None:
             fail("map_file", "unset unless landscape = 'map'", self.map_file)
         check_choice("controller", self.controller, CONTROLLERS)
+        if self.groups is not None:
+            g = self.groups
+            if not isinstance(g, tuple) or len(g) < 2 or not all(is_int(k) and k >= 0 for k in g):
+                fail("groups", "a list of two or more group sizes >= 0, or unset", self.groups)
+            if sum(g) != self.n_robots:
+                fail("groups", f"sizes that add up to n_robots = {self.n_robots}", self.groups)
         if self.reservoir_scale is not None:
             check_positive("reservoir_scale", self.reservoir_scale)
         check_choice("neighbour_search", self.neighbour_search, NEIGHBOUR_SEARCHES)
@@ -250,6 +263,16 @@ class SimConfig:
         return 1.0 if self.controller == "original" else 2.0
 
     @property
+    def n_controllers(self) -> int:
+        """Controllers per swarm: one per group (1 for a homogeneous swarm)."""
+        return 1 if self.groups is None else len(self.groups)
+
+    @property
+    def genome_size(self) -> int:
+        """Genes per candidate: one W_out (GENOME_SIZE = 18) per controller."""
+        return GENOME_SIZE * self.n_controllers
+
+    @property
     def reservoir_shape(self) -> tuple[int, ...]:
         """(9, 9) for "original", (2, 9, 9) for "paper"."""
         return (N_HIDDEN, N_INPUTS) if self.controller == "original" else (2, N_HIDDEN, N_INPUTS)
@@ -262,6 +285,8 @@ class SimConfig:
     def to_dict(self) -> dict[str, Any]:
         """Plain JSON/TOML-friendly values (tuples become lists)."""
         out = dataclasses.asdict(self)
+        if self.groups is not None:
+            out["groups"] = list(self.groups)
         out["bimodal_centres"] = [list(c) for c in self.bimodal_centres]
         out["bimodal_peaks"] = list(self.bimodal_peaks)
         return out

@@ -107,6 +107,8 @@ class Simulator:
         if not isinstance(cfg, SimConfig):
             raise ValueError(f"cfg: expected a SimConfig, got {type(cfg).__name__}")
         check_int("n_swarms", n_swarms)
+        if cfg.groups is not None:  # the kernels do not read groups yet (issue 14)
+            raise ValueError("groups: heterogeneous swarms are not simulated yet; unset groups")
         backend.ensure_init()
         import taichi as ti
 
