@@ -8,7 +8,7 @@ RUNS_DIR ?= runs/$(EXPERIMENT)
 ARCH ?= cpu
 
 .PHONY: venv test lint format bench bench-gpu evolve summary crossval scalability behaviour report clean \
-	calibrate reproduce
+	calibrate reproduce homo
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -69,6 +69,12 @@ summary: $(STAMP)
 
 report: $(STAMP)
 	$(BIN)/taichi-swarm report $(RUNS_DIR)
+
+# make homo: the PPSN 2024 homogeneous baseline (runs/homo.toml: CMA-ES, 10 runs x 100
+# generations x 30 candidates x median of 3 spawns of 600 s, 20 robots); reruns resume.
+homo: $(STAMP)
+	if [ -f runs/$@/experiment.json ]; then resume=--resume; else resume=; fi; \
+	$(BIN)/taichi-swarm evolve --config runs/$@.toml --arch $(ARCH) $$resume
 
 clean:
 	rm -rf $(VENV) .pytest_cache .ruff_cache *.egg-info

@@ -131,7 +131,7 @@ def _evolve(args: argparse.Namespace, exp, out: Path) -> int:
         backend.init(exp.arch, cpu_threads=args.cpu_threads)
     info = backend.backend_info()
     print(f"experiment {exp.name!r}: arenas {list(exp.arenas)}, {exp.runs} runs, "
-          f"{exp.de.generations} generations x {exp.de.population} candidates x "
+          f"{exp.generations} generations x {exp.population} candidates x "
           f"{exp.repetitions} repetitions of {exp.sim_config(exp.arenas[0]).duration:g} s; "
           f"backend {info['arch']} ({info['device']}) -> {out}")  # fmt: skip
     t = time.perf_counter()
@@ -145,7 +145,7 @@ def _evolve(args: argparse.Namespace, exp, out: Path) -> int:
         signum = interrupts.caught() if interrupts.received() else None
         if signum is None and not isinstance(exc, FileSystemError):
             raise
-        state = _saved(out, saved_generations(out, exp), exp.de.generations)
+        state = _saved(out, saved_generations(out, exp), exp.generations)
         if signum is None:  # a full disk or a read-only file system: and what is saved
             raise FileSystemError(exc.field, f"{exc.message} ({state[1]})") from None
         print(f"interrupted ({signal.Signals(signum).name}){state[0]}", file=sys.stderr)

@@ -94,8 +94,8 @@ def load_evolution(runs_dir: str | Path) -> xr.Dataset:
             "experiment": exp.name,
             "duration": cfg.duration,
             "n_robots": cfg.n_robots,
-            "population": exp.de.population,
-            "generations_planned": exp.de.generations,
+            "population": exp.population,
+            "generations_planned": exp.generations,
             "repetitions": exp.repetitions,
         },
     )

@@ -97,7 +97,7 @@ def incomplete(evolution, exp) -> str | None:
     """ "incomplete: 3 of 10 generations" when some run of the experiment holds fewer than it
     plans (a missing run holds none), "incomplete: ..." when a run is not marked complete; None
     for a finished experiment."""
-    planned = exp.de.generations
+    planned = exp.generations
     fewest = 0
     if evolution is not None and set(exp.arenas) <= set(evolution.arena.values.tolist()):
         fewest = int((~np.isnan(evolution.best_fitness.values)).sum(axis=-1).min())
@@ -180,7 +180,7 @@ def report_markdown(
         lines += [*(f"- **stale:** {line}" for line in notes), ""]
     lines += [
         f"Arenas {', '.join(f'{a:g} m' for a in exp.arenas)}; {exp.runs} runs per arena; "
-        f"{exp.de.generations} generations of {exp.de.population} candidates, each the minimum "
+        f"{exp.generations} generations of {exp.population} candidates, each the minimum "
         f"over {exp.repetitions} spawns of {cfg.duration:g} s with N = {cfg.n_robots} robots; "
         f"seed {exp.seed}. Data: `{runs_dir}`.",
         "",

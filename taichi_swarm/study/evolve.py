@@ -2,10 +2,13 @@
 
 Per generation and arena, the candidates x repetitions of all runs form one batched `evaluate`
 call (SPEC.md section 7). Spawn seeds and reservoirs come from the experiment seed (section 6);
-DE generator k is `default_rng(SeedSequence(seed, spawn_key=(10, k)))`, shared by run k of every
-arena like its reservoir and spawns (a paired design across arenas). Each generation is committed
-to each run's HDF5 log atomically (`runlog`), and `resume=True` continues from the last
-generation every run has, bit for bit.
+the optimiser's generator k is `default_rng(SeedSequence(seed, spawn_key=(10, k)))`, shared by
+run k of every arena like its reservoir and spawns (a paired design across arenas). The
+optimiser (DE, CMA-ES or MAP-Elites: `optimisers.base`) is told the `aggregate` ("min" of the
+study, "median", "mean") of each candidate's repetitions (SPEC-followups A). Each generation is
+committed to each run's HDF5 log atomically (`runlog`), and `resume=True` continues from the last
+generation every run has, bit for bit: DE from its logged state, the others by replaying the
+logged candidates and fitness.
 """
 
 from __future__ import annotations
@@ -27,7 +30,9 @@ from . import fsio, h5io, interrupts, runlog
 from .experiment import ExperimentConfig
 from .fsio import PathError
 from .lock import experiment_lock
-from .optimisers.de import DEState, DifferentialEvolution
+from .optimisers import base as optimisers
+from .optimisers.base import Optimiser
+from .optimisers.de import DEState, state_from_rows
 from .rundir import (
     discard_temporaries,
     existing_outputs,
@@ -41,10 +46,16 @@ from .rundir import (
 
 
 def _check_resumable(out_dir: Path, exp: ExperimentConfig) -> None:
-    """The stored experiment must equal this one, except that de.generations may grow."""
+    """The stored experiment must equal this one, except that the generations may grow."""
     stored, wanted = load_experiment(out_dir).to_dict(), exp.to_dict()
-    diff = [k for k in wanted if k not in ("de", "sim", "arch") and stored.get(k) != wanted[k]]
-    for table in ("sim", "de"):
+    tables = ("sim", "de", "optimiser")
+    keys = set(stored) | set(wanted)
+    diff = [k for k in sorted(keys) if k not in (*tables, "arch")
+            and stored.get(k) != wanted.get(k)]  # fmt: skip
+    for table in tables:
+        if table not in stored and table not in wanted:
+            continue
+        stored[table], wanted[table] = stored.get(table, {}), wanted.get(table, {})
         keys = sorted(set(stored[table]) | set(wanted[table]))
         diff += [f"{table}.{k}" for k in keys if k != "generations"
                  and stored[table].get(k) != wanted[table].get(k)]  # fmt: skip
@@ -57,14 +68,13 @@ def _check_resumable(out_dir: Path, exp: ExperimentConfig) -> None:
 
 @dataclass
 class ArenaRuns:
-    """The runs of one arena: its model, files, reservoirs (runs, ...) and the DE state."""
+    """The runs of one arena: its model, files, reservoirs (runs, ...) and their optimiser."""
 
     arena: float
     config: SimConfig
     paths: list[Path]
     reservoirs: np.ndarray
-    de: DifferentialEvolution
-    state: DEState | None = None
+    opt: Optimiser
 
 
 def _read_for_resume(path: Path, exp: ExperimentConfig, a: ArenaRuns, k: int) -> dict:
@@ -90,7 +100,7 @@ def _read_for_resume(path: Path, exp: ExperimentConfig, a: ArenaRuns, k: int) ->
     if not np.array_equal(d["reservoir"], a.reservoirs[k]):
         wrong.append("its reservoir is another")
     sizes = (d["candidates"].shape[1:], d["candidate_fitness"].shape[2:])
-    if sizes != ((exp.de.population, exp.de.n_genes), (exp.repetitions,)):
+    if sizes != ((exp.population, exp.n_genes), (exp.repetitions,)):
         wrong.append(f"its population x genes, repetitions are {sizes}")
     if wrong:
         raise PathError(path, f"not run {k} of this experiment ({'; '.join(wrong)}); `resume` "
@@ -99,20 +109,27 @@ def _read_for_resume(path: Path, exp: ExperimentConfig, a: ArenaRuns, k: int) ->
 
 
 def _state_from_runs(rows: list[dict], generations: int) -> DEState:
-    """The vectorised DE state after `generations` (>= 1) generations, from each run's logged
-    rows: the last row, and the population before its selection (the row before; after
-    generation 0 alone, the initial population), which "original" builds trials from."""
-    g = generations - 1
-    return DEState(
-        population=np.stack([r["population"][g] for r in rows]),
-        fitness=np.stack([r["population_fitness"][g] for r in rows]),
-        previous=np.stack([r["population"][max(g - 1, 0)] for r in rows]),
-        generation=generations,
-        rng_states=[r["rng_state"][g] for r in rows],
-        trials=None,
-        best_genome=np.stack([r["best_genome"][g] for r in rows]),
-        best_fitness=np.array([r["best_fitness"][g] for r in rows]),
-    )
+    """The DE state after `generations` (>= 1) generations from each run's logged rows."""
+    return state_from_rows(rows, generations)
+
+
+def aggregate(fitness: np.ndarray, how: str) -> np.ndarray:
+    """A candidate's fitness from its repetitions (..., R): "min" (the study, SPEC section 5),
+    "median" (the follow-ups: of 3) or "mean"."""
+    if how == "min":
+        return fitness.min(axis=-1)
+    if how == "median":
+        return np.median(fitness, axis=-1)
+    if how == "mean":
+        return fitness.mean(axis=-1)
+    raise ValueError(f"aggregate: expected one of min, median, mean, got {how!r}")
+
+
+def median_repetition(fitness: np.ndarray) -> np.ndarray:
+    """Index (...,) of the repetition whose fitness (..., R) is closest to the median, the first
+    on ties (SPEC-followups C: the repetition MAP-Elites takes the descriptors from)."""
+    med = np.median(fitness, axis=-1, keepdims=True)
+    return np.argmin(np.abs(fitness - med), axis=-1)
 
 
 def run_evolution(
@@ -153,8 +170,8 @@ def _run_evolution(
     for arena in exp.arenas:
         cfg = exp.sim_config(arena)
         res = np.stack([reservoir(cfg, exp.seed, k) for k in range(exp.runs)])
-        arenas.append(ArenaRuns(arena, cfg, run_paths(out_dir, exp, arena), res,
-                                DifferentialEvolution(exp.de, exp.runs)))  # fmt: skip
+        opt = optimisers.make(exp.optimiser_name, exp.opt, exp.runs, exp.n_genes)
+        arenas.append(ArenaRuns(arena, cfg, run_paths(out_dir, exp, arena), res, opt))
     done = {}
     if resume:  # read and check everything before touching anything
         _check_resumable(out_dir, exp)
@@ -163,10 +180,10 @@ def _run_evolution(
                 if p.exists():
                     done[p] = _read_for_resume(p, exp, a, k)
         most = max((d["generations"] for d in done.values()), default=0)
-        if most > exp.de.generations:
+        if most > exp.generations:
             raise FieldError(
                 "generations", f"{out_dir} already holds {most} generations; resume with at "
-                f"least that many (asked for {exp.de.generations})",
+                f"least that many (asked for {exp.generations})",
             )  # fmt: skip
     backend.ensure_init(exp.arch)
     info = backend.backend_info()
@@ -179,40 +196,50 @@ def _run_evolution(
     g_start = min((done[p]["generations"] if p in done else 0
                    for a in arenas for p in a.paths), default=0)  # fmt: skip
     provenance = h5io.provenance(info)  # this segment's: resumes record their own
+    opt_attr = arenas[0].opt.config_attr
+    opt_json = (json.dumps(exp.de.to_dict()) if exp.optimiser is None
+                else optimisers.config_json(exp.optimiser_name, exp.optimiser))  # fmt: skip
     attrs_common = {
         "experiment_seed": exp.seed, "seed_sequence_entropy": str(exp.seed),
-        "experiment_json": exp.to_json(), "de_config_json": json.dumps(exp.de.to_dict()),
-        **provenance,
+        "experiment_json": exp.to_json(), opt_attr: opt_json, **provenance,
     }  # fmt: skip
-    P, R = exp.de.population, exp.repetitions
+    if exp.optimiser is not None:
+        attrs_common |= {"optimiser": exp.optimiser_name, "aggregate": exp.aggregate}
+    P, R = exp.population, exp.repetitions
     for a in arenas:
+        layout = None if exp.optimiser is None else runlog.optimiser_layout(a.opt.row_datasets())
         for k, p in enumerate(a.paths):
             if p not in done or g_start == 0:
                 runlog.create(
-                    p, reservoir=a.reservoirs[k], population=P, genes=exp.de.n_genes,
+                    p, reservoir=a.reservoirs[k], population=P, genes=exp.n_genes,
                     repetitions=R, attrs={**attrs_common, "run": k,
                                           "sim_config_json": a.config.to_json()},
-                    segment=provenance,
+                    segment=provenance, layout=layout, sizes=a.opt.row_sizes(),
                 )  # fmt: skip
             else:
                 if done[p]["generations"] > g_start:
                     runlog.truncate(p, g_start)
                 runlog.begin_segment(p, g_start, provenance,
                                      experiment_json=attrs_common["experiment_json"],
-                                     de_config_json=attrs_common["de_config_json"])  # fmt: skip
+                                     **{opt_attr: opt_json})  # fmt: skip
+        rngs = [de_generator(exp.seed, k) for k in range(exp.runs)]
         if g_start == 0:
-            a.state = a.de.init([de_generator(exp.seed, k) for k in range(exp.runs)])
+            a.opt.start(rngs)
         else:
-            a.state = _state_from_runs([done[p] for p in a.paths], g_start)
+            rows = [done[p] for p in a.paths]
+            fit = np.stack([aggregate(r["candidate_fitness"][:g_start], exp.aggregate)
+                            for r in rows], axis=1)  # fmt: skip
+            desc = (np.stack([r["descriptors"][:g_start] for r in rows], axis=1)
+                    if a.opt.needs_descriptors else None)  # fmt: skip
+            a.opt.resume(rngs, rows, g_start, fit, desc, a.paths)
     bar = _progress(exp, g_start, show_progress)
-    for g in range(g_start, exp.de.generations):
+    for g in range(g_start, exp.generations):
         t_gen = time.perf_counter()
         stats = []
         for a in arenas:
             interrupts.check()
             _generation(exp, a, g)
-            stats.append((a.arena, float(np.max(a.state.best_fitness)),
-                          float(np.mean(a.state.fitness))))  # fmt: skip
+            stats.append((a.arena, float(np.max(a.opt.best_fitness)), a.opt.progress()))
         rate = len(arenas) * exp.runs * P * R / (time.perf_counter() - t_gen)
         if bar is not None:
             bar.set_postfix_str(
@@ -229,8 +256,9 @@ def _run_evolution(
 
 def _generation(exp: ExperimentConfig, a: ArenaRuns, g: int) -> None:
     """Ask, evaluate every run's candidates in one batched call, tell, commit each run."""
-    P, R, n = exp.de.population, exp.repetitions, exp.de.n_genes
-    cands, a.state = a.de.ask(a.state)
+    P, R, n = exp.population, exp.repetitions, exp.n_genes
+    opt = a.opt
+    cands = opt.ask()
     seeds = spawn_seeds(exp.seed, PURPOSES["evolution"], range(exp.runs), g, P, R)
     t = time.perf_counter()
     fit = evaluate(
@@ -238,15 +266,17 @@ def _generation(exp: ExperimentConfig, a: ArenaRuns, g: int) -> None:
         seeds.reshape(-1, R), reduce=None,
     ).reshape(exp.runs, P, R)  # fmt: skip
     seconds = time.perf_counter() - t
-    a.state = a.de.tell(a.state, cands, fit.min(axis=2))
+    agg = aggregate(fit, exp.aggregate)
+    opt.tell(cands, agg)
     for k, path in enumerate(a.paths):
         row = {
             "candidates": cands[k], "candidate_fitness": fit[k], "seeds": seeds[k],
-            "population": a.state.population[k], "population_fitness": a.state.fitness[k],
-            "best_fitness": a.state.best_fitness[k], "best_genome": a.state.best_genome[k],
-            "evaluation_seconds": seconds,
+            "best_fitness": opt.best_fitness[k], "best_genome": opt.best_genome[k],
+            "evaluation_seconds": seconds, **opt.row(k),
         }  # fmt: skip
-        runlog.append_generation(path, row, a.state.rng_states[k], g)
+        if exp.optimiser is not None:
+            row["fitness"] = agg[k]
+        runlog.append_generation(path, row, opt.status(k), g)
 
 
 def saved_generations(out_dir: str | Path, exp: ExperimentConfig) -> tuple[int, int] | None:
@@ -272,5 +302,5 @@ def _progress(exp: ExperimentConfig, g_start: int, enabled: bool):
         return None
     from tqdm import tqdm
 
-    return tqdm(total=exp.de.generations, initial=g_start, desc=f"evolve {exp.name}",
+    return tqdm(total=exp.generations, initial=g_start, desc=f"evolve {exp.name}",
                 unit="gen", dynamic_ncols=True)  # fmt: skip

@@ -12,6 +12,11 @@
     [de]                        # DEConfig fields (section 7)
     population = 25
     generations = 100
+    # or, for another optimiser (study/optimisers; SPEC-followups A, C), instead of [de]:
+    # aggregate = "median"      # of the repetitions: "min" (the study, default), "median", "mean"
+    # [optimiser]
+    # name = "cmaes"            # "de" (default; then the [de] fields) | "cmaes" | "map_elites"
+    # population = 30           # plus that optimiser's fields
     [crossval]                  # re-tests (retests.RetestConfig): repetitions, arenas,
     repetitions = 30            # sizes (scalability), duration, seed
 
@@ -38,9 +43,11 @@ from ..config import (
     is_number,
     load_toml,
 )  # fmt: skip
+from .optimisers.base import config_from_table
 from .optimisers.de import DEConfig
 
 TOP_KEYS = ("name", "seed", "arenas", "runs", "repetitions", "retest_repetitions", "arch")
+AGGREGATES = ("min", "median", "mean")  # of a candidate's repetitions: its fitness
 RETEST_TABLES = ("crossval", "scalability", "behaviour")  # read by RetestConfig below
 # Tables of the other commands, keyed by their flags (read by the command line, `--config`).
 COMMAND_TABLES = ("summary", "report", "animate", "bench")
@@ -59,6 +66,9 @@ class ExperimentConfig:
     arch: str = "cpu"
     sim: dict[str, Any] = field(default_factory=dict)  # SimConfig overrides, validated
     de: DEConfig = field(default_factory=DEConfig)
+    # another optimiser's settings (a CMAESConfig or MAPElitesConfig); None: DE, with `de`
+    optimiser: Any = None
+    aggregate: str = "min"  # of the repetitions (P, R): "min" (the study), "median", "mean"
 
     def __post_init__(self) -> None:
         if not isinstance(self.name, str) or not self.name or "/" in self.name:
@@ -88,6 +98,10 @@ class ExperimentConfig:
             raise ValueError("sim.arena_size: set the arena sizes with `arenas`, not in [sim]")
         if not isinstance(self.de, DEConfig):
             fail("de", "a DEConfig", self.de)
+        check_choice("aggregate", self.aggregate, AGGREGATES)
+        if self.optimiser is not None and type(self.optimiser).__name__ not in (
+            "CMAESConfig", "MAPElitesConfig"):  # fmt: skip
+            fail("optimiser", "a CMAESConfig, a MAPElitesConfig or None (DE)", self.optimiser)
         for a in arenas:  # validate the model once per arena, so errors surface before any run
             self.sim_config(a)
 
@@ -102,8 +116,37 @@ class ExperimentConfig:
     def simulators(self) -> list[tuple[SimConfig, int]]:
         """(model, swarms) of the batched simulator each arena's evolution runs: every run's
         candidates x repetitions at once (what `sim.limits.check_fits` checks up front)."""
-        swarms = self.runs * self.de.population * self.repetitions
+        swarms = self.runs * self.population * self.repetitions
         return [(self.sim_config(a), swarms) for a in self.arenas]
+
+    @property
+    def optimiser_name(self) -> str:
+        """ "de", "cmaes" or "map_elites"."""
+        if self.optimiser is None:
+            return "de"
+        return "cmaes" if type(self.optimiser).__name__ == "CMAESConfig" else "map_elites"
+
+    @property
+    def opt(self):
+        """The settings of the optimiser that runs: `de`, or `optimiser`."""
+        return self.de if self.optimiser is None else self.optimiser
+
+    @property
+    def population(self) -> int:
+        """Candidates per generation and run (DE's population, CMA-ES's popsize, MAP-Elites'
+        batch over all emitters)."""
+        return self.opt.population
+
+    @property
+    def generations(self) -> int:
+        return self.opt.generations
+
+    @property
+    def n_genes(self) -> int:
+        """Genes per candidate: DE's `n_genes`; the model's genome size for the others."""
+        if self.optimiser is None:
+            return self.de.n_genes
+        return self.sim_config(self.arenas[0]).genome_size
 
     def arena_folder(self, arena: float) -> str:
         """Directory name of an arena: arena10, arena30, arena12.5."""
@@ -113,7 +156,13 @@ class ExperimentConfig:
         out = {k: getattr(self, k) for k in TOP_KEYS}
         out["arenas"] = list(self.arenas)
         out["sim"] = dict(self.sim)
-        out["de"] = self.de.to_dict()
+        # DE experiments keep exactly the keys they had before the other optimisers existed
+        if self.optimiser is None:
+            out["de"] = self.de.to_dict()
+        else:
+            out["optimiser"] = {"name": self.optimiser_name, **self.optimiser.to_dict()}
+        if self.aggregate != "min":
+            out["aggregate"] = self.aggregate
         return out
 
     def to_json(self) -> str:
@@ -126,14 +175,14 @@ class ExperimentConfig:
     def from_dict(cls, data: dict[str, Any], where: str = "experiment") -> ExperimentConfig:
         if not isinstance(data, dict):
             raise ValueError(f"{where}: expected a table of settings")
-        tables = ("sim", "de", *RETEST_TABLES, *COMMAND_TABLES)
-        unknown = sorted(set(data) - set(TOP_KEYS) - set(tables))
+        tables = ("sim", "de", "optimiser", *RETEST_TABLES, *COMMAND_TABLES)
+        unknown = sorted(set(data) - {*TOP_KEYS, "aggregate"} - set(tables))
         if unknown:
             raise ValueError(
                 f"{where}: unknown key(s) {', '.join(unknown)}; accepted: "
-                f"{', '.join(TOP_KEYS)}, [{'], ['.join(tables)}]"
+                f"{', '.join(TOP_KEYS)}, aggregate, [{'], ['.join(tables)}]"
             )
-        values = {k: data[k] for k in TOP_KEYS if k in data}
+        values = {k: data[k] for k in (*TOP_KEYS, "aggregate") if k in data}
         if "arenas" in values and isinstance(values["arenas"], list):
             values["arenas"] = tuple(values["arenas"])
         sim = data.get("sim", {})
@@ -142,7 +191,22 @@ class ExperimentConfig:
         de = data.get("de", {})
         if not isinstance(de, dict):
             raise ValueError(f"{where}: [de] must be a table of DEConfig fields")
-        return cls(sim=dict(sim), de=DEConfig.from_dict(de, where="de"), **values)
+        optimiser = None
+        if "optimiser" in data:
+            table = data["optimiser"]
+            if not isinstance(table, dict):
+                raise ValueError(f"{where}: [optimiser] must be a table (name = ... and its "
+                                 "settings)")  # fmt: skip
+            if "de" in data:
+                raise ValueError("optimiser: [de] and [optimiser] exclude each other; put the "
+                                 "DE settings in [optimiser] with name = 'de', or keep [de] "
+                                 "alone")  # fmt: skip
+            optimiser = config_from_table(table, where="optimiser")
+            if isinstance(optimiser, DEConfig):
+                de, optimiser = optimiser, None
+        if isinstance(de, dict):
+            de = DEConfig.from_dict(de, where="de")
+        return cls(sim=dict(sim), de=de, optimiser=optimiser, **values)
 
     @classmethod
     def from_toml(cls, path: str | Path) -> ExperimentConfig:
@@ -159,11 +223,15 @@ class ExperimentConfig:
         sim = dict(self.sim)
         if flags.get("duration") is not None:
             sim["duration"] = float(flags["duration"])
-        de = self.de.to_dict()
+        opt = self.opt.to_dict()
         for k in ("generations", "population"):
             if flags.get(k) is not None:
-                de[k] = flags[k]
-        return dataclasses.replace(self, sim=sim, de=DEConfig.from_dict(de, where="de"), **top)
+                opt[k] = flags[k]
+        if self.optimiser is None:
+            return dataclasses.replace(self, sim=sim, de=DEConfig.from_dict(opt, where="de"),
+                                       **top)  # fmt: skip
+        new = config_from_table({"name": self.optimiser_name, **opt}, where="optimiser")
+        return dataclasses.replace(self, sim=sim, optimiser=new, **top)
 
 
 RETEST_DEFAULTS = {  # held-out spawns per condition

@@ -18,6 +18,13 @@ Schema (version 1) of `runs/<experiment>/arena<L>/run<k>.h5`; read it with h5py 
   state after the generation as JSON; evaluation_seconds (generation) wall time.
   row_sha256 (generation) the SHA-256 of each generation's row (every dataset above but the
   timing, and rng_state), checked by every reader: resume trusts no row that fails it.
+- run files of CMA-ES and MAP-Elites (`optimiser_layout`; the root attribute row_datasets_json
+  lists their rows in checksum order, optimiser_config_json replaces de_config_json): no
+  population / population_fitness; fitness (generation, candidate) the aggregate over
+  repetitions that the optimiser was told; rng_state the optimiser's progress (iteration,
+  restarts, sigma, ...) as JSON, which resume does not need (it replays the candidates and
+  fitness); MAP-Elites adds descriptors (generation, candidate, measure), qd_score, coverage
+  (generation) and archive_objective (generation, cell), the archive's best per cell, NaN empty.
 - dataset `provenance` (segment): one JSON record per segment of the run (the first, then one
   per resume): first_generation, start_time and the provenance attributes of the process that
   computed generations first_generation.. (the root attributes are the first segment's).
@@ -58,17 +65,55 @@ ROW_DATASETS = {
     "best_genome": (("gene",), "f8"),
     "evaluation_seconds": ((), "f8"),
 }
+# The rows of the other optimisers (CMA-ES, MAP-Elites): no population; `fitness` the aggregate
+# over repetitions that the optimiser was told; then the optimiser's own datasets (`extra`).
+OPTIMISER_DATASETS = {
+    "candidates": (("candidate", "gene"), "f8"),
+    "candidate_fitness": (("candidate", "repetition"), "f8"),
+    "seeds": (("candidate", "repetition"), "u8"),
+    "fitness": (("candidate",), "f8"),
+    "best_fitness": ((), "f8"),
+    "best_genome": (("gene",), "f8"),
+    "evaluation_seconds": ((), "f8"),
+}
+LAYOUT_ATTR = "row_datasets_json"  # absent: a DE file (ROW_DATASETS)
+
+
+def _checksummed(layout) -> tuple[str, ...]:
+    return tuple(name for name in layout if name != "evaluation_seconds")
+
+
 # What a row's checksum covers: every dataset of the row but the timing, then rng_state.
-CHECKSUMMED = tuple(name for name in ROW_DATASETS if name != "evaluation_seconds")
-GROWING = (*ROW_DATASETS, "rng_state", "row_sha256", "generation")  # one entry per generation
+CHECKSUMMED = _checksummed(ROW_DATASETS)
 
 
-def row_checksum(row: dict[str, Any], rng_state_json: str) -> str:
-    """SHA-256 (hex) of one generation's row as stored: each dataset of CHECKSUMMED in its
-    stored dtype, C order, with its name and shape, then the rng_state JSON."""
+def optimiser_layout(extra: dict | None = None) -> dict[str, tuple[tuple[str, ...], str]]:
+    """The row datasets of a CMA-ES / MAP-Elites run file: OPTIMISER_DATASETS, then `extra`."""
+    return {**OPTIMISER_DATASETS, **(extra or {})}
+
+
+def layout_of(f: h5py.File) -> dict[str, tuple[tuple[str, ...], str]]:
+    """The row datasets (name -> (dims, dtype)) of an open run file, in checksum order."""
+    text = f.attrs.get(LAYOUT_ATTR)
+    if text is None:
+        return ROW_DATASETS
+    return {name: (tuple(dims), dtype) for name, dims, dtype in json.loads(plain_value(text))}
+
+
+def _growing(layout) -> tuple[str, ...]:
+    return (*layout, "rng_state", "row_sha256", "generation")  # one entry per generation
+
+
+GROWING = _growing(ROW_DATASETS)
+
+
+def row_checksum(row: dict[str, Any], rng_state_json: str, layout=ROW_DATASETS) -> str:
+    """SHA-256 (hex) of one generation's row as stored: each dataset of the layout but the
+    timing (CHECKSUMMED for DE) in its stored dtype, C order, with its name and shape, then the
+    rng_state JSON."""
     h = hashlib.sha256()
-    for name in CHECKSUMMED:
-        a = np.ascontiguousarray(row[name], dtype=ROW_DATASETS[name][1])
+    for name in _checksummed(layout):
+        a = np.ascontiguousarray(row[name], dtype=layout[name][1])
         h.update(f"{name}{a.shape}".encode())
         h.update(a.tobytes())
     h.update(rng_state_json.encode())
@@ -83,20 +128,26 @@ def _segment(first_generation: int, record: dict[str, Any]) -> str:
 def create(
     path: Path, *, attrs: dict[str, Any], reservoir: np.ndarray, population: int,
     genes: int, repetitions: int, segment: dict[str, Any] | None = None,
+    layout: dict | None = None, sizes: dict[str, int] | None = None,
 ) -> None:  # fmt: skip
     """Write a new run file with no generation yet (status "running"); `segment` is the
-    provenance record of its first segment (default: none)."""
+    provenance record of its first segment (default: none); `layout` the row datasets of an
+    optimiser other than DE (`optimiser_layout`, recorded as attribute row_datasets_json) with
+    the `sizes` of its extra dimensions."""
     with atomic_file(path) as f:
         f.attrs.update(schema_version=SCHEMA_VERSION, kind=KIND, status="running")
         f.attrs.update(generations_complete=0, start_time=now(), end_time="")
         f.attrs.update(attrs)
+        if layout is not None:
+            f.attrs[LAYOUT_ATTR] = json.dumps([[n, list(d), t] for n, (d, t) in layout.items()])
+        layout = layout or ROW_DATASETS
         evo = f.create_group("evolution")
         scale(evo, "generation", None)
-        for name, size in (("candidate", population), ("gene", genes),
-                           ("repetition", repetitions)):  # fmt: skip
+        sizes = {"candidate": population, "gene": genes, "repetition": repetitions,
+                 **(sizes or {})}  # fmt: skip
+        for name, size in sizes.items():
             scale(evo, name, size)
-        sizes = {"candidate": population, "gene": genes, "repetition": repetitions}
-        for name, (dims, dtype) in ROW_DATASETS.items():
+        for name, (dims, dtype) in layout.items():
             shape = tuple(sizes[d] for d in dims)
             ds = evo.create_dataset(
                 name, shape=(0, *shape), maxshape=(None, *shape), dtype=dtype,
@@ -119,9 +170,13 @@ CHECKPOINT = {"population": "population", "fitness": "population_fitness",
 
 
 def _write_checkpoint(f: h5py.File, g: int) -> None:
-    """Copy generation row g - 1 (the last one; none if g = 0) into the checkpoint group."""
+    """Copy generation row g - 1 (the last one; none if g = 0) into the checkpoint group (the
+    CHECKPOINT datasets the file's rows have)."""
     evo, ck = f["evolution"], f["checkpoint"]
+    layout = layout_of(f)
     for name, src in CHECKPOINT.items():
+        if src not in layout:
+            continue
         if name in ck:
             del ck[name]
         if g > 0:
@@ -131,27 +186,28 @@ def _write_checkpoint(f: h5py.File, g: int) -> None:
 
 
 def append_generation(path: Path, row: dict[str, Any], rng_state: dict, generation: int) -> None:
-    """Commit one generation's row (arrays named as ROW_DATASETS), its checksum and the
-    checkpoint."""
+    """Commit one generation's row (arrays named as the file's row datasets: ROW_DATASETS for
+    DE), its checksum and the checkpoint."""
     with atomic_file(path, "a") as f:
         evo = f["evolution"]
+        layout = layout_of(f)
         g = evo["generation"].shape[0]
         if g != generation:
             raise RuntimeError(f"{path}: holds {g} generations, cannot append {generation}")
-        _add_checksums(evo, g)
+        _add_checksums(evo, g, layout)
         state = json.dumps(rng_state)
-        for name in GROWING:
+        for name in _growing(layout):
             evo[name].resize(g + 1, axis=0)
         evo["generation"][g] = g
-        for name in ROW_DATASETS:
+        for name in layout:
             evo[name][g] = row[name]
         evo["rng_state"][g] = state
-        evo["row_sha256"][g] = row_checksum(row, state)
+        evo["row_sha256"][g] = row_checksum(row, state, layout)
         _write_checkpoint(f, g + 1)
         f.attrs.update(status="running", end_time="")
 
 
-def _add_checksums(evo: h5py.Group, g: int) -> None:
+def _add_checksums(evo: h5py.Group, g: int, layout=ROW_DATASETS) -> None:
     """Give a file written before row checksums existed its row_sha256 (of the rows as they
     are: its readers checked their lengths)."""
     if "row_sha256" in evo:
@@ -160,16 +216,16 @@ def _add_checksums(evo: h5py.Group, g: int) -> None:
                             dtype=h5py.string_dtype())  # fmt: skip
     attach(ds, evo, ("generation",))
     for k in range(g):
-        row = {name: evo[name][k] for name in CHECKSUMMED}
-        ds[k] = row_checksum(row, _str(evo["rng_state"][k]))
+        row = {name: evo[name][k] for name in _checksummed(layout)}
+        ds[k] = row_checksum(row, _str(evo["rng_state"][k]), layout)
 
 
 def truncate(path: Path, generations: int) -> None:
     """Drop generations beyond `generations` (resume brings all runs to the same generation)."""
     with atomic_file(path, "a") as f:
-        evo = f["evolution"]
-        _add_checksums(evo, evo["generation"].shape[0])
-        for name in GROWING:
+        evo, layout = f["evolution"], layout_of(f)
+        _add_checksums(evo, evo["generation"].shape[0], layout)
+        for name in _growing(layout):
             evo[name].resize(generations, axis=0)
         _write_checkpoint(f, generations)
         f.attrs.update(status="running", end_time="")
@@ -183,7 +239,7 @@ def reseal(path: Path) -> None:
         g = evo["generation"].shape[0]
         if "row_sha256" in evo:
             del evo["row_sha256"]
-        _add_checksums(evo, g)
+        _add_checksums(evo, g, layout_of(f))
         _write_checkpoint(f, g)
 
 
@@ -256,7 +312,8 @@ def _read_run(path: Path) -> dict[str, Any]:
         verify(f, path)
         out: dict[str, Any] = {"attrs": {k: plain_value(v) for k, v in f.attrs.items()}}
         evo = f["evolution"]
-        for name in ROW_DATASETS:
+        out["row_datasets"] = layout_of(f)
+        for name in out["row_datasets"]:
             out[name] = evo[name][()]
         out["rng_state"] = [json.loads(_str(s)) for s in evo["rng_state"][()]]
         out["reservoir"] = f["controller/reservoir"][()]
@@ -282,8 +339,10 @@ def verify(f: h5py.File, path: Path) -> None:
         damaged(f"generations_complete = {recorded!r} but evolution/generation holds {g}")
     if not np.array_equal(evo["generation"][()], np.arange(g)):
         damaged(f"evolution/generation is not 0..{g - 1}")
-    sizes = {d: evo[d].shape[0] for d in ("candidate", "gene", "repetition") if d in evo}
-    rows = {**{n: dims for n, (dims, _) in ROW_DATASETS.items()}, "rng_state": ()}
+    layout = layout_of(f)
+    dims_used = {d for dims, _ in layout.values() for d in dims}
+    sizes = {d: evo[d].shape[0] for d in dims_used if d in evo}
+    rows = {**{n: dims for n, (dims, _) in layout.items()}, "rng_state": ()}
     if "row_sha256" in evo:
         rows["row_sha256"] = ()
     for name, dims in rows.items():
@@ -300,15 +359,15 @@ def verify(f: h5py.File, path: Path) -> None:
         damaged(f"checkpoint generation = {plain_value(ck.attrs.get('generation'))!r}, not {g}")
     if "row_sha256" not in evo:
         return
-    data = {name: evo[name][()] for name in CHECKSUMMED}
+    data = {name: evo[name][()] for name in _checksummed(layout)}
     states, sums = evo["rng_state"][()], evo["row_sha256"][()]
     for k in range(g):
-        row = {name: data[name][k] for name in CHECKSUMMED}
-        if row_checksum(row, _str(states[k])) != _str(sums[k]):
+        row = {name: data[name][k] for name in _checksummed(layout)}
+        if row_checksum(row, _str(states[k]), layout) != _str(sums[k]):
             damaged(f"generation {k} does not match its checksum (evolution/row_sha256): its "
                     "data changed after it was written")  # fmt: skip
     for name, src in CHECKPOINT.items():
-        if g and not np.array_equal(ck[name][()], data[src][g - 1]):
+        if g and src in layout and not np.array_equal(ck[name][()], data[src][g - 1]):
             damaged(f"checkpoint/{name} is not generation {g - 1}'s {src}")
 
 
@@ -321,9 +380,10 @@ def content_hash(data: dict[str, Any]) -> str:
     for key in ("status", "run", "experiment_seed", "sim_config_json"):
         h.update(f"{key}={attrs.get(key)!r};".encode())
     h.update(np.ascontiguousarray(data["reservoir"], dtype="f8").tobytes())
+    layout = data.get("row_datasets", ROW_DATASETS)
     for g in range(data["generations"]):
-        row = {name: data[name][g] for name in CHECKSUMMED}
-        h.update(row_checksum(row, json.dumps(data["rng_state"][g])).encode())
+        row = {name: data[name][g] for name in _checksummed(layout)}
+        h.update(row_checksum(row, json.dumps(data["rng_state"][g]), layout).encode())
     return h.hexdigest()
 
 

@@ -51,6 +51,7 @@ from typing import Any, ClassVar, NoReturn
 import numpy as np
 
 from ...config import check_keys, fail, is_int, is_number
+from .base import Optimiser
 
 VARIANTS = ("original", "rand1bin", "paper")
 
@@ -373,3 +374,69 @@ class DifferentialEvolution:
                 f"state: population {shapes[0]}, previous {shapes[1]} and "
                 f"{len(state.rng_states)} rng states do not match this DE's shape {self.shape}"
             )
+
+
+class DEOptimiser(Optimiser):
+    """`DifferentialEvolution` behind the shared ask/tell shape (`base.Optimiser`), its runs bit
+    for bit: the same draws, the same logged rows (population, population_fitness, and the
+    generator state as rng_state), and resume from the logged rows instead of a replay."""
+
+    name = "de"
+    config_attr = "de_config_json"
+
+    def __init__(self, config: DEConfig, n_runs: int, n_genes: int | None = None) -> None:
+        if n_genes is not None and n_genes != config.n_genes:
+            raise ValueError(f"de.n_genes: expected the model's genome size {n_genes}, got "
+                             f"{config.n_genes}")  # fmt: skip
+        super().__init__(config, n_runs, config.n_genes)
+        self.de = DifferentialEvolution(config, n_runs)
+        self.state: DEState | None = None
+
+    def _sync(self) -> None:
+        self.generation = self.state.generation
+        self.best_fitness, self.best_genome = self.state.best_fitness, self.state.best_genome
+
+    def start(self, rngs: list[np.random.Generator]) -> None:
+        self.state = self.de.init(rngs)
+        self._sync()
+
+    def ask(self) -> np.ndarray:
+        x, self.state = self.de.ask(self.state)
+        return x
+
+    def tell(self, candidates: np.ndarray, fitness: np.ndarray, descriptors=None) -> None:
+        self.state = self.de.tell(self.state, candidates, fitness)
+        self._sync()
+
+    def row(self, k: int) -> dict[str, Any]:
+        return {"population": self.state.population[k],
+                "population_fitness": self.state.fitness[k]}  # fmt: skip
+
+    def status(self, k: int) -> dict[str, Any]:
+        return self.state.rng_states[k]
+
+    def progress(self) -> float:
+        return float(np.mean(self.state.fitness))
+
+    def resume(self, rngs, rows, generations, fitness=None, descriptors=None, paths=None) -> None:
+        """The state after `generations` (>= 1) from the logged rows (`state_from_rows`);
+        `rngs` are not used: the rows hold the generator states."""
+        self.state = state_from_rows(rows, generations)
+        self._sync()
+
+
+def state_from_rows(rows: list[dict], generations: int) -> DEState:
+    """The vectorised DE state after `generations` (>= 1) generations, from each run's logged
+    rows: the last row, and the population before its selection (the row before; after
+    generation 0 alone, the initial population), which "original" builds trials from."""
+    g = generations - 1
+    return DEState(
+        population=np.stack([r["population"][g] for r in rows]),
+        fitness=np.stack([r["population_fitness"][g] for r in rows]),
+        previous=np.stack([r["population"][max(g - 1, 0)] for r in rows]),
+        generation=generations,
+        rng_states=[r["rng_state"][g] for r in rows],
+        trials=None,
+        best_genome=np.stack([r["best_genome"][g] for r in rows]),
+        best_fitness=np.array([r["best_fitness"][g] for r in rows]),
+    )
