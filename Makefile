@@ -8,7 +8,7 @@ RUNS_DIR ?= runs/$(EXPERIMENT)
 ARCH ?= cpu
 
 .PHONY: venv test lint format bench bench-gpu evolve summary crossval scalability behaviour report clean \
-	calibrate reproduce homo
+	calibrate reproduce homo hetero map-elites
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -70,11 +70,15 @@ summary: $(STAMP)
 report: $(STAMP)
 	$(BIN)/taichi-swarm report $(RUNS_DIR)
 
-# make homo: the PPSN 2024 homogeneous baseline (runs/homo.toml: CMA-ES, 10 runs x 100
-# generations x 30 candidates x median of 3 spawns of 600 s, 20 robots); reruns resume.
-homo: $(STAMP)
-	if [ -f runs/$@/experiment.json ]; then resume=--resume; else resume=; fi; \
-	$(BIN)/taichi-swarm evolve --config runs/$@.toml --arch $(ARCH) $$resume
+# make homo / hetero / map-elites: the follow-ups (runs/homo.toml: the PPSN 2024 homogeneous
+# baseline, CMA-ES, 10 runs x 100 generations x 30 candidates x median of 3 spawns of 600 s, 20
+# robots; runs/hetero.toml: the same in groups [10, 10]; runs/map_elites.toml: MAP-Elites on the
+# heterogeneous problem); a rerun resumes, then the report.
+homo hetero map-elites: $(STAMP)
+	name=$(subst -,_,$@); \
+	if [ -f runs/$$name/experiment.json ]; then resume=--resume; else resume=; fi; \
+	$(BIN)/taichi-swarm evolve --config runs/$$name.toml --arch $(ARCH) $$resume && \
+	$(BIN)/taichi-swarm report runs/$$name
 
 clean:
 	rm -rf $(VENV) .pytest_cache .ruff_cache *.egg-info

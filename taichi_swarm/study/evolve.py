@@ -125,6 +125,16 @@ def aggregate(fitness: np.ndarray, how: str) -> np.ndarray:
     raise ValueError(f"aggregate: expected one of min, median, mean, got {how!r}")
 
 
+def pick_descriptors(fitness: np.ndarray, measures: dict[str, np.ndarray],
+                     names: tuple[str, ...]) -> np.ndarray:  # fmt: skip
+    """Descriptors (..., m) of each candidate: the measures `names` (each (..., R)) of its one
+    repetition whose fitness (..., R) is closest to the median, the first on ties
+    (SPEC-followups C)."""
+    pick = median_repetition(fitness)[..., None]
+    return np.stack([np.take_along_axis(measures[m], pick, axis=-1)[..., 0] for m in names],
+                    axis=-1)  # fmt: skip
+
+
 def median_repetition(fitness: np.ndarray) -> np.ndarray:
     """Index (...,) of the repetition whose fitness (..., R) is closest to the median, the first
     on ties (SPEC-followups C: the repetition MAP-Elites takes the descriptors from)."""
@@ -261,13 +271,20 @@ def _generation(exp: ExperimentConfig, a: ArenaRuns, g: int) -> None:
     cands = opt.ask()
     seeds = spawn_seeds(exp.seed, PURPOSES["evolution"], range(exp.runs), g, P, R)
     t = time.perf_counter()
-    fit = evaluate(
-        a.config, cands.reshape(-1, n), np.repeat(a.reservoirs, P, axis=0),
-        seeds.reshape(-1, R), reduce=None,
-    ).reshape(exp.runs, P, R)  # fmt: skip
+    args = (a.config, cands.reshape(-1, n), np.repeat(a.reservoirs, P, axis=0),
+            seeds.reshape(-1, R))  # fmt: skip
+    descriptors = None
+    if opt.needs_descriptors:  # MAP-Elites: the behaviour measures of every repetition too
+        names = tuple(exp.optimiser.descriptors)
+        fit, measures = evaluate(*args, reduce=None, measures=names)
+        fit = fit.reshape(exp.runs, P, R)
+        descriptors = pick_descriptors(fit, {m: measures[m].reshape(exp.runs, P, R)
+                                             for m in names}, names)  # fmt: skip
+    else:
+        fit = evaluate(*args, reduce=None).reshape(exp.runs, P, R)
     seconds = time.perf_counter() - t
     agg = aggregate(fit, exp.aggregate)
-    opt.tell(cands, agg)
+    opt.tell(cands, agg, descriptors)
     for k, path in enumerate(a.paths):
         row = {
             "candidates": cands[k], "candidate_fitness": fit[k], "seeds": seeds[k],

@@ -166,7 +166,7 @@ def make(name: str, config: Any, n_runs: int, n_genes: int) -> Optimiser:
     raise ValueError(f"optimiser.name: expected one of {', '.join(OPTIMISERS)}, got {name!r}")
 
 
-OPTIMISERS = ("de", "cmaes")
+OPTIMISERS = ("de", "cmaes", "map_elites")
 
 
 def config_json(name: str, config: Any) -> str:

@@ -1,0 +1,189 @@
+"""MAP-Elites (study/optimisers/map_elites.py; SPEC-followups C) on synthetic objectives and
+descriptors: pyribs' draws pinned, runs independent, the archive logged, replay-resume, the
+descriptors of the repetition closest to the median, and `run_evolution` with MAP-Elites on a
+stand-in for `evaluate` (fitness and measures from the genomes and seeds, no simulation)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from taichi_swarm.sim.seeds import de_generator
+from taichi_swarm.study import evolve as evolve_module
+from taichi_swarm.study import runlog
+from taichi_swarm.study.evolve import pick_descriptors, run_evolution
+from taichi_swarm.study.experiment import ExperimentConfig
+from taichi_swarm.study.fsio import PathError
+from taichi_swarm.study.optimisers.map_elites import MAPElites, MAPElitesConfig
+
+SMALL = MAPElitesConfig(population=10, emitters=5, cells=(5, 5, 5))
+
+
+def objective(x: np.ndarray) -> np.ndarray:
+    return np.exp(-((x - 0.5) ** 2).sum(-1) / 8)
+
+
+def descriptors(x: np.ndarray) -> np.ndarray:
+    return np.stack([1 / (1 + np.exp(-x[..., 0])), 1 / (1 + np.exp(-x[..., 1])),
+                     np.abs(np.sin(x[..., 2]))], axis=-1)  # fmt: skip
+
+
+def started(config=SMALL, runs=2, genes=4, seed=1, first=0) -> MAPElites:
+    opt = MAPElites(config, runs, genes)
+    opt.start([de_generator(seed, k) for k in range(first, first + runs)])
+    return opt
+
+
+def drive(opt: MAPElites, generations: int):
+    xs, fs, ds = [], [], []
+    for _ in range(generations):
+        x = opt.ask()
+        f, d = objective(x), descriptors(x)
+        opt.tell(x, f, d)
+        xs.append(x), fs.append(f), ds.append(d)
+    return np.array(xs), np.array(fs), np.array(ds)
+
+
+@pytest.fixture(scope="module")
+def history():
+    """30 iterations of 2 runs (pyribs' numba kernels compile once, here)."""
+    opt = started()
+    return opt, *drive(opt, 30)
+
+
+def test_golden_first_asks():
+    x = started().ask()
+    assert x.shape == (2, 10, 4)
+    np.testing.assert_array_equal(
+        x[0, 0], [-2.0774118574135243, -0.4489489486453517, -1.229407485872936, 0.5172092298471205]
+    )
+    np.testing.assert_array_equal(
+        x[1, 9], [0.3265376254514662, -1.2893540213877677, 2.6292778331090774, -1.3439947941062758]
+    )
+
+
+def test_runs_are_independent_and_a_batched_run_equals_a_lone_one(history):
+    _, xs, _, _ = history
+    lone = started(runs=1, first=1)
+    lone_xs, _, _ = drive(lone, 30)
+    np.testing.assert_array_equal(lone_xs[:, 0], xs[:, 1])
+    assert not np.array_equal(xs[:, 0], xs[:, 1])
+
+
+def test_emitters_batch_bounds_and_archive_log(history):
+    opt, xs, fs, ds = history
+    assert xs.min() >= -5 and xs.max() <= 5
+    assert [e.batch_size for e in opt.schedulers[0].emitters] == [2] * 5
+    for k in range(2):
+        row = opt.row(k)
+        cells = row["archive_objective"]
+        assert cells.shape == (125,)
+        assert row["qd_score"] == pytest.approx(np.nansum(cells), rel=1e-12)
+        assert row["coverage"] == np.isfinite(cells).mean() > 0.1
+        assert opt.best_fitness[k] == np.nanmax(cells) == fs[:, k].max()
+        np.testing.assert_array_equal(row["descriptors"], ds[-1, k])
+        # an elite's cell is where its descriptors fall: C order over the 5 x 5 x 5 grid
+        g, c = np.unravel_index(np.argmax(fs[:, k]), fs[:, k].shape)
+        coords = np.minimum((ds[g, k, c] * 5).astype(int), 4)
+        assert cells[np.ravel_multi_index(tuple(coords), (5, 5, 5))] == fs[g, k, c]
+    assert opt.status(0)["generation"] == 30 and opt.status(0)["elites"] > 10
+
+
+def test_replay_then_continue_equals_uninterrupted(history):
+    straight, xs, fs, ds = history
+    opt = started()
+    opt.replay(xs[:17], fs[:17], ds[:17])
+    rest, _, _ = drive(opt, 13)
+    np.testing.assert_array_equal(rest, xs[17:])
+    for k in range(2):
+        np.testing.assert_array_equal(opt.archive_objective(k), straight.archive_objective(k))
+        assert opt.status(k) == straight.status(k)
+
+
+def test_replay_of_other_candidates_or_tells_is_refused(history):
+    _, xs, fs, ds = history
+    bad = xs[:5].copy()
+    bad[3, 0, 2, 1] += 1e-9
+    with pytest.raises(PathError, match="generation 3: replaying the log asks other"):
+        started().replay(bad, fs[:5], ds[:5])
+    opt = started()
+    x = opt.ask()
+    with pytest.raises(ValueError, match=r"descriptors must be finite of shape \(2, 10, 3\)"):
+        opt.tell(x, objective(x), None)
+
+
+@pytest.mark.parametrize(
+    "field, value, message",
+    [
+        ("population", 12, "optimiser.population: expected a multiple of emitters = 5"),
+        ("cells", [10, 10], "optimiser.cells: expected 3 integers >= 1, one per descriptor"),
+        ("ranges", [[0, 1], [1, 0], [0, 1]], "optimiser.ranges: expected 3 [low, high] pairs"),
+        ("ranker", "best", "optimiser.ranker: expected one of 2imp, imp"),
+        ("descriptors", ["alignment", "alignment"], "optimiser.descriptors: expected distinct"),
+        ("sigma0", -1, "optimiser.sigma0: expected a number > 0"),
+    ],
+)
+def test_bad_settings_one_line_naming_the_field(field, value, message):
+    with pytest.raises(ValueError) as info:
+        ExperimentConfig.from_dict({"optimiser": {"name": "map_elites", field: value}})
+    assert str(info.value).startswith(message) and "\n" not in str(info.value)
+
+
+def test_runs_map_elites_toml():
+    exp = ExperimentConfig.from_toml("runs/map_elites.toml")
+    assert exp.optimiser == MAPElitesConfig()  # the follow-up's settings are the defaults
+    assert exp.n_genes == 36 and exp.aggregate == "median" and exp.repetitions == 3
+    assert exp.sim_config(30.0).groups == (10, 10)
+
+
+def test_descriptors_come_from_the_repetition_closest_to_the_median():
+    fit = np.array([[[0.3, 0.1, 0.2], [0.5, 0.5, 0.4]]])  # (runs, P, R)
+    measures = {"a": np.array([[[1.0, 2.0, 3.0], [4.0, 5.0, 6.0]]]),
+                "b": np.array([[[7.0, 8.0, 9.0], [1.5, 2.5, 3.5]]])}  # fmt: skip
+    got = pick_descriptors(fit, measures, ("b", "a"))
+    np.testing.assert_array_equal(got, [[[9.0, 3.0], [1.5, 4.0]]])
+
+
+# ---- run_evolution with MAP-Elites, `evaluate` replaced by a deterministic stand-in
+
+
+def fake_evaluate(cfg, genomes, w_hidden, seeds, reduce=None, measures=()):
+    """Fitness (P, R) and measures {name: (P, R)} from the genomes and spawn seeds."""
+    noise = (np.asarray(seeds) % 1000) / 1000.0  # (P, R) in [0, 1)
+    fit = objective(genomes)[:, None] * (0.9 + 0.2 * noise)
+    d = descriptors(genomes)
+    out = {m: np.clip(d[:, i, None] + 0.05 * (noise - 0.5), 0, 1) for i, m in enumerate(measures)}
+    return fit, out
+
+
+EXP = ExperimentConfig(
+    name="tiny_me", seed=4, arenas=(10.0,), runs=2, repetitions=3, aggregate="median",
+    sim={"duration": 1.0}, optimiser=MAPElitesConfig(population=10, generations=4, cells=(4, 4, 4)),
+)  # fmt: skip
+FILES = ("arena10/run0.h5", "arena10/run1.h5")
+
+
+def logged(out) -> list[dict]:
+    return [runlog.read_run(out / rel) for rel in FILES]
+
+
+def test_evolve_logs_the_archive_and_resumes_by_replay(tmp_path, monkeypatch):
+    monkeypatch.setattr(evolve_module, "evaluate", fake_evaluate)
+    straight = run_evolution(EXP, tmp_path / "straight", show_progress=False)
+    part = run_evolution(EXP.with_overrides(generations=2), tmp_path / "part", show_progress=False)
+    run_evolution(EXP, part, resume=True, show_progress=False)
+    for a, b in zip(logged(straight), logged(part), strict=True):
+        assert runlog.content_hash(a) == runlog.content_hash(b)
+        assert a["attrs"]["optimiser"] == "map_elites" and a["generations"] == 4
+    d = logged(straight)[1]
+    assert d["descriptors"].shape == (4, 10, 3) and d["archive_objective"].shape == (4, 64)
+    np.testing.assert_array_equal(d["fitness"], np.median(d["candidate_fitness"], axis=2))
+    np.testing.assert_array_equal(d["coverage"], np.isfinite(d["archive_objective"]).mean(1))
+    np.testing.assert_array_equal(d["best_fitness"], np.nanmax(d["archive_objective"], axis=1))
+    # the descriptors are the measures of the repetition closest to the median
+    fit, meas = fake_evaluate(
+        None, d["candidates"][1], None, d["seeds"][1], measures=("a", "c", "s")
+    )
+    np.testing.assert_array_equal(d["candidate_fitness"][1], fit)
+    want = pick_descriptors(fit, meas, ("a", "c", "s"))
+    np.testing.assert_array_equal(d["descriptors"][1], want)
