@@ -107,3 +107,41 @@ def read_only(monkeypatch, root: Path) -> None:
         real = getattr(os, name)
         monkeypatch.setattr(os, name, lambda s, d, *a, _real=real, **k: refuse(d) if under(d)
                             else _real(s, d, *a, **k))  # fmt: skip
+
+
+# ---- a stand-in for `sim.evaluate.evaluate` with measures, for MAP-Elites tests without simulation
+
+
+def me_objective(x: np.ndarray) -> np.ndarray:
+    """A smooth fitness in (0, 1] of genomes (..., n), highest at x = 0.5."""
+    return np.exp(-((x - 0.5) ** 2).sum(-1) / 8)
+
+
+def me_descriptors(x: np.ndarray) -> np.ndarray:
+    """Three descriptors in [0, 1] of genomes (..., n >= 3): (..., 3)."""
+    return np.stack([1 / (1 + np.exp(-x[..., 0])), 1 / (1 + np.exp(-x[..., 1])),
+                     np.abs(np.sin(x[..., 2]))], axis=-1)  # fmt: skip
+
+
+def me_evaluate(cfg, genomes, w_hidden, seeds, reduce=None, measures=()):
+    """`evaluate(..., reduce=None, measures=names)`'s contract: fitness (P, R) and measures
+    {name: (P, R)}, here from the genomes and spawn seeds (no simulation)."""
+    noise = (np.asarray(seeds) % 1000) / 1000.0  # (P, R) in [0, 1)
+    fit = me_objective(genomes)[:, None] * (0.9 + 0.2 * noise)
+    d = me_descriptors(genomes)
+    out = {m: np.clip(d[:, i, None] + 0.05 * (noise - 0.5), 0, 1) for i, m in enumerate(measures)}
+    return fit, out
+
+
+def _tiny_map_elites():
+    from taichi_swarm.study.experiment import ExperimentConfig
+    from taichi_swarm.study.optimisers.map_elites import MAPElitesConfig
+
+    return ExperimentConfig(
+        name="tiny_me", seed=4, arenas=(10.0,), runs=2, repetitions=3, aggregate="median",
+        sim={"duration": 1.0},
+        optimiser=MAPElitesConfig(population=10, generations=4, cells=(4, 4, 4)),
+    )  # fmt: skip
+
+
+TINY_MAP_ELITES = _tiny_map_elites()  # 1 arena x 2 runs x 4 iterations x 10 candidates x 3

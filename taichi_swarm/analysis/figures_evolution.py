@@ -102,11 +102,13 @@ def plot_efficacy(source, show_study: bool = True) -> Figure:
     per arena the mean over runs (line) and mean ± sd (band). With `show_study`, the study's
     logged mean best-so-far over its 30 runs (dashed) and its mean ± sd (hatched band) over the
     generations drawn (SPEC section 9; `study_numbers.study_curves`), and, once the runs reach
-    100 generations, the paper text's final mean ± sd as error bars.
+    100 generations, the paper text's final mean ± sd as error bars; never for an experiment of
+    another optimiser than the study's DE (CMA-ES, MAP-Elites: another problem).
 
     `source`: an experiment directory or `load_evolution`'s Dataset.
     """
     evo = _evolution(source)
+    show_study = show_study and evo.attrs.get("optimiser", "de") == "de"
     arenas = [float(a) for a in evo.arena.values]
     fig = new_figure(5.4, 3.1)
     ax = fig.subplots()

@@ -3,6 +3,8 @@
 
 - `load_evolution(runs_dir)`: best-so-far fitness per generation of every run, dims
   (arena, run, generation), NaN where a run has fewer generations than the longest one;
+- `load_map_elites(runs_dir)`: a MAP-Elites experiment's QD score and coverage per iteration,
+  dims (arena, run, generation), and each run's final archive, dims (arena, run, <descriptor>...);
 - `load_crossval(src)`, `load_scalability(src)`: the re-test fitness tables, dims
   (controller_arena, test_arena | n_robots, repetition), with the Mann-Whitney rows of the file
   in `attrs["statistics"]`;
@@ -97,8 +99,58 @@ def load_evolution(runs_dir: str | Path) -> xr.Dataset:
             "population": exp.population,
             "generations_planned": exp.generations,
             "repetitions": exp.repetitions,
+            "optimiser": exp.optimiser_name,
+            "aggregate": exp.aggregate,
         },
     )
+
+
+def load_map_elites(runs_dir: str | Path) -> xr.Dataset:
+    """qd_score, coverage (arena, run, generation) and archive (arena, run, d_1, .., d_m): the
+    objective of each cell of the last logged archive (NaN empty) over the descriptor axes,
+    whose coordinates are the cells' centres; NaN where a run is missing or shorter."""
+    runs_dir = experiment_dir(runs_dir)
+    exp = load_experiment(runs_dir)
+    if exp.optimiser_name != "map_elites":
+        raise MissingData(f"map_elites: {runs_dir} is a {exp.optimiser_name} experiment, not "
+                          "MAP-Elites")  # fmt: skip
+    c = exp.optimiser
+    rows = {}
+    for arena in exp.arenas:
+        for k, path in enumerate(run_paths(runs_dir, exp, arena)):
+            if not path.exists():
+                continue
+            try:
+                with runlog.open_run(path) as f:
+                    runlog.verify(f, path)
+                    evo = f["evolution"]
+                    if evo["generation"].shape[0]:
+                        rows[arena, k] = {n: evo[n][()] for n in ("qd_score", "coverage")}
+                        rows[arena, k]["archive"] = evo["archive_objective"][-1]
+            except (ValueError, KeyError) as exc:
+                warnings.warn(f"{path}: {exc}; skipped", stacklevel=2)
+    if not rows:
+        raise MissingData(f"map_elites: {runs_dir} holds no MAP-Elites run with an iteration")
+    arenas = [a for a in exp.arenas if any(key[0] == a for key in rows)]
+    G = max(len(r["qd_score"]) for r in rows.values())
+    curves = {n: np.full((len(arenas), exp.runs, G), np.nan) for n in ("qd_score", "coverage")}
+    archive = np.full((len(arenas), exp.runs, *c.cells), np.nan)
+    for (arena, k), r in rows.items():
+        i = arenas.index(arena)
+        for n in curves:
+            curves[n][i, k, : len(r[n])] = r[n]
+        archive[i, k] = r["archive"].reshape(c.cells)
+    dims = tuple(c.descriptors)
+    centres = {d: lo + (np.arange(n) + 0.5) * (hi - lo) / n
+               for d, n, (lo, hi) in zip(dims, c.cells, c.ranges, strict=True)}  # fmt: skip
+    return xr.Dataset(
+        {**{n: (("arena", "run", "generation"), v) for n, v in curves.items()},
+         "archive": (("arena", "run", *dims), archive)},
+        coords={"arena": np.array(arenas, float), "run": np.arange(exp.runs),
+                "generation": np.arange(G), **centres},
+        attrs={"experiment": exp.name, "descriptors": list(dims), "cells": list(c.cells),
+               "ranges": [list(r) for r in c.ranges], "qd_score_offset": c.qd_score_offset},
+    )  # fmt: skip
 
 
 def _retest(src: str | Path, kind: str) -> xr.Dataset:

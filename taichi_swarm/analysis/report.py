@@ -27,12 +27,14 @@ from ..study.rundir import (
 from . import study_numbers
 from .figures_behaviour import plot_collective_behaviour, plot_collisions, plot_trajectories
 from .figures_evolution import final_best, plot_efficacy, plot_landscape
+from .figures_map_elites import plot_archive, plot_qd_progress
 from .figures_retests import plot_flexibility, plot_scalability
 from .loaders import (
     experiment_dir,
     load_behaviour_all,
     load_crossval,
     load_evolution,
+    load_map_elites,
     load_scalability,
 )
 from .style import save_figure, stamp
@@ -48,6 +50,11 @@ FIGURES: list[tuple[str, Callable, str]] = [
     ("collisions", plot_collisions, "behaviour"),
     ("trajectories", plot_trajectories, "behaviour"),
 ]
+# drawn only for a MAP-Elites experiment (`figures_for`)
+MAP_ELITES_FIGURES: list[tuple[str, Callable, str]] = [
+    ("map_elites_progress", plot_qd_progress, "map_elites"),
+    ("map_elites_archive", plot_archive, "map_elites"),
+]
 LOADERS = {
     "evolution": load_evolution,
     "crossval": load_crossval,
@@ -56,10 +63,18 @@ LOADERS = {
 }
 
 
-def load_all(runs_dir: Path) -> tuple[dict, dict[str, str]]:
+def figures_for(exp) -> list[tuple[str, Callable, str]]:
+    """The figures of an experiment: FIGURES, and MAP_ELITES_FIGURES for a MAP-Elites one."""
+    return FIGURES + (MAP_ELITES_FIGURES if exp.optimiser_name == "map_elites" else [])
+
+
+def load_all(runs_dir: Path, exp=None) -> tuple[dict, dict[str, str]]:
     """Every data set of an experiment that can be read, and why each other one cannot."""
     data, missing = {"experiment": runs_dir}, {}
-    for key, loader in LOADERS.items():
+    loaders = dict(LOADERS)
+    if exp is not None and exp.optimiser_name == "map_elites":
+        loaders["map_elites"] = load_map_elites
+    for key, loader in loaders.items():
         try:
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")
@@ -122,10 +137,11 @@ def stale(runs_dir: Path, data: dict) -> list[str]:
 
 
 def _write_report(runs_dir: Path, exp, out: Path, formats: tuple[str, ...], echo) -> Path:
-    names = [f"{name}.{fmt}" for name, _, _ in FIGURES for fmt in formats]
+    figures = figures_for(exp)
+    names = [f"{name}.{fmt}" for name, _, _ in figures for fmt in formats]
     record_written(runs_dir, *(out / n for n in (*names, "report.md")))  # before writing
     fsio.make_dirs(out)
-    data, missing = load_all(runs_dir)
+    data, missing = load_all(runs_dir, exp)
     note = incomplete(data.get("evolution"), exp)
     if note:
         warnings.warn(f"report: {runs_dir} is {note}; every figure and report.md say so",
@@ -134,7 +150,7 @@ def _write_report(runs_dir: Path, exp, out: Path, formats: tuple[str, ...], echo
     for line in notes:
         warnings.warn(f"report: {line}", stacklevel=3)
     written = []
-    for name, func, key in FIGURES:
+    for name, func, key in figures:
         interrupts.check()
         if key in missing:
             warnings.warn(f"report: {name} figure skipped ({missing[key]})", stacklevel=2)
@@ -178,11 +194,12 @@ def report_markdown(
                   "and table below shows only what its runs hold so far.", ""]  # fmt: skip
     if notes:
         lines += [*(f"- **stale:** {line}" for line in notes), ""]
+    optimiser = {"de": "DE", "cmaes": "CMA-ES", "map_elites": "MAP-Elites"}[exp.optimiser_name]
     lines += [
         f"Arenas {', '.join(f'{a:g} m' for a in exp.arenas)}; {exp.runs} runs per arena; "
-        f"{exp.generations} generations of {exp.population} candidates, each the minimum "
-        f"over {exp.repetitions} spawns of {cfg.duration:g} s with N = {cfg.n_robots} robots; "
-        f"seed {exp.seed}. Data: `{runs_dir}`.",
+        f"{exp.generations} generations of {exp.population} candidates ({optimiser}), each the "
+        f"{exp.aggregate} over {exp.repetitions} spawns of {cfg.duration:g} s with N = "
+        f"{cfg.n_robots} robots; seed {exp.seed}. Data: `{runs_dir}`.",
         "",
         "## This experiment and the study",
         "",
@@ -244,4 +261,5 @@ def report_markdown(
     return "\n".join(lines).rstrip() + "\n"
 
 
-__all__ = ["write_report", "FIGURES", "load_all", "report_markdown"]
+__all__ = ["write_report", "FIGURES", "MAP_ELITES_FIGURES", "figures_for", "load_all",
+           "report_markdown"]  # fmt: skip

@@ -195,6 +195,19 @@ def _run_evolution(
                 "generations", f"{out_dir} already holds {most} generations; resume with at "
                 f"least that many (asked for {exp.generations})",
             )  # fmt: skip
+    g_start = min((done[p]["generations"] if p in done else 0
+                   for a in arenas for p in a.paths), default=0)  # fmt: skip
+    for a in arenas:  # the optimisers' states, before any file is touched (a replay may fail)
+        rngs = [de_generator(exp.seed, k) for k in range(exp.runs)]
+        if g_start == 0:
+            a.opt.start(rngs)
+        else:
+            rows = [done[p] for p in a.paths]
+            fit = np.stack([aggregate(r["candidate_fitness"][:g_start], exp.aggregate)
+                            for r in rows], axis=1)  # fmt: skip
+            desc = (np.stack([r["descriptors"][:g_start] for r in rows], axis=1)
+                    if a.opt.needs_descriptors else None)  # fmt: skip
+            a.opt.resume(rngs, rows, g_start, fit, desc, a.paths)
     backend.ensure_init(exp.arch)
     info = backend.backend_info()
     if overwrite and existing:
@@ -203,8 +216,6 @@ def _run_evolution(
     discard_temporaries(out_dir, [p for a in arenas for p in a.paths])  # a crash mid-commit
     runs = [str(p.relative_to(out_dir)) for a in arenas for p in a.paths]
     write_experiment(out_dir, exp, written=runs)  # lists the run files before they exist
-    g_start = min((done[p]["generations"] if p in done else 0
-                   for a in arenas for p in a.paths), default=0)  # fmt: skip
     provenance = h5io.provenance(info)  # this segment's: resumes record their own
     opt_attr = arenas[0].opt.config_attr
     opt_json = (json.dumps(exp.de.to_dict()) if exp.optimiser is None
@@ -232,16 +243,6 @@ def _run_evolution(
                 runlog.begin_segment(p, g_start, provenance,
                                      experiment_json=attrs_common["experiment_json"],
                                      **{opt_attr: opt_json})  # fmt: skip
-        rngs = [de_generator(exp.seed, k) for k in range(exp.runs)]
-        if g_start == 0:
-            a.opt.start(rngs)
-        else:
-            rows = [done[p] for p in a.paths]
-            fit = np.stack([aggregate(r["candidate_fitness"][:g_start], exp.aggregate)
-                            for r in rows], axis=1)  # fmt: skip
-            desc = (np.stack([r["descriptors"][:g_start] for r in rows], axis=1)
-                    if a.opt.needs_descriptors else None)  # fmt: skip
-            a.opt.resume(rngs, rows, g_start, fit, desc, a.paths)
     bar = _progress(exp, g_start, show_progress)
     for g in range(g_start, exp.generations):
         t_gen = time.perf_counter()

@@ -116,36 +116,29 @@ def test_ask_twice_returns_the_same_and_tell_checks_candidates():
         opt.tell(x, np.full((1, 4), np.nan))
 
 
-@pytest.mark.parametrize("restarts", ["ipop", "bipop"])
-def test_restarts_grow_the_population_in_chunks_of_p(restarts):
-    c = CMAESConfig(population=4, restarts=restarts)
-    opt = started(c, 2, 3)
-    xs, fs = drive(opt, 260)
-    status = opt.status(0)
-    assert status["restart"] >= 1 and status["stops"][0] == ["tolfun"], status
-    sizes = {r.es.popsize for r in opt.runs}
-    assert all(s % 4 == 0 for s in sizes) and max(sizes) > 4
-    assert xs.shape == (260, 2, 4, 3)
-
-
 def test_restarts_none_ignores_stop():
-    opt = started(CMAESConfig(population=4), 1, 3)
-    drive(opt, 260)
+    opt = started(CMAESConfig(population=4), 1, 2)
+    drive(opt, 150)
     assert opt.status(0)["restart"] == 0 and opt.runs[0].es.stop()
 
 
 @pytest.mark.parametrize("restarts", ["none", "ipop", "bipop"])
-def test_replay_then_continue_equals_uninterrupted(restarts):
+def test_restarts_and_replay_then_continue_equals_uninterrupted(restarts):
     c = CMAESConfig(population=4, restarts=restarts)
-    straight = started(c, 2, 3)
-    xs, fs = drive(straight, 260)
-    # stop mid-way; with restarts one of the cuts lies inside a population of 2 P or more
+    straight = started(c, 2, 2)
+    xs, fs = drive(straight, 150)
+    if restarts != "none":  # both runs stopped (tolfun) by generation ~80 and grew to 2 P
+        for k in range(2):
+            status = straight.status(k)
+            assert status["restart"] == 1 and status["stops"] == [["tolfun"]], status
+            assert status["popsize"] == 8 and status["regime"] == "large"
+    # stop mid-way; with restarts one of the cuts lies inside a population of 2 P
     mid_iteration = False
-    for cut in (203, 204):
-        opt = started(c, 2, 3)
+    for cut in (120, 121):
+        opt = started(c, 2, 2)
         opt.replay(xs[:cut], fs[:cut])
         mid_iteration |= any(run.told for run in opt.runs)
-        rest_x, rest_f = drive(opt, 260 - cut)
+        rest_x, _ = drive(opt, 150 - cut)
         np.testing.assert_array_equal(rest_x, xs[cut:])
         assert opt.status(1) == straight.status(1)
         np.testing.assert_array_equal(opt.best_genome, straight.best_genome)
@@ -286,6 +279,9 @@ def test_sigkill_then_resume_equals_straight(straight, tmp_path):
 def test_resume_refuses_a_log_whose_asks_differ(straight, tmp_path):
     import shutil
 
+    from taichi_swarm.study.evolve import run_evolution
+    from taichi_swarm.study.rundir import load_experiment
+
     out = tmp_path / "exp"
     shutil.copytree(straight, out)
     path = out / FILES[0]
@@ -293,9 +289,8 @@ def test_resume_refuses_a_log_whose_asks_differ(straight, tmp_path):
     with h5py.File(path, "a") as f:
         f["evolution/candidates"][1, 0, 0] += 1e-9
     runlog.reseal(path)
-    proc = subprocess.run(args(tmp_path, out, GENERATIONS, "--resume"), capture_output=True,
-                          text=True, timeout=300, cwd=tmp_path)  # fmt: skip
-    assert proc.returncode == 2, proc.stderr
-    lines = proc.stderr.strip().splitlines()
-    assert "generation 1: replaying the log asks other candidates" in lines[-1]
-    assert "Traceback" not in proc.stderr
+    with pytest.raises(PathError) as info:
+        run_evolution(load_experiment(out), out, resume=True, show_progress=False)
+    assert str(info.value).startswith(f"{path}: generation 1: replaying the log asks other")
+    assert "\n" not in str(info.value)
+    assert runlog.read_run(path)["generations"] == 3  # nothing was written

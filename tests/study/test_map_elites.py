@@ -7,6 +7,10 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from helpers import TINY_MAP_ELITES as EXP
+from helpers import me_descriptors as descriptors
+from helpers import me_evaluate as fake_evaluate
+from helpers import me_objective as objective
 
 from taichi_swarm.sim.seeds import de_generator
 from taichi_swarm.study import evolve as evolve_module
@@ -17,15 +21,6 @@ from taichi_swarm.study.fsio import PathError
 from taichi_swarm.study.optimisers.map_elites import MAPElites, MAPElitesConfig
 
 SMALL = MAPElitesConfig(population=10, emitters=5, cells=(5, 5, 5))
-
-
-def objective(x: np.ndarray) -> np.ndarray:
-    return np.exp(-((x - 0.5) ** 2).sum(-1) / 8)
-
-
-def descriptors(x: np.ndarray) -> np.ndarray:
-    return np.stack([1 / (1 + np.exp(-x[..., 0])), 1 / (1 + np.exp(-x[..., 1])),
-                     np.abs(np.sin(x[..., 2]))], axis=-1)  # fmt: skip
 
 
 def started(config=SMALL, runs=2, genes=4, seed=1, first=0) -> MAPElites:
@@ -147,19 +142,6 @@ def test_descriptors_come_from_the_repetition_closest_to_the_median():
 # ---- run_evolution with MAP-Elites, `evaluate` replaced by a deterministic stand-in
 
 
-def fake_evaluate(cfg, genomes, w_hidden, seeds, reduce=None, measures=()):
-    """Fitness (P, R) and measures {name: (P, R)} from the genomes and spawn seeds."""
-    noise = (np.asarray(seeds) % 1000) / 1000.0  # (P, R) in [0, 1)
-    fit = objective(genomes)[:, None] * (0.9 + 0.2 * noise)
-    d = descriptors(genomes)
-    out = {m: np.clip(d[:, i, None] + 0.05 * (noise - 0.5), 0, 1) for i, m in enumerate(measures)}
-    return fit, out
-
-
-EXP = ExperimentConfig(
-    name="tiny_me", seed=4, arenas=(10.0,), runs=2, repetitions=3, aggregate="median",
-    sim={"duration": 1.0}, optimiser=MAPElitesConfig(population=10, generations=4, cells=(4, 4, 4)),
-)  # fmt: skip
 FILES = ("arena10/run0.h5", "arena10/run1.h5")
 
 
