@@ -343,8 +343,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--arena", type=float, nargs="+", help="arena sizes in m")
     p.add_argument("--runs", type=int, help="evolution runs per arena")
     p.add_argument("--duration", type=float, help="seconds per evaluation")
-    p.add_argument("--generations", type=int, help="generations, generation 0 included")
-    p.add_argument("--population", type=int, help="DE population size")
+    p.add_argument("--generations", type=int, help="generations (iterations), generation 0 "
+                   "included")  # fmt: skip
+    p.add_argument("--population", type=int, help="candidates per generation: DE population, "
+                   "CMA-ES popsize, MAP-Elites batch over all emitters")  # fmt: skip
     p.add_argument("--seed", type=int, help="experiment seed")
     p.add_argument("--out", help="output directory (default runs/<name>)")
     p.add_argument("--resume", action="store_true", help="continue an interrupted experiment")
