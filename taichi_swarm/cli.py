@@ -216,6 +216,29 @@ def cmd_retest(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_ratios(args: argparse.Namespace) -> int:
+    with interrupts.deferred():
+        from .study.ratios import RatiosConfig
+        from .study.rundir import load_experiment, writer_lock
+
+    rc = RatiosConfig.load(
+        args.config, repetitions=args.repetitions, duration=args.duration, seed=args.seed,
+        ratios=tuple(args.ratios) if args.ratios else None,
+        distances=tuple(args.distances) if args.distances else None,
+        arenas=tuple(args.arena) if args.arena else None,
+    )  # fmt: skip
+    exp = load_experiment(args.runs_dir)
+    out = Path(args.out) if args.out else Path(args.runs_dir) / "ratios.h5"
+    with writer_lock(args.runs_dir, "ratios", out):  # refused at once, before Taichi starts
+        with interrupts.deferred():
+            from .study.ratios import run_ratios
+
+            info = backend.init(args.arch or exp.arch, cpu_threads=args.cpu_threads)
+        print(f"backend: {info['arch']} ({info['device']})")
+        run_ratios(args.runs_dir, rc, out=out, overwrite=args.overwrite)
+    return 0
+
+
 def cmd_calibrate(args: argparse.Namespace) -> int:
     from .study.calibrate import CalibrationConfig, load_logged
 
@@ -379,6 +402,23 @@ def build_parser() -> argparse.ArgumentParser:
         p.add_argument("--overwrite", action="store_true", help="recompute a finished re-test")
         _add_arch(p)
         p.set_defaults(func=cmd_retest)
+
+    p = sub.add_parser("ratios", help="re-test: each two-group controller with other group "
+                       "mixes and spawn distances (the heterogeneous follow-up)")  # fmt: skip
+    p.add_argument("runs_dir", help="experiment directory of a two-group experiment")
+    p.add_argument("--config", help="TOML file with a [ratios] table")
+    p.add_argument("--repetitions", type=int, help="held-out spawns per cell (default 60)")
+    p.add_argument("--ratios", type=float, nargs="+", help="shares r of controller 0 "
+                   "(default 0 0.25 0.5 0.75 1)")  # fmt: skip
+    p.add_argument("--distances", type=float, nargs="+", help="spawn distance fractions s "
+                   "(default 0 0.25 0.5 0.75 1)")  # fmt: skip
+    p.add_argument("--arena", type=float, nargs="+", help="arena sizes in m (default: all)")
+    p.add_argument("--duration", type=float, help="seconds per evaluation")
+    p.add_argument("--seed", type=int, help="seed of the held-out spawns")
+    p.add_argument("--out", help="output file (default RUNS_DIR/ratios.h5)")
+    p.add_argument("--overwrite", action="store_true", help="recompute a finished re-test")
+    _add_arch(p)
+    p.set_defaults(func=cmd_ratios)
 
     p = sub.add_parser("calibrate", help="fit the model's drive mechanisms to logged fitness "
                        "of known genomes (e.g. the study's Isaac Gym runs)")  # fmt: skip

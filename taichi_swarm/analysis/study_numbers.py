@@ -55,3 +55,21 @@ FINDINGS = {
 def budget() -> str:
     """The study's evolution budget in words, for captions and tables."""
     return f"{RUNS} runs, {GENERATIONS} generations, {DURATION:g} s"
+
+
+# The follow-up's stored ratio test (SPEC-followups section B, CrazyThymio results/sim): mean
+# fitness of its heterogeneous controller (N = 10, 10 m, 20 Hz with sensor noise) over 60
+# repetitions per cell; rows: spawn distance fraction s, columns: share r of controller 0.
+FOLLOWUP_RATIOS = {
+    "n_robots": 10,
+    "arena": 10.0,
+    "ratio": (0.0, 0.25, 0.5, 0.75, 1.0),
+    "distance": (0.0, 0.25, 0.5, 0.75, 1.0),
+    "mean_fitness": (
+        (0.692, 0.728, 0.751, 0.805, 0.818),
+        (0.670, 0.715, 0.729, 0.781, 0.782),
+        (0.649, 0.697, 0.707, 0.696, 0.611),
+        (0.603, 0.636, 0.593, 0.523, 0.384),
+        (0.471, 0.510, 0.414, 0.256, 0.211),
+    ),
+}

@@ -42,6 +42,8 @@ from .optimisers.de import DEConfig
 
 TOP_KEYS = ("name", "seed", "arenas", "runs", "repetitions", "retest_repetitions", "arch")
 RETEST_TABLES = ("crossval", "scalability", "behaviour")  # read by RetestConfig below
+# Tables of the follow-ups' re-tests, read by their own modules (study/ratios.py, robustness.py).
+FOLLOWUP_TABLES = ("ratios", "robustness")
 # Tables of the other commands, keyed by their flags (read by the command line, `--config`).
 COMMAND_TABLES = ("summary", "report", "animate", "bench")
 
@@ -126,7 +128,7 @@ class ExperimentConfig:
     def from_dict(cls, data: dict[str, Any], where: str = "experiment") -> ExperimentConfig:
         if not isinstance(data, dict):
             raise ValueError(f"{where}: expected a table of settings")
-        tables = ("sim", "de", *RETEST_TABLES, *COMMAND_TABLES)
+        tables = ("sim", "de", *RETEST_TABLES, *FOLLOWUP_TABLES, *COMMAND_TABLES)
         unknown = sorted(set(data) - set(TOP_KEYS) - set(tables))
         if unknown:
             raise ValueError(
