@@ -1,0 +1,77 @@
+"""Figures comparing experiments of the follow-up studies (SPEC-followups sections A and B):
+best-so-far curves of several experiments side by side (e.g. heterogeneous against homogeneous
+swarms), with the Mann-Whitney U test between their final best-so-far fitness."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+from matplotlib.figure import Figure
+
+from ..study.stats import describe, mann_whitney
+from .loaders import load_evolution
+from .style import new_figure, styled
+
+COLOURS = ("#1b6ca8", "#d1495b", "#3a9d5d", "#edae49", "#66462c")
+
+
+def final_values(runs_dir: str | Path) -> np.ndarray:
+    """Final best-so-far fitness of every run (all arenas pooled; the follow-ups have one)."""
+    last = load_evolution(runs_dir).best_fitness.isel(generation=-1).values.reshape(-1)
+    return last[~np.isnan(last)]
+
+
+def compare_rows(sources: dict[str, str | Path]) -> list[dict]:
+    """Per experiment: runs, final best-so-far mean/sd/median; then, for each pair, the
+    two-sided Mann-Whitney U test of the final best-so-far (p, rank-biserial r)."""
+    finals = {label: final_values(src) for label, src in sources.items()}
+    rows = [{"experiment": k, "n": len(v), "median": float(np.median(v)), **describe(v)}
+            for k, v in finals.items()]  # fmt: skip
+    labels = list(finals)
+    for i, a in enumerate(labels):
+        for b in labels[i + 1 :]:
+            rows.append({"experiment": f"{a} vs {b}", **mann_whitney(finals[a], finals[b])})
+    return rows
+
+
+def format_compare(rows: list[dict]) -> str:
+    lines = ["| experiment | runs | final best-so-far mean ± sd | median |", "|---|---:|---:|---:|"]
+    tests = []
+    for r in rows:
+        if "p_value" in r:
+            tests.append(f"{r['experiment']}: Mann–Whitney U p = {r['p_value']:.3g}, "
+                         f"rank-biserial r = {r['rank_biserial']:+.2f}")  # fmt: skip
+        else:
+            lines.append(f"| {r['experiment']} | {r['n']} | {r['mean']:.3f} ± {r['sd']:.3f} | "
+                         f"{r['median']:.3f} |")  # fmt: skip
+    return "\n".join(lines + [""] + tests)
+
+
+@styled
+def plot_compare(sources: dict[str, str | Path], title: str = "") -> Figure:
+    """Best-so-far fitness against generation: per experiment the mean over runs (line), mean
+    ± sd (band) and each run (thin); the legend gives the final Mann-Whitney p of the first
+    two experiments."""
+    fig = new_figure(5.4, 3.1)
+    ax = fig.subplots()
+    evos = {label: load_evolution(src) for label, src in sources.items()}
+    for (label, evo), col in zip(evos.items(), COLOURS, strict=False):
+        curves = evo.best_fitness.values.reshape(-1, evo.sizes["generation"])
+        curves = curves[~np.all(np.isnan(curves), axis=1)]
+        g = evo.generation.values
+        mean, sd = np.nanmean(curves, axis=0), np.nanstd(curves, axis=0, ddof=1)
+        for c in curves:
+            ax.plot(g, c, color=col, lw=0.4, alpha=0.35)
+        ax.fill_between(g, mean - sd, mean + sd, color=col, alpha=0.2, lw=0)
+        ax.plot(g, mean, color=col, lw=1.6, label=f"{label} ({len(curves)} runs)")
+    labels = list(sources)
+    if len(labels) >= 2:
+        t = mann_whitney(final_values(sources[labels[0]]), final_values(sources[labels[1]]))
+        ax.plot([], [], " ", label=f"final: Mann–Whitney p = {t['p_value']:.3g}")
+    ax.set_xlabel("generation")
+    ax.set_ylabel("best fitness so far (0–1)")
+    ax.set_title(title or "Best fitness so far, mean ± sd over runs")
+    ax.grid(alpha=0.25, lw=0.5)
+    ax.legend(fontsize=7, loc="lower right")
+    return fig
