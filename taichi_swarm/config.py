@@ -18,7 +18,18 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, NoReturn
 
-LANDSCAPES = ("circle", "linear", "bimodal", "map")
+LANDSCAPES = ("circle", "linear", "bimodal", "map",
+              # the follow-ups' maps by formula (SPEC-followups section A, docs/model.md)
+              "circle_corner", "bimodal_equal", "linear_falling", "linear_sym")  # fmt: skip
+# Where a spawn box is centred (SPEC section 6 step 1; SPEC-followups section A): "ring" at
+# spawn_distance L from the centre, "corner" on an arc round the (0, 0) corner, "line_y" on the
+# line y = L/2 + 0.4 L, "line_x" on x = L/2 + 0.4 L; "auto": the landscape's rule below.
+SPAWN_RULES = ("auto", "ring", "corner", "line_x", "line_y")
+AUTO_SPAWN_RULE = {"circle": "ring", "linear": "ring", "bimodal": "ring", "map": "ring",
+                   "circle_corner": "corner", "bimodal_equal": "line_y",
+                   "linear_falling": "line_x", "linear_sym": "line_x"}  # fmt: skip
+SPAWN_BOX_RULES = ("scaled", "arena_tenth")  # side spawn_box sqrt(N / 14), or L / 10
+FIELD_MOTIONS = ("none", "line", "circle")
 CONTROLLERS = ("original", "paper")
 NEIGHBOUR_SEARCHES = ("auto", "all_pairs", "grid")
 ORDER_NEIGHBOURS = ("all", "perceived")
@@ -149,6 +160,19 @@ class SimConfig:
     spawn_box: float = 3.0  # box side for 14 robots; scaled by sqrt(N / 14)
     spawn_spacing: float = 0.4  # minimum distance between spawned robots
     spawn_max_draws: int = 10_000  # draws per robot before spawning is an error
+    # Spawn rules of the follow-ups (SPEC-followups section A, docs/model.md "Landscapes of the
+    # follow-ups"): the rule's scale s = spawn_distance / 0.4 (1 at the default)
+    spawn_rule: str = "auto"  # one of SPAWN_RULES; "auto": AUTO_SPAWN_RULE[landscape]
+    spawn_box_rule: str = "scaled"  # one of SPAWN_BOX_RULES
+    # Changing fields (docs/model.md "Changing fields"), off by default. Times count from the
+    # reset (the spawn).
+    switch_landscape: str | None = None  # one of LANDSCAPES: replaces `landscape` at switch_time
+    switch_map_file: str | None = None  # .npy / .png, for switch_landscape = "map"
+    switch_time: float = 300.0  # s; the switch takes the first period starting at or after it
+    field_motion: str = "none"  # one of FIELD_MOTIONS: the map translated along a path
+    field_speed: float = 0.01  # m/s along the path
+    field_heading: float = 0.0  # rad: the direction the map moves in at t = 0
+    field_orbit: float = 5.0  # m: radius of the "circle" path (turning counter-clockwise)
 
     def __post_init__(self) -> None:
         # TOML gives lists; keep the frozen value hashable and comparable.
@@ -182,6 +206,24 @@ class SimConfig:
                 fail("map_file", "a file ending in .npy or .png", self.map_file)
         elif self.map_file is not None:
             fail("map_file", "unset unless landscape = 'map'", self.map_file)
+        check_choice("spawn_rule", self.spawn_rule, SPAWN_RULES)
+        check_choice("spawn_box_rule", self.spawn_box_rule, SPAWN_BOX_RULES)
+        if self.switch_landscape is not None:
+            check_choice("switch_landscape", self.switch_landscape, LANDSCAPES)
+        if self.switch_landscape == "map":
+            if not isinstance(self.switch_map_file, str) or not self.switch_map_file:
+                fail("switch_map_file", "a path to a .npy or .png file (switch_landscape = "
+                     "'map')", self.switch_map_file)  # fmt: skip
+            if Path(self.switch_map_file).suffix.lower() not in (".npy", ".png"):
+                fail("switch_map_file", "a file ending in .npy or .png", self.switch_map_file)
+        elif self.switch_map_file is not None:
+            fail("switch_map_file", "unset unless switch_landscape = 'map'", self.switch_map_file)
+        check_non_negative("switch_time", self.switch_time)
+        check_choice("field_motion", self.field_motion, FIELD_MOTIONS)
+        check_non_negative("field_speed", self.field_speed)
+        if not is_number(self.field_heading):
+            fail("field_heading", "a finite number (rad)", self.field_heading)
+        check_positive("field_orbit", self.field_orbit)
         check_choice("controller", self.controller, CONTROLLERS)
         if self.groups is not None:
             g = self.groups
@@ -240,8 +282,25 @@ class SimConfig:
 
     @property
     def spawn_box_side(self) -> float:
-        """w = spawn_box * sqrt(N / 14), in m."""
+        """w = spawn_box * sqrt(N / 14), or L / 10 with spawn_box_rule = "arena_tenth", in m."""
+        if self.spawn_box_rule == "arena_tenth":
+            return self.arena_size / 10.0
         return self.spawn_box * math.sqrt(self.n_robots / 14.0)
+
+    @property
+    def spawn_centre_rule(self) -> str:
+        """The spawn rule in force: spawn_rule, or the landscape's for "auto"."""
+        return AUTO_SPAWN_RULE[self.landscape] if self.spawn_rule == "auto" else self.spawn_rule
+
+    @property
+    def switch_period(self) -> int:
+        """The first period that senses the switched field: ceil(switch_time / period)."""
+        return int(math.ceil(self.switch_time / self.control_period - 1e-9))
+
+    @property
+    def field_changes(self) -> bool:
+        """Whether the field changes in time (a switch or a motion)."""
+        return self.switch_landscape is not None or self.field_motion != "none"
 
     @property
     def turning_wheel_base(self) -> float:
@@ -299,7 +358,8 @@ class SimConfig:
         """Build from a mapping; unknown keys are an error that names them."""
         check_keys(data, {f.name for f in dataclasses.fields(cls)}, where)
         values = dict(data)
-        for name in ("arena_size", "duration", "dt", "control_period"):
+        for name in ("arena_size", "duration", "dt", "control_period", "switch_time",
+                     "field_speed", "field_heading", "field_orbit"):  # fmt: skip
             # TOML writes 10 for 10.0; accept ints where a float is meant.
             if isinstance(values.get(name), int) and not isinstance(values.get(name), bool):
                 values[name] = float(values[name])
@@ -348,7 +408,7 @@ def load_toml(path: str | Path) -> dict[str, Any]:
 
 __all__ = [
     "SimConfig", "check_keys", "load_toml", "LANDSCAPES", "CONTROLLERS", "NEIGHBOUR_SEARCHES",
-    "ORDER_NEIGHBOURS",
+    "ORDER_NEIGHBOURS", "SPAWN_RULES", "AUTO_SPAWN_RULE", "SPAWN_BOX_RULES", "FIELD_MOTIONS",
     "GENOME_SIZE", "STUDY_DURATION", "FieldError", "fail", "is_int", "is_number", "check_int",
     "check_positive", "check_non_negative", "check_bool", "check_choice", "MAX_ROBOTS",
 ]  # fmt: skip

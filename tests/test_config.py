@@ -138,6 +138,15 @@ def test_an_empty_file_says_that_the_defaults_apply(tmp_path):
         ("walls", "yes"),
         ("reservoir_scale", -1.0),
         ("map_file", "field.npy"),  # a map file without landscape = "map"
+        ("spawn_rule", "spiral"),
+        ("spawn_box_rule", "tenth"),
+        ("switch_landscape", "hill"),
+        ("switch_map_file", "field.npy"),  # without switch_landscape = "map"
+        ("switch_time", -1.0),
+        ("field_motion", "zigzag"),
+        ("field_speed", -0.1),
+        ("field_heading", math.nan),
+        ("field_orbit", 0.0),
     ],
 )
 def test_simconfig_rejects_bad_values(field, value):

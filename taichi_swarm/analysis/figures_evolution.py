@@ -44,12 +44,13 @@ def _configs(source) -> list[SimConfig]:
 @styled
 def plot_landscape(source, seed: int = 3) -> Figure:
     """The environment, one panel per arena: the scalar field G (0-255, colour bar) over the
-    arena [0, L)^2 in m, the ring of radius 0.4 L around the centre (+) on which spawn boxes
-    are centred (dashed), and one example spawn box of side 3·sqrt(N/14) m with its robots.
+    arena [0, L)^2 in m, where spawn boxes are centred (dashed: by default the ring of radius
+    0.4 L around the centre (+); a follow-up rule's arc or segment), and one example spawn box
+    (side 3·sqrt(N/14) m, or L/10) with its robots.
 
     `source`: an experiment directory, a SimConfig, or an iterable / mapping of SimConfigs.
     """
-    from ..sim.seeds import spawn_box, spawn_one
+    from ..sim.seeds import spawn_box, spawn_locus, spawn_one
 
     cfgs = _configs(source)
     if not cfgs:
@@ -68,8 +69,12 @@ def plot_landscape(source, seed: int = 3) -> Figure:
             interpolation="bilinear",
         )
         c = (L / 2, L / 2)
-        ring = Circle(c, cfg.spawn_distance * L, fill=False, ls="--", lw=1.1, ec="white")
-        ax.add_patch(ring)
+        locus = spawn_locus(cfg)  # the ring of SPEC 6, or a follow-up rule's arc or segment
+        if cfg.spawn_centre_rule == "ring":
+            ring = Circle(c, cfg.spawn_distance * L, fill=False, ls="--", lw=1.1, ec="white")
+            ax.add_patch(ring)
+        else:
+            ax.plot(locus[:, 0], locus[:, 1], ls="--", lw=1.1, color="white")
         centre, w = spawn_box(cfg, np.random.default_rng(int(seed)))
         ax.add_patch(Rectangle(centre - w / 2, w, w, fill=False, lw=1.3, ec="white"))
         pos, _ = spawn_one(cfg, seed)
@@ -77,13 +82,18 @@ def plot_landscape(source, seed: int = 3) -> Figure:
         ax.plot(*c, marker="+", ms=7, mew=1.2, color="white", ls="none")
         col = arena_colour(L, arenas)
         ax.add_patch(Rectangle((0, 0), L, L, fill=False, lw=1.6, ec=col, zorder=3))
-        lo, hi = min(0.0, *(centre - w / 2)) - 0.02 * L, max(L, *(centre + w / 2)) + 0.02 * L
+        lo = min(0.0, *(centre - w / 2), *locus.min(axis=0)) - 0.02 * L
+        hi = max(L, *(centre + w / 2), *locus.max(axis=0)) + 0.02 * L
         ax.set(xlim=(lo, hi), ylim=(lo, hi), aspect="equal", xlabel="x (m)")
         ax.set_title(f"{arena_label(L)} arena", color=col, weight="bold")
     axes[0].set_ylabel("y (m)")
+    ring = all(c.spawn_centre_rule == "ring" for c in cfgs)
+    centres = "ring of spawn-box centres (0.4 L)" if ring else "spawn-box centres"
+    scaled = all(c.spawn_box_rule == "scaled" for c in cfgs)
+    box = "example spawn box, side 3·√(N/14) m" if scaled else "example spawn box"
     handles = [
-        Line2D([], [], ls="--", color="black", lw=1.1, label="ring of spawn-box centres (0.4 L)"),
-        Patch(fc="none", ec="black", lw=1.1, label="example spawn box, side 3·√(N/14) m"),
+        Line2D([], [], ls="--", color="black", lw=1.1, label=centres),
+        Patch(fc="none", ec="black", lw=1.1, label=box),
         Line2D([], [], ls="none", marker="o", ms=3, color="black", label="its robots"),
         Line2D([], [], ls="none", marker="+", ms=7, color="black", label="arena centre"),
     ]

@@ -1,12 +1,16 @@
-"""Scalar fields G on the 0.04 m grid (SPEC.md section 1).
+"""Scalar fields G on the 0.04 m grid (SPEC.md section 1; the follow-ups' maps of
+SPEC-followups section A; changing fields, docs/model.md "Changing fields").
 
 `field_grid(cfg)` returns the float32 array the simulator samples: element [j, i] (row = y cell,
 column = x cell) is G at the centre of cell [0.04 i, 0.04 (i+1)) x [0.04 j, 0.04 (j+1)). A robot
-reads the cell that holds its centre and 0 outside [0, L)^2 (`sample`).
+reads the cell that holds its centre and 0 outside [0, L)^2 (`sample`). `switch_grid(cfg)` is
+the field that replaces it at switch_time; `field_offset(cfg, t)` how far a moving map has
+been translated at time t, so that G_t(p) = G_0(p - offset(t)) (`sample_at`).
 """
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import numpy as np
@@ -68,21 +72,48 @@ def load_map(path: str | Path) -> np.ndarray:
     return data
 
 
+# The authors' bimodal map: exponential peaks of decay length 7.5 m in their 30 m arena; here
+# 7.5 m x L / 30, so the map keeps its shape in every arena as the cones do (docs/model.md).
+BIMODAL_EQUAL_DECAY = 0.25  # fraction of L
+BIMODAL_EQUAL_PEAKS = ((0.5, 0.25), (0.5, 0.75))  # (x, y) fractions of L
+
+
 def field_grid(cfg: SimConfig) -> np.ndarray:
     """G on the grid, (n_cells, n_cells) float32, [j, i] = (y cell, x cell), values 0..field_max."""
+    return _grid(cfg, cfg.landscape, cfg.map_file)
+
+
+def switch_grid(cfg: SimConfig) -> np.ndarray:
+    """The field of cfg.switch_landscape on the same grid (as `field_grid`)."""
+    if cfg.switch_landscape is None:
+        raise ValueError("switch_landscape: unset, so there is no second field")
+    return _grid(cfg, cfg.switch_landscape, cfg.switch_map_file)
+
+
+def _grid(cfg: SimConfig, landscape: str, map_file: str | None) -> np.ndarray:
     L = cfg.arena_size
     xc = cell_centres(cfg)
     x, y = np.meshgrid(xc, xc)  # x varies along columns, y along rows
-    if cfg.landscape == "circle":
+    if landscape == "circle":
         g = _cone(x, y, L / 2, L / 2, L / 2, cfg.field_max)
-    elif cfg.landscape == "linear":
+    elif landscape == "linear":
         g = cfg.field_max * x / L
-    elif cfg.landscape == "bimodal":
+    elif landscape == "bimodal":
         g = np.zeros_like(x)
         for (fx, fy), peak in zip(cfg.bimodal_centres, cfg.bimodal_peaks, strict=True):
             g = np.maximum(g, _cone(x, y, fx * L, fy * L, L / 2, peak))
+    elif landscape == "circle_corner":  # a cone of radius L on the (0, 0) corner
+        g = _cone(x, y, 0.0, 0.0, L, cfg.field_max)
+    elif landscape == "bimodal_equal":  # min-max normalised over the grid, as the authors did
+        decay = BIMODAL_EQUAL_DECAY * L
+        s = sum(np.exp(-np.hypot(x - fx * L, y - fy * L) / decay) for fx, fy in BIMODAL_EQUAL_PEAKS)
+        g = cfg.field_max * (s - s.min()) / (s.max() - s.min())
+    elif landscape == "linear_falling":  # the authors' linear: 255 at x = 0, 0 at x = L
+        g = cfg.field_max * (1.0 - x / L)
+    elif landscape == "linear_sym":  # a tent in x, 255 at x = L / 2
+        g = cfg.field_max * np.maximum(0.0, 1.0 - np.abs(x - L / 2) / (L / 2))
     else:  # "map": nearest-neighbour resampling of the user's array onto the grid
-        data = load_map(cfg.map_file)
+        data = load_map(map_file)
         rows = np.minimum((xc / L * data.shape[0]).astype(np.int64), data.shape[0] - 1)
         cols = np.minimum((xc / L * data.shape[1]).astype(np.int64), data.shape[1] - 1)
         g = data[np.ix_(rows, cols)] * (cfg.field_max / 255.0)
@@ -98,3 +129,41 @@ def sample(cfg: SimConfig, grid: np.ndarray, positions: np.ndarray) -> np.ndarra
     i = np.clip(np.floor(np.where(inside, x, 0) / cfg.cell_size).astype(np.int64), 0, n - 1)
     j = np.clip(np.floor(np.where(inside, y, 0) / cfg.cell_size).astype(np.int64), 0, n - 1)
     return np.where(inside, grid[j, i].astype(np.float64), 0.0)
+
+
+def field_offset(cfg: SimConfig, t) -> np.ndarray:
+    """How far the moving map has been translated at times t (s since the reset): (..., 2) m.
+
+    "line": speed t (cos h, sin h), h = field_heading. "circle": the map sets off along h and
+    turns counter-clockwise on a circle of radius R = field_orbit, at the same speed:
+    R (sin(h + w t) - sin h, cos h - cos(h + w t)), w = speed / R. "none": zero."""
+    t = np.asarray(t, dtype=np.float64)
+    v, h = cfg.field_speed, cfg.field_heading
+    if cfg.field_motion == "line":
+        dx, dy = v * t * math.cos(h), v * t * math.sin(h)
+    elif cfg.field_motion == "circle":
+        r = cfg.field_orbit
+        a = h + v * t / r
+        dx, dy = r * (np.sin(a) - math.sin(h)), r * (math.cos(h) - np.cos(a))
+    else:
+        dx = dy = np.zeros_like(t)
+    return np.stack(np.broadcast_arrays(dx, dy), axis=-1)
+
+
+def period_offsets(cfg: SimConfig, first: int, n: int) -> np.ndarray:
+    """`field_offset` at the periods first .. first + n - 1 since the reset, (n, 2) float64."""
+    return field_offset(cfg, (first + np.arange(n)) * cfg.control_period)
+
+
+def sample_at(cfg: SimConfig, positions: np.ndarray, period: int, grids=None) -> np.ndarray:
+    """G at positions (..., 2) m as sensed in `period` (counted from the reset): the switched
+    field from cfg.switch_period on, its map translated by `field_offset` at period x
+    control_period. grids: (first, second) as from `field_grid` / `switch_grid` (second may be
+    None without a switch), built when None."""
+    second = cfg.switch_landscape is not None and period >= cfg.switch_period
+    if grids is None:
+        grids = (None if second else field_grid(cfg), switch_grid(cfg) if second else None)
+    p = np.asarray(positions, dtype=np.float64)
+    if cfg.field_motion != "none":
+        p = p - field_offset(cfg, period * cfg.control_period)
+    return sample(cfg, grids[1] if second else grids[0], p)

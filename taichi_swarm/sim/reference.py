@@ -45,8 +45,7 @@ def spawn(cfg: SimConfig, seeds) -> tuple[np.ndarray, np.ndarray]:
     headings = np.empty((len(seeds), n))
     for s, seed in enumerate(seeds):
         rng = np.random.default_rng(int(seed))
-        alpha = rng.uniform(0.0, TWO_PI)
-        b = centre + cfg.spawn_distance * L * np.array([np.sin(alpha), np.cos(alpha)])
+        b = _box_centre(cfg, rng, centre)
         if cfg.walls:  # shift per axis so that [b - w/2, b + w/2] lies in [r, L - r]
             lo, hi = r + w / 2, L - r - w / 2
             if lo > hi:
@@ -67,6 +66,23 @@ def spawn(cfg: SimConfig, seeds) -> tuple[np.ndarray, np.ndarray]:
             placed[i] = p
         headings[s] = wrap(rng.uniform(0.0, TWO_PI, size=n))
     return positions, headings
+
+
+def _box_centre(cfg: SimConfig, rng, centre: np.ndarray) -> np.ndarray:
+    """SPEC section 6 step 1, or a follow-up's rule (SPEC-followups section A), with the rule's
+    scale s = spawn_distance / 0.4 and one draw from rng."""
+    L, d = cfg.arena_size, cfg.spawn_distance
+    rule = cfg.spawn_centre_rule
+    if rule == "ring":
+        alpha = rng.uniform(0.0, TWO_PI)
+        return centre + d * L * np.array([np.sin(alpha), np.cos(alpha)])
+    s = d / 0.4
+    if rule == "corner":  # 27 s m from the peak corner in the 30 m arena
+        alpha = rng.uniform(0.0, np.pi / 2)
+        return 0.9 * L * s * np.array([np.sin(alpha), np.cos(alpha)])
+    u = rng.uniform(L / 2 - 0.4 * L * s, L / 2 + 0.4 * L * s)
+    far = L / 2 + 0.4 * L
+    return np.array([far, u]) if rule == "line_x" else np.array([u, far])
 
 
 def sample_field(cfg: SimConfig, grid: np.ndarray, positions: np.ndarray) -> np.ndarray:

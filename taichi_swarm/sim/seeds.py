@@ -81,13 +81,33 @@ def wrap_angles(a) -> np.ndarray:
     return np.where(out >= np.pi, out - 2 * np.pi, out)
 
 
+SPAWN_SCALE = 0.4  # spawn_distance at the rules' scale s = 1 (SPEC-followups section A)
+
+
 def spawn_box(cfg: SimConfig, rng: np.random.Generator) -> tuple[np.ndarray, float]:
-    """Step 1 of SPEC section 6: the box centre (2,) m, drawn from rng, and its side w (m)."""
+    """Step 1 of SPEC section 6: the box centre (2,) m, drawn from rng, and its side w (m).
+
+    The centre follows cfg.spawn_centre_rule (SPEC-followups section A), with c = L / 2 and
+    s = spawn_distance / 0.4: "ring" c + spawn_distance L (sin a, cos a), a ~ U(0, 2 pi) (SPEC
+    section 6); "corner" 0.9 L s (sin a, cos a) from the (0, 0) corner, a ~ U(0, pi / 2);
+    "line_y" (u, c + 0.4 L) and "line_x" (c + 0.4 L, u), u ~ U(c - 0.4 L s, c + 0.4 L s).
+    Each rule takes one draw from rng."""
     L, w = cfg.arena_size, cfg.spawn_box_side
-    alpha = rng.uniform(0.0, 2 * np.pi)
-    centre = np.array([L / 2, L / 2]) + cfg.spawn_distance * L * np.array(
-        [math.sin(alpha), math.cos(alpha)]
-    )
+    rule = cfg.spawn_centre_rule
+    if rule == "ring":
+        alpha = rng.uniform(0.0, 2 * np.pi)
+        centre = np.array([L / 2, L / 2]) + cfg.spawn_distance * L * np.array(
+            [math.sin(alpha), math.cos(alpha)]
+        )
+    elif rule == "corner":
+        alpha = rng.uniform(0.0, np.pi / 2)
+        reach = 0.9 * L * cfg.spawn_distance / SPAWN_SCALE
+        centre = reach * np.array([math.sin(alpha), math.cos(alpha)])
+    else:  # "line_x", "line_y"
+        c, half = L / 2, cfg.spawn_distance * L  # 0.4 L s
+        u = rng.uniform(c - half, c + half)
+        edge = c + SPAWN_SCALE * L
+        centre = np.array([edge, u] if rule == "line_x" else [u, edge])
     if cfg.walls:
         lo, hi = cfg.robot_radius + w / 2, L - cfg.robot_radius - w / 2
         if lo > hi:
@@ -97,6 +117,22 @@ def spawn_box(cfg: SimConfig, rng: np.random.Generator) -> tuple[np.ndarray, flo
             )
         centre = np.clip(centre, lo, hi)
     return centre, w
+
+
+def spawn_locus(cfg: SimConfig, points: int = 200) -> np.ndarray:
+    """Where the rule can put a box centre (before any wall shift): a polyline (points, 2) m,
+    the ring, the arc or the segment of `spawn_box` (for figures)."""
+    L, rule = cfg.arena_size, cfg.spawn_centre_rule
+    u = np.linspace(0.0, 1.0, points)
+    if rule in ("ring", "corner"):
+        a = u * (2 * np.pi if rule == "ring" else np.pi / 2)
+        r = cfg.spawn_distance * L * (1.0 if rule == "ring" else 0.9 / SPAWN_SCALE)
+        base = L / 2 if rule == "ring" else 0.0
+        return np.stack([base + r * np.sin(a), base + r * np.cos(a)], axis=-1)
+    c, half, edge = L / 2, cfg.spawn_distance * L, L / 2 + SPAWN_SCALE * L
+    v = c - half + 2 * half * u
+    along = np.full_like(v, edge)
+    return np.stack([along, v] if rule == "line_x" else [v, along], axis=-1)
 
 
 def spawn_one(cfg: SimConfig, seed: int) -> tuple[np.ndarray, np.ndarray]:

@@ -109,6 +109,9 @@ class Simulator:
         check_int("n_swarms", n_swarms)
         if cfg.groups is not None:  # the kernels do not read groups yet (issue 14)
             raise ValueError("groups: heterogeneous swarms are not simulated yet; unset groups")
+        if cfg.field_changes:  # the kernels do not read changing fields yet (issue 15)
+            raise ValueError("switch_landscape: changing fields are not simulated yet; unset "
+                             "switch_landscape and field_motion")  # fmt: skip
         backend.ensure_init()
         import taichi as ti
 

@@ -59,7 +59,68 @@ def test_landscape_formulas(landscape, L):
         assert row[int(0.7 * n)] == pytest.approx(153 * (1 - 0.02 / (L / 2)), abs=1)
 
 
-@pytest.mark.parametrize("landscape", ["linear", "bimodal"])
+# The follow-ups' maps (SPEC-followups section A), at cell centres (the SPEC's floor reading)
+
+
+@pytest.mark.parametrize("L", [10.0, 30.0])
+def test_followup_cones_and_ramps(L):
+    n = int(math.ceil(L / 0.04 - 1e-9))
+    cells = [(0, 0), (n - 1, 0), (0, n - 1), (n // 2, n // 3), (n - 1, n - 1), (17, n // 2 - 1)]
+    formulas = {
+        "circle_corner": lambda x, y: 255.0 * max(0.0, 1.0 - math.hypot(x, y) / L),
+        "linear_falling": lambda x, y: 255.0 * (1.0 - x / L),
+        "linear_sym": lambda x, y: 255.0 * (1.0 - abs(x - L / 2) / (L / 2)),
+    }
+    grids = {}
+    for name, formula in formulas.items():
+        grid = grids[name] = field_grid(ts.SimConfig(arena_size=L, landscape=name))
+        assert grid.shape == (n, n) and grid.dtype == np.float32
+        for i, j in cells:
+            want = formula(cell_centre(i), cell_centre(j))
+            assert grid[j, i] == pytest.approx(want, abs=1e-4), (name, i, j)
+        assert 0.0 <= grid.min() and grid.max() <= 255.0
+    corner = grids["circle_corner"]
+    assert corner[0, 0] == corner.max() > 254 and corner[-1, -1] == 0.0  # zero beyond L
+    assert 0.0 < corner[0, -1] < 0.6  # (L - 0.02, 0.02): just inside L
+    falling = grids["linear_falling"]  # the authors' linear falls along +x, flat along y
+    assert np.all(np.diff(falling, axis=1) < 0) and np.all(np.diff(falling, axis=0) == 0)
+    assert falling[0, 0] > 254 and falling[0, -1] < 1
+    tent = grids["linear_sym"]
+    np.testing.assert_allclose(tent, tent[:, ::-1], atol=1e-4)
+    assert tent[0, n // 2 - 1] == pytest.approx(255 * (1 - 0.02 / (L / 2)), abs=1e-3)
+    assert tent[0, 0] < 2 and np.all(np.diff(tent[0, : n // 2]) > 0)
+
+
+@pytest.mark.parametrize("L", [10.0, 30.0])
+def test_bimodal_equal_two_equal_exponential_peaks(L):
+    """S = e^(-d1/l) + e^(-d2/l), l = 7.5 m x L / 30, peaks at (L/2, L/4), (L/2, 3L/4),
+    min-max normalised over the grid: 0 at the corner cells, 255 at the peak cells."""
+    cfg = ts.SimConfig(arena_size=L, landscape="bimodal_equal")
+    grid = field_grid(cfg).astype(np.float64)
+    n = grid.shape[0]
+    decay = 7.5 * L / 30
+
+    def S(x, y):
+        return sum(math.exp(-math.hypot(x - L / 2, y - fy * L) / decay) for fy in (0.25, 0.75))
+
+    lo = S(cell_centre(0), cell_centre(0))  # the corners are furthest from both peaks
+    k = round(L / 2 / 0.04 - 0.5)  # the cell centres nearest x = L/2 and y = L/4
+    hi = max(S(cell_centre(i), cell_centre(j)) for i in (k - 1, k) for j in
+             (round(L / 4 / 0.04 - 0.5) - 1, round(L / 4 / 0.04 - 0.5)))  # fmt: skip
+    assert grid.min() == 0.0 and grid.max() == pytest.approx(255.0, abs=1e-4)
+    rng = np.random.default_rng(0)
+    for i, j in rng.integers(0, n, size=(25, 2)):
+        want = 255 * (S(cell_centre(i), cell_centre(j)) - lo) / (hi - lo)
+        assert grid[j, i] == pytest.approx(want, abs=2e-4), (i, j)
+    # two equal peaks: mirror-symmetric in y (and in x) about the centre
+    np.testing.assert_allclose(grid, grid[::-1], atol=2e-4)
+    np.testing.assert_allclose(grid, grid[:, ::-1], atol=2e-4)
+    j1, j2 = int(0.25 * L / 0.04), int(0.75 * L / 0.04)
+    assert grid[j1, n // 2] > 250 and grid[j2, n // 2] > 250 and grid[n // 2, n // 2] < 200
+
+
+@pytest.mark.parametrize("landscape", ["linear", "bimodal", "circle_corner", "bimodal_equal",
+                                       "linear_falling", "linear_sym"])  # fmt: skip
 def test_simulator_reads_landscape(landscape):
     cfg = ts.SimConfig(n_robots=4, landscape=landscape)
     pts = np.array([[1.01, 5.01], [3.01, 5.01], [7.01, 5.01], [9.01, 2.01]])

@@ -197,3 +197,94 @@ def test_reservoir_derivation(controller, half, shape):
         np.testing.assert_array_equal(w, rng.uniform(-half, half, size=shape))
         assert w.shape == shape and np.abs(w).max() <= half
     assert not np.array_equal(seedlib.reservoir(cfg, 1, 0), seedlib.reservoir(cfg, 1, 1))
+
+
+# --------------------------------------------------------------------------------------------
+# Spawn rules of the follow-ups (SPEC-followups section A) and the L/10 box
+# --------------------------------------------------------------------------------------------
+
+
+def test_default_spawn_golden_and_explicit_ring():
+    """The default spawn is SPEC section 6's, as before the spawn rules (golden values), and
+    spawn_rule = "ring" or "auto" on any of the base study's landscapes is it bit for bit."""
+    cfg = ts.SimConfig(arena_size=30.0)
+    pos, head = seedlib.spawn(cfg, [0, 2022])
+    np.testing.assert_allclose(pos[0, 0], [5.210900378722265, 5.79872540879619], rtol=1e-13)
+    np.testing.assert_allclose(pos[1, 13], [27.258958247526458, 13.69562732697955], rtol=1e-13)
+    np.testing.assert_allclose(head[[0, 1], [0, 13]], [-1.0515278325346884, -1.912152584244855],
+                               rtol=1e-13)  # fmt: skip
+    for other in (cfg.replace(spawn_rule="ring"), cfg.replace(landscape="bimodal"),
+                  cfg.replace(landscape="linear", spawn_box_rule="scaled")):  # fmt: skip
+        got = seedlib.spawn(other, [0, 2022])
+        assert np.array_equal(got[0], pos) and np.array_equal(got[1], head)
+
+
+def centres(cfg, n_seeds=200):
+    """The box centres of many seeds (the rule's first draw) and the spawns themselves."""
+    sd = np.arange(n_seeds) + 1000
+    boxes = np.array([seedlib.spawn_box(cfg, np.random.default_rng(int(s)))[0] for s in sd])
+    return boxes, seedlib.spawn(cfg, sd)[0]
+
+
+@pytest.mark.parametrize("s", [1.0, 0.5, 0.0])
+def test_corner_rule_arc_round_the_peak_corner(s):
+    cfg = ts.SimConfig(arena_size=30.0, n_robots=20, landscape="circle_corner",
+                       spawn_distance=0.4 * s)  # fmt: skip
+    assert cfg.spawn_centre_rule == "corner"
+    boxes, pos = centres(cfg)
+    np.testing.assert_allclose(np.hypot(*boxes.T), 27.0 * s, atol=1e-12)  # 0.9 L s
+    if s > 0:  # a ~ U(0, pi/2): both coordinates >= 0, the arc covered
+        angle = np.arctan2(boxes[:, 0], boxes[:, 1])
+        assert angle.min() >= 0 and angle.max() <= np.pi / 2
+        assert angle.min() < 0.1 and angle.max() > np.pi / 2 - 0.1
+    w = cfg.spawn_box_side
+    assert np.all(np.abs(pos - boxes[:, None]) <= w / 2)
+
+
+@pytest.mark.parametrize(("landscape", "rule"), [("bimodal_equal", "line_y"),
+                         ("linear_falling", "line_x"), ("linear_sym", "line_x")])  # fmt: skip
+@pytest.mark.parametrize("s", [1.0, 0.25, 0.0])
+def test_line_rules(landscape, rule, s):
+    """y = c + 0.4 L, x ~ U(c - 0.4 L s, c + 0.4 L s) (bimodal); axes swapped for the maps that
+    vary in x (the reading that matches the map: robots start at the low end of the ramp)."""
+    L = 30.0
+    cfg = ts.SimConfig(arena_size=L, n_robots=20, landscape=landscape, spawn_distance=0.4 * s)
+    assert cfg.spawn_centre_rule == rule
+    boxes, pos = centres(cfg)
+    fixed, free = (boxes[:, 1], boxes[:, 0]) if rule == "line_y" else (boxes[:, 0], boxes[:, 1])
+    np.testing.assert_array_equal(fixed, 27.0)
+    half = 12.0 * s
+    assert free.min() >= 15 - half and free.max() <= 15 + half
+    if s > 0:
+        assert free.min() < 15 - 0.9 * half and free.max() > 15 + 0.9 * half
+    assert np.all(np.abs(pos - boxes[:, None]) <= cfg.spawn_box_side / 2)
+
+
+def test_centre_spawn_and_arena_tenth_box():
+    """s = 0 on the ring (the ratios re-test) puts every box at the centre; the follow-ups'
+    box side is L / 10 (3 m for 20 robots in 30 m); explicit rules override the landscape's."""
+    cfg = ts.SimConfig(arena_size=30.0, n_robots=20, spawn_distance=0.0,
+                       spawn_box_rule="arena_tenth")  # fmt: skip
+    assert cfg.spawn_box_side == 3.0 and cfg.replace(arena_size=10.0).spawn_box_side == 1.0
+    assert ts.SimConfig(n_robots=20).spawn_box_side == pytest.approx(3 * math.sqrt(20 / 14))
+    boxes, pos = centres(cfg, 50)
+    np.testing.assert_array_equal(boxes, 15.0)
+    assert np.all(np.abs(pos - 15.0) <= 1.5) and min(min_pair_distance(p) for p in pos) >= 0.4
+    ring = cfg.replace(landscape="circle_corner", spawn_rule="ring", spawn_distance=0.4)
+    np.testing.assert_allclose(np.hypot(*(centres(ring, 20)[0] - 15.0).T), 12.0, atol=1e-12)
+    corner = cfg.replace(spawn_rule="corner", spawn_distance=0.4)  # on the circle landscape
+    np.testing.assert_allclose(np.hypot(*centres(corner, 20)[0].T), 27.0, atol=1e-12)
+
+
+@pytest.mark.parametrize("rule", ["ring", "corner", "line_x", "line_y"])
+def test_reference_spawn_follows_the_rules(rule):
+    from taichi_swarm.sim import reference as ref
+
+    cfg = ts.SimConfig(arena_size=30.0, n_robots=20, spawn_rule=rule, spawn_distance=0.3,
+                       spawn_box_rule="arena_tenth")  # fmt: skip
+    got, want = seedlib.spawn(cfg, np.arange(8)), ref.spawn(cfg, np.arange(8))
+    np.testing.assert_allclose(got[0], want[0], rtol=0, atol=1e-12)
+    np.testing.assert_array_equal(got[1], want[1])
+    locus = seedlib.spawn_locus(cfg, 2000)  # every box centre lies on the drawn locus
+    boxes = centres(cfg, 30)[0]
+    assert np.min(np.linalg.norm(boxes[:, None] - locus[None], axis=-1), axis=1).max() < 0.05
