@@ -151,6 +151,9 @@ def test_a_signal_at_start_up_or_later(tmp_path, sig, delay):
     proc.send_signal(sig)
     _, err = proc.communicate(timeout=120)
     lines = [ln for ln in err.splitlines() if not ln.startswith("[Taichi]")]
+    if err.startswith("Fatal Python error: init_"):  # on a loaded machine the signal can land
+        assert not out.exists()  # while the interpreter itself starts: none of our code ran
+        return
     assert "Traceback" not in err and "Error" not in err, err
     if proc.returncode == 0:  # the run was that fast
         return
