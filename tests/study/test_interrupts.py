@@ -148,11 +148,18 @@ def test_a_signal_at_start_up_or_later(tmp_path, sig, delay):
     argv = [sys.executable, "-m", "taichi_swarm.cli", "evolve", *long, "--out", str(out)]
     proc = subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     time.sleep(delay)
+    if delay > 1:  # "later": once it writes (a loaded machine may still be importing at 1.6 s)
+        deadline = time.monotonic() + 60
+        while not (out / "experiment.json").exists() and time.monotonic() < deadline:
+            time.sleep(0.05)
     proc.send_signal(sig)
     _, err = proc.communicate(timeout=120)
     lines = [ln for ln in err.splitlines() if not ln.startswith("[Taichi]")]
-    if err.startswith("Fatal Python error: init_"):  # on a loaded machine the signal can land
-        assert not out.exists()  # while the interpreter itself starts: none of our code ran
+    frames = [ln for ln in err.splitlines() if ln.strip().startswith("File ")]
+    if err.startswith("Fatal Python error: init_") or (
+        frames and all("<frozen runpy>" in ln for ln in frames)
+    ):  # the signal landed while the interpreter itself started: none of our code had run yet
+        assert not out.exists()
         return
     assert "Traceback" not in err and "Error" not in err, err
     if proc.returncode == 0:  # the run was that fast
