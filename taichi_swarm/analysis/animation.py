@@ -17,7 +17,14 @@ from matplotlib.patches import Rectangle
 
 from ..config import fail, is_int, is_number
 from ..study import fsio, interrupts
-from .figures_behaviour import _towards_centre, draw_field, draw_robots, square_view
+from .figures_behaviour import (
+    _towards_centre,
+    draw_field,
+    draw_robots,
+    field_grids,
+    field_image,
+    square_view,
+)
 from .loaders import load_behaviour, sim_config_of
 from .style import arena_colour, new_figure, styled
 
@@ -110,7 +117,8 @@ def animate(
     fig = new_figure(size, size * 1.04)
     ax = fig.subplots()
     xlim, ylim = square_view(pos, 1.5, pad=0.08)
-    draw_field(ax, cfg, xlim, ylim, resolution=200)
+    grids = field_grids(cfg) if cfg.field_changes else None
+    image = draw_field(ax, cfg, xlim, ylim, resolution=200, period=0, grids=grids)
     ax.set(xlim=xlim, ylim=ylim, aspect="equal", xlabel="x (m)", ylabel="y (m)")
     ax.plot(L / 2, L / 2, marker="+", ms=8, mew=1.2, color="black", ls="none")
     ax.add_patch(Rectangle((0, 0), L, L, fill=False, lw=1.0, ec="0.3", ls=":"))
@@ -123,6 +131,9 @@ def animate(
     def update(k: int):
         lo = max(0, k - n_trail)
         trails.set_segments([pos[lo : k + 1, n] for n in range(pos.shape[1])] if k > lo else [])
+        if grids is not None:  # a changing field: as the robots sense it in this frame
+            period = int(round(t[k] / dt))
+            image.set_data(field_image(cfg, xlim, ylim, 200, period, grids))
         robots.set_offsets(pos[k])
         robots.set_UVC(np.cos(head[k]), np.sin(head[k]))
         title.set_text(

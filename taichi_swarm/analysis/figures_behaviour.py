@@ -18,7 +18,7 @@ from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 from matplotlib.patches import Rectangle
 
-from ..sim.landscapes import sample
+from ..sim.landscapes import sample, sample_at, switch_grid
 from .loaders import field_of, load_behaviour_all, sim_config_of
 from .style import (
     FIELD_CMAP,
@@ -66,14 +66,28 @@ def order_peaks(order: np.ndarray, window: int, n: int = 5) -> np.ndarray:
     return np.sort(best)
 
 
-def draw_field(ax, cfg, xlim, ylim, resolution: int = 240, **kw):
-    """The field G (0-255) as a grey image over the view, 0 outside the arena (SPEC 1)."""
-    grid = field_of(cfg)
+def field_image(cfg, xlim, ylim, resolution: int = 240, period: int = 0, grids=None):
+    """G (0-255) on a resolution x resolution raster of the view (row = y), 0 outside the
+    arena (SPEC 1); a changing field as the robots sense it in `period` (since the reset),
+    from grids = (first, switched) when given (`landscapes.sample_at`)."""
     xs = np.linspace(*xlim, resolution)
     ys = np.linspace(*ylim, resolution)
     pts = np.stack(np.meshgrid(xs, ys), axis=-1)
+    if not cfg.field_changes:
+        return sample(cfg, field_of(cfg) if grids is None else grids[0], pts)
+    return sample_at(cfg, pts, period, grids)
+
+
+def field_grids(cfg):
+    """(first, switched) field grids of cfg, the second None without a switch."""
+    return field_of(cfg), None if cfg.switch_landscape is None else switch_grid(cfg)
+
+
+def draw_field(ax, cfg, xlim, ylim, resolution: int = 240, period: int = 0, grids=None, **kw):
+    """The field G (0-255) as a grey image over the view, 0 outside the arena (SPEC 1); a
+    changing field as sensed in `period` (`field_image`)."""
     return ax.imshow(
-        sample(cfg, grid, pts),
+        field_image(cfg, xlim, ylim, resolution, period, grids),
         extent=(*xlim, *ylim),
         origin="lower",
         cmap=FIELD_CMAP,
@@ -221,7 +235,8 @@ def plot_collective_behaviour(source, repetition: int = 0, n_peaks: int = 5) -> 
         for k, i in enumerate(snaps, start=1):
             sx = fig.add_subplot(gs[row, k])
             xlim, ylim = square_view(pos[i], min_half=max(1.0, half), pad=0.0)
-            im = draw_field(sx, cfg, xlim, ylim, resolution=120)
+            im = draw_field(sx, cfg, xlim, ylim, resolution=120,
+                            period=int(round(t[i] / cfg.control_period)))  # fmt: skip
             draw_robots(sx, pos[i], head[i], col, size=0.1)
             sx.set(xlim=xlim, ylim=ylim, aspect="equal", xticks=[], yticks=[])
             for spine in sx.spines.values():

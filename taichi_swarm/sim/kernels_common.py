@@ -45,6 +45,7 @@ Params = ti.types.struct(
     body_wheel_base=ti.f32,  # the wheel base that turns the body
     heading_step=ti.f32,  # heading_noise * sqrt(dt): sd of one substep's heading change, rad
     contact_keep=ti.f32,  # 1 - contact_friction
+    switch_period=ti.i32,  # the first period (since the reset) that senses the switched field
 )
 
 
@@ -59,6 +60,7 @@ def make_params(cfg: SimConfig):
         order_all=int(cfg.order_neighbours == "all"), efficiency=cfg.wheel_efficiency,
         body_wheel_base=cfg.turning_wheel_base,
         heading_step=cfg.heading_noise * math.sqrt(cfg.dt), contact_keep=1 - cfg.contact_friction,
+        switch_period=min(cfg.switch_period, 2**31 - 1),
     )  # fmt: skip
 
 
@@ -66,13 +68,15 @@ def make_params(cfg: SimConfig):
 class SwarmArrays:
     """The device arrays of S swarms that a rollout reads and advances: positions (S, N) vec2
     [m], headings (S, N) [rad], W_out (S, 2, 9), reservoir (S, 2, 9, 9) (layer 1 unused by
-    "original"), field grid (n, n) [j, i]."""
+    "original"), field grid (n, n) [j, i]; grid2 the switched field's grid (n, n), or a
+    placeholder (1, 1) without a switch."""
 
     pos: Any
     head: Any
     wout: Any
     wres: Any
     grid: Any
+    grid2: Any = None
 
 
 @dataclass(frozen=True)
@@ -94,6 +98,7 @@ class Launch:
     tasks: int
     noise_keys: Any = None  # (S, 2) u32: the words of each swarm's spawn seed (`noise`)
     clock: int = 0  # periods since the swarms' reset, at the launch's first period
+    field_shift: Any = None  # (C, 2) f32 m: the moving map's offset in each period of the launch
 
 
 @dataclass(frozen=True)
@@ -107,6 +112,8 @@ class Flags:
     use_grid: bool = False  # the general kernel only
     heading_noise: bool = False  # heading_noise > 0: off compiles no hashing at all
     contact_friction: bool = False  # contact_friction > 0: off compiles no contact test
+    field_switch: bool = False  # switch_landscape set: off compiles the one-grid lookup
+    field_motion: bool = False  # field_motion != "none": off compiles no translation
 
 
 class GridScratch(NamedTuple):
@@ -150,14 +157,68 @@ def wrap(a):
     return b
 
 
+class FieldNow(NamedTuple):
+    """A changing field as one period senses it (docs/model.md "Changing fields"): the first
+    and the switched grid, the map's offset (dx, dy) m and whether the switched grid is in
+    force (i32), with the compile-time switches. Passed to `field_at` in place of a grid."""
+
+    grid: Any
+    grid2: Any
+    dx: Any
+    dy: Any
+    second: Any
+    switch: bool
+    motion: bool
+
+
+def field_view(grid, grid2, dx, dy, second, switch: bool, motion: bool):
+    """What the sensing of one period reads: the grid itself for a static field (the lookup
+    of a static field compiles exactly as it did before changing fields), else a FieldNow.
+    Called inside ti.static(...) in the kernels, so it runs at compile time."""
+    if not (switch or motion):
+        return grid
+    return FieldNow(grid, grid2, dx, dy, second, switch, motion)
+
+
+@ti.func
+def field_state(shift: ti.template(), k, period, p: ti.template(), switch: ti.template(),
+                motion: ti.template()):  # fmt: skip
+    """The changing field of row k of a launch, `period` periods after the reset: the map's
+    offset (dx, dy) from shift (C, 2) and whether the switched grid is in force (1) or not."""
+    dx = 0.0
+    dy = 0.0
+    second = 0
+    if ti.static(motion):
+        dx = shift[k, 0]
+        dy = shift[k, 1]
+    if ti.static(switch):
+        second = ti.select(period >= p.switch_period, 1, 0)
+    return dx, dy, second
+
+
 @ti.func
 def field_at(grid: ti.template(), x, y, p: ti.template()):
-    """G of the cell holding (x, y); 0 outside [0, L)^2."""
+    """G of the cell holding (x, y); 0 outside [0, L)^2. grid: the field's grid, or a
+    `FieldNow`: then the grid in force, read at (x - dx, y - dy) (the map moved by (dx, dy))."""
     g = 0.0
-    if x >= 0.0 and x < p.L and y >= 0.0 and y < p.L:
-        i = ti.min(ti.cast(ti.floor(x / p.cell), ti.i32), p.n_cells - 1)
-        j = ti.min(ti.cast(ti.floor(y / p.cell), ti.i32), p.n_cells - 1)
-        g = grid[j, i]
+    if ti.static(isinstance(grid, FieldNow)):
+        xm = x
+        ym = y
+        if ti.static(grid.motion):
+            xm = x - grid.dx
+            ym = y - grid.dy
+        if xm >= 0.0 and xm < p.L and ym >= 0.0 and ym < p.L:
+            i = ti.min(ti.cast(ti.floor(xm / p.cell), ti.i32), p.n_cells - 1)
+            j = ti.min(ti.cast(ti.floor(ym / p.cell), ti.i32), p.n_cells - 1)
+            if ti.static(grid.switch):
+                g = grid.grid2[j, i] if grid.second else grid.grid[j, i]
+            else:
+                g = grid.grid[j, i]
+    else:
+        if x >= 0.0 and x < p.L and y >= 0.0 and y < p.L:
+            i = ti.min(ti.cast(ti.floor(x / p.cell), ti.i32), p.n_cells - 1)
+            j = ti.min(ti.cast(ti.floor(y / p.cell), ti.i32), p.n_cells - 1)
+            g = grid[j, i]
     return g
 
 

@@ -41,6 +41,8 @@ from .kernels_common import (
     body_velocity,
     controller,
     field_at,
+    field_state,
+    field_view,
     load_weights,
     task_swarms,
     vec9,
@@ -185,6 +187,7 @@ def rollout_swarm(
     record_every, paper: ti.template(), walls: ti.template(), traces: ti.template(),
     record: ti.template(), use_grid: ti.template(), cells: ti.template(),
     heading_noise: ti.template(), keys: ti.template(), clock, contact: ti.template(),
+    grid2: ti.template(), shift: ti.template(), switch: ti.template(), motion: ti.template(),
 ):  # fmt: skip
     """One swarm through n_periods periods (the body of `rollout`)."""
     w1, w2, wo = load_weights(s, wres, wout)
@@ -200,8 +203,11 @@ def rollout_swarm(
             neighbours.build(
                 s, pos, p.n, h, cells[CELL_START], cells[CELL_ITEMS], cells[ROBOT_CELL]
             )
+        sx, sy, second = field_state(shift, k, clock + k, p, switch, motion)
         for i in range(p.n):
-            o = sense(s, i, pos, head, grid, p, traces, use_grid, cells)
+            o = sense(s, i, pos, head,
+                      ti.static(field_view(grid, grid2, sx, sy, second, switch, motion)), p,
+                      traces, use_grid, cells)  # fmt: skip
             x = vec9(0.0)
             for m in ti.static(range(N_INPUTS)):
                 x[m] = o[m]
@@ -262,6 +268,10 @@ def rollout(
     keys: U32Array2D,
     clock: ti.i32,
     contact: ti.template(),
+    grid2: F32Array2D,
+    shift: F32Array2D,
+    switch: ti.template(),
+    motion: ti.template(),
 ):
     """Advance every swarm by n_periods controller periods starting at global period t0.
 
@@ -272,7 +282,9 @@ def rollout(
     results as all pairs), with its scratch arrays cell_start (S, K^2 + 1), cell_items (S, N),
     robot_cell (S, N), near (S, N, MAX_NEAR + 1) i32 and ref (S, N) vec2; any shape when off.
     heading_noise: keys (S, 2) u32 are the swarms' stream keys and clock the periods since
-    their reset at this launch's first period (`noise`).
+    their reset at this launch's first period (`noise`). switch: from period p.switch_period
+    after the reset robots sense grid2 (n, n); motion: in row k of the launch they sense the
+    map moved by shift[k] (C, 2) m (`kernels_common.field_at`); placeholders when off.
     """
     n_swarms = pos.shape[0]
     ti.loop_config(block_dim=32)
@@ -283,7 +295,7 @@ def rollout(
                           collisions, rec_pos, rec_head, p, n_periods, t0, record_every,
                           paper, walls, traces, record, use_grid,
                           (cell_start, cell_items, robot_cell, near, ref), heading_noise, keys,
-                          clock, contact)  # fmt: skip
+                          clock, contact, grid2, shift, switch, motion)  # fmt: skip
 
 
 @ti.kernel
@@ -302,10 +314,16 @@ def observe(
     cell_items: I32Array2D,
     robot_cell: I32Array2D,
     use_grid: ti.template(),
+    grid2: F32Array2D,
+    shift: F32Array2D,
+    clock: ti.i32,
+    switch: ti.template(),
+    motion: ti.template(),
 ):
     """obs (S, N, 9): inputs s of the current state; act (S, N, 2): the controller's a.
 
     use_grid and the scratch arrays as in `rollout`; the observations are the same either way.
+    A changing field as in `rollout`, at period `clock` since the reset (shift (1, 2)).
     """
     ti.loop_config(block_dim=32)
     for task in range(tasks):
@@ -315,8 +333,11 @@ def observe(
                 h = neighbours.cell_side(sense_radius(p))
                 neighbours.build(s, pos, p.n, h, cell_start, cell_items, robot_cell)
             w1, w2, wo = load_weights(s, wres, wout)
+            sx, sy, second = field_state(shift, 0, clock, p, switch, motion)
             for i in range(p.n):
-                o = sense(s, i, pos, head, grid, p, False, use_grid, (cell_start, cell_items))
+                o = sense(s, i, pos, head,
+                          ti.static(field_view(grid, grid2, sx, sy, second, switch, motion)), p,
+                          False, use_grid, (cell_start, cell_items))  # fmt: skip
                 x = vec9(0.0)
                 for m in ti.static(range(N_INPUTS)):
                     x[m] = o[m]
@@ -337,5 +358,6 @@ def run(
         launch.mean_field, launch.order, launch.collisions, launch.rec_pos, launch.rec_head, p,
         launch.n_periods, launch.t0, launch.record_every, launch.tasks, flags.paper, flags.walls,
         flags.traces, flags.record, *scratch, flags.use_grid, flags.heading_noise,
-        launch.noise_keys, launch.clock, flags.contact_friction,
+        launch.noise_keys, launch.clock, flags.contact_friction, arrays.grid2, launch.field_shift,
+        flags.field_switch, flags.field_motion,
     )  # fmt: skip

@@ -37,6 +37,8 @@ from .kernels_common import (
     Vec2Array3D,
     body_velocity,
     field_at,
+    field_state,
+    field_view,
     load_weights,
     task_swarms,
     wrap,
@@ -198,6 +200,7 @@ def rollout_swarm_small(
     p: ti.template(), n_periods, t0, record_every, nc: ti.template(), paper: ti.template(),
     walls: ti.template(), traces: ti.template(), record: ti.template(),
     heading_noise: ti.template(), keys: ti.template(), clock, contact: ti.template(),
+    grid2: ti.template(), shift: ti.template(), switch: ti.template(), motion: ti.template(),
 ):  # fmt: skip
     w1, w2, wo = load_weights(s, wres, wout)
     streams = ti.Vector([ti.u32(0)] * nc)  # each robot's noise stream: lane loops touch no ndarray
@@ -221,7 +224,11 @@ def rollout_swarm_small(
             si, ci = sincos(th[i])
             sn[i] = si
             c[i] = ci
-        xs, g, phi, close = sense_lanes(px, py, th, c, sn, grid, p, nc, traces)
+        sx, sy, second = field_state(shift, k, clock + k, p, switch, motion)
+        xs, g, phi, close = sense_lanes(
+            px, py, th, c, sn, ti.static(field_view(grid, grid2, sx, sy, second, switch, motion)),
+            p, nc, traces,
+        )  # fmt: skip
         vb, wb = act_lanes(xs, w1, w2, wo, p, nc, paper)
         g_sum = 0.0  # ascending i, as kernels_general.rollout
         phi_sum = 0.0
@@ -304,6 +311,10 @@ def rollout_small(
     keys: U32Array2D,
     clock: ti.i32,
     contact: ti.template(),
+    grid2: F32Array2D,
+    shift: F32Array2D,
+    switch: ti.template(),
+    motion: ti.template(),
 ):
     """`kernels_general.rollout` for N <= nc <= MAX_SMALL (same arguments, less the scratch arrays);
     tasks as there (`kernels_common.task_swarms`)."""
@@ -314,7 +325,7 @@ def rollout_small(
             rollout_swarm_small(s, pos, head, wout, wres, grid, fit, mean_field, order,
                                 collisions, rec_pos, rec_head, p, n_periods, t0, record_every,
                                 nc, paper, walls, traces, record, heading_noise, keys,
-                                clock, contact)  # fmt: skip
+                                clock, contact, grid2, shift, switch, motion)  # fmt: skip
 
 
 def run(arrays: SwarmArrays, lane_width: int, p, launch: Launch, flags: Flags) -> None:
@@ -324,5 +335,6 @@ def run(arrays: SwarmArrays, lane_width: int, p, launch: Launch, flags: Flags) -
         launch.mean_field, launch.order, launch.collisions, launch.rec_pos, launch.rec_head, p,
         launch.n_periods, launch.t0, launch.record_every, launch.tasks, lane_width, flags.paper,
         flags.walls, flags.traces, flags.record, flags.heading_noise, launch.noise_keys,
-        launch.clock, flags.contact_friction,
+        launch.clock, flags.contact_friction, arrays.grid2, launch.field_shift, flags.field_switch,
+        flags.field_motion,
     )  # fmt: skip

@@ -42,8 +42,10 @@ def swarm_bytes(cfg: SimConfig) -> int:
 
 
 def simulator_bytes(cfg: SimConfig, n_swarms: int) -> int:
-    """What a Simulator of n_swarms swarms holds once built (no traces or recordings)."""
-    return GRID_KEEP_BYTES * grid_cells(cfg) + int(n_swarms) * swarm_bytes(cfg)
+    """What a Simulator of n_swarms swarms holds once built (no traces or recordings); a field
+    switch keeps a second grid."""
+    grids = 1 if cfg.switch_landscape is None else 2
+    return grids * GRID_KEEP_BYTES * grid_cells(cfg) + int(n_swarms) * swarm_bytes(cfg)
 
 
 def available_bytes() -> int | None:

@@ -18,7 +18,7 @@ import numpy as np
 
 from ..config import GENOME_SIZE, N_HIDDEN, N_OUTPUTS, SimConfig
 from . import noise
-from .landscapes import field_grid
+from .landscapes import field_grid, switch_grid
 
 TWO_PI = 2.0 * np.pi
 COINCIDENT = 1e-9  # m: centres closer than this are pushed apart along +-x (SPEC section 2)
@@ -119,8 +119,24 @@ def _quadrant(bearing: np.ndarray) -> np.ndarray:
     return q
 
 
-def _observe(cfg, grid, positions, headings):
-    """`observe`, plus the pairwise distances (S, N, N) for the collision count."""
+def map_offset(cfg: SimConfig, t: float) -> np.ndarray:
+    """docs/model.md "Changing fields": how far the moving map has travelled at t s, (2,) m.
+    "line": v t along the heading h; "circle": along h at first, turning left on a circle of
+    radius R, so after an arc v t the offset is the chord R (sin(h + a) - sin h, cos h -
+    cos(h + a)), a = v t / R."""
+    v, h = cfg.field_speed, cfg.field_heading
+    if cfg.field_motion == "line":
+        return v * t * np.array([np.cos(h), np.sin(h)])
+    if cfg.field_motion == "circle":
+        r = cfg.field_orbit
+        a = v * t / r
+        return r * np.array([np.sin(h + a) - np.sin(h), np.cos(h) - np.cos(h + a)])
+    return np.zeros(2)
+
+
+def _observe(cfg, grid, positions, headings, shift=None):
+    """`observe`, plus the pairwise distances (S, N, N) for the collision count. shift (2,) m:
+    the field's map has moved by it (a robot at p reads the map at p - shift)."""
     delta, d = _pairs(positions)
     bearing = wrap(np.arctan2(delta[..., 1], delta[..., 0]) - headings[:, :, None])
     seen = (d > 0) & (d <= cfg.sensor_range)
@@ -132,7 +148,7 @@ def _observe(cfg, grid, positions, headings):
     rel = wrap(headings[:, None, :] - headings[:, :, None])  # [s, i, j] = wrap(theta_j - theta_i)
     h = np.where(empty, 0.0, np.take_along_axis(rel, nearest, axis=2))
     dist = np.where(empty, cfg.sensor_range, dist)
-    g = sample_field(cfg, grid, positions)
+    g = sample_field(cfg, grid, positions if shift is None else positions - shift)
     # SPEC writes d_q - 1 and g / 127.5 - 1: these equal 2 d_q / sensor_range - 1 and
     # g / (field_max/2) - 1 at the defaults (2 m, 255), the forms used here (inputs in [-1, 1]).
     obs = np.concatenate(
@@ -260,11 +276,15 @@ def metrics(cfg: SimConfig, grid, positions, headings) -> tuple[np.ndarray, np.n
 
 def rollout(
     cfg: SimConfig, grid, positions, headings, genomes, w_hidden, steps=None, record=False,
-    record_every=1, noise_seeds=None,
+    record_every=1, noise_seeds=None, clock=0, grid2=None,
 ) -> dict:  # fmt: skip
     """SPEC section 3: `steps` periods (None: cfg.n_periods) from s_0 = (positions (S, N, 2),
     headings (S, N)). Each period senses and records s_k, acts, then runs cfg.substeps substeps.
     noise_seeds (S,): the spawn seeds that key the noise stream (needed with heading_noise).
+    clock: periods since the spawn at s_0 (the noise steps and a changing field count from the
+    spawn). Changing fields (docs/model.md): from period cfg.switch_period on the robots sense
+    grid2 (None: built from cfg.switch_landscape), and in period m the map moved by
+    `map_offset(cfg, m control_period)`; fitness and traces read the field they sense.
 
     Returns "fitness" (S,) = mean_k f_k; "mean_field" (f_k), "order", "collisions" (S, steps);
     "final_positions" (S, N, 2), "final_headings" (S, N) = s_T; with record also "positions"
@@ -288,14 +308,19 @@ def rollout(
     n_rec = math.ceil(steps / record_every)
     if record:
         rec_p, rec_h = np.empty((S, n_rec, N, 2)), np.empty((S, n_rec, N))
+    if cfg.switch_landscape is not None and grid2 is None:
+        grid2 = switch_grid(cfg)
     for k in range(steps):
-        obs, neighbours, g, d = _observe(cfg, grid, p, theta)
+        m = clock + k  # periods since the spawn
+        now = grid2 if cfg.switch_landscape is not None and m >= cfg.switch_period else grid
+        shift = None if cfg.field_motion == "none" else map_offset(cfg, m * cfg.control_period)
+        obs, neighbours, g, d = _observe(cfg, now, p, theta, shift)
         f[:, k], order[:, k], collisions[:, k] = _record(cfg, g, neighbours, theta, d)
         if record and k % record_every == 0:
             rec_p[:, k // record_every], rec_h[:, k // record_every] = p, theta
         v_b, w_b = body_velocity(cfg, controller(cfg, obs, genomes, w_hidden))
         for sub in range(cfg.substeps):
-            p, theta = substep(cfg, p, theta, v_b, w_b, keys, k * cfg.substeps + sub)
+            p, theta = substep(cfg, p, theta, v_b, w_b, keys, m * cfg.substeps + sub)
     out = {"fitness": f.mean(axis=1), "mean_field": f, "order": order, "collisions": collisions,
            "final_positions": p, "final_headings": theta}  # fmt: skip
     if record:
@@ -329,6 +354,6 @@ def evaluate(cfg: SimConfig, genomes, w_hidden, seeds, reduce: str | None = "min
 
 
 __all__ = [
-    "wrap", "spawn", "sample_field", "observe", "controller", "body_velocity",
+    "wrap", "spawn", "sample_field", "map_offset", "observe", "controller", "body_velocity",
     "resolve_collisions", "substep", "metrics", "rollout", "evaluate",
 ]  # fmt: skip

@@ -109,9 +109,6 @@ class Simulator:
         check_int("n_swarms", n_swarms)
         if cfg.groups is not None:  # the kernels do not read groups yet (issue 14)
             raise ValueError("groups: heterogeneous swarms are not simulated yet; unset groups")
-        if cfg.field_changes:  # the kernels do not read changing fields yet (issue 15)
-            raise ValueError("switch_landscape: changing fields are not simulated yet; unset "
-                             "switch_landscape and field_motion")  # fmt: skip
         backend.ensure_init()
         import taichi as ti
 
@@ -143,6 +140,13 @@ class Simulator:
         self._wres = ti.ndarray(ti.f32, (S, 2, N_HIDDEN, N_INPUTS))
         self._grid = ti.ndarray(ti.f32, self.grid.shape)
         self._grid.from_numpy(self.grid)
+        # Changing fields (docs/model.md): the switched field's grid, and the moving map's
+        # offsets per period of a launch (filled at each launch); placeholders when off.
+        self.grid2 = None if cfg.switch_landscape is None else landscapes.switch_grid(cfg)
+        self._grid2 = ti.ndarray(ti.f32, (1, 1) if self.grid2 is None else self.grid2.shape)
+        self._grid2.from_numpy(np.zeros((1, 1), np.float32) if self.grid2 is None else self.grid2)
+        self._moving = cfg.field_motion != "none"
+        self._shift = ti.ndarray(ti.f32, (CHUNK_PERIODS if self._moving else 1, 2))
         self._cmd = ti.ndarray(ti.math.vec2, (S, N))
         self._disp = ti.ndarray(ti.math.vec2, (S, N))
         self._fit = ti.ndarray(ti.f32, (S,))
@@ -162,7 +166,7 @@ class Simulator:
             ref=ti.ndarray(ti.math.vec2, (S, N) if g else (1, 1)),
         )
         self._arrays = kernels_common.SwarmArrays(self._pos, self._head, self._wout,
-                                                  self._wres, self._grid)  # fmt: skip
+                                                  self._wres, self._grid, self._grid2)  # fmt: skip
         self._buffers: dict = {}  # trace and record buffers, made on first use
         self._has_state = self._has_controllers = False
 
@@ -224,10 +228,12 @@ class Simulator:
         S, N = self.n_swarms, self.cfg.n_robots
         obs = self._buffer("obs", ti.f32, (S, N, N_INPUTS))
         act = self._buffer("act", ti.f32, (S, N, 2))
+        self._fill_shift(1)
         kernels_general.observe(
             self._pos, self._head, self._wout, self._wres, self._grid, obs, act,
             self._params, self._tasks, self.cfg.controller == "paper", *self._cells[:3],
-            self.cfg.uses_grid,
+            self.cfg.uses_grid, self._grid2, self._shift, self._clock, self.grid2 is not None,
+            self._moving,
         )  # fmt: skip
         return obs.to_numpy(), act.to_numpy()
 
@@ -272,15 +278,28 @@ class Simulator:
             fail("record_every", "a positive integer", record_every)
         return int(T)
 
+    def _fill_shift(self, n: int) -> None:
+        """The moving map's offsets for the n periods from the clock on (rows 0 .. n - 1)."""
+        if self._moving:
+            if self._shift.shape[0] < n:  # a chunk longer than CHUNK_PERIODS (record_every)
+                import taichi as ti
+
+                self._shift = ti.ndarray(ti.f32, (n, 2))
+            rows = np.zeros((self._shift.shape[0], 2), np.float32)
+            rows[:n] = landscapes.period_offsets(self.cfg, self._clock, n)
+            self._shift.from_numpy(rows)
+
     def _launch(self, mf, order, coll, rpos, rhead, n, t0, record_every, traces, record):
         """One chunk of n periods on the kernel for this swarm size (see module docstring)."""
+        self._fill_shift(n)
         launch = kernels_common.Launch(self._fit, mf, order, coll, rpos, rhead, n, t0,
                                        record_every, self._tasks, self._noise_keys,
-                                       self._clock)  # fmt: skip
+                                       self._clock, self._shift)  # fmt: skip
         cfg = self.cfg
         flags = kernels_common.Flags(cfg.controller == "paper", cfg.walls, traces, record,
                                      cfg.uses_grid, cfg.heading_noise > 0,
-                                     cfg.contact_friction > 0)  # fmt: skip
+                                     cfg.contact_friction > 0, self.grid2 is not None,
+                                     self._moving)  # fmt: skip
         if self.lanes:
             kernels_lanes.run(self._arrays, self.lanes, self._params, launch, flags)
         else:
