@@ -170,6 +170,25 @@ def test_loader_errors_name_the_option(experiment, tmp_path):
 
 
 # Figures on hand-made data ------------------------------------------------------------------
+def test_field_image_of_a_changing_field():
+    """Figures draw a changing field as the robots sense it: the first map at t = 0, the
+    switched and moved one later (the static field's image is unchanged)."""
+    from taichi_swarm.analysis.figures_behaviour import field_grids, field_image
+    from taichi_swarm.sim import landscapes
+
+    static = SimConfig()
+    cfg = static.replace(switch_landscape="linear_falling", switch_time=5.0, field_motion="line",
+                         field_speed=0.1)  # fmt: skip
+    view = ((-1.0, 11.0), (-1.0, 11.0))
+    first = field_image(static, *view, resolution=60)
+    np.testing.assert_array_equal(field_image(cfg, *view, resolution=60), first)
+    later = field_image(cfg, *view, resolution=60, period=80, grids=field_grids(cfg))
+    xs = np.linspace(-1.0, 11.0, 60)
+    pts = np.stack(np.meshgrid(xs, xs), axis=-1) - [0.8, 0.0]  # moved 0.8 m along +x by 8 s
+    np.testing.assert_array_equal(later, landscapes.sample(cfg, landscapes.switch_grid(cfg), pts))
+    assert not np.array_equal(later, first)
+
+
 def test_landscape():
     fig = an.plot_landscape([SimConfig(arena_size=10.0), SimConfig(arena_size=30.0)])
     panels = [ax for ax in fig.axes if ax.get_images()]
