@@ -22,6 +22,9 @@ LANDSCAPES = ("circle", "linear", "bimodal", "map")
 CONTROLLERS = ("original", "paper")
 NEIGHBOUR_SEARCHES = ("auto", "all_pairs", "grid")
 ORDER_NEIGHBOURS = ("all", "perceived")
+# Behaviour measures' cohesion and separation (SPEC-followups D.4, D.5): "corrected" is the
+# MAP-Elites code's (4b, 5b), "original" the GECCO 2022-2024 code's (4a, 5a).
+MEASURE_DEFINITIONS = ("corrected", "original")
 # "auto" uses the uniform grid for swarms of more robots than this: at and below it all pairs are
 # as fast or faster (measured crossover, docs/model.md); the results are the same either way.
 GRID_THRESHOLD = 50
@@ -149,6 +152,9 @@ class SimConfig:
     spawn_box: float = 3.0  # box side for 14 robots; scaled by sqrt(N / 14)
     spawn_spacing: float = 0.4  # minimum distance between spawned robots
     spawn_max_draws: int = 10_000  # draws per robot before spawning is an error
+    # Behaviour measures (SPEC-followups section D, `sim.measures`; computed only when a run
+    # asks for them, so the model does not depend on it): one of MEASURE_DEFINITIONS
+    measure_definitions: str = "corrected"
 
     def __post_init__(self) -> None:
         # TOML gives lists; keep the frozen value hashable and comparable.
@@ -193,6 +199,7 @@ class SimConfig:
             check_positive("reservoir_scale", self.reservoir_scale)
         check_choice("neighbour_search", self.neighbour_search, NEIGHBOUR_SEARCHES)
         check_choice("order_neighbours", self.order_neighbours, ORDER_NEIGHBOURS)
+        check_choice("measure_definitions", self.measure_definitions, MEASURE_DEFINITIONS)
         check_positive("order_radius", self.order_radius)
         check_positive("wheel_efficiency", self.wheel_efficiency)
         if self.body_wheel_base is not None:
@@ -348,7 +355,7 @@ def load_toml(path: str | Path) -> dict[str, Any]:
 
 __all__ = [
     "SimConfig", "check_keys", "load_toml", "LANDSCAPES", "CONTROLLERS", "NEIGHBOUR_SEARCHES",
-    "ORDER_NEIGHBOURS",
+    "ORDER_NEIGHBOURS", "MEASURE_DEFINITIONS",
     "GENOME_SIZE", "STUDY_DURATION", "FieldError", "fail", "is_int", "is_number", "check_int",
     "check_positive", "check_non_negative", "check_bool", "check_choice", "MAX_ROBOTS",
 ]  # fmt: skip

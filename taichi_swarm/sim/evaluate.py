@@ -12,6 +12,7 @@ from collections import OrderedDict
 import numpy as np
 
 from ..config import GENOME_SIZE, SimConfig
+from . import measures as msr
 from . import seeds as seedlib
 from .simulator import Simulator, check_array, reservoir_batch
 
@@ -30,13 +31,17 @@ def simulator_for(cfg: SimConfig, n_swarms: int) -> Simulator:
 
 
 def evaluate(
-    cfg: SimConfig, genomes, w_hidden, seeds, reduce: str | None = "min", steps: int | None = None
-) -> np.ndarray:
+    cfg: SimConfig, genomes, w_hidden, seeds, reduce: str | None = "min", steps: int | None = None,
+    measures=None,
+):  # fmt: skip
     """Fitness of genomes (P, 18) with reservoir(s) w_hidden over seeds (P, R).
 
     w_hidden: cfg.reservoir_shape (shared) or (P,) + it (one per candidate). Returns (P,) the
     minimum over the R repetitions (reduce="min", SPEC section 5) or (P, R) with reduce=None.
+    measures: a sequence of names of `sim.measures.MEASURES`; then returns (fitness, {name:
+    (P, R)}), each repetition's value (robot_field (P, R, N), group_field (P, R, G)).
     """
+    names = None if measures is None else msr.check_names(measures, cfg.groups)
     if not isinstance(cfg, SimConfig):
         raise ValueError(f"cfg: expected a SimConfig, got {type(cfg).__name__}")
     if reduce not in ("min", None):
@@ -55,5 +60,10 @@ def evaluate(
     sim = simulator_for(cfg, P * R)
     sim.reset(sd.reshape(-1))
     sim.set_controllers(np.repeat(g, R, axis=0), np.repeat(w, R, axis=0))
-    per_rep = sim.run(steps=steps).fitness.reshape(P, R)
-    return per_rep.min(axis=1) if reduce == "min" else per_rep
+    out = sim.run(steps=steps, measures=names is not None)
+    per_rep = out.fitness.reshape(P, R)
+    fitness = per_rep.min(axis=1) if reduce == "min" else per_rep
+    if names is None:
+        return fitness
+    values = {n: out.measures[n].reshape(P, R, *out.measures[n].shape[1:]) for n in names}
+    return fitness, values

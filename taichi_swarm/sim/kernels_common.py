@@ -45,6 +45,7 @@ Params = ti.types.struct(
     body_wheel_base=ti.f32,  # the wheel base that turns the body
     heading_step=ti.f32,  # heading_noise * sqrt(dt): sd of one substep's heading change, rad
     contact_keep=ti.f32,  # 1 - contact_friction
+    measures_original=ti.i32,  # 1: the original cohesion and separation (`measures`)
 )
 
 
@@ -59,6 +60,7 @@ def make_params(cfg: SimConfig):
         order_all=int(cfg.order_neighbours == "all"), efficiency=cfg.wheel_efficiency,
         body_wheel_base=cfg.turning_wheel_base,
         heading_step=cfg.heading_noise * math.sqrt(cfg.dt), contact_keep=1 - cfg.contact_friction,
+        measures_original=int(cfg.measure_definitions == "original"),
     )  # fmt: skip
 
 
@@ -94,6 +96,16 @@ class Launch:
     tasks: int
     noise_keys: Any = None  # (S, 2) u32: the words of each swarm's spawn seed (`noise`)
     clock: int = 0  # periods since the swarms' reset, at the launch's first period
+    # With Flags.measures (`measures`): measure_sums (S, measures.SUMS) f32 receives the
+    # launch's sums of the swarm measures and their last values, robot_field (S, N) f32 each
+    # robot's sum of G; with traces measure_traces (S, 5, C) f32 the per-period values; origin
+    # (S, N) vec2 holds p_i(0); measure_scratch (S, N, 3) i32 is the general kernel's
+    # (union-find parents, then the x and y zero counts of the original cohesion).
+    measure_sums: Any = None
+    measure_traces: Any = None
+    robot_field: Any = None
+    origin: Any = None
+    measure_scratch: Any = None
 
 
 @dataclass(frozen=True)
@@ -107,6 +119,7 @@ class Flags:
     use_grid: bool = False  # the general kernel only
     heading_noise: bool = False  # heading_noise > 0: off compiles no hashing at all
     contact_friction: bool = False  # contact_friction > 0: off compiles no contact test
+    measures: bool = False  # behaviour measures (`measures`): off compiles none of them
 
 
 class GridScratch(NamedTuple):

@@ -16,6 +16,7 @@ all pairs, with the same results.
 import taichi as ti
 
 from ..config import N_INPUTS
+from . import measures as msr
 from . import neighbours, noise
 from .kernels_common import (
     CELL_ITEMS,
@@ -177,6 +178,140 @@ def substep(s, pos: ti.template(), head: ti.template(), cmd: ti.template(),
 
 
 @ti.func
+def measure_term(i, j, d, uj, oj, kj, acc_a, acc_m, acc_u, ns):
+    """Fold robot j, at offset d = p_j - p_i (vec2, m), with unit heading uj, offset oj = p_j -
+    mean p and original-cohesion weights kj = N - (zero counts of j), into robot i's measure
+    sums (`measure_swarm`); returns them and whether (i, j) is an edge of the n_groups graph."""
+    r2 = msr.NEIGHBOUR_RADIUS * msr.NEIGHBOUR_RADIUS
+    d2 = d.dot(d)
+    if j != i and d2 < r2:
+        acc_a += ti.math.vec3(uj.x, uj.y, 1.0)
+    if d2 > 0.0 and d2 <= r2:
+        acc_m += ti.math.vec3(d.x, d.y, 1.0)
+        acc_u += ti.math.vec4(oj.x, oj.y, kj.x, kj.y)
+    if d2 > 0.0 and d2 <= msr.COLLISION_DISTANCE * msr.COLLISION_DISTANCE:
+        ns += 1
+    return acc_a, acc_m, acc_u, ns, d2 > 0.0 and d2 < r2
+
+
+@ti.func
+def group_root(s, scratch: ti.template(), i):
+    """Root of robot i's set in the union-find parents scratch[s, :, 0] (path halving)."""
+    r = i
+    while scratch[s, r, 0] != r:
+        up = scratch[s, scratch[s, r, 0], 0]
+        scratch[s, r, 0] = up
+        r = up
+    return r
+
+
+@ti.func
+def measure_pair(s, i, j, pos: ti.template(), unit: ti.template(), scratch: ti.template(),
+                 mean, nf, acc_a, acc_m, acc_u, ns):  # fmt: skip
+    """`measure_term` for robots i and j of swarm s; an edge with j > i joins their sets."""
+    kj = nf - ti.math.vec2(ti.cast(scratch[s, j, 1], ti.f32), ti.cast(scratch[s, j, 2], ti.f32))
+    pj = pos[s, j]
+    acc_a, acc_m, acc_u, ns, edge = measure_term(i, j, pj - pos[s, i], unit[s, j], pj - mean, kj,
+                                                 acc_a, acc_m, acc_u, ns)  # fmt: skip
+    if edge and j > i:
+        a = group_root(s, scratch, i)
+        b = group_root(s, scratch, j)
+        if a != b:
+            scratch[s, ti.max(a, b), 0] = ti.min(a, b)
+    return acc_a, acc_m, acc_u, ns
+
+
+@ti.func
+def measure_swarm(s, pos: ti.template(), head: ti.template(), origin: ti.template(),
+                  unit: ti.template(), scratch: ti.template(), p: ti.template(),
+                  use_grid: ti.template(), cells: ti.template()):  # fmt: skip
+    """This period's swarm measures (`measures`; SPEC-followups D.2-D.6): vec5 (alignment,
+    cohesion, separation, n_groups, movement). unit (S, N) vec2 is scratch for the unit headings
+    (disp, free between substeps), scratch (S, N, 3) i32 for the union-find parents and the
+    original cohesion's zero counts. Partners in ascending j, or with the grid (when its cells
+    cover the 2 m radius) cell by cell; the zero counts always over all pairs."""
+    n = p.n
+    nf = ti.cast(n, ti.f32)
+    original = p.measures_original != 0
+    mean = ti.math.vec2(0.0, 0.0)
+    for i in range(n):
+        th = head[s, i]
+        unit[s, i] = ti.math.vec2(ti.cos(th), ti.sin(th))
+        mean += pos[s, i]
+        scratch[s, i, 0] = i
+        scratch[s, i, 1] = 0
+        scratch[s, i, 2] = 0
+    mean /= nf
+    if original:  # robots k with x_k == x_i (and y): the zero entries the original drops
+        for i in range(n):
+            pi = pos[s, i]
+            zx = 0
+            zy = 0
+            for k in range(n):
+                pk = pos[s, k]
+                zx += ti.select(pk.x == pi.x, 1, 0)
+                zy += ti.select(pk.y == pi.y, 1, 0)
+            scratch[s, i, 1] = zx
+            scratch[s, i, 2] = zy
+    out = ti.Vector.zero(ti.f32, msr.N_SWARM)
+    for i in range(n):
+        pi = pos[s, i]
+        ui = unit[s, i]
+        acc_a = ti.math.vec3(ui.x, ui.y, 0.0)
+        acc_m = ti.math.vec3(0.0)
+        acc_u = ti.math.vec4(0.0)
+        ns = 0
+        scan = True
+        if ti.static(use_grid):
+            if sense_radius(p) >= msr.NEIGHBOUR_RADIUS:  # the sensing grid's 3 x 3 cells
+                scan = False
+                k = neighbours.buckets_side(cells[CELL_START])
+                cx, cy = neighbours.cell_of(pi, neighbours.cell_side(sense_radius(p)))
+                for row in range(3):
+                    for part in range(2):
+                        b0, b1 = neighbours.span(cx, cy, row, part, k)
+                        for t in range(cells[CELL_START][s, b0], cells[CELL_START][s, b1]):
+                            j = cells[CELL_ITEMS][s, t]
+                            acc_a, acc_m, acc_u, ns = measure_pair(
+                                s, i, j, pos, unit, scratch, mean, nf, acc_a, acc_m, acc_u, ns
+                            )
+        if scan:
+            for j in range(n):
+                acc_a, acc_m, acc_u, ns = measure_pair(s, i, j, pos, unit, scratch, mean, nf,
+                                                       acc_a, acc_m, acc_u, ns)  # fmt: skip
+        if acc_a[2] > 0.0:
+            out[0] += ti.sqrt(acc_a.x * acc_a.x + acc_a.y * acc_a.y) / (acc_a[2] + 1.0)
+        if acc_m[2] > 0.0:
+            if original:
+                qx = 0.0
+                qy = 0.0
+                if acc_u[2] > 0.0:
+                    qx = nf * acc_u[0] / acc_u[2]
+                if acc_u[3] > 0.0:
+                    qy = nf * acc_u[1] / acc_u[3]
+                out[1] += 1.0 - 0.5 * ti.sqrt(qx * qx + qy * qy)
+            else:
+                e = ti.math.vec2(acc_m.x, acc_m.y) / acc_m[2]
+                out[1] += 1.0 - 0.5 * ti.sqrt(e.dot(e))
+        if original:
+            out[2] += ti.cast(ns, ti.f32)
+        elif ns > 0:
+            out[2] += 1.0
+        dp = pi - origin[s, i]
+        out[4] += ti.min(1.0, ti.sqrt(dp.dot(dp)) / msr.MOVEMENT_SCALE)
+    groups = 0
+    for i in range(n):
+        if scratch[s, i, 0] == i:
+            groups += 1
+    out[0] /= nf
+    out[1] /= nf
+    out[2] /= nf
+    out[3] = ti.cast(groups, ti.f32)
+    out[4] /= nf
+    return out
+
+
+@ti.func
 def rollout_swarm(
     s, pos: ti.template(), head: ti.template(), wout: ti.template(), wres: ti.template(),
     grid: ti.template(), cmd: ti.template(), disp: ti.template(), fit: ti.template(),
@@ -185,11 +320,17 @@ def rollout_swarm(
     record_every, paper: ti.template(), walls: ti.template(), traces: ti.template(),
     record: ti.template(), use_grid: ti.template(), cells: ti.template(),
     heading_noise: ti.template(), keys: ti.template(), clock, contact: ti.template(),
+    measures: ti.template(), msum: ti.template(), mtrace: ti.template(), rfield: ti.template(),
+    origin: ti.template(), mscratch: ti.template(),
 ):  # fmt: skip
     """One swarm through n_periods periods (the body of `rollout`)."""
     w1, w2, wo = load_weights(s, wres, wout)
     if ti.static(use_grid):
         neighbours.invalidate(s, cells[REF])  # positions may have been set since the last launch
+    m_acc = ti.Vector.zero(ti.f32, msr.SUMS)
+    if ti.static(measures):
+        for i in range(p.n):
+            rfield[s, i] = 0.0
     f_sum = 0.0
     for k in range(n_periods):
         g_sum = 0.0
@@ -206,6 +347,8 @@ def rollout_swarm(
             for m in ti.static(range(N_INPUTS)):
                 x[m] = o[m]
             cmd[s, i] = body_velocity(controller(x, w1, w2, wo, paper), p)
+            if ti.static(measures):
+                rfield[s, i] += o[9]
             g_sum += o[9]
             phi_sum += o[10]
             n_coll += o[11]
@@ -215,6 +358,14 @@ def rollout_swarm(
             mean_field[s, k] = f_k
             order[s, k] = phi_sum / p.n
             collisions[s, k] = ti.cast(n_coll, ti.i32)
+        if ti.static(measures):
+            mv = measure_swarm(s, pos, head, origin, disp, mscratch, p, use_grid, cells)
+            for q in ti.static(range(msr.N_SWARM)):
+                m_acc[q] += mv[q]
+                if ti.static(traces):
+                    mtrace[s, q, k] = mv[q]
+            m_acc[msr.N_SWARM] = mv[3]
+            m_acc[msr.N_SWARM + 1] = mv[4]
         if ti.static(record):
             if (t0 + k) % record_every == 0:
                 r = k // record_every
@@ -226,6 +377,9 @@ def rollout_swarm(
             substep(s, pos, head, cmd, disp, p, walls, use_grid, cells, heading_noise, keys,
                     step, contact)  # fmt: skip
     fit[s] = f_sum
+    if ti.static(measures):
+        for q in ti.static(range(msr.SUMS)):
+            msum[s, q] = m_acc[q]
 
 
 @ti.kernel
@@ -262,6 +416,12 @@ def rollout(
     keys: U32Array2D,
     clock: ti.i32,
     contact: ti.template(),
+    measures: ti.template(),
+    msum: F32Array2D,
+    mtrace: F32Array3D,
+    rfield: F32Array2D,
+    origin: Vec2Array2D,
+    mscratch: I32Array3D,
 ):
     """Advance every swarm by n_periods controller periods starting at global period t0.
 
@@ -272,7 +432,9 @@ def rollout(
     results as all pairs), with its scratch arrays cell_start (S, K^2 + 1), cell_items (S, N),
     robot_cell (S, N), near (S, N, MAX_NEAR + 1) i32 and ref (S, N) vec2; any shape when off.
     heading_noise: keys (S, 2) u32 are the swarms' stream keys and clock the periods since
-    their reset at this launch's first period (`noise`).
+    their reset at this launch's first period (`noise`). measures: the behaviour measures into
+    msum, mtrace (with traces) and rfield, from origin, with the scratch mscratch
+    (`kernels_common.Launch`); any shape when off.
     """
     n_swarms = pos.shape[0]
     ti.loop_config(block_dim=32)
@@ -283,7 +445,8 @@ def rollout(
                           collisions, rec_pos, rec_head, p, n_periods, t0, record_every,
                           paper, walls, traces, record, use_grid,
                           (cell_start, cell_items, robot_cell, near, ref), heading_noise, keys,
-                          clock, contact)  # fmt: skip
+                          clock, contact, measures, msum, mtrace, rfield, origin,
+                          mscratch)  # fmt: skip
 
 
 @ti.kernel
@@ -337,5 +500,7 @@ def run(
         launch.mean_field, launch.order, launch.collisions, launch.rec_pos, launch.rec_head, p,
         launch.n_periods, launch.t0, launch.record_every, launch.tasks, flags.paper, flags.walls,
         flags.traces, flags.record, *scratch, flags.use_grid, flags.heading_noise,
-        launch.noise_keys, launch.clock, flags.contact_friction,
+        launch.noise_keys, launch.clock, flags.contact_friction, flags.measures,
+        launch.measure_sums, launch.measure_traces, launch.robot_field, launch.origin,
+        launch.measure_scratch,
     )  # fmt: skip

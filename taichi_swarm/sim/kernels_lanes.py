@@ -18,6 +18,7 @@ No `from __future__ import annotations` here: Taichi reads the annotations.
 import taichi as ti
 
 from ..config import N_HIDDEN, N_INPUTS
+from . import measures as msr
 from . import noise
 from .fastmath import sigmoid, sincos, softplus
 from .kernels_common import (
@@ -191,6 +192,118 @@ def keep_lanes(px, py, p: ti.template(), nc: ti.template()):
 
 
 @ti.func
+def measure_lanes(px, py, c, sn, x0, y0, p: ti.template(), nc: ti.template()):
+    """This period's swarm measures (`measures`; SPEC-followups D.2-D.6) from the lanes' state,
+    (alignment, cohesion, separation, n_groups, movement); sums over robots run in ascending i,
+    pairs in ascending j per robot, as `kernels_general.measure_swarm` does."""
+    r2 = msr.NEIGHBOUR_RADIUS * msr.NEIGHBOUR_RADIUS
+    sep2 = msr.COLLISION_DISTANCE * msr.COLLISION_DISTANCE
+    original = p.measures_original != 0
+    nf = ti.cast(p.n, ti.f32)
+    xbar = 0.0
+    ybar = 0.0
+    for i in range(p.n):
+        xbar += px[i]
+        ybar += py[i]
+    xbar /= nf
+    ybar /= nf
+    zx = ti.Vector([0] * nc)  # original cohesion: robots k with x_k == x_i (i included)
+    zy = ti.Vector([0] * nc)
+    if original:
+        for j in range(p.n):
+            xj = px[j]
+            yj = py[j]
+            for i in range(nc):
+                zx[i] += ti.select(px[i] == xj, 1, 0)
+                zy[i] += ti.select(py[i] == yj, 1, 0)
+    ax = c * 1.0  # alignment: own heading plus those of A_i (a copy)
+    ay = sn * 1.0
+    na = ti.Vector([0] * nc)
+    mx = ti.Vector([0.0] * nc)  # corrected cohesion: sum over M_i of p_j - p_i
+    my = ti.Vector([0.0] * nc)
+    nm = ti.Vector([0] * nc)
+    ux = ti.Vector([0.0] * nc)  # original: sums over M_i of x_j - xbar and of N - zx_j
+    uy = ti.Vector([0.0] * nc)
+    wx = ti.Vector([0.0] * nc)
+    wy = ti.Vector([0.0] * nc)
+    ns = ti.Vector([0] * nc)  # collisions
+    adj = ti.Vector([ti.u32(0)] * nc)  # bit j: an edge of the n_groups graph (N <= 32)
+    for j in range(p.n):
+        xj = px[j]
+        yj = py[j]
+        cj = c[j]
+        sj = sn[j]
+        oxj = xj - xbar
+        oyj = yj - ybar
+        kx = nf - ti.cast(zx[j], ti.f32)
+        ky = nf - ti.cast(zy[j], ti.f32)
+        bit = ti.u32(1) << ti.cast(j, ti.u32)
+        for i in range(nc):
+            dx = xj - px[i]
+            dy = yj - py[i]
+            d2 = dx * dx + dy * dy
+            near = (i != j) & (d2 < r2)
+            ax[i] += ti.select(near, cj, 0.0)
+            ay[i] += ti.select(near, sj, 0.0)
+            na[i] += ti.select(near, 1, 0)
+            inm = (d2 > 0.0) & (d2 <= r2)
+            mx[i] += ti.select(inm, dx, 0.0)
+            my[i] += ti.select(inm, dy, 0.0)
+            nm[i] += ti.select(inm, 1, 0)
+            ux[i] += ti.select(inm, oxj, 0.0)
+            uy[i] += ti.select(inm, oyj, 0.0)
+            wx[i] += ti.select(inm, kx, 0.0)
+            wy[i] += ti.select(inm, ky, 0.0)
+            ns[i] += ti.select((d2 > 0.0) & (d2 <= sep2), 1, 0)
+            adj[i] |= ti.select((d2 > 0.0) & (d2 < r2), bit, ti.u32(0))
+    al = ti.Vector([0.0] * nc)
+    co = ti.Vector([0.0] * nc)
+    se = ti.Vector([0.0] * nc)
+    mo = ti.Vector([0.0] * nc)
+    for i in range(nc):
+        al[i] = ti.select(na[i] > 0, ti.sqrt(ax[i] * ax[i] + ay[i] * ay[i]) / (na[i] + 1.0), 0.0)
+        inv = 1.0 / ti.cast(ti.max(nm[i], 1), ti.f32)
+        ex = mx[i] * inv
+        ey = my[i] * inv
+        cb = 1.0 - 0.5 * ti.sqrt(ex * ex + ey * ey)
+        qx = ti.select(wx[i] > 0.0, nf * ux[i] / ti.max(wx[i], 1.0), 0.0)
+        qy = ti.select(wy[i] > 0.0, nf * uy[i] / ti.max(wy[i], 1.0), 0.0)
+        ca = 1.0 - 0.5 * ti.sqrt(qx * qx + qy * qy)
+        co[i] = ti.select(nm[i] > 0, ti.select(original, ca, cb), 0.0)
+        se[i] = ti.select(original, ti.cast(ns[i], ti.f32), ti.select(ns[i] > 0, 1.0, 0.0))
+        ddx = px[i] - x0[i]
+        ddy = py[i] - y0[i]
+        mo[i] = ti.min(1.0, ti.sqrt(ddx * ddx + ddy * ddy) / msr.MOVEMENT_SCALE)
+    out = ti.Vector([0.0] * msr.N_SWARM)
+    for i in range(p.n):
+        out[0] += al[i]
+        out[1] += co[i]
+        out[2] += se[i]
+        out[4] += mo[i]
+    # n_groups: grow the component of the lowest unvisited robot until it is closed
+    rem = ((ti.u32(1) << ti.cast(p.n - 1, ti.u32)) << ti.u32(1)) - ti.u32(1)  # N bits, N <= 32
+    groups = 0
+    while rem != ti.u32(0):
+        groups += 1
+        comp = rem & (~rem + ti.u32(1))
+        grown = 1
+        while grown:
+            new = comp
+            for j in range(p.n):
+                member = ((comp >> ti.cast(j, ti.u32)) & ti.u32(1)) != ti.u32(0)
+                new |= ti.select(member, adj[j], ti.u32(0))
+            grown = new != comp
+            comp = new
+        rem &= ~comp
+    out[0] /= nf
+    out[1] /= nf
+    out[2] /= nf
+    out[3] = ti.cast(groups, ti.f32)
+    out[4] /= nf
+    return out
+
+
+@ti.func
 def rollout_swarm_small(
     s, pos: ti.template(), head: ti.template(), wout: ti.template(), wres: ti.template(),
     grid: ti.template(), fit: ti.template(), mean_field: ti.template(), order: ti.template(),
@@ -198,6 +311,8 @@ def rollout_swarm_small(
     p: ti.template(), n_periods, t0, record_every, nc: ti.template(), paper: ti.template(),
     walls: ti.template(), traces: ti.template(), record: ti.template(),
     heading_noise: ti.template(), keys: ti.template(), clock, contact: ti.template(),
+    measures: ti.template(), msum: ti.template(), mtrace: ti.template(), rfield: ti.template(),
+    origin: ti.template(),
 ):  # fmt: skip
     w1, w2, wo = load_weights(s, wres, wout)
     streams = ti.Vector([ti.u32(0)] * nc)  # each robot's noise stream: lane loops touch no ndarray
@@ -213,6 +328,14 @@ def rollout_swarm_small(
         px[i] = pos[s, i][0]
         py[i] = pos[s, i][1]
         th[i] = head[s, i]
+    x0 = ti.Vector([0.0] * nc)  # measures: p_i(0), each robot's field sum, the launch's sums
+    y0 = ti.Vector([0.0] * nc)
+    g_acc = ti.Vector([0.0] * nc)
+    m_acc = ti.Vector([0.0] * msr.SUMS)
+    if ti.static(measures):
+        for i in range(p.n):
+            x0[i] = origin[s, i][0]
+            y0[i] = origin[s, i][1]
     f_sum = 0.0
     for k in range(n_periods):
         c = ti.Vector([0.0] * nc)
@@ -237,6 +360,16 @@ def rollout_swarm_small(
             mean_field[s, k] = f_k
             order[s, k] = phi_sum / p.n
             collisions[s, k] = n_close
+        if ti.static(measures):
+            mv = measure_lanes(px, py, c, sn, x0, y0, p, nc)
+            for q in ti.static(range(msr.N_SWARM)):
+                m_acc[q] += mv[q]
+                if ti.static(traces):
+                    mtrace[s, q, k] = mv[q]
+            m_acc[msr.N_SWARM] = mv[3]
+            m_acc[msr.N_SWARM + 1] = mv[4]
+            for i in range(nc):
+                g_acc[i] += g[i]
         if ti.static(record):
             if (t0 + k) % record_every == 0:
                 r = k // record_every
@@ -275,6 +408,11 @@ def rollout_swarm_small(
         pos[s, i] = ti.math.vec2(px[i], py[i])
         head[s, i] = th[i]
     fit[s] = f_sum
+    if ti.static(measures):
+        for q in ti.static(range(msr.SUMS)):
+            msum[s, q] = m_acc[q]
+        for i in range(p.n):
+            rfield[s, i] = g_acc[i]
 
 
 @ti.kernel
@@ -304,6 +442,11 @@ def rollout_small(
     keys: U32Array2D,
     clock: ti.i32,
     contact: ti.template(),
+    measures: ti.template(),
+    msum: F32Array2D,
+    mtrace: F32Array3D,
+    rfield: F32Array2D,
+    origin: Vec2Array2D,
 ):
     """`kernels_general.rollout` for N <= nc <= MAX_SMALL (same arguments, less the scratch arrays);
     tasks as there (`kernels_common.task_swarms`)."""
@@ -314,7 +457,8 @@ def rollout_small(
             rollout_swarm_small(s, pos, head, wout, wres, grid, fit, mean_field, order,
                                 collisions, rec_pos, rec_head, p, n_periods, t0, record_every,
                                 nc, paper, walls, traces, record, heading_noise, keys,
-                                clock, contact)  # fmt: skip
+                                clock, contact, measures, msum, mtrace, rfield,
+                                origin)  # fmt: skip
 
 
 def run(arrays: SwarmArrays, lane_width: int, p, launch: Launch, flags: Flags) -> None:
@@ -324,5 +468,6 @@ def run(arrays: SwarmArrays, lane_width: int, p, launch: Launch, flags: Flags) -
         launch.mean_field, launch.order, launch.collisions, launch.rec_pos, launch.rec_head, p,
         launch.n_periods, launch.t0, launch.record_every, launch.tasks, lane_width, flags.paper,
         flags.walls, flags.traces, flags.record, flags.heading_noise, launch.noise_keys,
-        launch.clock, flags.contact_friction,
+        launch.clock, flags.contact_friction, flags.measures, launch.measure_sums,
+        launch.measure_traces, launch.robot_field, launch.origin,
     )  # fmt: skip

@@ -17,6 +17,7 @@ import math
 import numpy as np
 
 from ..config import GENOME_SIZE, N_HIDDEN, N_OUTPUTS, SimConfig
+from . import measures as msr
 from . import noise
 from .landscapes import field_grid
 
@@ -242,9 +243,67 @@ def metrics(cfg: SimConfig, grid, positions, headings) -> tuple[np.ndarray, np.n
     return _record(cfg, g, neighbours, headings, d)
 
 
+def _components(edges: np.ndarray) -> int:
+    """Connected components of the graph with adjacency edges (N, N) bool, by depth-first search."""
+    seen = np.zeros(len(edges), dtype=bool)
+    count = 0
+    for start in range(len(edges)):
+        if seen[start]:
+            continue
+        count += 1
+        stack = [start]
+        seen[start] = True
+        while stack:
+            for j in np.flatnonzero(edges[stack.pop()] & ~seen):
+                seen[j] = True
+                stack.append(j)
+    return count
+
+
+def _mean_nonzero(values: np.ndarray) -> float:
+    """Mean of the non-zero entries, 0 when there are none (the original cohesion's m)."""
+    nz = values[values != 0]
+    return float(nz.mean()) if nz.size else 0.0
+
+
+def state_measures(cfg: SimConfig, positions, headings, origin) -> dict[str, np.ndarray]:
+    """The behaviour measures of one state (SPEC-followups D.2-D.6; definitions in
+    `sim.measures`), brute force: positions (S, N, 2) m, headings (S, N) rad, origin (S, N, 2)
+    the positions p_i(0) -> {name: (S,)} for the names of measures.SWARM, with cohesion and
+    separation as cfg.measure_definitions says."""
+    original = cfg.measure_definitions == "original"
+    p = np.asarray(positions, dtype=np.float64)
+    S, N = p.shape[:2]
+    delta, d = _pairs(p)  # [s, i, j]: p_j - p_i
+    unit = np.exp(1j * np.asarray(headings, dtype=np.float64))
+    other = ~np.eye(N, dtype=bool)
+    radius = msr.NEIGHBOUR_RADIUS
+    out = {name: np.zeros(S) for name in msr.SWARM}
+    for s in range(S):
+        for i in range(N):
+            near = other[i] & (d[s, i] < radius)
+            if near.any():
+                total = unit[s, i] + unit[s, near].sum()
+                out["alignment"][s] += abs(total) / (near.sum() + 1) / N
+            m = (d[s, i] > 0) & (d[s, i] <= radius)
+            if m.any():
+                if original:  # every entry p_j - p_k, j in M_i, k any robot; zeros dropped
+                    rel = p[s, m][:, None, :] - p[s][None, :, :]
+                    mean = np.array([_mean_nonzero(rel[..., 0]), _mean_nonzero(rel[..., 1])])
+                else:
+                    mean = delta[s, i, m].mean(axis=0)
+                out["cohesion"][s] += (1 - np.hypot(*mean) / 2) / N
+            hits = ((d[s, i] > 0) & (d[s, i] <= msr.COLLISION_DISTANCE)).sum()
+            out["separation"][s] += (hits if original else float(hits > 0)) / N
+            moved = np.hypot(*(p[s, i] - np.asarray(origin, dtype=np.float64)[s, i]))
+            out["movement"][s] += min(1.0, moved / msr.MOVEMENT_SCALE) / N
+        out["n_groups"][s] = _components((d[s] > 0) & (d[s] < radius))
+    return out
+
+
 def rollout(
     cfg: SimConfig, grid, positions, headings, genomes, w_hidden, steps=None, record=False,
-    record_every=1, noise_seeds=None,
+    record_every=1, noise_seeds=None, measures=False,
 ) -> dict:  # fmt: skip
     """SPEC section 3: `steps` periods (None: cfg.n_periods) from s_0 = (positions (S, N, 2),
     headings (S, N)). Each period senses and records s_k, acts, then runs cfg.substeps substeps.
@@ -253,6 +312,8 @@ def rollout(
     Returns "fitness" (S,) = mean_k f_k; "mean_field" (f_k), "order", "collisions" (S, steps);
     "final_positions" (S, N, 2), "final_headings" (S, N) = s_T; with record also "positions"
     (S, T', N, 2) and "headings" (S, T', N) of s_k for k % record_every == 0, T' = ceil(T / every).
+    With measures: "measures", as `Simulator.run`'s (p_i(0) = the given positions), and
+    "measure_traces" {name: (S, steps)} of measures.SWARM.
     """
     steps = cfg.n_periods if steps is None else int(steps)
     if steps < 1 or record_every < 1:
@@ -272,9 +333,16 @@ def rollout(
     n_rec = math.ceil(steps / record_every)
     if record:
         rec_p, rec_h = np.empty((S, n_rec, N, 2)), np.empty((S, n_rec, N))
+    origin = p.copy()
+    traces = {name: np.zeros((S, steps)) for name in msr.SWARM}
+    field = np.zeros((S, N))
     for k in range(steps):
         obs, neighbours, g, d = _observe(cfg, grid, p, theta)
         f[:, k], order[:, k], collisions[:, k] = _record(cfg, g, neighbours, theta, d)
+        if measures:
+            for name, value in state_measures(cfg, p, theta, origin).items():
+                traces[name][:, k] = value
+            field += g / cfg.field_max
         if record and k % record_every == 0:
             rec_p[:, k // record_every], rec_h[:, k // record_every] = p, theta
         v_b, w_b = body_velocity(cfg, controller(cfg, obs, genomes, w_hidden))
@@ -284,6 +352,14 @@ def rollout(
            "final_positions": p, "final_headings": theta}  # fmt: skip
     if record:
         out["positions"], out["headings"] = rec_p, rec_h
+    if measures:
+        out["measure_traces"] = traces
+        out["measures"] = {name: traces[name].mean(axis=1) for name in msr.SWARM}
+        out["measures"].update({f"{name}_final": traces[name][:, -1]
+                                for name in ("n_groups", "movement")})  # fmt: skip
+        out["measures"]["robot_field"] = field / steps
+        if cfg.groups is not None:
+            out["measures"]["group_field"] = msr.group_field(field / steps, cfg.groups)
     return out
 
 
@@ -314,5 +390,5 @@ def evaluate(cfg: SimConfig, genomes, w_hidden, seeds, reduce: str | None = "min
 
 __all__ = [
     "wrap", "spawn", "sample_field", "observe", "controller", "body_velocity",
-    "resolve_collisions", "substep", "metrics", "rollout", "evaluate",
+    "resolve_collisions", "substep", "metrics", "state_measures", "rollout", "evaluate",
 ]  # fmt: skip

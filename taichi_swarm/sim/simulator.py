@@ -22,6 +22,7 @@ from . import (
     kernels_lanes,
     landscapes,
     limits,
+    measures,
     neighbours,
     noise,
     seeds,
@@ -42,6 +43,11 @@ class RunOutput:
     collisions: np.ndarray | None = None  # (S, T) int32 pairs closer than 2r + margin
     positions: np.ndarray | None = None  # (S, T', N, 2) float32 m, T' = ceil(T / record_every)
     headings: np.ndarray | None = None  # (S, T', N) float32 rad
+    # With measures=True (`measures`): {name: (S,) float64} time averages of measures.SWARM,
+    # the last period's values of measures.FINAL, "robot_field" (S, N) and, with cfg.groups,
+    # "group_field" (S, G); with traces also {name: (S, T) float32} per period of SWARM.
+    measures: dict[str, np.ndarray] | None = None
+    measure_traces: dict[str, np.ndarray] | None = None
 
 
 @dataclass
@@ -56,6 +62,8 @@ class Chunk:
     collisions: np.ndarray | None = None
     positions: np.ndarray | None = None
     headings: np.ndarray | None = None
+    measures: dict[str, np.ndarray] | None = None  # as RunOutput, over the chunk's periods
+    measure_traces: dict[str, np.ndarray] | None = None
 
 
 def check_array(name: str, value, shape: tuple, finite: bool = True) -> np.ndarray:
@@ -161,6 +169,7 @@ class Simulator:
         self._arrays = kernels_common.SwarmArrays(self._pos, self._head, self._wout,
                                                   self._wres, self._grid)  # fmt: skip
         self._buffers: dict = {}  # trace and record buffers, made on first use
+        self._origin: np.ndarray | None = None  # p_i(0) of the measures: set_state's positions
         self._has_state = self._has_controllers = False
 
     # State ------------------------------------------------------------------------------
@@ -189,6 +198,7 @@ class Simulator:
         h[h >= np.float32(np.pi)] -= np.float32(2 * np.pi)
         self._pos.from_numpy(p.astype(np.float32))
         self._head.from_numpy(h)
+        self._origin = p.astype(np.float32)
         if noise_seeds is not None:
             self._noise_keys.from_numpy(noise.split_seed(keys))
             self._clock = 0
@@ -269,15 +279,36 @@ class Simulator:
             fail("record_every", "a positive integer", record_every)
         return int(T)
 
-    def _launch(self, mf, order, coll, rpos, rhead, n, t0, record_every, traces, record):
+    def _measure_buffers(self, on: bool, traces: bool, C: int) -> dict:
+        """The Launch fields of the measures: device buffers when on, placeholders when off."""
+        import taichi as ti
+
+        S, N = self.n_swarms, self.cfg.n_robots
+        M = len(measures.SWARM)
+        general = on and not self.lanes
+        out = {
+            "measure_sums": self._buffer("m_sums", ti.f32, (S, measures.SUMS) if on else (1, 1)),
+            "measure_traces": self._buffer("m_traces", ti.f32,
+                                           (S, M, C) if on and traces else (1, 1, 1)),
+            "robot_field": self._buffer("m_field", ti.f32, (S, N) if on else (1, 1)),
+            "origin": self._buffer("m_origin", ti.math.vec2, (S, N) if on else (1, 1)),
+            "measure_scratch": self._buffer("m_scratch", ti.i32,
+                                            (S, N, 3) if general else (1, 1, 1)),
+        }  # fmt: skip
+        if on:  # every run: S N vec2 is nothing beside a rollout, and never stale
+            out["origin"].from_numpy(self._origin)
+        return out
+
+    def _launch(self, mf, order, coll, rpos, rhead, n, t0, record_every, traces, record,
+                measure, mbufs):  # fmt: skip
         """One chunk of n periods on the kernel for this swarm size (see module docstring)."""
         launch = kernels_common.Launch(self._fit, mf, order, coll, rpos, rhead, n, t0,
                                        record_every, self._tasks, self._noise_keys,
-                                       self._clock)  # fmt: skip
+                                       self._clock, **mbufs)  # fmt: skip
         cfg = self.cfg
         flags = kernels_common.Flags(cfg.controller == "paper", cfg.walls, traces, record,
                                      cfg.uses_grid, cfg.heading_noise > 0,
-                                     cfg.contact_friction > 0)  # fmt: skip
+                                     cfg.contact_friction > 0, measure)  # fmt: skip
         if self.lanes:
             kernels_lanes.run(self._arrays, self.lanes, self._params, launch, flags)
         else:
@@ -286,16 +317,19 @@ class Simulator:
 
     def run_chunks(
         self, steps: int | None = None, traces: bool = False, record: bool = False,
-        record_every: int = 1,
+        record_every: int = 1, measures: bool = False,
     ) -> Iterator[Chunk]:  # fmt: skip
         """Like `run`, but yields each chunk as it finishes (for streaming to disk).
 
         Arguments are checked at the call, before the first chunk is asked for."""
         self._require(state=True, controllers=True)
         T = self._periods(steps, record_every)
-        return self._chunks(T, bool(traces or record), bool(record), int(record_every))
+        if not isinstance(measures, bool):
+            fail("measures", "true or false", measures)
+        return self._chunks(T, bool(traces or record), bool(record), int(record_every), measures)
 
-    def _chunks(self, T: int, traces: bool, record: bool, record_every: int) -> Iterator[Chunk]:
+    def _chunks(self, T: int, traces: bool, record: bool, record_every: int,
+                measure: bool = False) -> Iterator[Chunk]:  # fmt: skip
         import taichi as ti
 
         S, N = self.n_swarms, self.cfg.n_robots
@@ -306,9 +340,11 @@ class Simulator:
         coll = self._buffer("collisions", ti.i32, (S, C) if traces else (1, 1))
         rpos = self._buffer("rec_pos", ti.math.vec2, (S, Cr, N) if record else (1, 1, 1))
         rhead = self._buffer("rec_head", ti.f32, (S, Cr, N) if record else (1, 1, 1))
+        mbufs = self._measure_buffers(measure, traces, C)
         for t0 in range(0, T, C):
             n = min(C, T - t0)
-            self._launch(mf, order, coll, rpos, rhead, n, t0, record_every, traces, record)
+            self._launch(mf, order, coll, rpos, rhead, n, t0, record_every, traces, record,
+                         measure, mbufs)  # fmt: skip
             self._clock += n
             chunk = Chunk(t0=t0, n=n, fitness_sum=self._fit.to_numpy().astype(np.float64))
             if traces:
@@ -319,17 +355,28 @@ class Simulator:
                 nr = math.ceil(n / record_every)
                 chunk.positions = rpos.to_numpy()[:, :nr]
                 chunk.headings = rhead.to_numpy()[:, :nr]
+            if measure:
+                chunk.measures = measures.from_sums(
+                    mbufs["measure_sums"].to_numpy(), mbufs["robot_field"].to_numpy(), n,
+                    self.cfg.field_max, self.cfg.groups,
+                )  # fmt: skip
+                if traces:
+                    tr = mbufs["measure_traces"].to_numpy()
+                    chunk.measure_traces = {name: tr[:, q, :n].copy()
+                                            for q, name in enumerate(measures.SWARM)}  # fmt: skip
             yield chunk
 
     def run(
         self, steps: int | None = None, traces: bool = False, record: bool = False,
-        record_every: int = 1,
+        record_every: int = 1, measures: bool = False,
     ) -> RunOutput:  # fmt: skip
         """T periods from the current state (None: the whole duration); SPEC sections 3, 10.
 
-        Fitness uses fresh accumulators each call. `record` implies traces.
+        Fitness uses fresh accumulators each call. `record` implies traces. measures: also the
+        behaviour measures (`sim.measures`), time averages over this call's periods, with
+        movement measured from the positions of the last reset / set_state.
         """
-        chunks = self.run_chunks(steps, traces, record, record_every)
+        chunks = self.run_chunks(steps, traces, record, record_every, measures)
         T = self._periods(steps, record_every)
         S, N = self.n_swarms, self.cfg.n_robots
         out = RunOutput(fitness=np.zeros(S))
@@ -342,6 +389,8 @@ class Simulator:
             Tr = math.ceil(T / record_every)
             out.positions = np.empty((S, Tr, N, 2), np.float32)
             out.headings = np.empty((S, Tr, N), np.float32)
+        if measures and want_traces:
+            out.measure_traces = {name: np.empty((S, T), np.float32) for name in _SWARM}
         total = np.zeros(S)
         for ch in chunks:
             total += ch.fitness_sum
@@ -354,5 +403,25 @@ class Simulator:
                 r0 = ch.t0 // record_every
                 out.positions[:, r0 : r0 + ch.positions.shape[1]] = ch.positions
                 out.headings[:, r0 : r0 + ch.headings.shape[1]] = ch.headings
+            if measures:
+                out.measures = _combine(out.measures, ch.measures, ch.t0, ch.n)
+                if want_traces:
+                    for name, trace in ch.measure_traces.items():
+                        out.measure_traces[name][:, ch.t0 : ch.t0 + ch.n] = trace
         out.fitness = total / T
         return out
+
+
+_SWARM = measures.SWARM  # `run`'s argument `measures` hides the module there
+
+
+def _combine(so_far: dict | None, chunk: dict, t0: int, n: int) -> dict:
+    """The measures of periods [0, t0 + n) from those of [0, t0) and of the chunk [t0, t0 + n):
+    averages weighted by their periods, the chunk's final values."""
+    if so_far is None:
+        return chunk
+    out = dict(chunk)
+    for name, value in chunk.items():
+        if name not in measures.FINAL:
+            out[name] = (so_far[name] * t0 + value * n) / (t0 + n)
+    return out
