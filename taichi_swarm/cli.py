@@ -199,6 +199,8 @@ def cmd_retest(args: argparse.Namespace) -> int:
                  arenas=tuple(args.arena) if args.arena else None)  # fmt: skip
     if args.command == "scalability":
         flags["sizes"] = tuple(args.sizes) if args.sizes else None
+    if args.command == "behaviour":
+        flags["measures"] = True if args.measures else None
     rc = RetestConfig.load(args.command, args.config, **flags)
     exp = load_experiment(args.runs_dir)
     out = Path(args.out) if args.out else Path(args.runs_dir) / f"{args.command}.h5"
@@ -372,6 +374,9 @@ def build_parser() -> argparse.ArgumentParser:
         p.add_argument("--arena", type=float, nargs="+", help="arena sizes in m (default: all)")
         if name == "scalability":
             p.add_argument("--sizes", type=int, nargs="+", help="swarm sizes (default 5 14 50)")
+        if name == "behaviour":
+            p.add_argument("--measures", action="store_true", help="also record the behaviour "
+                           "measures (alignment, cohesion, ...; docs/model.md)")  # fmt: skip
         p.add_argument("--duration", type=float, help="seconds per evaluation")
         p.add_argument("--seed", type=int, help="seed of the held-out spawns (default: the "
                        "experiment's)")  # fmt: skip

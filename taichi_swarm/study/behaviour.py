@@ -1,5 +1,8 @@
 """Collective-behaviour recordings (SPEC.md sections 3 and 8): each arena's best controller in
-its own arena, positions, headings, f_t, Phi(t) and collisions(t) at every controller period.
+its own arena, positions, headings, f_t, Phi(t) and collisions(t) at every controller period;
+with `measures = true` in [behaviour] (or --measures) also the behaviour measures of
+SPEC-followups section D (`sim.measures`): alignment, cohesion, separation, n_groups and
+movement (repetition x period) and robot_field (repetition x robot, time-averaged G / G_max).
 
 `behaviour.h5` has one group per arena (`arena10`, ...) with dimensions repetition x period x
 robot x xy; datasets are chunked along time and gzip-compressed, and the rollout streams into
@@ -17,6 +20,7 @@ import numpy as np
 
 from ..backend import backend_info
 from ..sim.limits import check_fits
+from ..sim.measures import SWARM as MEASURE_TRACES
 from ..sim.seeds import arena_millimetres, retest_seeds
 from . import interrupts
 from .experiment import RetestConfig
@@ -65,7 +69,8 @@ def _record_behaviour(runs_dir: Path, rc: RetestConfig, path: Path, overwrite: b
         cfgs[arena] = cfg if rc.duration is None else cfg.replace(duration=float(rc.duration))
         check_fits([(cfgs[arena], R)])  # memory of every arena, before the first one runs
     record_written(runs_dir, path)
-    raw = sum(R * c.n_periods * (12 * c.n_robots + 12) for c in cfgs.values())  # uncompressed
+    per_period = 12 + (4 * len(MEASURE_TRACES) if rc.measures else 0)
+    raw = sum(R * c.n_periods * (12 * c.n_robots + per_period) for c in cfgs.values())
     with atomic_file(path, size_hint=raw) as f:  # in memory unless huge: see h5io.atomic_file
         f.attrs.update(schema_version=SCHEMA_VERSION, kind="behaviour", status="complete")
         f.attrs.update(
@@ -83,13 +88,13 @@ def _record_behaviour(runs_dir: Path, rc: RetestConfig, path: Path, overwrite: b
                 run=ctl.run, evolution_fitness=ctl.fitness, sim_config_json=cfg.to_json()
             )
             seeds = retest_seeds(seed, "behaviour", arena_millimetres(arena), 0, R)
-            _record(g, cfg, ctl, seeds)
+            _record(g, cfg, ctl, seeds, rc.measures)
     echo(format_behaviour(read_summary(path)))
     echo(f"written: {path}")
     return path
 
 
-def _record(g: h5py.Group, cfg, ctl, seeds: np.ndarray) -> None:
+def _record(g: h5py.Group, cfg, ctl, seeds: np.ndarray, measures: bool = False) -> None:
     from ..sim.evaluate import simulator_for  # Taichi: the report reads this module without it
 
     R, T, N = len(seeds), cfg.n_periods, cfg.n_robots
@@ -106,7 +111,8 @@ def _record(g: h5py.Group, cfg, ctl, seeds: np.ndarray) -> None:
         "headings": g.create_dataset("headings", (R, T, N), "f4", chunks=(1, chunk_t, N),
                                      compression="gzip"),
     }  # fmt: skip
-    for name, dtype in TRACES.items():
+    traces = {**TRACES, **({name: "f4" for name in MEASURE_TRACES} if measures else {})}
+    for name, dtype in traces.items():
         ds[name] = g.create_dataset(name, (R, T), dtype, chunks=(1, chunk_t), compression="gzip")
     dims = {"positions": ("repetition", "period", "robot", "xy"),
             "headings": ("repetition", "period", "robot")}  # fmt: skip
@@ -117,15 +123,22 @@ def _record(g: h5py.Group, cfg, ctl, seeds: np.ndarray) -> None:
     sim.reset(seeds)
     sim.set_controllers(np.repeat(ctl.genome[None], R, axis=0), ctl.reservoir)
     fitness = np.zeros(R)
-    for ch in sim.run_chunks(record=True):
+    field = np.zeros((R, N))
+    for ch in sim.run_chunks(record=True, measures=measures):
         interrupts.check()
         sl = slice(ch.t0, ch.t0 + ch.n)
         ds["positions"][:, sl] = ch.positions
         ds["headings"][:, sl] = ch.headings
         for name in TRACES:
             ds[name][:, sl] = getattr(ch, name)
+        if measures:
+            for name in MEASURE_TRACES:
+                ds[name][:, sl] = ch.measure_traces[name]
+            field += ch.measures["robot_field"] * ch.n
         fitness += ch.fitness_sum
     write_array(g, "fitness", fitness / T, ("repetition",))
+    if measures:
+        write_array(g, "robot_field", (field / T).astype(np.float32), ("repetition", "robot"))
 
 
 def read_sources(path: str | Path) -> dict[str, str] | None:
@@ -155,6 +168,10 @@ def read_summary(path: str | Path) -> dict:
                     "peak_order_s": float(np.argmax(order.mean(axis=0)) * cfg.control_period),
                     "shape": tuple(g["positions"].shape),
                 }
+                if all(name in g for name in MEASURE_TRACES):  # recorded with measures
+                    out[cfg.arena_size]["measures"] = {
+                        name: describe(g[name][()].mean(axis=1)) for name in MEASURE_TRACES
+                    }
     except OSError as exc:
         raise ValueError(f"{path}: unreadable ({exc})") from None
     return out
@@ -171,4 +188,12 @@ def format_behaviour(summary: dict) -> str:
             f"{s['collisions']['mean']:.2f} ± {s['collisions']['sd']:.2f} | "
             f"{s['peak_order_s']:.1f} s | {s['shape']} |"
         )
+    with_measures = {a: s["measures"] for a, s in summary.items() if "measures" in s}
+    if with_measures:
+        lines += ["", "behaviour measures (time averages; mean ± sd over repetitions)",
+                  "| arena | " + " | ".join(MEASURE_TRACES) + " |",
+                  "|---:|" + "---:|" * len(MEASURE_TRACES)]  # fmt: skip
+        for arena, m in sorted(with_measures.items()):
+            cells = [f"{m[n]['mean']:.3f} ± {m[n]['sd']:.3f}" for n in MEASURE_TRACES]
+            lines.append(f"| {arena:g} m | " + " | ".join(cells) + " |")
     return "\n".join(lines)

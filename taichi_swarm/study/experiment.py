@@ -30,6 +30,7 @@ from ..backend import ARCHES
 from ..config import (
     MAX_ROBOTS,
     SimConfig,
+    check_bool,
     check_choice,
     check_int,
     check_keys,
@@ -183,9 +184,14 @@ class RetestConfig:
     sizes: tuple[int, ...] = (5, 14, 50)  # scalability only
     duration: float | None = None  # None: the experiment's
     seed: int | None = None  # None: the experiment's
+    measures: bool = False  # behaviour only: also the behaviour measures (`sim.measures`)
 
     def __post_init__(self) -> None:
         check_choice("kind", self.kind, tuple(RETEST_DEFAULTS))
+        check_bool(f"{self.kind}.measures", self.measures)
+        if self.measures and self.kind != "behaviour":
+            fail(f"{self.kind}.measures", "false (only the behaviour recording has measures)",
+                 self.measures)  # fmt: skip
         check_int(f"{self.kind}.repetitions", self.repetitions)
         if self.arenas is not None:
             a = self.arenas if isinstance(self.arenas, list | tuple) else (self.arenas,)

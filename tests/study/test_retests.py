@@ -660,6 +660,33 @@ def test_behaviour_arena_flag_and_duration(experiment, files, tmp_path):
         assert json.loads(f["arena10"].attrs["sim_config_json"])["duration"] == 7.5
 
 
+def test_behaviour_measures(experiment, files, tmp_path):
+    """measures = true: the measure traces and robot_field beside the usual datasets, equal to
+    Simulator.run's; the rest of the file as without them."""
+    toml = tmp_path / "m.toml"
+    toml.write_text("[behaviour]\nmeasures = true\n")
+    rc = RetestConfig.load("behaviour", toml, repetitions=BEH_REPS, duration=DURATION,
+                           arenas=(10.0,))  # fmt: skip
+    echo = []
+    path = record_behaviour(experiment, rc, out=tmp_path / "b.h5", echo=echo.append)
+    assert "behaviour measures" in "\n".join(echo)
+    with h5py.File(path, "r") as f, h5py.File(files["behaviour"], "r") as full:
+        g = f["arena10"]
+        for name in ("positions", "headings", "mean_field", "order", "collisions", "fitness"):
+            np.testing.assert_array_equal(g[name][()], full["arena10"][name][()])
+        cfg = EXP.sim_config(10.0).replace(duration=DURATION)
+        _, out = direct_run(cfg, g["genome"][()], g["reservoir"][()], g["seeds"][()],
+                            traces=True, measures=True)  # fmt: skip
+        for name in ("alignment", "cohesion", "separation", "n_groups", "movement"):
+            assert g[name].shape == (BEH_REPS, round(DURATION / 0.1)), name
+            np.testing.assert_array_equal(g[name][()], out.measure_traces[name], err_msg=name)
+        assert g["robot_field"].shape == (BEH_REPS, 14)
+        np.testing.assert_allclose(g["robot_field"][()], out.measures["robot_field"], atol=1e-6)
+        assert "alignment" not in full["arena10"]
+    with pytest.raises(ValueError, match="crossval.measures"):
+        RetestConfig.load("crossval", None, measures=True)
+
+
 @pytest.mark.parametrize("kind", ["scalability", "behaviour"])
 def test_arena_without_a_controller_is_an_error(experiment, tmp_path, kind):
     proc = cli(kind, str(experiment), "--arena", "45", "--repetitions", "1", "--duration", "1",
