@@ -211,3 +211,14 @@ print("M:" + b"".join(v.tobytes() for v in m.values()).hex(), flush=True)
 def test_measures_are_the_same_with_any_thread_count():
     one, two = marked_outputs(SCRIPT, [1, 2], "M:")
     assert one == two and len(one) > 100
+
+
+def test_grid_narrower_than_the_measures_radius_scans_all_pairs():
+    """With sensing and order radii of 1 m the grid's cells are too small for the 2 m measures;
+    the general kernel then scans all pairs and still agrees with the lanes kernel."""
+    cfg = BASE.replace(sensor_range=1.0, order_radius=1.0)
+    lanes, _ = run(cfg, "lanes")
+    grid, _ = run(cfg, "grid")
+    for name in msr.SWARM:
+        np.testing.assert_allclose(grid.measure_traces[name], lanes.measure_traces[name],
+                                   atol=2e-5, err_msg=name)  # fmt: skip
