@@ -33,6 +33,9 @@ FIELD_MOTIONS = ("none", "line", "circle")
 CONTROLLERS = ("original", "paper")
 NEIGHBOUR_SEARCHES = ("auto", "all_pairs", "grid")
 ORDER_NEIGHBOURS = ("all", "perceived")
+# Behaviour measures' cohesion and separation (SPEC-followups D.4, D.5): "corrected" is the
+# MAP-Elites code's (4b, 5b), "original" the GECCO 2022-2024 code's (4a, 5a).
+MEASURE_DEFINITIONS = ("corrected", "original")
 # "auto" uses the uniform grid for swarms of more robots than this: at and below it all pairs are
 # as fast or faster (measured crossover, docs/model.md); the results are the same either way.
 GRID_THRESHOLD = 50
@@ -173,6 +176,9 @@ class SimConfig:
     field_speed: float = 0.01  # m/s along the path
     field_heading: float = 0.0  # rad: the direction the map moves in at t = 0
     field_orbit: float = 5.0  # m: radius of the "circle" path (turning counter-clockwise)
+    # Behaviour measures (SPEC-followups section D, `sim.measures`; computed only when a run
+    # asks for them, so the model does not depend on it): one of MEASURE_DEFINITIONS
+    measure_definitions: str = "corrected"
 
     def __post_init__(self) -> None:
         # TOML gives lists; keep the frozen value hashable and comparable.
@@ -235,6 +241,7 @@ class SimConfig:
             check_positive("reservoir_scale", self.reservoir_scale)
         check_choice("neighbour_search", self.neighbour_search, NEIGHBOUR_SEARCHES)
         check_choice("order_neighbours", self.order_neighbours, ORDER_NEIGHBOURS)
+        check_choice("measure_definitions", self.measure_definitions, MEASURE_DEFINITIONS)
         check_positive("order_radius", self.order_radius)
         check_positive("wheel_efficiency", self.wheel_efficiency)
         if self.body_wheel_base is not None:
@@ -409,6 +416,7 @@ def load_toml(path: str | Path) -> dict[str, Any]:
 __all__ = [
     "SimConfig", "check_keys", "load_toml", "LANDSCAPES", "CONTROLLERS", "NEIGHBOUR_SEARCHES",
     "ORDER_NEIGHBOURS", "SPAWN_RULES", "AUTO_SPAWN_RULE", "SPAWN_BOX_RULES", "FIELD_MOTIONS",
+    "MEASURE_DEFINITIONS",
     "GENOME_SIZE", "STUDY_DURATION", "FieldError", "fail", "is_int", "is_number", "check_int",
     "check_positive", "check_non_negative", "check_bool", "check_choice", "MAX_ROBOTS",
 ]  # fmt: skip

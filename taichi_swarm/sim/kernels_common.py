@@ -46,6 +46,7 @@ Params = ti.types.struct(
     heading_step=ti.f32,  # heading_noise * sqrt(dt): sd of one substep's heading change, rad
     contact_keep=ti.f32,  # 1 - contact_friction
     switch_period=ti.i32,  # the first period (since the reset) that senses the switched field
+    measures_original=ti.i32,  # 1: the original cohesion and separation (`measures`)
 )
 
 
@@ -61,6 +62,7 @@ def make_params(cfg: SimConfig):
         body_wheel_base=cfg.turning_wheel_base,
         heading_step=cfg.heading_noise * math.sqrt(cfg.dt), contact_keep=1 - cfg.contact_friction,
         switch_period=min(cfg.switch_period, 2**31 - 1),
+        measures_original=int(cfg.measure_definitions == "original"),
     )  # fmt: skip
 
 
@@ -99,6 +101,16 @@ class Launch:
     noise_keys: Any = None  # (S, 2) u32: the words of each swarm's spawn seed (`noise`)
     clock: int = 0  # periods since the swarms' reset, at the launch's first period
     field_shift: Any = None  # (C, 2) f32 m: the moving map's offset in each period of the launch
+    # With Flags.measures (`measures`): measure_sums (S, measures.SUMS) f32 receives the
+    # launch's sums of the swarm measures and their last values, robot_field (S, N) f32 each
+    # robot's sum of G; with traces measure_traces (S, 5, C) f32 the per-period values; origin
+    # (S, N) vec2 holds p_i(0); measure_scratch (S, N, 3) i32 is the general kernel's
+    # (union-find parents, then the x and y zero counts of the original cohesion).
+    measure_sums: Any = None
+    measure_traces: Any = None
+    robot_field: Any = None
+    origin: Any = None
+    measure_scratch: Any = None
 
 
 @dataclass(frozen=True)
@@ -114,6 +126,7 @@ class Flags:
     contact_friction: bool = False  # contact_friction > 0: off compiles no contact test
     field_switch: bool = False  # switch_landscape set: off compiles the one-grid lookup
     field_motion: bool = False  # field_motion != "none": off compiles no translation
+    measures: bool = False  # behaviour measures (`measures`): off compiles none of them
 
 
 class GridScratch(NamedTuple):
