@@ -170,6 +170,13 @@ class Simulator:
                                                   self._wres, self._grid)  # fmt: skip
         self._buffers: dict = {}  # trace and record buffers, made on first use
         self._origin: np.ndarray | None = None  # p_i(0) of the measures: set_state's positions
+        self._measures_off = {  # the measures' kernel arguments when they are off (placeholders)
+            "measure_sums": ti.ndarray(ti.f32, (1, 1)),
+            "measure_traces": ti.ndarray(ti.f32, (1, 1, 1)),
+            "robot_field": ti.ndarray(ti.f32, (1, 1)),
+            "origin": ti.ndarray(ti.math.vec2, (1, 1)),
+            "measure_scratch": ti.ndarray(ti.i32, (1, 1, 1)),
+        }
         self._has_state = self._has_controllers = False
 
     # State ------------------------------------------------------------------------------
@@ -283,20 +290,20 @@ class Simulator:
         """The Launch fields of the measures: device buffers when on, placeholders when off."""
         import taichi as ti
 
+        off = self._measures_off
+        if not on:
+            return off
         S, N = self.n_swarms, self.cfg.n_robots
-        M = len(measures.SWARM)
-        general = on and not self.lanes
         out = {
-            "measure_sums": self._buffer("m_sums", ti.f32, (S, measures.SUMS) if on else (1, 1)),
-            "measure_traces": self._buffer("m_traces", ti.f32,
-                                           (S, M, C) if on and traces else (1, 1, 1)),
-            "robot_field": self._buffer("m_field", ti.f32, (S, N) if on else (1, 1)),
-            "origin": self._buffer("m_origin", ti.math.vec2, (S, N) if on else (1, 1)),
-            "measure_scratch": self._buffer("m_scratch", ti.i32,
-                                            (S, N, 3) if general else (1, 1, 1)),
+            "measure_sums": self._buffer("m_sums", ti.f32, (S, measures.SUMS)),
+            "measure_traces": (self._buffer("m_traces", ti.f32, (S, len(measures.SWARM), C))
+                               if traces else off["measure_traces"]),
+            "robot_field": self._buffer("m_field", ti.f32, (S, N)),
+            "origin": self._buffer("m_origin", ti.math.vec2, (S, N)),
+            "measure_scratch": (self._buffer("m_scratch", ti.i32, (S, N, 3))
+                                if not self.lanes else off["measure_scratch"]),
         }  # fmt: skip
-        if on:  # every run: S N vec2 is nothing beside a rollout, and never stale
-            out["origin"].from_numpy(self._origin)
+        out["origin"].from_numpy(self._origin)  # every run: S N vec2 is nothing beside a rollout
         return out
 
     def _launch(self, mf, order, coll, rpos, rhead, n, t0, record_every, traces, record,
