@@ -17,8 +17,9 @@ import math
 import numpy as np
 
 from ..config import GENOME_SIZE, N_HIDDEN, N_OUTPUTS, SimConfig
+from . import measures as msr
 from . import noise
-from .landscapes import field_grid
+from .landscapes import field_grid, switch_grid
 
 TWO_PI = 2.0 * np.pi
 COINCIDENT = 1e-9  # m: centres closer than this are pushed apart along +-x (SPEC section 2)
@@ -45,8 +46,7 @@ def spawn(cfg: SimConfig, seeds) -> tuple[np.ndarray, np.ndarray]:
     headings = np.empty((len(seeds), n))
     for s, seed in enumerate(seeds):
         rng = np.random.default_rng(int(seed))
-        alpha = rng.uniform(0.0, TWO_PI)
-        b = centre + cfg.spawn_distance * L * np.array([np.sin(alpha), np.cos(alpha)])
+        b = _box_centre(cfg, rng, centre)
         if cfg.walls:  # shift per axis so that [b - w/2, b + w/2] lies in [r, L - r]
             lo, hi = r + w / 2, L - r - w / 2
             if lo > hi:
@@ -67,6 +67,23 @@ def spawn(cfg: SimConfig, seeds) -> tuple[np.ndarray, np.ndarray]:
             placed[i] = p
         headings[s] = wrap(rng.uniform(0.0, TWO_PI, size=n))
     return positions, headings
+
+
+def _box_centre(cfg: SimConfig, rng, centre: np.ndarray) -> np.ndarray:
+    """SPEC section 6 step 1, or a follow-up's rule (SPEC-followups section A), with the rule's
+    scale s = spawn_distance / 0.4 and one draw from rng."""
+    L, d = cfg.arena_size, cfg.spawn_distance
+    rule = cfg.spawn_centre_rule
+    if rule == "ring":
+        alpha = rng.uniform(0.0, TWO_PI)
+        return centre + d * L * np.array([np.sin(alpha), np.cos(alpha)])
+    s = d / 0.4
+    if rule == "corner":  # 27 s m from the peak corner in the 30 m arena
+        alpha = rng.uniform(0.0, np.pi / 2)
+        return 0.9 * L * s * np.array([np.sin(alpha), np.cos(alpha)])
+    u = rng.uniform(L / 2 - 0.4 * L * s, L / 2 + 0.4 * L * s)
+    far = L / 2 + 0.4 * L
+    return np.array([far, u]) if rule == "line_x" else np.array([u, far])
 
 
 def sample_field(cfg: SimConfig, grid: np.ndarray, positions: np.ndarray) -> np.ndarray:
@@ -103,8 +120,24 @@ def _quadrant(bearing: np.ndarray) -> np.ndarray:
     return q
 
 
-def _observe(cfg, grid, positions, headings):
-    """`observe`, plus the pairwise distances (S, N, N) for the collision count."""
+def map_offset(cfg: SimConfig, t: float) -> np.ndarray:
+    """docs/model.md "Changing fields": how far the moving map has travelled at t s, (2,) m.
+    "line": v t along the heading h; "circle": along h at first, turning left on a circle of
+    radius R, so after an arc v t the offset is the chord R (sin(h + a) - sin h, cos h -
+    cos(h + a)), a = v t / R."""
+    v, h = cfg.field_speed, cfg.field_heading
+    if cfg.field_motion == "line":
+        return v * t * np.array([np.cos(h), np.sin(h)])
+    if cfg.field_motion == "circle":
+        r = cfg.field_orbit
+        a = v * t / r
+        return r * np.array([np.sin(h + a) - np.sin(h), np.cos(h) - np.cos(h + a)])
+    return np.zeros(2)
+
+
+def _observe(cfg, grid, positions, headings, shift=None):
+    """`observe`, plus the pairwise distances (S, N, N) for the collision count. shift (2,) m:
+    the field's map has moved by it (a robot at p reads the map at p - shift)."""
     delta, d = _pairs(positions)
     bearing = wrap(np.arctan2(delta[..., 1], delta[..., 0]) - headings[:, :, None])
     seen = (d > 0) & (d <= cfg.sensor_range)
@@ -116,7 +149,7 @@ def _observe(cfg, grid, positions, headings):
     rel = wrap(headings[:, None, :] - headings[:, :, None])  # [s, i, j] = wrap(theta_j - theta_i)
     h = np.where(empty, 0.0, np.take_along_axis(rel, nearest, axis=2))
     dist = np.where(empty, cfg.sensor_range, dist)
-    g = sample_field(cfg, grid, positions)
+    g = sample_field(cfg, grid, positions if shift is None else positions - shift)
     # SPEC writes d_q - 1 and g / 127.5 - 1: these equal 2 d_q / sensor_range - 1 and
     # g / (field_max/2) - 1 at the defaults (2 m, 255), the forms used here (inputs in [-1, 1]).
     obs = np.concatenate(
@@ -242,17 +275,81 @@ def metrics(cfg: SimConfig, grid, positions, headings) -> tuple[np.ndarray, np.n
     return _record(cfg, g, neighbours, headings, d)
 
 
+def _components(edges: np.ndarray) -> int:
+    """Connected components of the graph with adjacency edges (N, N) bool, by depth-first search."""
+    seen = np.zeros(len(edges), dtype=bool)
+    count = 0
+    for start in range(len(edges)):
+        if seen[start]:
+            continue
+        count += 1
+        stack = [start]
+        seen[start] = True
+        while stack:
+            for j in np.flatnonzero(edges[stack.pop()] & ~seen):
+                seen[j] = True
+                stack.append(j)
+    return count
+
+
+def _mean_nonzero(values: np.ndarray) -> float:
+    """Mean of the non-zero entries, 0 when there are none (the original cohesion's m)."""
+    nz = values[values != 0]
+    return float(nz.mean()) if nz.size else 0.0
+
+
+def state_measures(cfg: SimConfig, positions, headings, origin) -> dict[str, np.ndarray]:
+    """The behaviour measures of one state (SPEC-followups D.2-D.6; definitions in
+    `sim.measures`), brute force: positions (S, N, 2) m, headings (S, N) rad, origin (S, N, 2)
+    the positions p_i(0) -> {name: (S,)} for the names of measures.SWARM, with cohesion and
+    separation as cfg.measure_definitions says."""
+    original = cfg.measure_definitions == "original"
+    p = np.asarray(positions, dtype=np.float64)
+    S, N = p.shape[:2]
+    delta, d = _pairs(p)  # [s, i, j]: p_j - p_i
+    unit = np.exp(1j * np.asarray(headings, dtype=np.float64))
+    other = ~np.eye(N, dtype=bool)
+    radius = msr.NEIGHBOUR_RADIUS
+    out = {name: np.zeros(S) for name in msr.SWARM}
+    for s in range(S):
+        for i in range(N):
+            near = other[i] & (d[s, i] < radius)
+            if near.any():
+                total = unit[s, i] + unit[s, near].sum()
+                out["alignment"][s] += abs(total) / (near.sum() + 1) / N
+            m = (d[s, i] > 0) & (d[s, i] <= radius)
+            if m.any():
+                if original:  # every entry p_j - p_k, j in M_i, k any robot; zeros dropped
+                    rel = p[s, m][:, None, :] - p[s][None, :, :]
+                    mean = np.array([_mean_nonzero(rel[..., 0]), _mean_nonzero(rel[..., 1])])
+                else:
+                    mean = delta[s, i, m].mean(axis=0)
+                out["cohesion"][s] += (1 - np.hypot(*mean) / 2) / N
+            hits = ((d[s, i] > 0) & (d[s, i] <= msr.COLLISION_DISTANCE)).sum()
+            out["separation"][s] += (hits if original else float(hits > 0)) / N
+            moved = np.hypot(*(p[s, i] - np.asarray(origin, dtype=np.float64)[s, i]))
+            out["movement"][s] += min(1.0, moved / msr.MOVEMENT_SCALE) / N
+        out["n_groups"][s] = _components((d[s] > 0) & (d[s] < radius))
+    return out
+
+
 def rollout(
     cfg: SimConfig, grid, positions, headings, genomes, w_hidden, steps=None, record=False,
-    record_every=1, noise_seeds=None,
+    record_every=1, noise_seeds=None, clock=0, grid2=None, measures=False,
 ) -> dict:  # fmt: skip
     """SPEC section 3: `steps` periods (None: cfg.n_periods) from s_0 = (positions (S, N, 2),
     headings (S, N)). Each period senses and records s_k, acts, then runs cfg.substeps substeps.
     noise_seeds (S,): the spawn seeds that key the noise stream (needed with heading_noise).
+    clock: periods since the spawn at s_0 (the noise steps and a changing field count from the
+    spawn). Changing fields (docs/model.md): from period cfg.switch_period on the robots sense
+    grid2 (None: built from cfg.switch_landscape), and in period m the map moved by
+    `map_offset(cfg, m control_period)`; fitness and traces read the field they sense.
 
     Returns "fitness" (S,) = mean_k f_k; "mean_field" (f_k), "order", "collisions" (S, steps);
     "final_positions" (S, N, 2), "final_headings" (S, N) = s_T; with record also "positions"
     (S, T', N, 2) and "headings" (S, T', N) of s_k for k % record_every == 0, T' = ceil(T / every).
+    With measures: "measures", as `Simulator.run`'s (p_i(0) = the given positions), and
+    "measure_traces" {name: (S, steps)} of measures.SWARM.
     """
     steps = cfg.n_periods if steps is None else int(steps)
     if steps < 1 or record_every < 1:
@@ -272,18 +369,38 @@ def rollout(
     n_rec = math.ceil(steps / record_every)
     if record:
         rec_p, rec_h = np.empty((S, n_rec, N, 2)), np.empty((S, n_rec, N))
+    if cfg.switch_landscape is not None and grid2 is None:
+        grid2 = switch_grid(cfg)
+    origin = p.copy()
+    traces = {name: np.zeros((S, steps)) for name in msr.SWARM}
+    field = np.zeros((S, N))
     for k in range(steps):
-        obs, neighbours, g, d = _observe(cfg, grid, p, theta)
+        m = clock + k  # periods since the spawn
+        now = grid2 if cfg.switch_landscape is not None and m >= cfg.switch_period else grid
+        shift = None if cfg.field_motion == "none" else map_offset(cfg, m * cfg.control_period)
+        obs, neighbours, g, d = _observe(cfg, now, p, theta, shift)
         f[:, k], order[:, k], collisions[:, k] = _record(cfg, g, neighbours, theta, d)
+        if measures:
+            for name, value in state_measures(cfg, p, theta, origin).items():
+                traces[name][:, k] = value
+            field += g / cfg.field_max
         if record and k % record_every == 0:
             rec_p[:, k // record_every], rec_h[:, k // record_every] = p, theta
         v_b, w_b = body_velocity(cfg, controller(cfg, obs, genomes, w_hidden))
         for sub in range(cfg.substeps):
-            p, theta = substep(cfg, p, theta, v_b, w_b, keys, k * cfg.substeps + sub)
+            p, theta = substep(cfg, p, theta, v_b, w_b, keys, m * cfg.substeps + sub)
     out = {"fitness": f.mean(axis=1), "mean_field": f, "order": order, "collisions": collisions,
            "final_positions": p, "final_headings": theta}  # fmt: skip
     if record:
         out["positions"], out["headings"] = rec_p, rec_h
+    if measures:
+        out["measure_traces"] = traces
+        out["measures"] = {name: traces[name].mean(axis=1) for name in msr.SWARM}
+        out["measures"].update({f"{name}_final": traces[name][:, -1]
+                                for name in ("n_groups", "movement")})  # fmt: skip
+        out["measures"]["robot_field"] = field / steps
+        if cfg.groups is not None:
+            out["measures"]["group_field"] = msr.group_field(field / steps, cfg.groups)
     return out
 
 
@@ -313,6 +430,6 @@ def evaluate(cfg: SimConfig, genomes, w_hidden, seeds, reduce: str | None = "min
 
 
 __all__ = [
-    "wrap", "spawn", "sample_field", "observe", "controller", "body_velocity",
-    "resolve_collisions", "substep", "metrics", "rollout", "evaluate",
+    "wrap", "spawn", "sample_field", "map_offset", "observe", "controller", "body_velocity",
+    "resolve_collisions", "substep", "metrics", "state_measures", "rollout", "evaluate",
 ]  # fmt: skip

@@ -35,6 +35,7 @@ from ..backend import ARCHES
 from ..config import (
     MAX_ROBOTS,
     SimConfig,
+    check_bool,
     check_choice,
     check_int,
     check_keys,
@@ -49,6 +50,8 @@ from .optimisers.de import DEConfig
 TOP_KEYS = ("name", "seed", "arenas", "runs", "repetitions", "retest_repetitions", "arch")
 AGGREGATES = ("min", "median", "mean")  # of a candidate's repetitions: its fitness
 RETEST_TABLES = ("crossval", "scalability", "behaviour")  # read by RetestConfig below
+# Tables of the follow-ups' re-tests, read by their own modules (study/ratios.py, robustness.py).
+FOLLOWUP_TABLES = ("ratios", "robustness")
 # Tables of the other commands, keyed by their flags (read by the command line, `--config`).
 COMMAND_TABLES = ("summary", "report", "animate", "bench")
 
@@ -175,7 +178,7 @@ class ExperimentConfig:
     def from_dict(cls, data: dict[str, Any], where: str = "experiment") -> ExperimentConfig:
         if not isinstance(data, dict):
             raise ValueError(f"{where}: expected a table of settings")
-        tables = ("sim", "de", "optimiser", *RETEST_TABLES, *COMMAND_TABLES)
+        tables = ("sim", "de", "optimiser", *RETEST_TABLES, *FOLLOWUP_TABLES, *COMMAND_TABLES)
         unknown = sorted(set(data) - {*TOP_KEYS, "aggregate"} - set(tables))
         if unknown:
             raise ValueError(
@@ -251,9 +254,14 @@ class RetestConfig:
     sizes: tuple[int, ...] = (5, 14, 50)  # scalability only
     duration: float | None = None  # None: the experiment's
     seed: int | None = None  # None: the experiment's
+    measures: bool = False  # behaviour only: also the behaviour measures (`sim.measures`)
 
     def __post_init__(self) -> None:
         check_choice("kind", self.kind, tuple(RETEST_DEFAULTS))
+        check_bool(f"{self.kind}.measures", self.measures)
+        if self.measures and self.kind != "behaviour":
+            fail(f"{self.kind}.measures", "false (only the behaviour recording has measures)",
+                 self.measures)  # fmt: skip
         check_int(f"{self.kind}.repetitions", self.repetitions)
         if self.arenas is not None:
             a = self.arenas if isinstance(self.arenas, list | tuple) else (self.arenas,)
