@@ -6,6 +6,7 @@ Bad input exits with status 2 and a one-line `error: ...` (no traceback).
 from __future__ import annotations
 
 import argparse
+import contextlib
 import math
 import signal
 import sys
@@ -16,6 +17,31 @@ from pathlib import Path
 from . import backend
 from .config import STUDY_DURATION, FieldError
 from .study import interrupts
+
+
+def _add_cluster(p: argparse.ArgumentParser) -> None:
+    g = p.add_argument_group("cluster", "run the work units on Dask workers (docs/cluster.md; "
+                             "pip install taichi-swarm[dask]); or a [cluster] table")  # fmt: skip
+    g.add_argument("--cluster", metavar="local:N", help="a local cluster of N worker "
+                   "processes, one thread each")  # fmt: skip
+    g.add_argument("--scheduler", metavar="ADDRESS", help="a running Dask scheduler, e.g. "
+                   "tcp://host:8786 (SSH, Slurm)")  # fmt: skip
+
+
+def _cluster_spec(args: argparse.Namespace, toml: str | None):
+    """Where the command's work units run: --cluster / --scheduler over the [cluster] table of
+    the TOML file; None: here, in this process."""
+    table = None
+    if toml:
+        from .config import load_toml
+
+        table = load_toml(toml).get("cluster")
+    if table is None and args.cluster is None and args.scheduler is None:
+        return None
+    from .study.cluster import ClusterSpec
+
+    return ClusterSpec.parse(args.cluster, args.scheduler, table, args.cpu_threads,
+                             where=f"{toml} [cluster]")  # fmt: skip
 
 
 def _add_arch(p: argparse.ArgumentParser) -> None:
@@ -113,33 +139,47 @@ def cmd_evolve(args: argparse.Namespace) -> int:
         seed=args.seed, arch=args.arch,
     )  # fmt: skip
     out = Path(args.out) if args.out else Path("runs") / exp.name
+    spec = _cluster_spec(args, args.config)
     from .sim.limits import check_fits
 
-    check_fits(exp.simulators())  # memory, before Taichi starts and before any file is written
+    if spec is None:  # a cluster checks each work unit's batch, on its workers
+        check_fits(exp.simulators())  # memory, before Taichi starts and before any file is written
     from .study.lock import experiment_lock
 
     with experiment_lock(out, "evolve"):  # a second writer is refused before Taichi starts
-        return _evolve(args, exp, out)
+        return _evolve(args, exp, out, spec)
 
 
-def _evolve(args: argparse.Namespace, exp, out: Path) -> int:
+def _evolve(args: argparse.Namespace, exp, out: Path, spec=None) -> int:
     with interrupts.deferred():  # imports Taichi: only once the input is checked
         from .study.evolve import run_evolution, saved_generations
         from .study.fsio import FileSystemError
         from .study.summary import format_summary, summarize
 
-        backend.init(exp.arch, cpu_threads=args.cpu_threads)
-    info = backend.backend_info()
+        if spec is None:  # on a cluster, Taichi starts in the workers only
+            backend.init(exp.arch, cpu_threads=args.cpu_threads)
+    if spec is None:
+        info = backend.backend_info()
+        where = f"backend {info['arch']} ({info['device']})"
+    else:
+        where = f"arch {exp.arch} on {spec.describe()}"
     print(f"experiment {exp.name!r}: arenas {list(exp.arenas)}, {exp.runs} runs, "
           f"{exp.de.generations} generations x {exp.de.population} candidates x "
           f"{exp.repetitions} repetitions of {exp.sim_config(exp.arenas[0]).duration:g} s; "
-          f"backend {info['arch']} ({info['device']}) -> {out}")  # fmt: skip
+          f"{where} -> {out}")  # fmt: skip
     t = time.perf_counter()
     try:
-        run_evolution(exp, out, resume=args.resume, overwrite=args.overwrite,
-                      show_progress=not args.quiet)  # fmt: skip
+        if spec is None:
+            run_evolution(exp, out, resume=args.resume, overwrite=args.overwrite,
+                          show_progress=not args.quiet)  # fmt: skip
+        else:
+            from .study import cluster
+
+            summary = cluster.evolve(exp, out, spec, resume=args.resume,
+                                     overwrite=args.overwrite,
+                                     show_progress=not args.quiet)  # fmt: skip
         print(f"evolution finished in {time.perf_counter() - t:.1f} s")
-        print(format_summary(summarize(out)))
+        print(format_summary(summarize(out) if spec is None else summary))
         interrupts.check()  # a signal whose exception Python swallowed still ends it here
     except BaseException as exc:
         signum = interrupts.caught() if interrupts.received() else None
@@ -200,19 +240,29 @@ def cmd_retest(args: argparse.Namespace) -> int:
     if args.command == "scalability":
         flags["sizes"] = tuple(args.sizes) if args.sizes else None
     rc = RetestConfig.load(args.command, args.config, **flags)
+    spec = _cluster_spec(args, args.config)
     exp = load_experiment(args.runs_dir)
     out = Path(args.out) if args.out else Path(args.runs_dir) / f"{args.command}.h5"
-    with writer_lock(args.runs_dir, args.command, out):  # refused at once, before Taichi starts
+    with writer_lock(args.runs_dir, args.command, out), contextlib.ExitStack() as stack:
         with interrupts.deferred():  # imports Taichi: only once the input is checked
             from .study.behaviour import record_behaviour
             from .study.retests import run_retest
 
-            info = backend.init(args.arch or exp.arch, cpu_threads=args.cpu_threads)
-        print(f"backend: {info['arch']} ({info['device']})")
+            if spec is None:
+                info = backend.init(args.arch or exp.arch, cpu_threads=args.cpu_threads)
+        units = None
+        if spec is None:
+            print(f"backend: {info['arch']} ({info['device']})")
+        else:  # the conditions run on the workers, Taichi starts only there
+            from .study.cluster import Units
+
+            units = stack.enter_context(Units(spec, args.arch or exp.arch))
+            print(f"cluster: {spec.describe()} (arch {args.arch or exp.arch})")
         if args.command == "behaviour":
-            record_behaviour(args.runs_dir, rc, out=out, overwrite=args.overwrite)
+            record_behaviour(args.runs_dir, rc, out=out, overwrite=args.overwrite, units=units)
         else:
-            run_retest(args.command, args.runs_dir, rc, out=out, overwrite=args.overwrite)
+            run_retest(args.command, args.runs_dir, rc, out=out, overwrite=args.overwrite,
+                       units=units)  # fmt: skip
     return 0
 
 
@@ -351,6 +401,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--overwrite", action="store_true", help="replace an existing experiment")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     _add_arch(p)
+    _add_cluster(p)
     p.set_defaults(func=cmd_evolve)
 
     p = sub.add_parser("summary", help="summarise an evolution experiment (re-tests, statistics)")
@@ -378,6 +429,7 @@ def build_parser() -> argparse.ArgumentParser:
         p.add_argument("--out", help=f"output file (default RUNS_DIR/{name}.h5)")
         p.add_argument("--overwrite", action="store_true", help="recompute a finished re-test")
         _add_arch(p)
+        _add_cluster(p)
         p.set_defaults(func=cmd_retest)
 
     p = sub.add_parser("calibrate", help="fit the model's drive mechanisms to logged fitness "

@@ -36,16 +36,18 @@ TRACES = {"mean_field": "f4", "order": "f4", "collisions": "i4"}
 
 
 def record_behaviour(runs_dir: str | Path, rc: RetestConfig, out: str | Path | None = None,
-                     overwrite: bool = False, echo=print) -> Path:  # fmt: skip
-    """Record every selected arena's best controller; a finished file is kept unless overwrite."""
+                     overwrite: bool = False, echo=print, units=None) -> Path:  # fmt: skip
+    """Record every selected arena's best controller; a finished file is kept unless overwrite.
+    `units`: a cluster's `study.cluster.Units` that records each arena (a work unit) and
+    returns its arrays; by default they stream from the simulator into the file here."""
     runs_dir = Path(runs_dir)
     path = Path(out) if out else runs_dir / "behaviour.h5"
     with writer_lock(runs_dir, "behaviour", path):
-        return _record_behaviour(runs_dir, rc, path, overwrite, echo)
+        return _record_behaviour(runs_dir, rc, path, overwrite, echo, units)
 
 
 def _record_behaviour(runs_dir: Path, rc: RetestConfig, path: Path, overwrite: bool,
-                      echo) -> Path:  # fmt: skip
+                      echo, units=None) -> Path:  # fmt: skip
     if path.exists() and not overwrite:
         echo(f"kept the finished behaviour recording {path} (--overwrite records it again)")
         for line in changed_sources(runs_dir, read_sources(path), path.name):
@@ -64,6 +66,11 @@ def _record_behaviour(runs_dir: Path, rc: RetestConfig, path: Path, overwrite: b
         cfg = exp.sim_config(arena)
         cfgs[arena] = cfg if rc.duration is None else cfg.replace(duration=float(rc.duration))
         check_fits([(cfgs[arena], R)])  # memory of every arena, before the first one runs
+    seeds = {a: retest_seeds(seed, "behaviour", arena_millimetres(a), 0, R) for a in arenas}
+    recorded = {}
+    if units is not None:  # every arena's arrays first, then the file as below
+        jobs = [(cfgs[a], best[a], seeds[a]) for a in arenas]
+        recorded = dict(zip(arenas, units(record_arena, jobs), strict=True))
     record_written(runs_dir, path)
     raw = sum(R * c.n_periods * (12 * c.n_robots + 12) for c in cfgs.values())  # uncompressed
     with atomic_file(path, size_hint=raw) as f:  # in memory unless huge: see h5io.atomic_file
@@ -73,7 +80,7 @@ def _record_behaviour(runs_dir: Path, rc: RetestConfig, path: Path, overwrite: b
             experiment_json=exp.to_json(),
             retest_json=json.dumps(rc.to_dict()),
             sources_json=json.dumps(sources, sort_keys=True),
-            **provenance(backend_info()),
+            **provenance(getattr(units, "backend", None) or backend_info()),
         )
         for arena in arenas:
             cfg = cfgs[arena]
@@ -82,16 +89,14 @@ def _record_behaviour(runs_dir: Path, rc: RetestConfig, path: Path, overwrite: b
             g.attrs.update(
                 run=ctl.run, evolution_fitness=ctl.fitness, sim_config_json=cfg.to_json()
             )
-            seeds = retest_seeds(seed, "behaviour", arena_millimetres(arena), 0, R)
-            _record(g, cfg, ctl, seeds)
+            _record(g, cfg, ctl, seeds[arena], recorded.get(arena))
     echo(format_behaviour(read_summary(path)))
     echo(f"written: {path}")
     return path
 
 
-def _record(g: h5py.Group, cfg, ctl, seeds: np.ndarray) -> None:
-    from ..sim.evaluate import simulator_for  # Taichi: the report reads this module without it
-
+def _record(g: h5py.Group, cfg, ctl, seeds: np.ndarray, recorded: dict | None = None) -> None:
+    """One arena's group: simulated here, streamed chunk by chunk, or `recorded` elsewhere."""
     R, T, N = len(seeds), cfg.n_periods, cfg.n_robots
     for name, size in (("repetition", R), ("period", T), ("robot", N), ("xy", 2), ("gene", 18)):
         scale(g, name, size)
@@ -113,6 +118,21 @@ def _record(g: h5py.Group, cfg, ctl, seeds: np.ndarray) -> None:
     for name, d in ds.items():
         for axis, dim in enumerate(dims.get(name, ("repetition", "period"))):
             d.dims[axis].attach_scale(g[dim])
+    if recorded is None:
+        fitness = _stream(cfg, ctl, seeds, ds)
+    else:
+        for name, d in ds.items():
+            d[...] = recorded[name]
+        fitness = recorded["fitness"]
+    write_array(g, "fitness", fitness, ("repetition",))
+
+
+def _stream(cfg, ctl, seeds: np.ndarray, ds: dict) -> np.ndarray:
+    """Simulate one controller on `seeds`, writing each chunk's records into `ds` (datasets or
+    arrays: positions, headings and TRACES); returns the fitness (R,)."""
+    from ..sim.evaluate import simulator_for  # Taichi: the report reads this module without it
+
+    R = len(seeds)
     sim = simulator_for(cfg, R)
     sim.reset(seeds)
     sim.set_controllers(np.repeat(ctl.genome[None], R, axis=0), ctl.reservoir)
@@ -125,7 +145,17 @@ def _record(g: h5py.Group, cfg, ctl, seeds: np.ndarray) -> None:
         for name in TRACES:
             ds[name][:, sl] = getattr(ch, name)
         fitness += ch.fitness_sum
-    write_array(g, "fitness", fitness / T, ("repetition",))
+    return fitness / cfg.n_periods
+
+
+def record_arena(cfg, ctl, seeds: np.ndarray) -> dict:
+    """One arena's recording as arrays (a cluster's work unit; `_record` writes them):
+    positions (R, T, N, 2), headings (R, T, N), TRACES (R, T) and fitness (R,)."""
+    R, T, N = len(seeds), cfg.n_periods, cfg.n_robots
+    out = {"positions": np.empty((R, T, N, 2), "f4"), "headings": np.empty((R, T, N), "f4")}
+    out.update({name: np.empty((R, T), dtype) for name, dtype in TRACES.items()})
+    out["fitness"] = _stream(cfg, ctl, seeds, out)
+    return out
 
 
 def read_sources(path: str | Path) -> dict[str, str] | None:

@@ -65,6 +65,7 @@ class ArenaRuns:
     reservoirs: np.ndarray
     de: DifferentialEvolution
     state: DEState | None = None
+    runs: tuple[int, ...] = ()  # the run indices of paths and reservoirs (all, or a unit's)
 
 
 def _read_for_resume(path: Path, exp: ExperimentConfig, a: ArenaRuns, k: int) -> dict:
@@ -87,7 +88,7 @@ def _read_for_resume(path: Path, exp: ExperimentConfig, a: ArenaRuns, k: int) ->
         same_model = False
     if not same_model:
         wrong.append("its model (sim_config_json) is another")
-    if not np.array_equal(d["reservoir"], a.reservoirs[k]):
+    if not np.array_equal(d["reservoir"], a.reservoirs[a.runs.index(k)]):
         wrong.append("its reservoir is another")
     sizes = (d["candidates"].shape[1:], d["candidate_fitness"].shape[2:])
     if sizes != ((exp.de.population, exp.de.n_genes), (exp.repetitions,)):
@@ -119,7 +120,8 @@ def run_evolution(
     exp: ExperimentConfig, out_dir: str | Path, resume: bool = False, overwrite: bool = False,
     show_progress: bool = True,
 ) -> Path:  # fmt: skip
-    """Run (or resume) the experiment into out_dir, holding its lock; returns out_dir."""
+    """Run (or resume) the experiment into out_dir, holding its lock; returns out_dir.
+    `study.cluster` runs the same experiment as units (`prepare_directory`, `evolve_unit`)."""
     out_dir = Path(out_dir)
     if resume and overwrite:
         raise FieldError("resume", "`resume` and `overwrite` exclude each other; choose one")
@@ -129,9 +131,33 @@ def run_evolution(
     return out_dir
 
 
+def prepare_directory(exp: ExperimentConfig, out_dir: str | Path, resume: bool = False,
+                      overwrite: bool = False) -> None:  # fmt: skip
+    """What `run_evolution` does before its first generation, without Taichi: every check
+    (and, for resume, every run file read and checked), then overwrite's removal and
+    experiment.json with its manifest. The caller holds out_dir's lock (a cluster's driver)."""
+    if resume and overwrite:
+        raise FieldError("resume", "`resume` and `overwrite` exclude each other; choose one")
+    _run_evolution(exp, Path(out_dir), resume, overwrite, False, prepare=True)
+
+
+def evolve_unit(exp: ExperimentConfig, out_dir: str | Path, arena: float, runs: range,
+                guard=None) -> dict:  # fmt: skip
+    """Evolve runs `runs` of one arena into out_dir (a cluster's work unit), continuing each from
+    its committed generations: the files a local run writes, bit for bit (timings aside: run k
+    depends only on the experiment seed and k). The driver holds out_dir's lock and wrote
+    experiment.json (`prepare_directory`); this writes only the unit's run files, and calls
+    `guard()` before every commit (it raises when the driver no longer owns out_dir)."""
+    t = time.perf_counter()
+    _run_evolution(exp, Path(out_dir), True, False, False, unit=(float(arena), runs), guard=guard)
+    return {"arena": float(arena), "runs": [runs.start, runs.stop],
+            "seconds": time.perf_counter() - t}  # fmt: skip
+
+
 def _run_evolution(
-    exp: ExperimentConfig, out_dir: Path, resume: bool, overwrite: bool, show_progress: bool
-) -> None:
+    exp: ExperimentConfig, out_dir: Path, resume: bool, overwrite: bool, show_progress: bool,
+    prepare: bool = False, unit: tuple[float, range] | None = None, guard=None,
+) -> None:  # fmt: skip
     existing = existing_outputs(out_dir)
     if existing and not (resume or overwrite):
         raise FieldError(
@@ -150,16 +176,18 @@ def _run_evolution(
                 "experiment.json lists: move these away, or choose another `out_dir`",
             )  # fmt: skip
     arenas = []
-    for arena in exp.arenas:
+    for arena in exp.arenas if unit is None else [unit[0]]:
         cfg = exp.sim_config(arena)
-        res = np.stack([reservoir(cfg, exp.seed, k) for k in range(exp.runs)])
-        arenas.append(ArenaRuns(arena, cfg, run_paths(out_dir, exp, arena), res,
-                                DifferentialEvolution(exp.de, exp.runs)))  # fmt: skip
+        ks = tuple(range(exp.runs) if unit is None else unit[1])
+        res = np.stack([reservoir(cfg, exp.seed, k) for k in ks])
+        paths = [run_paths(out_dir, exp, arena)[k] for k in ks]
+        arenas.append(ArenaRuns(arena, cfg, paths, res, DifferentialEvolution(exp.de, len(ks)),
+                                runs=ks))  # fmt: skip
     done = {}
     if resume:  # read and check everything before touching anything
         _check_resumable(out_dir, exp)
         for a in arenas:
-            for k, p in enumerate(a.paths):
+            for k, p in zip(a.runs, a.paths, strict=True):
                 if p.exists():
                     done[p] = _read_for_resume(p, exp, a, k)
         most = max((d["generations"] for d in done.values()), default=0)
@@ -168,14 +196,21 @@ def _run_evolution(
                 "generations", f"{out_dir} already holds {most} generations; resume with at "
                 f"least that many (asked for {exp.de.generations})",
             )  # fmt: skip
-    backend.ensure_init(exp.arch)
-    info = backend.backend_info()
+    if not prepare:
+        backend.ensure_init(exp.arch)
+        info = backend.backend_info()
     if overwrite and existing:
         remove_owned(out_dir)
     fsio.make_dirs(out_dir)
-    discard_temporaries(out_dir, [p for a in arenas for p in a.paths])  # a crash mid-commit
-    runs = [str(p.relative_to(out_dir)) for a in arenas for p in a.paths]
-    write_experiment(out_dir, exp, written=runs)  # lists the run files before they exist
+    if unit is None:
+        discard_temporaries(out_dir, [p for a in arenas for p in a.paths])  # a crash mid-commit
+        runs = [str(p.relative_to(out_dir)) for a in arenas for p in a.paths]
+        write_experiment(out_dir, exp, written=runs)  # lists the run files before they exist
+    else:  # a unit touches only its own files: other units are writing theirs
+        for p in (p for a in arenas for p in a.paths):
+            fsio.discard(fsio.temporary(p))
+    if prepare:
+        return
     g_start = min((done[p]["generations"] if p in done else 0
                    for a in arenas for p in a.paths), default=0)  # fmt: skip
     provenance = h5io.provenance(info)  # this segment's: resumes record their own
@@ -186,10 +221,12 @@ def _run_evolution(
     }  # fmt: skip
     P, R = exp.de.population, exp.repetitions
     for a in arenas:
-        for k, p in enumerate(a.paths):
+        for i, (k, p) in enumerate(zip(a.runs, a.paths, strict=True)):
+            if guard is not None:
+                guard()
             if p not in done or g_start == 0:
                 runlog.create(
-                    p, reservoir=a.reservoirs[k], population=P, genes=exp.de.n_genes,
+                    p, reservoir=a.reservoirs[i], population=P, genes=exp.de.n_genes,
                     repetitions=R, attrs={**attrs_common, "run": k,
                                           "sim_config_json": a.config.to_json()},
                     segment=provenance,
@@ -201,7 +238,7 @@ def _run_evolution(
                                      experiment_json=attrs_common["experiment_json"],
                                      de_config_json=attrs_common["de_config_json"])  # fmt: skip
         if g_start == 0:
-            a.state = a.de.init([de_generator(exp.seed, k) for k in range(exp.runs)])
+            a.state = a.de.init([de_generator(exp.seed, k) for k in a.runs])
         else:
             a.state = _state_from_runs([done[p] for p in a.paths], g_start)
     bar = _progress(exp, g_start, show_progress)
@@ -210,10 +247,10 @@ def _run_evolution(
         stats = []
         for a in arenas:
             interrupts.check()
-            _generation(exp, a, g)
+            _generation(exp, a, g, guard)
             stats.append((a.arena, float(np.max(a.state.best_fitness)),
                           float(np.mean(a.state.fitness))))  # fmt: skip
-        rate = len(arenas) * exp.runs * P * R / (time.perf_counter() - t_gen)
+        rate = sum(len(a.runs) for a in arenas) * P * R / (time.perf_counter() - t_gen)
         if bar is not None:
             bar.set_postfix_str(
                 " ".join(f"{L:g}m best={b:.3f} mean={m:.3f}" for L, b, m in stats)
@@ -224,21 +261,26 @@ def _run_evolution(
         bar.close()
     for a in arenas:
         for p in a.paths:
+            if guard is not None:
+                guard()
             runlog.mark_complete(p)
 
 
-def _generation(exp: ExperimentConfig, a: ArenaRuns, g: int) -> None:
-    """Ask, evaluate every run's candidates in one batched call, tell, commit each run."""
+def _generation(exp: ExperimentConfig, a: ArenaRuns, g: int, guard=None) -> None:
+    """Ask, evaluate every run's candidates in one batched call, tell, commit each run
+    (after `guard()`, if given)."""
     P, R, n = exp.de.population, exp.repetitions, exp.de.n_genes
     cands, a.state = a.de.ask(a.state)
-    seeds = spawn_seeds(exp.seed, PURPOSES["evolution"], range(exp.runs), g, P, R)
+    seeds = spawn_seeds(exp.seed, PURPOSES["evolution"], a.runs, g, P, R)
     t = time.perf_counter()
     fit = evaluate(
         a.config, cands.reshape(-1, n), np.repeat(a.reservoirs, P, axis=0),
         seeds.reshape(-1, R), reduce=None,
-    ).reshape(exp.runs, P, R)  # fmt: skip
+    ).reshape(len(a.runs), P, R)  # fmt: skip
     seconds = time.perf_counter() - t
     a.state = a.de.tell(a.state, cands, fit.min(axis=2))
+    if guard is not None:
+        guard()
     for k, path in enumerate(a.paths):
         row = {
             "candidates": cands[k], "candidate_fitness": fit[k], "seeds": seeds[k],

@@ -44,6 +44,7 @@ TOP_KEYS = ("name", "seed", "arenas", "runs", "repetitions", "retest_repetitions
 RETEST_TABLES = ("crossval", "scalability", "behaviour")  # read by RetestConfig below
 # Tables of the other commands, keyed by their flags (read by the command line, `--config`).
 COMMAND_TABLES = ("summary", "report", "animate", "bench")
+CLUSTER_TABLE = "cluster"  # where work units run (study.cluster.ClusterSpec); not a result
 
 
 @dataclass(frozen=True)
@@ -126,7 +127,7 @@ class ExperimentConfig:
     def from_dict(cls, data: dict[str, Any], where: str = "experiment") -> ExperimentConfig:
         if not isinstance(data, dict):
             raise ValueError(f"{where}: expected a table of settings")
-        tables = ("sim", "de", *RETEST_TABLES, *COMMAND_TABLES)
+        tables = ("sim", "de", *RETEST_TABLES, *COMMAND_TABLES, CLUSTER_TABLE)
         unknown = sorted(set(data) - set(TOP_KEYS) - set(tables))
         if unknown:
             raise ValueError(

@@ -14,7 +14,9 @@ free, so it is taken over with a one-line warning naming the dead owner. A lock 
 another host cannot be judged from here (flock does not reach across every network file
 system), so it is refused with a line saying which file to remove if that process is gone.
 The lock is re-entrant within a process, and its file is removed when it is released (with the
-directory, if the lock made it and it is empty).
+directory, if the lock made it and it is empty). Each holder also writes a random `token`: a
+cluster's work units, which run in other processes, check `owner(directory)["token"]` before every
+commit (`study.cluster`), so they write only while their driver holds the lock.
 """
 
 from __future__ import annotations
@@ -25,6 +27,7 @@ import errno
 import fcntl
 import json
 import os
+import secrets
 import socket
 import time
 import warnings
@@ -135,7 +138,8 @@ def _acquire(directory: Path, command: str) -> _Lock:
         warnings.warn(f"{directory}: taking over the stale lock of {describe(owner)}, which no "
                       f"longer runs{reused}", stacklevel=3)  # fmt: skip
     me = {"pid": os.getpid(), "host": socket.gethostname(), "command": command,
-          "since": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds")}  # fmt: skip
+          "since": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
+          "token": secrets.token_hex(16)}  # fmt: skip
     with contextlib.suppress(OSError):  # the name is for people; the flock is the lock
         os.ftruncate(fd, 0)
         os.pwrite(fd, json.dumps(me).encode(), 0)
@@ -179,6 +183,20 @@ def experiment_lock(directory: str | Path, command: str):
     finally:
         del _held[key]
         _release(lock)
+
+
+def owner(directory: str | Path) -> dict:
+    """The holder that `directory`'s lock file names now ({} if none, or unreadable): read
+    without locking, from any process or host that sees the directory."""
+    try:
+        return json.loads(fsio.read_bytes(Path(directory) / LOCK_FILE) or b"{}")
+    except (OSError, ValueError):
+        return {}
+
+
+def held_token(directory: str | Path) -> str:
+    """The token of the lock this process holds on `directory` (KeyError if it holds none)."""
+    return _owner(_held[_key(Path(directory))].fd).get("token", "")
 
 
 def inside(path: str | Path, directory: str | Path) -> bool:

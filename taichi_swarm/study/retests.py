@@ -45,12 +45,30 @@ def simulate(cfg, genome: np.ndarray, reservoir: np.ndarray, seeds: np.ndarray):
     return out.fitness, sim.get_state()[0]
 
 
-def crossval(exp: ExperimentConfig, best: dict[float, Controller], rc: RetestConfig) -> dict:
-    """fitness (controller arena, test arena, repetition) of every best controller everywhere.
+def run_here(fn, jobs: list[tuple]) -> list:
+    """[fn(*job) for job in jobs] in this process, checking for an interrupt before each: how a
+    re-test runs its conditions unless a cluster (`study.cluster.Units`) runs them."""
+    out = []
+    for job in jobs:
+        interrupts.check()
+        out.append(fn(*job))
+    return out
 
-    All controllers share each test arena's spawns and run in one batch per test arena."""
+
+def evaluate_condition(cfg, genomes: np.ndarray, reservoirs: np.ndarray,
+                       seeds: np.ndarray) -> np.ndarray:  # fmt: skip
+    """fitness (controllers, repetitions) of one batched re-test condition (a work unit)."""
     from ..sim.evaluate import evaluate  # Taichi: see `simulate`
 
+    return evaluate(cfg, genomes, reservoirs, seeds, reduce=None)
+
+
+def crossval(exp: ExperimentConfig, best: dict[float, Controller], rc: RetestConfig,
+             units=run_here) -> dict:  # fmt: skip
+    """fitness (controller arena, test arena, repetition) of every best controller everywhere.
+
+    All controllers share each test arena's spawns and run in one batch per test arena (one
+    work unit each: `units(fn, jobs)` runs them, here or on a cluster)."""
     seed = exp.seed if rc.seed is None else rc.seed
     tests = rc.arenas or exp.arenas
     ctrl = sorted(best)
@@ -61,16 +79,19 @@ def crossval(exp: ExperimentConfig, best: dict[float, Controller], rc: RetestCon
     fit = np.empty((len(ctrl), len(tests), rc.repetitions))
     seeds = np.empty((len(tests), rc.repetitions), dtype=np.uint64)
     for t, arena in enumerate(tests):
-        interrupts.check()
         seeds[t] = retest_seeds(seed, "crossval", arena_millimetres(arena), 0, rc.repetitions)
-        fit[:, t] = evaluate(_cfg(exp, arena, rc), genomes, reservoirs,
-                             np.tile(seeds[t], (len(ctrl), 1)), reduce=None)  # fmt: skip
+    jobs = [(_cfg(exp, arena, rc), genomes, reservoirs, np.tile(seeds[t], (len(ctrl), 1)))
+            for t, arena in enumerate(tests)]  # fmt: skip
+    for t, f in enumerate(units(evaluate_condition, jobs)):
+        fit[:, t] = f
     return {"fitness": fit, "seeds": seeds, "controller_arena": np.array(ctrl),
             "test_arena": np.array(tests, float)}  # fmt: skip
 
 
-def scalability(exp: ExperimentConfig, best: dict[float, Controller], rc: RetestConfig) -> dict:
-    """fitness (controller arena, n_robots, repetition) of each controller in its own arena."""
+def scalability(exp: ExperimentConfig, best: dict[float, Controller], rc: RetestConfig,
+                units=run_here) -> dict:  # fmt: skip
+    """fitness (controller arena, n_robots, repetition) of each controller in its own arena
+    (one work unit per controller: `units(fn, jobs)` runs them, here or on a cluster)."""
     seed = exp.seed if rc.seed is None else rc.seed
     ctrl = [a for a in sorted(best) if rc.arenas is None or a in rc.arenas]
     if not ctrl:
@@ -84,13 +105,26 @@ def scalability(exp: ExperimentConfig, best: dict[float, Controller], rc: Retest
     seeds = np.empty((len(ctrl), len(rc.sizes), R), dtype=np.uint64)
     for c, a in enumerate(ctrl):
         for n, N in enumerate(rc.sizes):
-            interrupts.check()
-            cfg = _cfg(exp, a, rc).replace(n_robots=N)
             seeds[c, n] = retest_seeds(seed, "scalability", arena_millimetres(a), N, R)
-            fit[c, n], pos = simulate(cfg, best[a].genome, best[a].reservoir, seeds[c, n])
-            final[c, n, :, :N] = pos
+    jobs = [([_cfg(exp, a, rc).replace(n_robots=N) for N in rc.sizes], best[a], seeds[c])
+            for c, a in enumerate(ctrl)]  # fmt: skip
+    for c, (f, positions) in enumerate(units(scale_controller, jobs)):
+        fit[c] = f
+        for n, N in enumerate(rc.sizes):
+            final[c, n, :, :N] = positions[n]
     return {"fitness": fit, "seeds": seeds, "final_positions": final,
             "controller_arena": np.array(ctrl), "n_robots": np.array(rc.sizes)}  # fmt: skip
+
+
+def scale_controller(cfgs: list, ctl: Controller, seeds: np.ndarray) -> tuple[np.ndarray, list]:
+    """One controller at each swarm size of `cfgs` on seeds (sizes, R): fitness (sizes, R)
+    and the final positions (R, N, 2) of each size (a work unit)."""
+    fit, final = np.empty(seeds.shape), []
+    for n, cfg in enumerate(cfgs):
+        interrupts.check()
+        fit[n], pos = simulate(cfg, ctl.genome, ctl.reservoir, seeds[n])
+        final.append(pos)
+    return fit, final
 
 
 def _cfg(exp: ExperimentConfig, arena: float, rc: RetestConfig):
@@ -144,9 +178,10 @@ def format_table(kind: str, result: dict, stats: list[dict]) -> str:
 
 def write(path: Path, kind: str, result: dict, exp: ExperimentConfig,
           best: dict[float, Controller], rc: RetestConfig, stats: list[dict],
-          sources: dict[str, str] | None = None) -> None:  # fmt: skip
-    """`crossval.h5` / `scalability.h5`: the fitness table, seeds, controllers, provenance, and
-    `sources_json`, the content hash of every run file it came from (`rundir.run_sources`)."""
+          sources: dict[str, str] | None = None, backend: dict | None = None) -> None:  # fmt: skip
+    """`crossval.h5` / `scalability.h5`: the fitness table, seeds, controllers, provenance (of
+    `backend`: what ran them, default this process's), and `sources_json`, the content hash of
+    every run file it came from (`rundir.run_sources`)."""
     dims = {"crossval": ("controller_arena", "test_arena", "repetition"),
             "scalability": ("controller_arena", "n_robots", "repetition")}[kind]  # fmt: skip
     with atomic_file(path) as f:
@@ -154,7 +189,7 @@ def write(path: Path, kind: str, result: dict, exp: ExperimentConfig,
                        created_time=now(), experiment_json=exp.to_json(),
                        retest_json=json.dumps(rc.to_dict()), statistics_json=json.dumps(stats),
                        sources_json=json.dumps(sources or {}, sort_keys=True),
-                       **provenance(backend_info()))  # fmt: skip
+                       **provenance(backend or backend_info()))  # fmt: skip
         for d in dims[:2]:
             f.create_dataset(d, data=result[d]).make_scale(d)
         write_array(f, "fitness", result["fitness"], dims)
@@ -175,16 +210,17 @@ def write(path: Path, kind: str, result: dict, exp: ExperimentConfig,
 
 
 def run_retest(kind: str, runs_dir: str | Path, rc: RetestConfig, out: str | Path | None = None,
-               overwrite: bool = False, echo=print) -> Path:  # fmt: skip
-    """Compute, write and print a crossval or scalability re-test; a finished one is kept."""
+               overwrite: bool = False, echo=print, units=None) -> Path:  # fmt: skip
+    """Compute, write and print a crossval or scalability re-test; a finished one is kept.
+    `units`: a cluster's `study.cluster.Units` to run the conditions on (default: here)."""
     runs_dir = Path(runs_dir)
     path = Path(out) if out else runs_dir / f"{kind}.h5"
     with writer_lock(runs_dir, kind, path):
-        return _run_retest(kind, runs_dir, rc, path, overwrite, echo)
+        return _run_retest(kind, runs_dir, rc, path, overwrite, echo, units)
 
 
 def _run_retest(kind: str, runs_dir: Path, rc: RetestConfig, path: Path, overwrite: bool,
-                echo) -> Path:  # fmt: skip
+                echo, units=None) -> Path:  # fmt: skip
     if path.exists() and not overwrite:
         kept = read_retest(path, kind)
         echo(f"kept the finished {kind} re-test {path} (--overwrite recomputes it)")
@@ -194,10 +230,10 @@ def _run_retest(kind: str, runs_dir: Path, rc: RetestConfig, path: Path, overwri
         return path
     exp, best = best_controllers(runs_dir)
     sources = run_sources(runs_dir, exp)  # what the controllers came from
-    result = (crossval if kind == "crossval" else scalability)(exp, best, rc)
+    result = (crossval if kind == "crossval" else scalability)(exp, best, rc, units or run_here)
     stats = statistics(kind, result, exp.sim_config(exp.arenas[0]).n_robots)
     record_written(runs_dir, path)
-    write(path, kind, result, exp, best, rc, stats, sources)
+    write(path, kind, result, exp, best, rc, stats, sources, getattr(units, "backend", None))
     echo(format_table(kind, result, stats))
     echo(f"written: {path}")
     return path

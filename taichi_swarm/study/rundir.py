@@ -54,6 +54,9 @@ def existing_outputs(out_dir: Path) -> list[Path]:
 # unlisted one), under the experiment's lock; experiment.json is replaced atomically each time.
 MANIFEST_KEY = "written_files"
 REPORT_SUFFIXES = (".png", ".pdf", ".svg")
+# A cluster's work unit holds `arena<L>/run<k>.h5.lock` while it writes that run (study.cluster);
+# a killed worker can leave one behind, which belongs to the experiment like a `.tmp` file.
+UNIT_LOCK_SUFFIX = ".lock"
 
 
 def _read_json(out_dir: Path) -> dict:
@@ -112,10 +115,11 @@ def record_written(out_dir: str | Path, *paths: str | Path) -> None:
 
 def foreign_files(out_dir: str | Path) -> list[str]:
     """Files in out_dir that its experiment did not write (not in its manifest, not the
-    temporary file of one, not the lock): what `evolve --overwrite` refuses to remove."""
+    temporary file or a cluster unit's lock file of one, not the lock): what `evolve
+    --overwrite` refuses to remove."""
     out_dir = Path(out_dir)
     owned = set(manifest(out_dir)) | {LOCK_FILE}
-    owned |= {f"{n}.tmp" for n in owned}
+    owned |= {f"{n}{suffix}" for n in owned for suffix in (".tmp", UNIT_LOCK_SUFFIX)}
     found = (str(p.relative_to(out_dir)) for p in out_dir.rglob("*") if not p.is_dir())
     return sorted(n for n in found if Path(n).as_posix() not in owned)
 
@@ -130,12 +134,13 @@ def discard_temporaries(out_dir: str | Path, also: list[Path] = ()) -> None:
 
 
 def remove_owned(out_dir: str | Path) -> None:
-    """Remove the files of the experiment's manifest (and their temporary files), then the
-    folders that became empty; experiment.json goes last."""
+    """Remove the files of the experiment's manifest (and their temporary and unit lock
+    files), then the folders that became empty; experiment.json goes last."""
     out_dir = Path(out_dir)
     names = manifest(out_dir)
     for name in sorted(names, key=lambda n: n == EXPERIMENT_FILE):
-        for path in (out_dir / name, fsio.temporary(out_dir / name)):
+        lock = out_dir / f"{name}{UNIT_LOCK_SUFFIX}"
+        for path in (out_dir / name, fsio.temporary(out_dir / name), lock):
             try:
                 path.unlink(missing_ok=True)
             except OSError as exc:
