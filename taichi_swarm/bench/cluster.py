@@ -71,7 +71,9 @@ def tiny_cluster(workers: int, out: str) -> dict:
             t = time.perf_counter()
             c.submit(_noop, pure=False).result()
             trips.append(time.perf_counter() - t)
-        c.run(_warm)  # both workers: Taichi started, kernels loaded, as after a first unit
+        for addr in c.scheduler_info()["workers"]:  # Taichi started, kernels loaded in each
+            c.submit(cluster._in_worker, _warm, "cpu", units.cpu_threads, workers=[addr],
+                     pure=False).result()  # fmt: skip
         statuses: list = []
         t = time.perf_counter()
         units_ = cluster.split(exp, units.workers)
@@ -86,10 +88,6 @@ def tiny_cluster(workers: int, out: str) -> dict:
 
 
 def _warm() -> None:
-    from .. import backend
-
-    if backend.arch() is None:
-        backend.init("cpu", cpu_threads=1)
     from ..config import SimConfig
     from ..sim.evaluate import evaluate
 

@@ -164,6 +164,18 @@ class _OneGPU:
         pass
 
 
+def _reachable(address: str) -> None:
+    """Raise OSError at once if a tcp:// address refuses connections, or after CONNECT_TIMEOUT
+    if it does not answer (other protocols are left to Dask)."""
+    if not address.startswith("tcp://"):
+        return
+    host, _, port = address[len("tcp://") :].rpartition(":")
+    if not port.isdigit():
+        raise ValueError(f"no port in {address!r}")
+    with socket.create_connection((host.strip("[]"), int(port)), timeout=CONNECT_TIMEOUT):
+        pass
+
+
 class Units:
     """A connected cluster: `units(fn, jobs)` runs fn(*job) for every job as work units (each
     in a worker with Taichi started on `arch`) and returns their results in order; `backend`
@@ -199,12 +211,16 @@ class Units:
             "distributed.scheduler.allowed-failures": max(spec.retries, 1),
         }))  # fmt: skip
         if spec.scheduler is not None:
+            address = spec.scheduler if "://" in spec.scheduler else f"tcp://{spec.scheduler}"
             try:
-                client = distributed.Client(spec.scheduler, timeout=CONNECT_TIMEOUT)
-            except (OSError, TimeoutError, ValueError) as exc:
+                _reachable(address)  # a closed port answers at once, not after Dask's retries
+                client = distributed.Client(address, timeout=CONNECT_TIMEOUT)
+            except Exception as exc:  # noqa: BLE001 - whatever answered, it is no scheduler
                 why = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+                if not isinstance(exc, OSError | TimeoutError | ValueError):
+                    why = f"what answers there is not a Dask scheduler: {type(exc).__name__}"
                 raise ValueError(
-                    f"--scheduler: cannot reach a Dask scheduler at {spec.scheduler} within "
+                    f"--scheduler: no Dask scheduler answers at {spec.scheduler} within "
                     f"{CONNECT_TIMEOUT} s ({why[:160]}); check the address, or start one "
                     "(docs/cluster.md)"
                 ) from None
@@ -284,9 +300,22 @@ def wait_all(units: Units, futures: list, tick, period: float = 0.5) -> list:
     return results
 
 
+_taichi_thread = None
+
+
 def _in_worker(fn, arch: str, cpu_threads: int | None, *args):
-    """fn(*args) in a worker process, Taichi started there first (once per process);
-    returns (result, the backend that ran it)."""
+    """fn(*args) in a worker process, Taichi started there first (once per process), on the
+    process's one Taichi thread (Taichi must run in the thread that started it, whatever
+    thread Dask runs the task in); returns (result, the backend that ran it)."""
+    global _taichi_thread
+    if _taichi_thread is None:
+        from concurrent.futures import ThreadPoolExecutor
+
+        _taichi_thread = ThreadPoolExecutor(1, thread_name_prefix="taichi")
+    return _taichi_thread.submit(_in_taichi_thread, fn, arch, cpu_threads, *args).result()
+
+
+def _in_taichi_thread(fn, arch: str, cpu_threads: int | None, *args):
     from .. import backend
 
     if backend.arch() is None:

@@ -85,42 +85,40 @@ def reference(tmp_path_factory) -> Path:
 
 
 @pytest.fixture(scope="module")
-def dask_cluster():
-    """A LocalCluster of 2 worker processes x 1 thread: its address and worker pids."""
-    import dask
-
-    with dask.config.set({"distributed.worker.multiprocessing-method": "spawn"}):
-        with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
-                                      dashboard_address=None, silence_logs=50) as lc:  # fmt: skip
-            yield lc
+def address():
+    """The scheduler of `--cluster local:2` (a LocalCluster of 2 worker processes x 1 thread,
+    spawned), which the tests' drivers reach as `--scheduler ADDRESS`."""
+    with cluster.Units(cluster.ClusterSpec.parse("local:2"), "cpu") as units:
+        assert units.cpu_threads == max(1, os.cpu_count() // 2)
+        yield units.client.scheduler.address
 
 
-def test_local_cluster_from_the_command_line_equals_a_local_run(tmp_path, reference):
+def test_a_local_cluster_from_the_command_line_equals_a_local_run(tmp_path, reference, address):
     out = tmp_path / "exp"
     proc = subprocess.run(
         [sys.executable, "-m", "taichi_swarm.cli", "evolve", *FLAGS, "--out", str(out),
-         "--cluster", "local:2", "--quiet"],
+         "--scheduler", address],
         capture_output=True, text=True, timeout=120,
     )  # fmt: skip
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert "2 work units (10 m runs 0-2, 30 m runs 0-2)" in proc.stdout
     assert "Evolution summary of 'default'" in proc.stdout
+    assert "5.0/5 gen" in proc.stderr  # one progress bar over all units
     assert_same_experiment(out, reference)
 
 
-def test_worker_killed_mid_unit_resumes_the_unit_from_its_last_generation(
-    tmp_path, reference, dask_cluster
-):
+def test_worker_killed_mid_unit_resumes_the_unit_from_its_last_generation(tmp_path, reference,
+                                                                         address):  # fmt: skip
     """Kill (SIGKILL, by pid) a worker while its unit runs, once the unit's runs hold a
     generation: Dask runs the unit again, it continues from the committed generations (a second
     provenance segment), and the data equal the uninterrupted local run's."""
     out = tmp_path / "exp"
-    spec = cluster.ClusterSpec(scheduler=dask_cluster.scheduler_address)
+    spec = cluster.ClusterSpec(scheduler=address)
     units = cluster.split(EXP, 2)
     killed: dict = {}
 
     def killer():
-        with distributed.Client(dask_cluster.scheduler_address, timeout=10) as client:
+        with distributed.Client(address, timeout=10) as client:
             pids = client.run(os.getpid)
             deadline = time.monotonic() + 60
             while time.monotonic() < deadline and not killed:
@@ -148,27 +146,27 @@ def test_worker_killed_mid_unit_resumes_the_unit_from_its_last_generation(
     assert_same_experiment(out, reference)
 
 
-def test_an_experiment_left_part_done_resumes_on_a_cluster(tmp_path, reference, dask_cluster):
+def test_an_experiment_left_part_done_resumes_on_a_cluster(tmp_path, reference, address):
     """What workers that all died leave (some generations of every run) `--resume` finishes on
     a cluster, equal to the uninterrupted run; resuming a finished one changes nothing."""
     out = tmp_path / "exp"
     run_evolution(EXP.with_overrides(generations=2), out, show_progress=False)
-    spec = cluster.ClusterSpec(scheduler=dask_cluster.scheduler_address)
+    spec = cluster.ClusterSpec(scheduler=address)
     cluster.evolve(EXP, out, spec, resume=True, show_progress=False, echo=lambda s: None)
     assert_same_experiment(out, reference)
 
 
-def test_retests_on_a_cluster_equal_local_ones(tmp_path, reference, dask_cluster):
+def test_retests_on_a_cluster_equal_local_ones(tmp_path, reference, address):
     import shutil
 
     out = tmp_path / "exp"
     shutil.copytree(reference, out)
     for name in ("crossval.h5", "scalability.h5", "behaviour.h5"):
         (out / name).unlink(missing_ok=True)
-    spec = cluster.ClusterSpec(scheduler=dask_cluster.scheduler_address)
+    spec = cluster.ClusterSpec(scheduler=address)
     quiet = lambda s: None  # noqa: E731
     for kind in ("crossval", "scalability", "behaviour"):
-        rc = RetestConfig.load(kind, repetitions=2, duration=3.0, sizes=(2, 5))
+        rc = RetestConfig.load(kind, repetitions=2, sizes=(14,))  # the kernels evolution built
         here, there = tmp_path / f"{kind}-here.h5", tmp_path / f"{kind}-there.h5"
         with cluster.Units(spec, "cpu") as units:
             if kind == "behaviour":
@@ -207,7 +205,8 @@ def test_wrong_scheduler_fails_fast_with_one_line_and_writes_nothing(tmp_path):
     assert time.monotonic() - t < 30
     assert proc.returncode == 2
     lines = proc.stderr.strip().splitlines()
-    assert len(lines) == 1 and lines[0].startswith("error: --scheduler: cannot reach"), lines
+    want = f"error: --scheduler: no Dask scheduler answers at tcp://127.0.0.1:{port} within 10 s"
+    assert len(lines) == 1 and lines[0].startswith(want), lines
     assert "Traceback" not in proc.stderr
     assert not out.exists() and not list(tmp_path.iterdir())
 
