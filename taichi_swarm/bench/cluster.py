@@ -41,9 +41,27 @@ def _tiny_local(out: str) -> dict:
     backend.init("cpu")
     exp = ExperimentConfig().with_overrides(**TINY)
     t_init = time.perf_counter() - t
+    _warm()
     t = time.perf_counter()
     run_evolution(exp, out, show_progress=False)
-    return {"init_s": t_init, "evolve_s": time.perf_counter() - t, "rss_mib": _rss_mib()}
+    wall = time.perf_counter() - t
+    return {"init_s": t_init, "evolve_s": wall, "evaluate_s": _evaluate_seconds(out, exp),
+            "rss_mib": _rss_mib()}  # fmt: skip
+
+
+def _evaluate_seconds(out, exp, units=None) -> list[float]:
+    """Per unit (default: per arena, all runs), the evaluation seconds its run files log."""
+    import h5py
+
+    from ..study.rundir import run_paths
+
+    out = Path(out)
+    units = units or [(L, 0, exp.runs) for L in exp.arenas]
+    secs = []
+    for L, a, _ in units:
+        with h5py.File(run_paths(out, exp, L)[a], "r") as f:
+            secs.append(float(f["evolution/evaluation_seconds"][()].sum()))
+    return secs
 
 
 def _noop() -> int:
@@ -84,6 +102,7 @@ def tiny_cluster(workers: int, out: str) -> dict:
     return {"workers": workers, "units": len(units_), "startup_s": t_start,
             "first_task_with_taichi_s": first, "noop_round_trip_ms": 1e3 * float(np.median(trips)),
             "evolve_s": wall, "unit_s": [s["seconds"] for s in statuses],
+            "unit_evaluate_s": _evaluate_seconds(out, exp, units_),
             "worker_rss_mib": sorted(rss.values()), "driver_rss_mib": _rss_mib()}  # fmt: skip
 
 
@@ -125,10 +144,11 @@ def per_core_rate(swarms: int, duration: float = 600.0) -> dict:
     res = np.repeat(rng.uniform(-1, 1, (1, *cfg.reservoir_shape)), swarms, axis=0)
     seeds = np.arange(swarms, dtype=np.uint64)[:, None]
     evaluate(cfg.replace(duration=2.0), g, res, seeds, reduce=None)  # compile, warm
-    t = time.perf_counter()
+    t, cpu = time.perf_counter(), time.process_time()
     evaluate(cfg, g, res, seeds, reduce=None)
-    s = time.perf_counter() - t
-    return {"swarms": swarms, "duration_s": duration, "seconds": s, "evals_per_s": swarms / s}
+    s, cpu = time.perf_counter() - t, time.process_time() - cpu
+    return {"swarms": swarms, "duration_s": duration, "seconds": s, "cpu_seconds": cpu,
+            "evals_per_s": swarms / s, "evals_per_cpu_s": swarms / cpu}  # fmt: skip
 
 
 def main(argv=None) -> None:
@@ -136,11 +156,12 @@ def main(argv=None) -> None:
     p.add_argument("--workers", type=int, default=2)
     p.add_argument("--out", help="write the numbers as JSON here")
     args = p.parse_args(argv)
-    result = {}
+    result = {"load_average_before": os.getloadavg()}
     with tempfile.TemporaryDirectory() as tmp:
         result["one_process"] = in_fresh_process(_tiny_local, str(Path(tmp) / "local"))
         result["cluster"] = tiny_cluster(args.workers, str(Path(tmp) / "cluster"))
     result["per_core"] = [in_fresh_process(per_core_rate, s) for s in (50, 1000)]
+    result["load_average_after"] = os.getloadavg()
     result["tiny"] = {k: list(v) if isinstance(v, tuple) else v for k, v in TINY.items()}
     print(json.dumps(result, indent=1))
     if args.out:
