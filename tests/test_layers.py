@@ -99,7 +99,8 @@ def test_the_layers_exist():
 
 
 @pytest.mark.parametrize("argv", [["--help"], ["evolve", "--runs", "0"], ["crossval", "/nowhere"],
-                                  ["report", "/nowhere"], ["bench", "--swarms", "0"]])  # fmt: skip
+                                  ["report", "/nowhere"], ["bench", "--swarms", "0"],
+                                  ["evolve", "--cluster", "local:x"]])  # fmt: skip
 def test_checks_and_help_do_not_import_taichi(argv):
     code = (
         "import sys\nfrom taichi_swarm import cli\n"

@@ -225,7 +225,14 @@ class Units:
                     "(docs/cluster.md)"
                 ) from None
             self._stack.enter_context(client)
-            self.workers = max(1, len(client.scheduler_info().get("workers", {})))
+            workers = client.scheduler_info().get("workers", {})
+            self.workers = max(1, len(workers))
+            threads = sorted({w.get("nthreads", 1) for w in workers.values()} - {1})
+            if threads:
+                warnings.warn(f"{spec.scheduler}: workers with {threads[-1]} threads run one "
+                              "unit at a time each (Taichi runs on one thread per process); "
+                              "start them with --nthreads 1 and more --nworkers",
+                              stacklevel=2)  # fmt: skip
         elif spec.local is not None:
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")  # "port 8787 in use" and the like

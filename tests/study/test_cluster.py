@@ -223,6 +223,37 @@ def test_a_unit_of_another_driver_writes_nothing(tmp_path):
         assert sorted(p.name for p in out.rglob("*")) == before
 
 
+def test_unit_locks_keep_a_second_copy_of_a_unit_waiting(tmp_path):
+    """A second copy of a unit (one Dask took for lost) waits while the first holds its runs'
+    locks, and stops when its driver no longer owns the experiment; the lock files go."""
+    paths = [tmp_path / "arena10" / "run0.h5", tmp_path / "arena10" / "run1.h5"]
+    got, stop = [], threading.Event()
+
+    def guard():
+        if stop.is_set():
+            raise cluster.Superseded("superseded")
+
+    def second_copy():
+        try:
+            with cluster.unit_locks(paths, guard, poll=0.01):
+                got.append("locked")
+        except cluster.Superseded:
+            got.append("superseded")
+
+    with cluster.unit_locks(paths[1:], guard):
+        thread = threading.Thread(target=second_copy)
+        thread.start()
+        time.sleep(0.3)
+        assert got == [] and thread.is_alive()
+        stop.set()
+        thread.join(10)
+    assert got == ["superseded"]
+    stop.clear()
+    second_copy()
+    assert got == ["superseded", "locked"]
+    assert not list(tmp_path.rglob("*.lock"))
+
+
 def test_split_follows_the_worker_count():
     assert cluster.split(EXP, 1) == [(10.0, 0, 3), (30.0, 0, 3)]
     assert cluster.split(EXP, 4) == [(10.0, 0, 2), (10.0, 2, 3), (30.0, 0, 2), (30.0, 2, 3)]
