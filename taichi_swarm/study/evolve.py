@@ -75,6 +75,7 @@ class ArenaRuns:
     paths: list[Path]
     reservoirs: np.ndarray
     opt: Optimiser
+    runs: tuple[int, ...] = ()  # the run indices of paths and reservoirs (all, or a unit's)
 
 
 def _read_for_resume(path: Path, exp: ExperimentConfig, a: ArenaRuns, k: int) -> dict:
@@ -97,7 +98,7 @@ def _read_for_resume(path: Path, exp: ExperimentConfig, a: ArenaRuns, k: int) ->
         same_model = False
     if not same_model:
         wrong.append("its model (sim_config_json) is another")
-    if not np.array_equal(d["reservoir"], a.reservoirs[k]):
+    if not np.array_equal(d["reservoir"], a.reservoirs[a.runs.index(k)]):
         wrong.append("its reservoir is another")
     sizes = (d["candidates"].shape[1:], d["candidate_fitness"].shape[2:])
     if sizes != ((exp.population, exp.n_genes), (exp.repetitions,)):
@@ -146,7 +147,8 @@ def run_evolution(
     exp: ExperimentConfig, out_dir: str | Path, resume: bool = False, overwrite: bool = False,
     show_progress: bool = True,
 ) -> Path:  # fmt: skip
-    """Run (or resume) the experiment into out_dir, holding its lock; returns out_dir."""
+    """Run (or resume) the experiment into out_dir, holding its lock; returns out_dir.
+    `study.cluster` runs the same experiment as units (`prepare_directory`, `evolve_unit`)."""
     out_dir = Path(out_dir)
     if resume and overwrite:
         raise FieldError("resume", "`resume` and `overwrite` exclude each other; choose one")
@@ -156,9 +158,33 @@ def run_evolution(
     return out_dir
 
 
+def prepare_directory(exp: ExperimentConfig, out_dir: str | Path, resume: bool = False,
+                      overwrite: bool = False) -> None:  # fmt: skip
+    """What `run_evolution` does before its first generation, without Taichi: every check
+    (and, for resume, every run file read and checked), then overwrite's removal and
+    experiment.json with its manifest. The caller holds out_dir's lock (a cluster's driver)."""
+    if resume and overwrite:
+        raise FieldError("resume", "`resume` and `overwrite` exclude each other; choose one")
+    _run_evolution(exp, Path(out_dir), resume, overwrite, False, prepare=True)
+
+
+def evolve_unit(exp: ExperimentConfig, out_dir: str | Path, arena: float, runs: range,
+                guard=None) -> dict:  # fmt: skip
+    """Evolve runs `runs` of one arena into out_dir (a cluster's work unit), continuing each from
+    its committed generations: the files a local run writes, bit for bit (timings aside: run k
+    depends only on the experiment seed and k). The driver holds out_dir's lock and wrote
+    experiment.json (`prepare_directory`); this writes only the unit's run files, and calls
+    `guard()` before every commit (it raises when the driver no longer owns out_dir)."""
+    t = time.perf_counter()
+    _run_evolution(exp, Path(out_dir), True, False, False, unit=(float(arena), runs), guard=guard)
+    return {"arena": float(arena), "runs": [runs.start, runs.stop],
+            "seconds": time.perf_counter() - t}  # fmt: skip
+
+
 def _run_evolution(
-    exp: ExperimentConfig, out_dir: Path, resume: bool, overwrite: bool, show_progress: bool
-) -> None:
+    exp: ExperimentConfig, out_dir: Path, resume: bool, overwrite: bool, show_progress: bool,
+    prepare: bool = False, unit: tuple[float, range] | None = None, guard=None,
+) -> None:  # fmt: skip
     existing = existing_outputs(out_dir)
     if existing and not (resume or overwrite):
         raise FieldError(
@@ -177,16 +203,18 @@ def _run_evolution(
                 "experiment.json lists: move these away, or choose another `out_dir`",
             )  # fmt: skip
     arenas = []
-    for arena in exp.arenas:
+    for arena in exp.arenas if unit is None else [unit[0]]:
         cfg = exp.sim_config(arena)
-        res = np.stack([reservoir(cfg, exp.seed, k) for k in range(exp.runs)])
-        opt = optimisers.make(exp.optimiser_name, exp.opt, exp.runs, exp.n_genes)
-        arenas.append(ArenaRuns(arena, cfg, run_paths(out_dir, exp, arena), res, opt))
+        ks = tuple(range(exp.runs) if unit is None else unit[1])
+        res = np.stack([reservoir(cfg, exp.seed, k) for k in ks])
+        paths = [run_paths(out_dir, exp, arena)[k] for k in ks]
+        opt = optimisers.make(exp.optimiser_name, exp.opt, len(ks), exp.n_genes)
+        arenas.append(ArenaRuns(arena, cfg, paths, res, opt, runs=ks))
     done = {}
     if resume:  # read and check everything before touching anything
         _check_resumable(out_dir, exp)
         for a in arenas:
-            for k, p in enumerate(a.paths):
+            for k, p in zip(a.runs, a.paths, strict=True):
                 if p.exists():
                     done[p] = _read_for_resume(p, exp, a, k)
         most = max((d["generations"] for d in done.values()), default=0)
@@ -198,7 +226,7 @@ def _run_evolution(
     g_start = min((done[p]["generations"] if p in done else 0
                    for a in arenas for p in a.paths), default=0)  # fmt: skip
     for a in arenas:  # the optimisers' states, before any file is touched (a replay may fail)
-        rngs = [de_generator(exp.seed, k) for k in range(exp.runs)]
+        rngs = [de_generator(exp.seed, k) for k in a.runs]
         if g_start == 0:
             a.opt.start(rngs)
         else:
@@ -208,14 +236,21 @@ def _run_evolution(
             desc = (np.stack([r["descriptors"][:g_start] for r in rows], axis=1)
                     if a.opt.needs_descriptors else None)  # fmt: skip
             a.opt.resume(rngs, rows, g_start, fit, desc, a.paths)
-    backend.ensure_init(exp.arch)
-    info = backend.backend_info()
+    if not prepare:
+        backend.ensure_init(exp.arch)
+        info = backend.backend_info()
     if overwrite and existing:
         remove_owned(out_dir)
     fsio.make_dirs(out_dir)
-    discard_temporaries(out_dir, [p for a in arenas for p in a.paths])  # a crash mid-commit
-    runs = [str(p.relative_to(out_dir)) for a in arenas for p in a.paths]
-    write_experiment(out_dir, exp, written=runs)  # lists the run files before they exist
+    if unit is None:
+        discard_temporaries(out_dir, [p for a in arenas for p in a.paths])  # a crash mid-commit
+        runs = [str(p.relative_to(out_dir)) for a in arenas for p in a.paths]
+        write_experiment(out_dir, exp, written=runs)  # lists the run files before they exist
+    else:  # a unit touches only its own files: other units are writing theirs
+        for p in (p for a in arenas for p in a.paths):
+            fsio.discard(fsio.temporary(p))
+    if prepare:
+        return
     provenance = h5io.provenance(info)  # this segment's: resumes record their own
     opt_attr = arenas[0].opt.config_attr
     opt_json = (json.dumps(exp.de.to_dict()) if exp.optimiser is None
@@ -229,10 +264,12 @@ def _run_evolution(
     P, R = exp.population, exp.repetitions
     for a in arenas:
         layout = None if exp.optimiser is None else runlog.optimiser_layout(a.opt.row_datasets())
-        for k, p in enumerate(a.paths):
+        for i, (k, p) in enumerate(zip(a.runs, a.paths, strict=True)):
+            if guard is not None:
+                guard()
             if p not in done or g_start == 0:
                 runlog.create(
-                    p, reservoir=a.reservoirs[k], population=P, genes=exp.n_genes,
+                    p, reservoir=a.reservoirs[i], population=P, genes=exp.n_genes,
                     repetitions=R, attrs={**attrs_common, "run": k,
                                           "sim_config_json": a.config.to_json()},
                     segment=provenance, layout=layout, sizes=a.opt.row_sizes(),
@@ -249,9 +286,9 @@ def _run_evolution(
         stats = []
         for a in arenas:
             interrupts.check()
-            _generation(exp, a, g)
+            _generation(exp, a, g, guard)
             stats.append((a.arena, float(np.max(a.opt.best_fitness)), a.opt.progress()))
-        rate = len(arenas) * exp.runs * P * R / (time.perf_counter() - t_gen)
+        rate = sum(len(a.runs) for a in arenas) * P * R / (time.perf_counter() - t_gen)
         if bar is not None:
             bar.set_postfix_str(
                 " ".join(f"{L:g}m best={b:.3f} mean={m:.3f}" for L, b, m in stats)
@@ -262,15 +299,19 @@ def _run_evolution(
         bar.close()
     for a in arenas:
         for p in a.paths:
+            if guard is not None:
+                guard()
             runlog.mark_complete(p)
 
 
-def _generation(exp: ExperimentConfig, a: ArenaRuns, g: int) -> None:
-    """Ask, evaluate every run's candidates in one batched call, tell, commit each run."""
+def _generation(exp: ExperimentConfig, a: ArenaRuns, g: int, guard=None) -> None:
+    """Ask, evaluate every run's candidates in one batched call, tell, commit each run
+    (after `guard()`, if given)."""
     P, R, n = exp.population, exp.repetitions, exp.n_genes
     opt = a.opt
     cands = opt.ask()
-    seeds = spawn_seeds(exp.seed, PURPOSES["evolution"], range(exp.runs), g, P, R)
+    K = len(a.runs)
+    seeds = spawn_seeds(exp.seed, PURPOSES["evolution"], a.runs, g, P, R)
     t = time.perf_counter()
     args = (a.config, cands.reshape(-1, n), np.repeat(a.reservoirs, P, axis=0),
             seeds.reshape(-1, R))  # fmt: skip
@@ -278,14 +319,16 @@ def _generation(exp: ExperimentConfig, a: ArenaRuns, g: int) -> None:
     if opt.needs_descriptors:  # MAP-Elites: the behaviour measures of every repetition too
         names = tuple(exp.optimiser.descriptors)
         fit, measures = evaluate(*args, reduce=None, measures=names)
-        fit = fit.reshape(exp.runs, P, R)
-        descriptors = pick_descriptors(fit, {m: measures[m].reshape(exp.runs, P, R)
+        fit = fit.reshape(K, P, R)
+        descriptors = pick_descriptors(fit, {m: measures[m].reshape(K, P, R)
                                              for m in names}, names)  # fmt: skip
     else:
-        fit = evaluate(*args, reduce=None).reshape(exp.runs, P, R)
+        fit = evaluate(*args, reduce=None).reshape(K, P, R)
     seconds = time.perf_counter() - t
     agg = aggregate(fit, exp.aggregate)
     opt.tell(cands, agg, descriptors)
+    if guard is not None:
+        guard()
     for k, path in enumerate(a.paths):
         row = {
             "candidates": cands[k], "candidate_fitness": fit[k], "seeds": seeds[k],

@@ -54,6 +54,7 @@ RETEST_TABLES = ("crossval", "scalability", "behaviour")  # read by RetestConfig
 FOLLOWUP_TABLES = ("ratios", "robustness")
 # Tables of the other commands, keyed by their flags (read by the command line, `--config`).
 COMMAND_TABLES = ("summary", "report", "animate", "bench")
+CLUSTER_TABLE = "cluster"  # where work units run (study.cluster.ClusterSpec); not a result
 
 
 @dataclass(frozen=True)
@@ -178,7 +179,8 @@ class ExperimentConfig:
     def from_dict(cls, data: dict[str, Any], where: str = "experiment") -> ExperimentConfig:
         if not isinstance(data, dict):
             raise ValueError(f"{where}: expected a table of settings")
-        tables = ("sim", "de", "optimiser", *RETEST_TABLES, *FOLLOWUP_TABLES, *COMMAND_TABLES)
+        tables = ("sim", "de", "optimiser", *RETEST_TABLES, *FOLLOWUP_TABLES, *COMMAND_TABLES,
+                  CLUSTER_TABLE)  # fmt: skip
         unknown = sorted(set(data) - {*TOP_KEYS, "aggregate"} - set(tables))
         if unknown:
             raise ValueError(
