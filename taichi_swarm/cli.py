@@ -42,7 +42,13 @@ def cmd_bench(args: argparse.Namespace) -> int:
     for name in ("duration", "ref_duration", "growth_work", "memory_duration"):
         if not getattr(args, name) > 0:
             raise ValueError(f"--{name.replace('_', '-')}: expected a positive number")
-    from .bench.speed import DEFAULT_CASES, environment, format_environment, run_bench
+    from .bench.speed import (
+        DEFAULT_CASES,
+        environment,
+        format_environment,
+        noise_cost,
+        run_bench,
+    )  # fmt: skip
 
     suites = set(args.suite)
     if "all" in suites:
@@ -73,6 +79,12 @@ def cmd_bench(args: argparse.Namespace) -> int:
                 f"{pre.taichi_evals_per_s / kin.taichi_evals_per_s:.0%} of the kinematic "
                 f"model's {kin.taichi_evals_per_s:.1f} (timed back to back)"
             )
+            pair = noise_cost(rows, name)
+            if pair:
+                plain, noisy = pair
+                print(f"{name}'s model with sensor noise: {noisy.taichi_evals_per_s:.1f} evals/s, "
+                      f"{noisy.taichi_evals_per_s / plain.taichi_evals_per_s:.0%} of the "
+                      f"noiseless {plain.taichi_evals_per_s:.1f} (target: >= 85 %)")  # fmt: skip
         payload.update(duration_seconds=args.duration, ref_duration_seconds=ref_duration,
                        rows=[dataclasses.asdict(r) for r in rows])  # fmt: skip
     if "growth" in suites:

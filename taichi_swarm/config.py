@@ -22,6 +22,13 @@ LANDSCAPES = ("circle", "linear", "bimodal", "map")
 CONTROLLERS = ("original", "paper")
 NEIGHBOUR_SEARCHES = ("auto", "all_pairs", "grid")
 ORDER_NEIGHBOURS = ("all", "perceived")
+# Sensor noise sigmas (distance m, heading rad, field 0-255) of SPEC-followups section B: the
+# follow-up's Sensors.py ("simulation", which swaps the first two) and its logs ("measured").
+NOISE_PROFILES = {
+    "simulation": (0.004624489, 0.043254122, 12.75),
+    "measured": (0.043254122, 0.004624489, 12.75),
+}
+DROPOUT = 26 / 1339  # the logged fraction of missing quadrant readings (SPEC-followups B)
 # "auto" uses the uniform grid for swarms of more robots than this: at and below it all pairs are
 # as fast or faster (measured crossover, docs/model.md); the results are the same either way.
 GRID_THRESHOLD = 50
@@ -92,6 +99,52 @@ def check_choice(name: str, value: Any, choices: tuple[str, ...]) -> str:
     return value
 
 
+def check_nested_keys(data: Any, known: set[str], where: str) -> None:
+    """Like `check_keys` for a nested table (`[sim.noise]`): the error names `where.key`."""
+    if not isinstance(data, dict):
+        fail(where, "a table of settings", data)
+    unknown = sorted(set(data) - known)
+    if unknown:
+        raise FieldError(f"{where}.{unknown[0]}",
+                         f"unknown key; accepted: {', '.join(sorted(known))}")  # fmt: skip
+
+
+@dataclass(frozen=True)
+class SensorNoise:
+    """The real Thymios' sensor noise (SPEC-followups section B, docs/model.md "Reality gap"),
+    applied to the 9 raw readings in this order: additive Gaussian (sigma), 8-bit quantisation
+    round(v / R * 255) R / 255 over R = sensor_range, 2 pi, field_max, then per-quadrant dropout
+    (reads sensor_range and 0 rad). None for a sigma takes the profile's."""
+
+    profile: str = "simulation"  # the sigmas of NOISE_PROFILES
+    distance_sigma: float | None = None  # m
+    heading_sigma: float | None = None  # rad
+    field_sigma: float | None = None  # field units (0 .. field_max)
+    quantise: bool = True  # 8-bit readings
+    dropout: float = DROPOUT  # probability that a quadrant's reading is lost, per period
+
+    def __post_init__(self) -> None:
+        check_choice("noise.profile", self.profile, tuple(NOISE_PROFILES))
+        for name in ("distance_sigma", "heading_sigma", "field_sigma"):
+            if getattr(self, name) is not None:
+                check_non_negative(f"noise.{name}", getattr(self, name))
+        check_bool("noise.quantise", self.quantise)
+        if not (is_number(self.dropout) and 0 <= self.dropout <= 1):
+            fail("noise.dropout", "a probability in [0, 1]", self.dropout)
+
+    @property
+    def sigmas(self) -> tuple[float, float, float]:
+        """(distance m, heading rad, field) sigmas, the overrides applied."""
+        base = NOISE_PROFILES[self.profile]
+        given = (self.distance_sigma, self.heading_sigma, self.field_sigma)
+        return tuple(float(b if g is None else g) for b, g in zip(base, given, strict=True))
+
+    @classmethod
+    def from_dict(cls, data: Any, where: str = "noise") -> SensorNoise:
+        check_nested_keys(data, {f.name for f in dataclasses.fields(cls)}, where)
+        return cls(**data)
+
+
 @dataclass(frozen=True)
 class SimConfig:
     """The model of SPEC.md sections 1-4. Lengths in m, times in s, angles in rad.
@@ -134,6 +187,12 @@ class SimConfig:
     heading_noise: float = 0.0  # rad/sqrt(s): heading random walk, sigma sqrt(dt) z per substep
     contact_friction: float = 0.0  # mu: a robot touching another (centres < 2r + collision_margin
     # at the substep's start) realises only (1 - mu) of its forward motion in that substep
+    # The real Thymios (SPEC-followups section B, docs/model.md "Reality gap"): wheel speeds
+    # drive_scale (v + speed_offset -+ turn_gain omega wheel_base / 2), before the clip; the
+    # CrazyThymio scripts use 0.2 and 2.75 (hetero, adaptive) or 0.25 and 2 (baseline).
+    drive_scale: float = 1.0
+    turn_gain: float = 1.0
+    noise: SensorNoise | None = None  # [sim.noise]: sensor noise of the real robots; None: exact
     # Controller (SPEC section 4)
     controller: str = "original"  # one of CONTROLLERS
     # Heterogeneous swarms (SPEC-followups section A): robots 0 .. groups[0] - 1 form group 0,
@@ -156,6 +215,10 @@ class SimConfig:
         object.__setattr__(self, "bimodal_peaks", tuple(self.bimodal_peaks))
         if isinstance(self.groups, list):
             object.__setattr__(self, "groups", tuple(self.groups))
+        if isinstance(self.noise, dict):
+            object.__setattr__(self, "noise", SensorNoise.from_dict(self.noise))
+        if self.noise is not None and not isinstance(self.noise, SensorNoise):
+            fail("noise", "a table of sensor-noise settings, or unset", self.noise)
         for name in (
             "arena_size", "cell_size", "field_max", "robot_radius", "max_speed", "wheel_base",
             "max_wheel_speed", "dt", "control_period", "duration", "sensor_range",
@@ -198,6 +261,8 @@ class SimConfig:
         if self.body_wheel_base is not None:
             check_positive("body_wheel_base", self.body_wheel_base)
         check_non_negative("heading_noise", self.heading_noise)
+        check_positive("drive_scale", self.drive_scale)
+        check_non_negative("turn_gain", self.turn_gain)
         if not (is_number(self.contact_friction) and 0 <= self.contact_friction < 1):
             fail("contact_friction", "a number in [0, 1)", self.contact_friction)
         if len(self.bimodal_centres) != len(self.bimodal_peaks) or not all(
@@ -351,4 +416,5 @@ __all__ = [
     "ORDER_NEIGHBOURS",
     "GENOME_SIZE", "STUDY_DURATION", "FieldError", "fail", "is_int", "is_number", "check_int",
     "check_positive", "check_non_negative", "check_bool", "check_choice", "MAX_ROBOTS",
+    "SensorNoise", "NOISE_PROFILES", "DROPOUT",
 ]  # fmt: skip

@@ -200,6 +200,14 @@ def format_table(rows: list[BenchRow], env: dict) -> str:
 
 
 PRESET_CASE = (1500, 14)  # where a preset's model is timed beside the kinematic one
+NOISY = "+noise"  # suffix of a preset's model with the real sensors' noise ([sim.noise] defaults)
+
+
+def noise_cost(rows: list[BenchRow], name: str) -> tuple[BenchRow, BenchRow] | None:
+    """A preset's (noiseless, noisy) rows of `run_bench`, timed back to back; None if absent."""
+    plain = [r for r in rows if r.model == name]
+    noisy = [r for r in rows if r.model == name + NOISY]
+    return (plain[-1], noisy[-1]) if plain and noisy else None
 
 
 def run_bench(
@@ -207,12 +215,15 @@ def run_bench(
     progress=print, presets: dict[str, dict] | None = None, preset_case=PRESET_CASE,
 ) -> list[BenchRow]:  # fmt: skip
     """Run every (S, N) case and print the table; then each preset's model (name -> SimConfig
-    overrides) at preset_case (S, N) beside the kinematic model there, timed back to back (no
+    overrides) at preset_case (S, N) beside the kinematic model there, and the same model with
+    the real sensors' noise (name + NOISY: the cost of the noise), timed back to back (no
     reference: it is the kinematic model's). Taichi must be initialised."""
     rows = []
     plan = [(S, N, ("kinematic", {}), ref_duration) for S, N in cases]
     for name, sim in (presets or {}).items():
         plan += [(*preset_case, ("kinematic", {}), None), (*preset_case, (name, sim), None)]
+        if "noise" not in sim:  # the preset's model again with the default [sim.noise]
+            plan.append((*preset_case, (name + NOISY, {**sim, "noise": {}}), None))
     for S, N, model, ref_d in plan:
         row = bench_case(S, N, duration=duration, ref_duration=ref_d, model=model)
         row.model = model[0]

@@ -14,6 +14,7 @@ from typing import Any, NamedTuple
 import taichi as ti
 
 from ..config import N_HIDDEN, N_INPUTS, SimConfig
+from . import noise
 from .fastmath import sigmoid, softplus
 
 PI = math.pi
@@ -45,10 +46,18 @@ Params = ti.types.struct(
     body_wheel_base=ti.f32,  # the wheel base that turns the body
     heading_step=ti.f32,  # heading_noise * sqrt(dt): sd of one substep's heading change, rad
     contact_keep=ti.f32,  # 1 - contact_friction
+    drive_scale=ti.f32,  # the real robots' drive (SPEC-followups B): wheel speed scale s
+    turn_gain=ti.f32,  # and the gain k on the turn term of the wheel speeds
+    noise_d=ti.f32,  # sensor noise sigmas: distance m, heading rad, field (0 if noise is off)
+    noise_h=ti.f32,
+    noise_g=ti.f32,
+    quantise=ti.i32,  # 1: 8-bit readings
+    dropout=ti.i32,  # a quadrant's reading is lost when its 16-bit uniform is below this
 )
 
 
 def make_params(cfg: SimConfig):
+    sig = cfg.noise.sigmas if cfg.noise is not None else (0.0, 0.0, 0.0)
     return Params(
         n=cfg.n_robots, substeps=cfg.substeps, iterations=cfg.collision_iterations,
         L=cfg.arena_size, r=cfg.robot_radius, dt=cfg.dt, max_speed=cfg.max_speed,
@@ -59,6 +68,9 @@ def make_params(cfg: SimConfig):
         order_all=int(cfg.order_neighbours == "all"), efficiency=cfg.wheel_efficiency,
         body_wheel_base=cfg.turning_wheel_base,
         heading_step=cfg.heading_noise * math.sqrt(cfg.dt), contact_keep=1 - cfg.contact_friction,
+        drive_scale=cfg.drive_scale, turn_gain=cfg.turn_gain, noise_d=sig[0], noise_h=sig[1],
+        noise_g=sig[2], quantise=int(cfg.noise is not None and cfg.noise.quantise),
+        dropout=noise.threshold(cfg.noise.dropout) if cfg.noise is not None else 0,
     )  # fmt: skip
 
 
@@ -107,6 +119,7 @@ class Flags:
     use_grid: bool = False  # the general kernel only
     heading_noise: bool = False  # heading_noise > 0: off compiles no hashing at all
     contact_friction: bool = False  # contact_friction > 0: off compiles no contact test
+    sensor_noise: bool = False  # cfg.noise set: the readings pass through `noisy_reading`
 
 
 class GridScratch(NamedTuple):
@@ -187,8 +200,11 @@ def body_velocity(a, p: ti.template()):
     defaults, 1 and wheel_base, both are exact no-ops: the kinematic model bit for bit.)"""
     v = p.max_speed * a[0]
     w = p.max_turn * (2.0 * a[1] - 1.0)
-    vl = ti.math.clamp(v + p.offset - w * p.wheel_base * 0.5, -p.max_wheel, p.max_wheel)
-    vr = ti.math.clamp(v + p.offset + w * p.wheel_base * 0.5, -p.max_wheel, p.max_wheel)
+    w_k = w * p.turn_gain  # the real robots' drive: s (v + offset -+ k w b / 2); 1, 1 exact
+    vl = ti.math.clamp(p.drive_scale * (v + p.offset - w_k * p.wheel_base * 0.5), -p.max_wheel,
+                       p.max_wheel)  # fmt: skip
+    vr = ti.math.clamp(p.drive_scale * (v + p.offset + w_k * p.wheel_base * 0.5), -p.max_wheel,
+                       p.max_wheel)  # fmt: skip
     vl *= p.efficiency
     vr *= p.efficiency
     return ti.math.vec2((vl + vr) * 0.5, (vr - vl) / p.body_wheel_base)
@@ -219,3 +235,41 @@ def task_swarms(task, n_swarms, tasks):
     first = ti.cast(ti.cast(task, ti.i64) * n_swarms // tasks, ti.i32)
     last = ti.cast(ti.cast(task + 1, ti.i64) * n_swarms // tasks, ti.i32)
     return first, last
+
+
+@ti.func
+def quantised(v, r, on):
+    """v rounded to a multiple of r / 255 (the 8-bit readings over a range r) where on; no
+    clipping. A multiplication by 255 / r, not a division (the same in float64, NumPy)."""
+    return ti.select(on != 0, ti.floor(v * (255.0 / r) + 0.5) * (r / 255.0), v)
+
+
+@ti.func
+def noisy_reading(h, d, hq, g, p: ti.template()):
+    """The real sensors' readings (SPEC-followups B) of one robot in one period: true distances
+    d (4,) m, relative headings hq (4,) rad and field g -> the same three, noisy. h is the
+    robot's step key (`noise.at_step` of its stream at the period): Gaussian noise, 8-bit
+    quantisation over the ranges (sensor_range, 2 pi, field_max), then per-quadrant dropout
+    (sensor_range and 0 rad). Selects and integer hashing only: the lanes still vectorise."""
+    on = p.quantise
+    for q in ti.static(range(4)):
+        dn = noisy_value(d[q], h, noise.CHANNEL_DISTANCE + q, p.noise_d, p.sensor_range, on)
+        hn = noisy_value(hq[q], h, noise.CHANNEL_BEARING + q, p.noise_h, TWO_PI, on)
+        gone = lost(h, q, p.dropout)
+        d[q] = ti.select(gone, p.sensor_range, dn)
+        hq[q] = ti.select(gone, 0.0, hn)
+    return d, hq, noisy_value(g, h, noise.CHANNEL_FIELD, p.noise_g, p.field_max, on)
+
+
+@ti.func
+def noisy_value(v, h, channel: ti.template(), sigma, r, on):
+    """One reading v with Gaussian noise sigma from `channel` of the step key h, then (where
+    on != 0) on the 8-bit grid of range r. Scalars, not Params: loads from the struct inside a
+    lane loop keep LLVM from vectorising it."""
+    return quantised(v + sigma * noise.normal8_at(h, channel), r, on)
+
+
+@ti.func
+def lost(h, q: ti.template(), threshold):
+    """Whether quadrant q's reading is lost (dropout below threshold) at the step key h."""
+    return noise.uniform_at(h, noise.CHANNEL_DROPOUT + q // 2, q % 2) < threshold

@@ -42,6 +42,7 @@ from .kernels_common import (
     controller,
     field_at,
     load_weights,
+    noisy_reading,
     task_swarms,
     vec9,
     wrap,
@@ -57,7 +58,8 @@ def sense_radius(p: ti.template()):
 
 @ti.func
 def sense(s, i, pos: ti.template(), head: ti.template(), grid: ti.template(), p: ti.template(),
-          traces: ti.template(), use_grid: ti.template(), cells: ti.template()):  # fmt: skip
+          traces: ti.template(), use_grid: ti.template(), cells: ti.template(),
+          sensor_noise: ti.template(), keys: ti.template(), period):  # fmt: skip
     """Robot i's inputs and record terms from the current state.
 
     Returns a 12-vector: the 9 inputs s of SPEC section 3, then G(p_i), phi_i and the number of
@@ -67,7 +69,8 @@ def sense(s, i, pos: ti.template(), head: ti.template(), grid: ti.template(), p:
     -lx <= ly < lx, and so on round the circle, each edge going to the quadrant it opens
     (`neighbours.see`). use_grid: candidates from the grid `neighbours.build` made in
     cells = (cell_start, cell_items, ...) with cells of side
-    neighbours.cell_side(sense_radius(p)); otherwise all robots.
+    neighbours.cell_side(sense_radius(p)); otherwise all robots. sensor_noise: the inputs
+    are the readings of `noisy_reading` at (keys[s], robot i, period) (G stays true).
     """
     pi = pos[s, i]
     th = head[s, i]
@@ -78,6 +81,8 @@ def sense(s, i, pos: ti.template(), head: ti.template(), grid: ti.template(), p:
         traces, use_grid, neighbours.cell_side(sense_radius(p)), cells[CELL_START],
         cells[CELL_ITEMS],
     )  # fmt: skip
+    dv = ti.Vector([0.0, 0.0, 0.0, 0.0])  # raw readings (m, rad) for the sensor noise
+    hv = ti.Vector([0.0, 0.0, 0.0, 0.0])
     out = ti.Vector.zero(ti.f32, 12)
     g = field_at(grid, pi.x, pi.y, p)
     cx = c
@@ -96,7 +101,16 @@ def sense(s, i, pos: ti.template(), head: ti.template(), grid: ti.template(), p:
             seen += 1
         out[qq] = 2.0 * dq / p.sensor_range - 1.0  # d - 1 at the default 2 m range
         out[4 + qq] = hq / PI
+        dv[qq] = dq
+        hv[qq] = hq
     out[8] = g / p.field_half - 1.0
+    if ti.static(sensor_noise):
+        hk = noise.at_step(noise.stream(keys[s, 0], keys[s, 1], i), period)
+        dn, hn, gn = noisy_reading(hk, dv, hv, g, p)
+        for qq in ti.static(range(4)):
+            out[qq] = 2.0 * dn[qq] / p.sensor_range - 1.0
+            out[4 + qq] = hn[qq] / PI
+        out[8] = gn / p.field_half - 1.0
     out[9] = g
     if ti.static(traces):
         if p.order_all:  # every robot closer than order_radius (SPEC section 3)
@@ -185,6 +199,7 @@ def rollout_swarm(
     record_every, paper: ti.template(), walls: ti.template(), traces: ti.template(),
     record: ti.template(), use_grid: ti.template(), cells: ti.template(),
     heading_noise: ti.template(), keys: ti.template(), clock, contact: ti.template(),
+    sensor_noise: ti.template(),
 ):  # fmt: skip
     """One swarm through n_periods periods (the body of `rollout`)."""
     w1, w2, wo = load_weights(s, wres, wout)
@@ -200,8 +215,10 @@ def rollout_swarm(
             neighbours.build(
                 s, pos, p.n, h, cells[CELL_START], cells[CELL_ITEMS], cells[ROBOT_CELL]
             )
+        period = clock + k
         for i in range(p.n):
-            o = sense(s, i, pos, head, grid, p, traces, use_grid, cells)
+            o = sense(s, i, pos, head, grid, p, traces, use_grid, cells, sensor_noise, keys,
+                      period)  # fmt: skip
             x = vec9(0.0)
             for m in ti.static(range(N_INPUTS)):
                 x[m] = o[m]
@@ -262,6 +279,7 @@ def rollout(
     keys: U32Array2D,
     clock: ti.i32,
     contact: ti.template(),
+    sensor_noise: ti.template(),
 ):
     """Advance every swarm by n_periods controller periods starting at global period t0.
 
@@ -272,7 +290,8 @@ def rollout(
     results as all pairs), with its scratch arrays cell_start (S, K^2 + 1), cell_items (S, N),
     robot_cell (S, N), near (S, N, MAX_NEAR + 1) i32 and ref (S, N) vec2; any shape when off.
     heading_noise: keys (S, 2) u32 are the swarms' stream keys and clock the periods since
-    their reset at this launch's first period (`noise`).
+    their reset at this launch's first period (`noise`). sensor_noise: the readings pass
+    through `kernels_common.noisy_reading`.
     """
     n_swarms = pos.shape[0]
     ti.loop_config(block_dim=32)
@@ -283,7 +302,7 @@ def rollout(
                           collisions, rec_pos, rec_head, p, n_periods, t0, record_every,
                           paper, walls, traces, record, use_grid,
                           (cell_start, cell_items, robot_cell, near, ref), heading_noise, keys,
-                          clock, contact)  # fmt: skip
+                          clock, contact, sensor_noise)  # fmt: skip
 
 
 @ti.kernel
@@ -316,7 +335,8 @@ def observe(
                 neighbours.build(s, pos, p.n, h, cell_start, cell_items, robot_cell)
             w1, w2, wo = load_weights(s, wres, wout)
             for i in range(p.n):
-                o = sense(s, i, pos, head, grid, p, False, use_grid, (cell_start, cell_items))
+                o = sense(s, i, pos, head, grid, p, False, use_grid, (cell_start, cell_items),
+                          False, cell_start, 0)  # fmt: skip
                 x = vec9(0.0)
                 for m in ti.static(range(N_INPUTS)):
                     x[m] = o[m]
@@ -337,5 +357,5 @@ def run(
         launch.mean_field, launch.order, launch.collisions, launch.rec_pos, launch.rec_head, p,
         launch.n_periods, launch.t0, launch.record_every, launch.tasks, flags.paper, flags.walls,
         flags.traces, flags.record, *scratch, flags.use_grid, flags.heading_noise,
-        launch.noise_keys, launch.clock, flags.contact_friction,
+        launch.noise_keys, launch.clock, flags.contact_friction, flags.sensor_noise,
     )  # fmt: skip

@@ -38,6 +38,7 @@ from .kernels_common import (
     body_velocity,
     field_at,
     load_weights,
+    noisy_reading,
     task_swarms,
     wrap,
 )  # fmt: skip
@@ -54,9 +55,11 @@ def lanes(n_robots: int) -> int:
 
 @ti.func
 def sense_lanes(px, py, th, c, sn, grid: ti.template(), p: ti.template(), nc: ti.template(),
-                traces: ti.template()):  # fmt: skip
+                traces: ti.template(), hk, sensor_noise: ti.template()):  # fmt: skip
     """Every lane's inputs xs (9, nc), field value G (nc,), order term Phi (nc,) and count of
-    robots j > i closer than 2r + margin (nc,); the last two only with traces."""
+    robots j > i closer than 2r + margin (nc,); the last two only with traces. sensor_noise:
+    the readings pass through `noisy_reading` with the lanes' step keys hk (nc,) u32 (G stays
+    true)."""
     range2 = p.sensor_range * p.sensor_range
     coll2 = (2.0 * p.r + p.coll_margin) * (2.0 * p.r + p.coll_margin)
     big = range2 + 1.0
@@ -98,8 +101,14 @@ def sense_lanes(px, py, th, c, sn, grid: ti.template(), p: ti.template(), nc: ti
         for qq in ti.static(range(4)):
             found = bj[qq, i] >= 0
             k = ti.max(bj[qq, i], 0)
-            xs[qq, i] = ti.select(found, 2.0 * ti.sqrt(bd[qq, i]) / p.sensor_range - 1.0, 1.0)
-            xs[4 + qq, i] = ti.select(found, wrap(th[k] - th[i]) / PI, 0.0)
+            if ti.static(sensor_noise):
+                # raw readings (m, rad) here; `noisy_reading` and the scaling follow
+                xs[qq, i] = ti.select(found, ti.sqrt(bd[qq, i]), p.sensor_range)
+                xs[4 + qq, i] = ti.select(found, wrap(th[k] - th[i]), 0.0)
+            else:
+                xs[qq, i] = ti.select(found, 2.0 * ti.sqrt(bd[qq, i]) / p.sensor_range - 1.0,
+                                      1.0)  # fmt: skip
+                xs[4 + qq, i] = ti.select(found, wrap(th[k] - th[i]) / PI, 0.0)
             if ti.static(traces):
                 cx += ti.select(found, c[k], 0.0)
                 sy += ti.select(found, sn[k], 0.0)
@@ -113,6 +122,15 @@ def sense_lanes(px, py, th, c, sn, grid: ti.template(), p: ti.template(), nc: ti
     for i in range(nc):
         g[i] = field_at(grid, px[i], py[i], p)
         xs[8, i] = g[i] / p.field_half - 1.0
+    if ti.static(sensor_noise):
+        for i in range(nc):  # a lane loop of its own, without the field's ndarray loads
+            d = ti.Vector([xs[0, i], xs[1, i], xs[2, i], xs[3, i]])
+            hq = ti.Vector([xs[4, i], xs[5, i], xs[6, i], xs[7, i]])
+            d, hq, gi = noisy_reading(hk[i], d, hq, g[i], p)
+            for qq in ti.static(range(4)):
+                xs[qq, i] = 2.0 * d[qq] / p.sensor_range - 1.0
+                xs[4 + qq, i] = hq[qq] / PI
+            xs[8, i] = gi / p.field_half - 1.0
     return xs, g, phi, close
 
 
@@ -198,10 +216,11 @@ def rollout_swarm_small(
     p: ti.template(), n_periods, t0, record_every, nc: ti.template(), paper: ti.template(),
     walls: ti.template(), traces: ti.template(), record: ti.template(),
     heading_noise: ti.template(), keys: ti.template(), clock, contact: ti.template(),
+    sensor_noise: ti.template(),
 ):  # fmt: skip
     w1, w2, wo = load_weights(s, wres, wout)
     streams = ti.Vector([ti.u32(0)] * nc)  # each robot's noise stream: lane loops touch no ndarray
-    if ti.static(heading_noise):
+    if ti.static(heading_noise or sensor_noise):
         key_lo = keys[s, 0]
         key_hi = keys[s, 1]
         for i in range(nc):
@@ -221,7 +240,12 @@ def rollout_swarm_small(
             si, ci = sincos(th[i])
             sn[i] = si
             c[i] = ci
-        xs, g, phi, close = sense_lanes(px, py, th, c, sn, grid, p, nc, traces)
+        hk = ti.Vector([ti.u32(0)] * nc)  # the lanes' step keys of this period's sensor noise
+        if ti.static(sensor_noise):
+            for i in range(nc):
+                hk[i] = noise.at_step(streams[i], clock + k)
+        xs, g, phi, close = sense_lanes(px, py, th, c, sn, grid, p, nc, traces, hk,
+                                        sensor_noise)  # fmt: skip
         vb, wb = act_lanes(xs, w1, w2, wo, p, nc, paper)
         g_sum = 0.0  # ascending i, as kernels_general.rollout
         phi_sum = 0.0
@@ -304,6 +328,7 @@ def rollout_small(
     keys: U32Array2D,
     clock: ti.i32,
     contact: ti.template(),
+    sensor_noise: ti.template(),
 ):
     """`kernels_general.rollout` for N <= nc <= MAX_SMALL (same arguments, less the scratch arrays);
     tasks as there (`kernels_common.task_swarms`)."""
@@ -314,7 +339,7 @@ def rollout_small(
             rollout_swarm_small(s, pos, head, wout, wres, grid, fit, mean_field, order,
                                 collisions, rec_pos, rec_head, p, n_periods, t0, record_every,
                                 nc, paper, walls, traces, record, heading_noise, keys,
-                                clock, contact)  # fmt: skip
+                                clock, contact, sensor_noise)  # fmt: skip
 
 
 def run(arrays: SwarmArrays, lane_width: int, p, launch: Launch, flags: Flags) -> None:
@@ -324,5 +349,5 @@ def run(arrays: SwarmArrays, lane_width: int, p, launch: Launch, flags: Flags) -
         launch.mean_field, launch.order, launch.collisions, launch.rec_pos, launch.rec_head, p,
         launch.n_periods, launch.t0, launch.record_every, launch.tasks, lane_width, flags.paper,
         flags.walls, flags.traces, flags.record, flags.heading_noise, launch.noise_keys,
-        launch.clock, flags.contact_friction,
+        launch.clock, flags.contact_friction, flags.sensor_noise,
     )  # fmt: skip

@@ -10,7 +10,12 @@ and their Irwin-Hall sum, centred and scaled to unit variance, is the normal dev
 variance, tails cut at +-2 sqrt(3) = 3.46 sigma, and integer arithmetic only, so the robot
 loops of the lanes kernel still vectorise (no libm call).
 
-Channels: 0 heading noise (per substep). Steps count substeps since `Simulator.reset`.
+Channels: 0 heading noise (step = substeps since `Simulator.reset`); the sensor noise of
+SPEC-followups section B (step = control periods since the reset): 1-4 the distances d0-d3,
+5-8 the headings h0-h3, 9 the field g (`normal8_at`: one hash, four 8-bit uniforms, as the
+readings are 8-bit anyway), 10-11 the dropouts of quadrants 0-1 and 2-3 (16-bit uniforms, two
+per hash). A `normal` uses channel words 2c, 2c + 1, the others word 2c, so no two channels
+share a hash.
 """
 
 import math
@@ -19,6 +24,12 @@ import numpy as np
 import taichi as ti
 
 CHANNEL_HEADING = 0
+CHANNEL_DISTANCE = 1  # + quadrant
+CHANNEL_BEARING = 5  # + quadrant (the neighbour's relative heading)
+CHANNEL_FIELD = 9
+CHANNEL_DROPOUT = 10  # + quadrant // 2; quadrant % 2 picks the 16-bit half
+UNIFORM_BITS = 16  # a dropout uniform is one half of a hash
+_SCALE8 = 1.0 / 256.0
 _M1, _M2 = 0x7FEB352D, 0x846CA68B
 _SCALE = 1.0 / 65536.0
 _SQRT3 = math.sqrt(3.0)
@@ -48,9 +59,43 @@ def stream(lo, hi, robot):
 
 
 @ti.func
+def at_step(robot_stream, step):
+    """The key of one step of a robot's `stream`: shared by that step's channels (`normal_at`,
+    `uniform_at`), so a period's draws hash the step once."""
+    return lowbias32(robot_stream ^ ti.cast(step, ti.u32))
+
+
+@ti.func
 def normal(robot_stream, step, channel):
     """A unit normal deviate (f32) at (step, channel) of a robot's `stream` (u32)."""
-    h = lowbias32(robot_stream ^ ti.cast(step, ti.u32))
+    return normal_at(at_step(robot_stream, step), channel)
+
+
+@ti.func
+def uniform_at(h, channel, half: ti.template()):
+    """A uniform integer in [0, 2^16) (i32), half 0 (low) or 1 (high) of one hash at a channel
+    of a step key `at_step`: u < `threshold(p)` has probability p to within 2^-17."""
+    x = lowbias32(h ^ (ti.cast(channel, ti.u32) * ti.u32(2)))
+    if ti.static(half == 1):
+        x = x >> ti.u32(16)
+    return ti.cast(x & ti.u32(0xFFFF), ti.i32)
+
+
+@ti.func
+def normal8_at(h, channel):
+    """A unit normal deviate (f32) from one hash at a channel of a step key `at_step`: the
+    Irwin-Hall sum of its four bytes, uniforms (k + 1/2) / 256 (variance 1 - 2^-16, tails
+    +-2 sqrt(3), on a lattice of 0.0068 sigma: finer than the 8-bit readings it perturbs)."""
+    a = lowbias32(h ^ (ti.cast(channel, ti.u32) * ti.u32(2)))
+    u = ((a & ti.u32(0xFF)) + ((a >> ti.u32(8)) & ti.u32(0xFF)) + ((a >> ti.u32(16)) & ti.u32(0xFF))
+         + (a >> ti.u32(24)))  # fmt: skip
+    # via i32 (u < 1021): a signed conversion, which SIMD units have, unlike the unsigned one
+    return (ti.cast(ti.cast(u, ti.i32), ti.f32) * _SCALE8 + 2.0 * _SCALE8 - 2.0) * _SQRT3
+
+
+@ti.func
+def normal_at(h, channel):
+    """A unit normal deviate (f32) at a channel of a step key `at_step`."""
     c = ti.cast(channel, ti.u32) * ti.u32(2)
     a = lowbias32(h ^ c)
     b = lowbias32(h ^ (c + ti.u32(1)))
@@ -84,3 +129,36 @@ def normal_np(keys: np.ndarray, robots, step, channel: int) -> np.ndarray:
             x = _lowbias32_np(h ^ word)
             total = total + (x & np.uint32(0xFFFF)) + (x >> np.uint32(16))
     return (total * _SCALE + 2.0 * _SCALE - 2.0) * _SQRT3
+
+
+def _step_np(keys: np.ndarray, robots, step) -> np.ndarray:
+    keys = np.asarray(keys, dtype=np.uint32)
+    lo, hi = keys[:, 0, None], keys[:, 1, None]
+    robots = np.asarray(robots, dtype=np.uint32)
+    with np.errstate(over="ignore"):
+        h = _lowbias32_np(_lowbias32_np(_lowbias32_np(lo) ^ hi) ^ robots)
+        return _lowbias32_np(h ^ np.uint32(step))
+
+
+def _hash_np(keys, robots, step, channel: int) -> np.ndarray:
+    h = _step_np(keys, robots, step)
+    with np.errstate(over="ignore"):
+        return _lowbias32_np(h ^ np.uint32(2 * channel))
+
+
+def uniform_np(keys: np.ndarray, robots, step, channel: int, half: int) -> np.ndarray:
+    """`uniform_at` in NumPy: integers in [0, 2^16) (S, N) int64, as `normal_np`."""
+    x = _hash_np(keys, robots, step, channel)
+    return ((x >> np.uint32(16 * half)) & np.uint32(0xFFFF)).astype(np.int64)
+
+
+def normal8_np(keys: np.ndarray, robots, step, channel: int) -> np.ndarray:
+    """`normal8_at` in NumPy, float64 (S, N), as `normal_np`."""
+    x = _hash_np(keys, robots, step, channel).astype(np.int64)
+    u = (x & 0xFF) + ((x >> 8) & 0xFF) + ((x >> 16) & 0xFF) + (x >> 24)
+    return (u * _SCALE8 + 2.0 * _SCALE8 - 2.0) * _SQRT3
+
+
+def threshold(p: float) -> int:
+    """The integer t with P(uniform < t) = p (to 2^-17): round(p 2^UNIFORM_BITS)."""
+    return int(round(p * 2**UNIFORM_BITS))

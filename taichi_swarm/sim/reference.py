@@ -103,8 +103,36 @@ def _quadrant(bearing: np.ndarray) -> np.ndarray:
     return q
 
 
-def _observe(cfg, grid, positions, headings):
-    """`observe`, plus the pairwise distances (S, N, N) for the collision count."""
+def quantise(v, r):
+    """The 8-bit readings over a range r: v rounded to a multiple of r / 255 (half up), no
+    clipping."""
+    return np.floor(v * (255 / r) + 0.5) * (r / 255)
+
+
+def noisy_readings(cfg: SimConfig, dist, h, g, keys, step: int):
+    """The real sensors (SPEC-followups B, docs/model.md "Reality gap"): true distances
+    dist (S, N, 4) m, relative headings h (S, N, 4) rad and field g (S, N) -> the readings,
+    from the stream at (keys (S, 2), robot, step = period since the spawn): Gaussian noise,
+    8-bit quantisation over (sensor_range, 2 pi, field_max), then per-quadrant dropout."""
+    sd, sh, sg = cfg.noise.sigmas
+    robots = np.arange(g.shape[1])
+    z = [noise.normal8_np(keys, robots, step, c) for c in range(noise.CHANNEL_DISTANCE, 10)]
+    dist = dist + sd * np.stack(z[0:4], axis=-1)
+    h = h + sh * np.stack(z[4:8], axis=-1)
+    g = g + sg * z[8]
+    if cfg.noise.quantise:
+        dist = quantise(dist, cfg.sensor_range)
+        h = quantise(h, TWO_PI)
+        g = quantise(g, cfg.field_max)
+    u = np.stack([noise.uniform_np(keys, robots, step, noise.CHANNEL_DROPOUT + q // 2, q % 2)
+                  for q in range(4)], axis=-1)  # fmt: skip
+    lost = u < noise.threshold(cfg.noise.dropout)
+    return np.where(lost, cfg.sensor_range, dist), np.where(lost, 0.0, h), g
+
+
+def _observe(cfg, grid, positions, headings, keys=None, step: int = 0):
+    """`observe`, plus the pairwise distances (S, N, N) for the collision count. keys (S, 2)
+    uint32 and step (period since the spawn): the sensor noise's draw."""
     delta, d = _pairs(positions)
     bearing = wrap(np.arctan2(delta[..., 1], delta[..., 0]) - headings[:, :, None])
     seen = (d > 0) & (d <= cfg.sensor_range)
@@ -117,10 +145,13 @@ def _observe(cfg, grid, positions, headings):
     h = np.where(empty, 0.0, np.take_along_axis(rel, nearest, axis=2))
     dist = np.where(empty, cfg.sensor_range, dist)
     g = sample_field(cfg, grid, positions)
+    gs = g  # the field as sensed; g stays true for the fitness
+    if cfg.noise is not None and keys is not None:
+        dist, h, gs = noisy_readings(cfg, dist, h, g, keys, step)
     # SPEC writes d_q - 1 and g / 127.5 - 1: these equal 2 d_q / sensor_range - 1 and
     # g / (field_max/2) - 1 at the defaults (2 m, 255), the forms used here (inputs in [-1, 1]).
     obs = np.concatenate(
-        [2 * dist / cfg.sensor_range - 1.0, h / np.pi, (g / (cfg.field_max / 2) - 1.0)[..., None]],
+        [2 * dist / cfg.sensor_range - 1.0, h / np.pi, (gs / (cfg.field_max / 2) - 1.0)[..., None]],
         axis=-1,
     )
     return obs, np.where(empty, -1, nearest), g, d
@@ -160,9 +191,10 @@ def body_velocity(cfg: SimConfig, a: np.ndarray) -> tuple[np.ndarray, np.ndarray
     """SPEC section 2: a (S, N, 2) -> v_b (S, N) m/s, omega_b (S, N) rad/s, via clipped wheels."""
     v = cfg.max_speed * a[..., 0]
     omega = cfg.max_turn_rate * (2.0 * a[..., 1] - 1.0)
-    half = omega * cfg.wheel_base / 2
-    v_l = np.clip(v + cfg.speed_offset - half, -cfg.max_wheel_speed, cfg.max_wheel_speed)
-    v_r = np.clip(v + cfg.speed_offset + half, -cfg.max_wheel_speed, cfg.max_wheel_speed)
+    half = cfg.turn_gain * omega * cfg.wheel_base / 2
+    s = cfg.drive_scale  # the real robots' drive: s (v + offset -+ k omega b / 2)
+    v_l = np.clip(s * (v + cfg.speed_offset - half), -cfg.max_wheel_speed, cfg.max_wheel_speed)
+    v_r = np.clip(s * (v + cfg.speed_offset + half), -cfg.max_wheel_speed, cfg.max_wheel_speed)
     v_l, v_r = cfg.wheel_efficiency * v_l, cfg.wheel_efficiency * v_r  # what the ground realises
     return (v_l + v_r) / 2, (v_r - v_l) / cfg.turning_wheel_base
 
@@ -248,7 +280,8 @@ def rollout(
 ) -> dict:  # fmt: skip
     """SPEC section 3: `steps` periods (None: cfg.n_periods) from s_0 = (positions (S, N, 2),
     headings (S, N)). Each period senses and records s_k, acts, then runs cfg.substeps substeps.
-    noise_seeds (S,): the spawn seeds that key the noise stream (needed with heading_noise).
+    noise_seeds (S,): the spawn seeds that key the noise stream (needed with heading_noise or
+    noise).
 
     Returns "fitness" (S,) = mean_k f_k; "mean_field" (f_k), "order", "collisions" (S, steps);
     "final_positions" (S, N, 2), "final_headings" (S, N) = s_T; with record also "positions"
@@ -263,9 +296,9 @@ def rollout(
     theta = wrap(np.array(headings, dtype=np.float64))
     S, N = theta.shape
     keys = None
-    if cfg.heading_noise > 0:
+    if cfg.heading_noise > 0 or cfg.noise is not None:
         if noise_seeds is None:
-            raise ValueError("noise_seeds: heading_noise > 0 needs the spawn seeds (S,)")
+            raise ValueError("noise_seeds: heading_noise and noise need the spawn seeds (S,)")
         keys = noise.split_seed(np.asarray(noise_seeds, dtype=np.uint64).reshape(S))
     f, order = np.zeros((S, steps)), np.zeros((S, steps))
     collisions = np.zeros((S, steps), dtype=np.int64)
@@ -273,7 +306,7 @@ def rollout(
     if record:
         rec_p, rec_h = np.empty((S, n_rec, N, 2)), np.empty((S, n_rec, N))
     for k in range(steps):
-        obs, neighbours, g, d = _observe(cfg, grid, p, theta)
+        obs, neighbours, g, d = _observe(cfg, grid, p, theta, keys, k)
         f[:, k], order[:, k], collisions[:, k] = _record(cfg, g, neighbours, theta, d)
         if record and k % record_every == 0:
             rec_p[:, k // record_every], rec_h[:, k // record_every] = p, theta
@@ -313,6 +346,6 @@ def evaluate(cfg: SimConfig, genomes, w_hidden, seeds, reduce: str | None = "min
 
 
 __all__ = [
-    "wrap", "spawn", "sample_field", "observe", "controller", "body_velocity",
+    "wrap", "spawn", "sample_field", "observe", "controller", "body_velocity", "noisy_readings",
     "resolve_collisions", "substep", "metrics", "rollout", "evaluate",
 ]  # fmt: skip

@@ -277,7 +277,8 @@ class Simulator:
         cfg = self.cfg
         flags = kernels_common.Flags(cfg.controller == "paper", cfg.walls, traces, record,
                                      cfg.uses_grid, cfg.heading_noise > 0,
-                                     cfg.contact_friction > 0)  # fmt: skip
+                                     cfg.contact_friction > 0,
+                                     cfg.noise is not None)  # fmt: skip
         if self.lanes:
             kernels_lanes.run(self._arrays, self.lanes, self._params, launch, flags)
         else:

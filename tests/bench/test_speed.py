@@ -117,7 +117,9 @@ def test_a_preset_is_timed_beside_the_kinematic_model():
     rows = bench.run_bench([(2, 5)], duration=1.0, ref_duration=None, progress=lines.append,
                            presets={"paper": preset}, preset_case=(3, 5))  # fmt: skip
     assert [(r.model, r.n_swarms) for r in rows] == [("kinematic", 2), ("kinematic", 3),
-                                                      ("paper", 3)]  # fmt: skip
+                                                      ("paper", 3), ("paper+noise", 3)]  # fmt: skip
     assert all(r.taichi_evals_per_s > 0 and r.ref_evals_per_s is None for r in rows[1:])
     table = lines[-1]
     assert "| model | S swarms |" in table and "| paper | 3 | 5 |" in table
+    assert bench.noise_cost(rows, "paper") == (rows[2], rows[3])  # the cost of the sensor noise
+    assert "| paper+noise | 3 | 5 |" in table and bench.noise_cost(rows, "other") is None
