@@ -29,6 +29,7 @@ NOISE_PROFILES = {
     "measured": (0.043254122, 0.004624489, 12.75),
 }
 DROPOUT = 26 / 1339  # the logged fraction of missing quadrant readings (SPEC-followups B)
+FAILURE_MODES = ("stop", "dark", "blind")
 # "auto" uses the uniform grid for swarms of more robots than this: at and below it all pairs are
 # as fast or faster (measured crossover, docs/model.md); the results are the same either way.
 GRID_THRESHOLD = 50
@@ -146,6 +147,41 @@ class SensorNoise:
 
 
 @dataclass(frozen=True)
+class RobotFailures:
+    """Robot failures (docs/model.md "Reality gap"): a failed robot `stop`s (motors dead, still
+    an obstacle and seen), goes `dark` (moves, but no other robot senses it) or goes `blind`
+    (its four quadrants read empty; its field reading stays). Which robots and when come from
+    the noise stream (`noise.failure_periods`): the round(fraction N) robots of a swarm drawn
+    fail at `time`, and/or each robot fails at an exponential time of rate `hazard`."""
+
+    mode: str = "stop"  # one of FAILURE_MODES
+    fraction: float = 0.0  # of the robots, failing at `time`
+    time: float = 0.0  # s since the spawn
+    hazard: float = 0.0  # 1/s per robot
+    count_failed: bool = True  # False: the fitness averages over the working robots only
+
+    def __post_init__(self) -> None:
+        check_choice("failures.mode", self.mode, FAILURE_MODES)
+        if not (is_number(self.fraction) and 0 <= self.fraction <= 1):
+            fail("failures.fraction", "a fraction in [0, 1]", self.fraction)
+        check_non_negative("failures.time", self.time)
+        check_non_negative("failures.hazard", self.hazard)
+        check_bool("failures.count_failed", self.count_failed)
+        if self.fraction == 0 and self.hazard == 0:
+            fail("failures.fraction", "a fraction > 0 or a hazard > 0 (else unset failures)",
+                 self.fraction)  # fmt: skip
+
+    @classmethod
+    def from_dict(cls, data: Any, where: str = "failures") -> RobotFailures:
+        check_nested_keys(data, {f.name for f in dataclasses.fields(cls)}, where)
+        values = dict(data)
+        for name in ("fraction", "time", "hazard"):  # TOML writes 1 for 1.0
+            if is_int(values.get(name)):
+                values[name] = float(values[name])
+        return cls(**values)
+
+
+@dataclass(frozen=True)
 class SimConfig:
     """The model of SPEC.md sections 1-4. Lengths in m, times in s, angles in rad.
 
@@ -193,6 +229,7 @@ class SimConfig:
     drive_scale: float = 1.0
     turn_gain: float = 1.0
     noise: SensorNoise | None = None  # [sim.noise]: sensor noise of the real robots; None: exact
+    failures: RobotFailures | None = None  # [sim.failures]: robot failures; None: none fail
     # Controller (SPEC section 4)
     controller: str = "original"  # one of CONTROLLERS
     # Heterogeneous swarms (SPEC-followups section A): robots 0 .. groups[0] - 1 form group 0,
@@ -217,8 +254,12 @@ class SimConfig:
             object.__setattr__(self, "groups", tuple(self.groups))
         if isinstance(self.noise, dict):
             object.__setattr__(self, "noise", SensorNoise.from_dict(self.noise))
+        if isinstance(self.failures, dict):
+            object.__setattr__(self, "failures", RobotFailures.from_dict(self.failures))
         if self.noise is not None and not isinstance(self.noise, SensorNoise):
             fail("noise", "a table of sensor-noise settings, or unset", self.noise)
+        if self.failures is not None and not isinstance(self.failures, RobotFailures):
+            fail("failures", "a table of failure settings, or unset", self.failures)
         for name in (
             "arena_size", "cell_size", "field_max", "robot_radius", "max_speed", "wheel_base",
             "max_wheel_speed", "dt", "control_period", "duration", "sensor_range",
@@ -416,5 +457,5 @@ __all__ = [
     "ORDER_NEIGHBOURS",
     "GENOME_SIZE", "STUDY_DURATION", "FieldError", "fail", "is_int", "is_number", "check_int",
     "check_positive", "check_non_negative", "check_bool", "check_choice", "MAX_ROBOTS",
-    "SensorNoise", "NOISE_PROFILES", "DROPOUT",
+    "SensorNoise", "RobotFailures", "NOISE_PROFILES", "DROPOUT", "FAILURE_MODES",
 ]  # fmt: skip

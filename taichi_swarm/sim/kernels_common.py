@@ -53,6 +53,7 @@ Params = ti.types.struct(
     noise_g=ti.f32,
     quantise=ti.i32,  # 1: 8-bit readings
     dropout=ti.i32,  # a quadrant's reading is lost when its 16-bit uniform is below this
+    count_failed=ti.i32,  # 1: failed robots count in the fitness; 0: the working ones only
 )
 
 
@@ -71,6 +72,7 @@ def make_params(cfg: SimConfig):
         drive_scale=cfg.drive_scale, turn_gain=cfg.turn_gain, noise_d=sig[0], noise_h=sig[1],
         noise_g=sig[2], quantise=int(cfg.noise is not None and cfg.noise.quantise),
         dropout=noise.threshold(cfg.noise.dropout) if cfg.noise is not None else 0,
+        count_failed=int(cfg.failures is None or cfg.failures.count_failed),
     )  # fmt: skip
 
 
@@ -106,6 +108,7 @@ class Launch:
     tasks: int
     noise_keys: Any = None  # (S, 2) u32: the words of each swarm's spawn seed (`noise`)
     clock: int = 0  # periods since the swarms' reset, at the launch's first period
+    fail_period: Any = None  # (S, N) i32: each robot's first failed period (`noise`)
 
 
 @dataclass(frozen=True)
@@ -120,6 +123,17 @@ class Flags:
     heading_noise: bool = False  # heading_noise > 0: off compiles no hashing at all
     contact_friction: bool = False  # contact_friction > 0: off compiles no contact test
     sensor_noise: bool = False  # cfg.noise set: the readings pass through `noisy_reading`
+    failures: int = 0  # FAIL_OFF, or FAIL_STOP / FAIL_DARK / FAIL_BLIND: cfg.failures.mode
+
+
+FAIL_OFF, FAIL_STOP, FAIL_DARK, FAIL_BLIND = range(4)  # Flags.failures
+
+
+def failure_flag(cfg: SimConfig) -> int:
+    """Flags.failures of a config."""
+    if cfg.failures is None:
+        return FAIL_OFF
+    return {"stop": FAIL_STOP, "dark": FAIL_DARK, "blind": FAIL_BLIND}[cfg.failures.mode]
 
 
 class GridScratch(NamedTuple):

@@ -21,6 +21,10 @@ from .kernels_common import (
     CELL_ITEMS,
     CELL_START,
     COINCIDENT,
+    FAIL_BLIND,
+    FAIL_DARK,
+    FAIL_OFF,
+    FAIL_STOP,
     PI,
     REF,
     ROBOT_CELL,
@@ -59,7 +63,8 @@ def sense_radius(p: ti.template()):
 @ti.func
 def sense(s, i, pos: ti.template(), head: ti.template(), grid: ti.template(), p: ti.template(),
           traces: ti.template(), use_grid: ti.template(), cells: ti.template(),
-          sensor_noise: ti.template(), keys: ti.template(), period):  # fmt: skip
+          sensor_noise: ti.template(), failures: ti.template(), keys: ti.template(),
+          fail_period: ti.template(), period):  # fmt: skip
     """Robot i's inputs and record terms from the current state.
 
     Returns a 12-vector: the 9 inputs s of SPEC section 3, then G(p_i), phi_i and the number of
@@ -70,7 +75,9 @@ def sense(s, i, pos: ti.template(), head: ti.template(), grid: ti.template(), p:
     (`neighbours.see`). use_grid: candidates from the grid `neighbours.build` made in
     cells = (cell_start, cell_items, ...) with cells of side
     neighbours.cell_side(sense_radius(p)); otherwise all robots. sensor_noise: the inputs
-    are the readings of `noisy_reading` at (keys[s], robot i, period) (G stays true).
+    are the readings of `noisy_reading` at (keys[s], robot i, period) (G stays true);
+    failures: robots with fail_period[s, j] <= period have failed, and are not seen (dark) or
+    see nothing (blind).
     """
     pi = pos[s, i]
     th = head[s, i]
@@ -79,7 +86,7 @@ def sense(s, i, pos: ti.template(), head: ti.template(), grid: ti.template(), p:
     best_d2, best_j, n_close, acc = neighbours.nearest(
         s, i, pos, head, p.n, c, sn, p.sensor_range, 2.0 * p.r + p.coll_margin, p.order_r2,
         traces, use_grid, neighbours.cell_side(sense_radius(p)), cells[CELL_START],
-        cells[CELL_ITEMS],
+        cells[CELL_ITEMS], ti.static(failures == FAIL_DARK), fail_period, period,
     )  # fmt: skip
     dv = ti.Vector([0.0, 0.0, 0.0, 0.0])  # raw readings (m, rad) for the sensor noise
     hv = ti.Vector([0.0, 0.0, 0.0, 0.0])
@@ -99,6 +106,10 @@ def sense(s, i, pos: ti.template(), head: ti.template(), grid: ti.template(), p:
                 cx += ti.cos(thj)
                 sy += ti.sin(thj)
             seen += 1
+        if ti.static(failures == FAIL_BLIND):
+            if fail_period[s, i] <= period:  # a blind robot's quadrants read empty
+                dq = p.sensor_range
+                hq = 0.0
         out[qq] = 2.0 * dq / p.sensor_range - 1.0  # d - 1 at the default 2 m range
         out[4 + qq] = hq / PI
         dv[qq] = dq
@@ -127,7 +138,8 @@ def sense(s, i, pos: ti.template(), head: ti.template(), grid: ti.template(), p:
 def substep(s, pos: ti.template(), head: ti.template(), cmd: ti.template(),
             disp: ti.template(), p: ti.template(), walls: ti.template(),
             use_grid: ti.template(), cells: ti.template(), heading_noise: ti.template(),
-            keys: ti.template(), step, contact: ti.template()):  # fmt: skip
+            keys: ti.template(), step, contact: ti.template(), failures: ti.template(),
+            fail_period: ti.template(), period):  # fmt: skip
     """Midpoint integration, Jacobi collision passes, then walls (SPEC section 2).
 
     use_grid: each pass is `neighbours.collision_pass`, over neighbour lists kept in
@@ -135,7 +147,9 @@ def substep(s, pos: ti.template(), head: ti.template(), cmd: ti.template(),
     heading_noise: each heading also takes a step heading_step * z, z the deviate of
     (keys[s], robot, step = substeps since reset, heading channel) (`noise`). contact: a robot
     touching another at the substep's start (centres < 2r + collision_margin, over all pairs)
-    realises contact_keep of its forward motion; the fractions go through disp, free here."""
+    realises contact_keep of its forward motion; the fractions go through disp, free here.
+    A stopped robot (failures = FAIL_STOP, fail_period[s, i] <= period) takes no heading step
+    either (its command is already zero)."""
     if ti.static(contact):
         reach2 = (2.0 * p.r + p.coll_margin) ** 2
         for i in range(p.n):
@@ -156,6 +170,9 @@ def substep(s, pos: ti.template(), head: ti.template(), cmd: ti.template(),
         th_new = th + wb * p.dt
         if ti.static(heading_noise):
             z = noise.normal(noise.stream(keys[s, 0], keys[s, 1], i), step, noise.CHANNEL_HEADING)
+            if ti.static(failures == FAIL_STOP):
+                if fail_period[s, i] <= period:
+                    z = 0.0  # a stopped robot does not slip
             th_new += p.heading_step * z
         head[s, i] = wrap(th_new)
     two_r = 2.0 * p.r
@@ -199,7 +216,7 @@ def rollout_swarm(
     record_every, paper: ti.template(), walls: ti.template(), traces: ti.template(),
     record: ti.template(), use_grid: ti.template(), cells: ti.template(),
     heading_noise: ti.template(), keys: ti.template(), clock, contact: ti.template(),
-    sensor_noise: ti.template(),
+    sensor_noise: ti.template(), failures: ti.template(), fail_period: ti.template(),
 ):  # fmt: skip
     """One swarm through n_periods periods (the body of `rollout`)."""
     w1, w2, wo = load_weights(s, wres, wout)
@@ -216,17 +233,31 @@ def rollout_swarm(
                 s, pos, p.n, h, cells[CELL_START], cells[CELL_ITEMS], cells[ROBOT_CELL]
             )
         period = clock + k
+        n_work = 0
         for i in range(p.n):
-            o = sense(s, i, pos, head, grid, p, traces, use_grid, cells, sensor_noise, keys,
-                      period)  # fmt: skip
+            o = sense(s, i, pos, head, grid, p, traces, use_grid, cells, sensor_noise, failures,
+                      keys, fail_period, period)  # fmt: skip
             x = vec9(0.0)
             for m in ti.static(range(N_INPUTS)):
                 x[m] = o[m]
             cmd[s, i] = body_velocity(controller(x, w1, w2, wo, paper), p)
-            g_sum += o[9]
+            if ti.static(failures != FAIL_OFF):
+                failed = fail_period[s, i] <= period
+                if ti.static(failures == FAIL_STOP):
+                    if failed:
+                        cmd[s, i] = ti.math.vec2(0.0, 0.0)  # motors dead
+                if p.count_failed != 0 or not failed:
+                    g_sum += o[9]
+                    n_work += 1
+            else:
+                g_sum += o[9]
             phi_sum += o[10]
             n_coll += o[11]
-        f_k = g_sum / (p.n * p.field_max)
+        f_k = 0.0
+        if ti.static(failures != FAIL_OFF):  # the mean over the robots that count
+            f_k = g_sum / (ti.max(n_work, 1) * p.field_max)
+        else:
+            f_k = g_sum / (p.n * p.field_max)
         f_sum += f_k
         if ti.static(traces):
             mean_field[s, k] = f_k
@@ -241,7 +272,7 @@ def rollout_swarm(
         for sub in range(p.substeps):
             step = (clock + k) * p.substeps + sub
             substep(s, pos, head, cmd, disp, p, walls, use_grid, cells, heading_noise, keys,
-                    step, contact)  # fmt: skip
+                    step, contact, failures, fail_period, period)  # fmt: skip
     fit[s] = f_sum
 
 
@@ -280,6 +311,8 @@ def rollout(
     clock: ti.i32,
     contact: ti.template(),
     sensor_noise: ti.template(),
+    failures: ti.template(),
+    fail_period: I32Array2D,
 ):
     """Advance every swarm by n_periods controller periods starting at global period t0.
 
@@ -291,7 +324,8 @@ def rollout(
     robot_cell (S, N), near (S, N, MAX_NEAR + 1) i32 and ref (S, N) vec2; any shape when off.
     heading_noise: keys (S, 2) u32 are the swarms' stream keys and clock the periods since
     their reset at this launch's first period (`noise`). sensor_noise: the readings pass
-    through `kernels_common.noisy_reading`.
+    through `kernels_common.noisy_reading`; failures (a FAIL_* mode): fail_period (S, N) i32
+    is each robot's first failed period since the reset.
     """
     n_swarms = pos.shape[0]
     ti.loop_config(block_dim=32)
@@ -302,7 +336,7 @@ def rollout(
                           collisions, rec_pos, rec_head, p, n_periods, t0, record_every,
                           paper, walls, traces, record, use_grid,
                           (cell_start, cell_items, robot_cell, near, ref), heading_noise, keys,
-                          clock, contact, sensor_noise)  # fmt: skip
+                          clock, contact, sensor_noise, failures, fail_period)  # fmt: skip
 
 
 @ti.kernel
@@ -336,7 +370,7 @@ def observe(
             w1, w2, wo = load_weights(s, wres, wout)
             for i in range(p.n):
                 o = sense(s, i, pos, head, grid, p, False, use_grid, (cell_start, cell_items),
-                          False, cell_start, 0)  # fmt: skip
+                          False, FAIL_OFF, cell_start, cell_start, 0)  # fmt: skip
                 x = vec9(0.0)
                 for m in ti.static(range(N_INPUTS)):
                     x[m] = o[m]
@@ -358,4 +392,5 @@ def run(
         launch.n_periods, launch.t0, launch.record_every, launch.tasks, flags.paper, flags.walls,
         flags.traces, flags.record, *scratch, flags.use_grid, flags.heading_noise,
         launch.noise_keys, launch.clock, flags.contact_friction, flags.sensor_noise,
+        flags.failures, launch.fail_period,
     )  # fmt: skip

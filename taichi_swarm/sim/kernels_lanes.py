@@ -22,6 +22,10 @@ from . import noise
 from .fastmath import sigmoid, sincos, softplus
 from .kernels_common import (
     COINCIDENT,
+    FAIL_BLIND,
+    FAIL_DARK,
+    FAIL_OFF,
+    FAIL_STOP,
     PI,
     F32Array1D,
     F32Array2D,
@@ -43,6 +47,7 @@ from .kernels_common import (
     wrap,
 )  # fmt: skip
 from .neighbours import quadrant_local
+from .noise import NEVER
 
 LANE = 8  # lanes are padded to a multiple of this (one AVX2 vector of float32)
 MAX_SMALL = 32  # larger swarms use `kernels_general.rollout` (compile time grows with the lanes)
@@ -55,11 +60,13 @@ def lanes(n_robots: int) -> int:
 
 @ti.func
 def sense_lanes(px, py, th, c, sn, grid: ti.template(), p: ti.template(), nc: ti.template(),
-                traces: ti.template(), hk, sensor_noise: ti.template()):  # fmt: skip
+                traces: ti.template(), hk, failed, sensor_noise: ti.template(),
+                failures: ti.template()):  # fmt: skip
     """Every lane's inputs xs (9, nc), field value G (nc,), order term Phi (nc,) and count of
     robots j > i closer than 2r + margin (nc,); the last two only with traces. sensor_noise:
     the readings pass through `noisy_reading` with the lanes' step keys hk (nc,) u32 (G stays
-    true)."""
+    true); failures: failed (nc,) i32 marks the failed lanes, unseen (dark) or seeing nothing
+    (blind)."""
     range2 = p.sensor_range * p.sensor_range
     coll2 = (2.0 * p.r + p.coll_margin) * (2.0 * p.r + p.coll_margin)
     big = range2 + 1.0
@@ -72,6 +79,9 @@ def sense_lanes(px, py, th, c, sn, grid: ti.template(), p: ti.template(), nc: ti
     for j in range(p.n):
         xj = px[j]
         yj = py[j]
+        visible = True
+        if ti.static(failures == FAIL_DARK):
+            visible = failed[j] == 0  # a dark robot is not sensed by the others
         for i in range(nc):
             dx = xj - px[i]
             dy = yj - py[i]
@@ -79,6 +89,8 @@ def sense_lanes(px, py, th, c, sn, grid: ti.template(), p: ti.template(), nc: ti
             lx = dx * c[i] + dy * sn[i]
             ly = dy * c[i] - dx * sn[i]
             ok = (i != j) & (d2 > 0.0) & (d2 <= range2)
+            if ti.static(failures == FAIL_DARK):
+                ok = ok & visible
             q = quadrant_local(lx, ly)
             for qq in ti.static(range(4)):
                 # strict < and ascending j keep the lower index on ties (SPEC section 3)
@@ -101,10 +113,13 @@ def sense_lanes(px, py, th, c, sn, grid: ti.template(), p: ti.template(), nc: ti
         for qq in ti.static(range(4)):
             found = bj[qq, i] >= 0
             k = ti.max(bj[qq, i], 0)
-            if ti.static(sensor_noise):
+            if ti.static(sensor_noise or failures == FAIL_BLIND):
+                sensed = found
+                if ti.static(failures == FAIL_BLIND):
+                    sensed = found & (failed[i] == 0)  # a blind robot's quadrants read empty
                 # raw readings (m, rad) here; `noisy_reading` and the scaling follow
-                xs[qq, i] = ti.select(found, ti.sqrt(bd[qq, i]), p.sensor_range)
-                xs[4 + qq, i] = ti.select(found, wrap(th[k] - th[i]), 0.0)
+                xs[qq, i] = ti.select(sensed, ti.sqrt(bd[qq, i]), p.sensor_range)
+                xs[4 + qq, i] = ti.select(sensed, wrap(th[k] - th[i]), 0.0)
             else:
                 xs[qq, i] = ti.select(found, 2.0 * ti.sqrt(bd[qq, i]) / p.sensor_range - 1.0,
                                       1.0)  # fmt: skip
@@ -122,11 +137,13 @@ def sense_lanes(px, py, th, c, sn, grid: ti.template(), p: ti.template(), nc: ti
     for i in range(nc):
         g[i] = field_at(grid, px[i], py[i], p)
         xs[8, i] = g[i] / p.field_half - 1.0
-    if ti.static(sensor_noise):
+    if ti.static(sensor_noise or failures == FAIL_BLIND):
         for i in range(nc):  # a lane loop of its own, without the field's ndarray loads
             d = ti.Vector([xs[0, i], xs[1, i], xs[2, i], xs[3, i]])
             hq = ti.Vector([xs[4, i], xs[5, i], xs[6, i], xs[7, i]])
-            d, hq, gi = noisy_reading(hk[i], d, hq, g[i], p)
+            gi = g[i]
+            if ti.static(sensor_noise):
+                d, hq, gi = noisy_reading(hk[i], d, hq, gi, p)
             for qq in ti.static(range(4)):
                 xs[qq, i] = 2.0 * d[qq] / p.sensor_range - 1.0
                 xs[4 + qq, i] = hq[qq] / PI
@@ -216,10 +233,14 @@ def rollout_swarm_small(
     p: ti.template(), n_periods, t0, record_every, nc: ti.template(), paper: ti.template(),
     walls: ti.template(), traces: ti.template(), record: ti.template(),
     heading_noise: ti.template(), keys: ti.template(), clock, contact: ti.template(),
-    sensor_noise: ti.template(),
+    sensor_noise: ti.template(), failures: ti.template(), fail_period: ti.template(),
 ):  # fmt: skip
     w1, w2, wo = load_weights(s, wres, wout)
     streams = ti.Vector([ti.u32(0)] * nc)  # each robot's noise stream: lane loops touch no ndarray
+    fp = ti.Vector([NEVER] * nc)  # each robot's first failed period (padding lanes never fail)
+    if ti.static(failures != FAIL_OFF):
+        for i in range(p.n):
+            fp[i] = fail_period[s, i]
     if ti.static(heading_noise or sensor_noise):
         key_lo = keys[s, 0]
         key_hi = keys[s, 1]
@@ -244,18 +265,36 @@ def rollout_swarm_small(
         if ti.static(sensor_noise):
             for i in range(nc):
                 hk[i] = noise.at_step(streams[i], clock + k)
-        xs, g, phi, close = sense_lanes(px, py, th, c, sn, grid, p, nc, traces, hk,
-                                        sensor_noise)  # fmt: skip
+        failed = ti.Vector([0] * nc)
+        if ti.static(failures != FAIL_OFF):
+            for i in range(nc):
+                failed[i] = ti.select(clock + k >= fp[i], 1, 0)
+        xs, g, phi, close = sense_lanes(px, py, th, c, sn, grid, p, nc, traces, hk, failed,
+                                        sensor_noise, failures)  # fmt: skip
         vb, wb = act_lanes(xs, w1, w2, wo, p, nc, paper)
+        if ti.static(failures == FAIL_STOP):
+            for i in range(nc):  # motors dead: it stands, an obstacle still seen
+                vb[i] = ti.select(failed[i] != 0, 0.0, vb[i])
+                wb[i] = ti.select(failed[i] != 0, 0.0, wb[i])
         g_sum = 0.0  # ascending i, as kernels_general.rollout
         phi_sum = 0.0
         n_close = 0
+        n_work = 0
         for i in range(p.n):
-            g_sum += g[i]
+            if ti.static(failures != FAIL_OFF):
+                if p.count_failed != 0 or failed[i] == 0:
+                    g_sum += g[i]
+                    n_work += 1
+            else:
+                g_sum += g[i]
             if ti.static(traces):
                 phi_sum += phi[i]
                 n_close += close[i]
-        f_k = g_sum / (p.n * p.field_max)
+        f_k = 0.0
+        if ti.static(failures != FAIL_OFF):  # the mean over the robots that count
+            f_k = g_sum / (ti.max(n_work, 1) * p.field_max)
+        else:
+            f_k = g_sum / (p.n * p.field_max)
         f_sum += f_k
         if ti.static(traces):
             mean_field[s, k] = f_k
@@ -282,6 +321,8 @@ def rollout_swarm_small(
                 th_new = th[i] + wb[i] * p.dt
                 if ti.static(heading_noise):  # integer hashing only: the lanes still vectorise
                     z = noise.normal(streams[i], step, noise.CHANNEL_HEADING)
+                    if ti.static(failures == FAIL_STOP):
+                        z = ti.select(failed[i] != 0, 0.0, z)  # a stopped robot does not slip
                     th_new += p.heading_step * z
                 th[i] = wrap(th_new)
             for _pass in range(p.iterations):
@@ -329,6 +370,8 @@ def rollout_small(
     clock: ti.i32,
     contact: ti.template(),
     sensor_noise: ti.template(),
+    failures: ti.template(),
+    fail_period: I32Array2D,
 ):
     """`kernels_general.rollout` for N <= nc <= MAX_SMALL (same arguments, less the scratch arrays);
     tasks as there (`kernels_common.task_swarms`)."""
@@ -339,7 +382,8 @@ def rollout_small(
             rollout_swarm_small(s, pos, head, wout, wres, grid, fit, mean_field, order,
                                 collisions, rec_pos, rec_head, p, n_periods, t0, record_every,
                                 nc, paper, walls, traces, record, heading_noise, keys,
-                                clock, contact, sensor_noise)  # fmt: skip
+                                clock, contact, sensor_noise, failures,
+                                fail_period)  # fmt: skip
 
 
 def run(arrays: SwarmArrays, lane_width: int, p, launch: Launch, flags: Flags) -> None:
@@ -349,5 +393,6 @@ def run(arrays: SwarmArrays, lane_width: int, p, launch: Launch, flags: Flags) -
         launch.mean_field, launch.order, launch.collisions, launch.rec_pos, launch.rec_head, p,
         launch.n_periods, launch.t0, launch.record_every, launch.tasks, lane_width, flags.paper,
         flags.walls, flags.traces, flags.record, flags.heading_noise, launch.noise_keys,
-        launch.clock, flags.contact_friction, flags.sensor_noise,
+        launch.clock, flags.contact_friction, flags.sensor_noise, flags.failures,
+        launch.fail_period,
     )  # fmt: skip

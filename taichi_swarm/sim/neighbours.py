@@ -111,15 +111,17 @@ def quadrant_local(lx, ly):
 
 
 @ti.func
-def see(i, j, d, c, sn, best_d2, best_j, n_close, range2, coll2, traces: ti.template()):
+def see(i, j, d, c, sn, best_d2, best_j, n_close, range2, coll2, traces: ti.template(),
+        visible):  # fmt: skip
     """Fold robot j, at offset d (vec2, m) from robot i whose heading has cos c and sin sn,
     into i's nearest robot per quadrant (best_d2, best_j) and its count of robots j > i closer
-    than sqrt(coll2); returns the three updated."""
+    than sqrt(coll2); returns the three updated. A robot that is not `visible` (dark) only
+    counts as close."""
     d2 = d.dot(d)
     if ti.static(traces):
         if j > i and d2 < coll2:
             n_close += 1
-    if d2 > 0.0 and d2 <= range2:
+    if d2 > 0.0 and d2 <= range2 and visible:
         lx = d.x * c + d.y * sn
         ly = d.y * c - d.x * sn
         q = quadrant_local(lx, ly)
@@ -142,12 +144,14 @@ def order_term(acc, d, hj, order_r2):
 @ti.func
 def nearest(s, i, pos: ti.template(), head: ti.template(), n, c, sn, sensor_range, close,
             order_r2, traces: ti.template(), use_grid: ti.template(), h,
-            cell_start: ti.template(), cell_items: ti.template()):  # fmt: skip
+            cell_start: ti.template(), cell_items: ti.template(), dark: ti.template(),
+            fail_period: ti.template(), period):  # fmt: skip
     """Robot i's nearest robot per quadrant within sensor_range [m], as (best_d2 (4,) m^2,
     best_j (4,), -1 where none), and with traces its count of robots j > i closer than close
     [m] and the order sums (sum cos, sum sin, count) of the robots closer than sqrt(order_r2).
     use_grid: candidates from the 3 x 3 cells around i of the grid `build` made with cell side
-    h (h > every radius); otherwise every robot j in ascending order."""
+    h (h > every radius); otherwise every robot j in ascending order. dark: robots j with
+    fail_period[s, j] <= period are not sensed (they still count as close and in the order)."""
     range2 = sensor_range * sensor_range
     coll2 = close * close
     best_d2 = ti.Vector([range2 + 1.0, range2 + 1.0, range2 + 1.0, range2 + 1.0])
@@ -165,8 +169,12 @@ def nearest(s, i, pos: ti.template(), head: ti.template(), n, c, sn, sensor_rang
                     j = cell_items[s, t]
                     if j != i:
                         d = pos[s, j] - pi
+                        visible = True
+                        if ti.static(dark):
+                            visible = fail_period[s, j] > period
                         best_d2, best_j, n_close = see(
                             i, j, d, c, sn, best_d2, best_j, n_close, range2, coll2, traces,
+                            visible,
                         )  # fmt: skip
                         if ti.static(traces):
                             acc = order_term(acc, d, head[s, j], order_r2)
@@ -174,8 +182,11 @@ def nearest(s, i, pos: ti.template(), head: ti.template(), n, c, sn, sensor_rang
         for j in range(n):
             if j != i:
                 d = pos[s, j] - pi
+                visible = True
+                if ti.static(dark):
+                    visible = fail_period[s, j] > period
                 best_d2, best_j, n_close = see(
-                    i, j, d, c, sn, best_d2, best_j, n_close, range2, coll2, traces
+                    i, j, d, c, sn, best_d2, best_j, n_close, range2, coll2, traces, visible
                 )
                 if ti.static(traces):
                     acc = order_term(acc, d, head[s, j], order_r2)

@@ -14,8 +14,8 @@ Channels: 0 heading noise (step = substeps since `Simulator.reset`); the sensor 
 SPEC-followups section B (step = control periods since the reset): 1-4 the distances d0-d3,
 5-8 the headings h0-h3, 9 the field g (`normal8_at`: one hash, four 8-bit uniforms, as the
 readings are 8-bit anyway), 10-11 the dropouts of quadrants 0-1 and 2-3 (16-bit uniforms, two
-per hash). A `normal` uses channel words 2c, 2c + 1, the others word 2c, so no two channels
-share a hash.
+per hash); 14 the robot failures (step 0, drawn on the host: `failure_periods`). A `normal`
+uses channel words 2c, 2c + 1, the others word 2c, so no two channels share a hash.
 """
 
 import math
@@ -28,6 +28,7 @@ CHANNEL_DISTANCE = 1  # + quadrant
 CHANNEL_BEARING = 5  # + quadrant (the neighbour's relative heading)
 CHANNEL_FIELD = 9
 CHANNEL_DROPOUT = 10  # + quadrant // 2; quadrant % 2 picks the 16-bit half
+CHANNEL_FAILURE = 14
 UNIFORM_BITS = 16  # a dropout uniform is one half of a hash
 _SCALE8 = 1.0 / 256.0
 _M1, _M2 = 0x7FEB352D, 0x846CA68B
@@ -162,3 +163,34 @@ def normal8_np(keys: np.ndarray, robots, step, channel: int) -> np.ndarray:
 def threshold(p: float) -> int:
     """The integer t with P(uniform < t) = p (to 2^-17): round(p 2^UNIFORM_BITS)."""
     return int(round(p * 2**UNIFORM_BITS))
+
+
+NEVER = 2**31 - 1  # the failure period of a robot that never fails
+
+
+def failure_periods(failures, control_period: float, keys: np.ndarray, n_robots: int):
+    """Per robot, the first control period (since the spawn) in which it has failed: (S, N)
+    int32, NEVER for a robot that works throughout. `failures` is a `config.RobotFailures`
+    (None: NEVER everywhere), keys (S, 2) uint32 (`split_seed`).
+
+    One uniform per robot (channel CHANNEL_FAILURE, step 0), u = (k + 1/2) / 2^32: with
+    `fraction`, the round(fraction N) robots of the smallest u (ties to the lower index) fail
+    at `time`; with `hazard`, robot i fails at -ln(u_i) / hazard (exponential); with both, at
+    the earlier. A failure at time t takes effect from period ceil(t / control_period)."""
+    keys = np.asarray(keys, dtype=np.uint32)
+    out = np.full((keys.shape[0], n_robots), NEVER, dtype=np.int64)
+    if failures is None:
+        return out.astype(np.int32)
+    k = _hash_np(keys, np.arange(n_robots), 0, CHANNEL_FAILURE).astype(np.int64)
+    times = np.full(out.shape, np.inf)
+    m = int(round(failures.fraction * n_robots))
+    if m > 0:
+        rank = np.argsort(np.argsort(k, axis=1, kind="stable"), axis=1, kind="stable")
+        times = np.where(rank < m, failures.time, times)
+    if failures.hazard > 0:
+        u = (k + 0.5) / 2**32
+        times = np.minimum(times, -np.log(u) / failures.hazard)
+    finite = np.isfinite(times)
+    periods = np.ceil(np.where(finite, times, 0.0) / control_period - 1e-9)
+    out = np.where(finite, np.minimum(periods, NEVER), NEVER)
+    return out.astype(np.int32)

@@ -130,12 +130,16 @@ def noisy_readings(cfg: SimConfig, dist, h, g, keys, step: int):
     return np.where(lost, cfg.sensor_range, dist), np.where(lost, 0.0, h), g
 
 
-def _observe(cfg, grid, positions, headings, keys=None, step: int = 0):
-    """`observe`, plus the pairwise distances (S, N, N) for the collision count. keys (S, 2)
-    uint32 and step (period since the spawn): the sensor noise's draw."""
+def _observe(cfg, grid, positions, headings, failed=None, keys=None, step: int = 0):
+    """`observe`, plus the pairwise distances (S, N, N) for the collision count. failed (S, N)
+    bool: the failed robots (cfg.failures: dark ones are not seen, blind ones see nothing);
+    keys (S, 2) uint32 and step (period since the spawn): the sensor noise's draw."""
     delta, d = _pairs(positions)
     bearing = wrap(np.arctan2(delta[..., 1], delta[..., 0]) - headings[:, :, None])
     seen = (d > 0) & (d <= cfg.sensor_range)
+    mode = None if failed is None or cfg.failures is None else cfg.failures.mode
+    if mode == "dark":
+        seen = seen & ~failed[:, None, :]
     in_q = seen[..., None] & (_quadrant(bearing)[..., None] == np.arange(4))  # (S, N, N, 4)
     masked = np.where(in_q, d[..., None], np.inf)
     nearest = np.argmin(masked, axis=2)  # (S, N, 4); argmin takes the first: ties -> lower index
@@ -146,6 +150,9 @@ def _observe(cfg, grid, positions, headings, keys=None, step: int = 0):
     dist = np.where(empty, cfg.sensor_range, dist)
     g = sample_field(cfg, grid, positions)
     gs = g  # the field as sensed; g stays true for the fitness
+    if mode == "blind":  # every quadrant reads empty; the field reading stays
+        dist = np.where(failed[..., None], cfg.sensor_range, dist)
+        h = np.where(failed[..., None], 0.0, h)
     if cfg.noise is not None and keys is not None:
         dist, h, gs = noisy_readings(cfg, dist, h, g, keys, step)
     # SPEC writes d_q - 1 and g / 127.5 - 1: these equal 2 d_q / sensor_range - 1 and
@@ -223,12 +230,13 @@ def resolve_collisions(cfg: SimConfig, positions: np.ndarray, passes: int | None
 
 
 def substep(
-    cfg: SimConfig, positions, headings, v_b, w_b, noise_keys=None, step: int = 0
+    cfg: SimConfig, positions, headings, v_b, w_b, noise_keys=None, step: int = 0, still=None
 ) -> tuple[np.ndarray, np.ndarray]:
     """SPEC section 2, one dt: midpoint integration, wrap, collision passes, then walls if on.
     positions (S, N, 2) m, headings (S, N) rad, v_b (S, N) m/s, w_b (S, N) rad/s. With
     heading_noise, each heading also steps by heading_noise sqrt(dt) z, z the deviate of
-    (noise_keys (S, 2) uint32, robot, step = substeps since the spawn, heading channel)."""
+    (noise_keys (S, 2) uint32, robot, step = substeps since the spawn, heading channel), except
+    for the robots `still` (S, N) bool (stopped by a failure)."""
     if cfg.contact_friction > 0:  # touching at the substep's start: forward motion (1 - mu)
         _, d = _pairs(positions)
         reach = 2 * cfg.robot_radius + cfg.collision_margin
@@ -239,6 +247,8 @@ def substep(
     turn = w_b * cfg.dt
     if cfg.heading_noise > 0:
         z = noise.normal_np(noise_keys, np.arange(headings.shape[1]), step, noise.CHANNEL_HEADING)
+        if still is not None:
+            z = np.where(still, 0.0, z)
         turn = turn + cfg.heading_noise * math.sqrt(cfg.dt) * z
     theta = wrap(headings + turn)
     p = resolve_collisions(cfg, p)
@@ -247,10 +257,14 @@ def substep(
     return p, theta
 
 
-def _record(cfg, g, neighbours, headings, d):
+def _record(cfg, g, neighbours, headings, d, failed=None):
     """SPEC section 3 "Record" from sensed quantities -> f (S,), order (S,), collisions (S,).
-    Order: over every other robot closer than order_radius, or ("perceived") the <= 4 sensed."""
+    Order: over every other robot closer than order_radius, or ("perceived") the <= 4 sensed.
+    With failures and count_failed = False, f is the mean over the working robots (0 if none)."""
     f = g.mean(axis=1) / cfg.field_max
+    if failed is not None and cfg.failures is not None and not cfg.failures.count_failed:
+        work = ~failed
+        f = (g * work).sum(axis=1) / (np.maximum(work.sum(axis=1), 1) * cfg.field_max)
     unit = np.exp(1j * headings)  # e^{i theta}, (S, N)
     if cfg.order_neighbours == "all":
         close = (d < cfg.order_radius) & ~np.eye(d.shape[1], dtype=bool)
@@ -280,8 +294,8 @@ def rollout(
 ) -> dict:  # fmt: skip
     """SPEC section 3: `steps` periods (None: cfg.n_periods) from s_0 = (positions (S, N, 2),
     headings (S, N)). Each period senses and records s_k, acts, then runs cfg.substeps substeps.
-    noise_seeds (S,): the spawn seeds that key the noise stream (needed with heading_noise or
-    noise).
+    noise_seeds (S,): the spawn seeds that key the noise stream (needed with heading_noise,
+    noise or failures).
 
     Returns "fitness" (S,) = mean_k f_k; "mean_field" (f_k), "order", "collisions" (S, steps);
     "final_positions" (S, N, 2), "final_headings" (S, N) = s_T; with record also "positions"
@@ -296,23 +310,32 @@ def rollout(
     theta = wrap(np.array(headings, dtype=np.float64))
     S, N = theta.shape
     keys = None
-    if cfg.heading_noise > 0 or cfg.noise is not None:
+    if cfg.heading_noise > 0 or cfg.noise is not None or cfg.failures is not None:
         if noise_seeds is None:
-            raise ValueError("noise_seeds: heading_noise and noise need the spawn seeds (S,)")
+            raise ValueError("noise_seeds: heading_noise, noise and failures need the spawn "
+                             "seeds (S,)")  # fmt: skip
         keys = noise.split_seed(np.asarray(noise_seeds, dtype=np.uint64).reshape(S))
+    fail_period = None
+    if cfg.failures is not None:
+        fail_period = noise.failure_periods(cfg.failures, cfg.control_period, keys, N)
     f, order = np.zeros((S, steps)), np.zeros((S, steps))
     collisions = np.zeros((S, steps), dtype=np.int64)
     n_rec = math.ceil(steps / record_every)
     if record:
         rec_p, rec_h = np.empty((S, n_rec, N, 2)), np.empty((S, n_rec, N))
     for k in range(steps):
-        obs, neighbours, g, d = _observe(cfg, grid, p, theta, keys, k)
-        f[:, k], order[:, k], collisions[:, k] = _record(cfg, g, neighbours, theta, d)
+        failed = None if fail_period is None else fail_period <= k
+        obs, neighbours, g, d = _observe(cfg, grid, p, theta, failed, keys, k)
+        f[:, k], order[:, k], collisions[:, k] = _record(cfg, g, neighbours, theta, d, failed)
         if record and k % record_every == 0:
             rec_p[:, k // record_every], rec_h[:, k // record_every] = p, theta
         v_b, w_b = body_velocity(cfg, controller(cfg, obs, genomes, w_hidden))
+        still = None
+        if failed is not None and cfg.failures.mode == "stop":  # motors dead
+            still = failed
+            v_b, w_b = np.where(still, 0.0, v_b), np.where(still, 0.0, w_b)
         for sub in range(cfg.substeps):
-            p, theta = substep(cfg, p, theta, v_b, w_b, keys, k * cfg.substeps + sub)
+            p, theta = substep(cfg, p, theta, v_b, w_b, keys, k * cfg.substeps + sub, still)
     out = {"fitness": f.mean(axis=1), "mean_field": f, "order": order, "collisions": collisions,
            "final_positions": p, "final_headings": theta}  # fmt: skip
     if record:

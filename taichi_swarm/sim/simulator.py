@@ -148,6 +148,11 @@ class Simulator:
         self._noise_keys = ti.ndarray(ti.u32, (S, 2))
         self._noise_keys.from_numpy(np.zeros((S, 2), np.uint32))
         self._clock = 0
+        # Each robot's first failed period since the reset (noise.failure_periods), drawn on the
+        # host from the same stream; a placeholder without failures.
+        f = cfg.failures is not None
+        self._fail_period = ti.ndarray(ti.i32, (S, N) if f else (1, 1))
+        self._fail_period.from_numpy(np.full((S, N) if f else (1, 1), noise.NEVER, np.int32))
         # Scratch of the neighbour grid (neighbours.py), per swarm; placeholders without it.
         g = cfg.uses_grid
         K2 = neighbours.grid_side(N) ** 2
@@ -175,7 +180,8 @@ class Simulator:
         """positions (S, N, 2) m, headings (S, N) rad (wrapped; overlaps left as they are).
 
         noise_seeds (S,) integers, if given, key the model's noise stream (`reset` passes the
-        spawn seeds) and restart its clock; otherwise the stream goes on where it was."""
+        spawn seeds), restart its clock and draw the robots' failure times (cfg.failures);
+        otherwise the stream goes on where it was."""
         if noise_seeds is not None:
             keys = seeds.check_seeds(noise_seeds, ndim=1)
             if keys.shape != (self.n_swarms,):
@@ -192,6 +198,12 @@ class Simulator:
         if noise_seeds is not None:
             self._noise_keys.from_numpy(noise.split_seed(keys))
             self._clock = 0
+            if self.cfg.failures is not None:
+                self._fail_period.from_numpy(
+                    noise.failure_periods(
+                        self.cfg.failures, self.cfg.control_period, noise.split_seed(keys), N
+                    )
+                )
         self._has_state = True
 
     def get_state(self) -> tuple[np.ndarray, np.ndarray]:
@@ -273,12 +285,12 @@ class Simulator:
         """One chunk of n periods on the kernel for this swarm size (see module docstring)."""
         launch = kernels_common.Launch(self._fit, mf, order, coll, rpos, rhead, n, t0,
                                        record_every, self._tasks, self._noise_keys,
-                                       self._clock)  # fmt: skip
+                                       self._clock, self._fail_period)  # fmt: skip
         cfg = self.cfg
         flags = kernels_common.Flags(cfg.controller == "paper", cfg.walls, traces, record,
                                      cfg.uses_grid, cfg.heading_noise > 0,
-                                     cfg.contact_friction > 0,
-                                     cfg.noise is not None)  # fmt: skip
+                                     cfg.contact_friction > 0, cfg.noise is not None,
+                                     kernels_common.failure_flag(cfg))  # fmt: skip
         if self.lanes:
             kernels_lanes.run(self._arrays, self.lanes, self._params, launch, flags)
         else:

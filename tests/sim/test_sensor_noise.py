@@ -192,7 +192,8 @@ import sys
 import numpy as np
 import taichi_swarm as ts
 ts.init("cpu", cpu_threads=int(sys.argv[1]))
-cfg = ts.SimConfig(n_robots=14, noise={}, heading_noise=0.3)
+cfg = ts.SimConfig(n_robots=14, noise={}, heading_noise=0.3,
+                   failures={"mode": "blind", "hazard": 0.05, "count_failed": False})
 rng = np.random.default_rng(3)
 f = ts.evaluate(cfg, rng.uniform(-2, 2, (6, 18)), rng.uniform(-1, 1, (9, 9)),
                 np.arange(12).reshape(6, 2), reduce=None, steps=200)
@@ -200,6 +201,6 @@ print("FIT:" + f.tobytes().hex())
 """
 
 
-def test_noisy_runs_are_the_same_on_1_and_2_threads():
+def test_noisy_runs_with_failures_are_the_same_on_1_and_2_threads():
     one, two = marked_outputs(THREADS, [1, 2], "FIT:")
     assert one == two
