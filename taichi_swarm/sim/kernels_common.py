@@ -14,6 +14,7 @@ from typing import Any, NamedTuple
 import taichi as ti
 
 from ..config import N_HIDDEN, N_INPUTS, SimConfig
+from . import noise
 from .fastmath import sigmoid, softplus
 
 PI = math.pi
@@ -47,10 +48,19 @@ Params = ti.types.struct(
     contact_keep=ti.f32,  # 1 - contact_friction
     switch_period=ti.i32,  # the first period (since the reset) that senses the switched field
     measures_original=ti.i32,  # 1: the original cohesion and separation (`measures`)
+    drive_scale=ti.f32,  # the real robots' drive (SPEC-followups B): wheel speed scale s
+    turn_gain=ti.f32,  # and the gain k on the turn term of the wheel speeds
+    noise_d=ti.f32,  # sensor noise sigmas: distance m, heading rad, field (0 if noise is off)
+    noise_h=ti.f32,
+    noise_g=ti.f32,
+    quantise=ti.i32,  # 1: 8-bit readings
+    dropout=ti.i32,  # a quadrant's reading is lost when its 16-bit uniform is below this
+    count_failed=ti.i32,  # 1: failed robots count in the fitness; 0: the working ones only
 )
 
 
 def make_params(cfg: SimConfig):
+    sig = cfg.noise.sigmas if cfg.noise is not None else (0.0, 0.0, 0.0)
     return Params(
         n=cfg.n_robots, substeps=cfg.substeps, iterations=cfg.collision_iterations,
         L=cfg.arena_size, r=cfg.robot_radius, dt=cfg.dt, max_speed=cfg.max_speed,
@@ -63,6 +73,10 @@ def make_params(cfg: SimConfig):
         heading_step=cfg.heading_noise * math.sqrt(cfg.dt), contact_keep=1 - cfg.contact_friction,
         switch_period=min(cfg.switch_period, 2**31 - 1),
         measures_original=int(cfg.measure_definitions == "original"),
+        drive_scale=cfg.drive_scale, turn_gain=cfg.turn_gain, noise_d=sig[0], noise_h=sig[1],
+        noise_g=sig[2], quantise=int(cfg.noise is not None and cfg.noise.quantise),
+        dropout=noise.threshold(cfg.noise.dropout) if cfg.noise is not None else 0,
+        count_failed=int(cfg.failures is None or cfg.failures.count_failed),
     )  # fmt: skip
 
 
@@ -111,6 +125,7 @@ class Launch:
     robot_field: Any = None
     origin: Any = None
     measure_scratch: Any = None
+    fail_period: Any = None  # (S, N) i32: each robot's first failed period (`noise`)
 
 
 @dataclass(frozen=True)
@@ -127,6 +142,18 @@ class Flags:
     field_switch: bool = False  # switch_landscape set: off compiles the one-grid lookup
     field_motion: bool = False  # field_motion != "none": off compiles no translation
     measures: bool = False  # behaviour measures (`measures`): off compiles none of them
+    sensor_noise: bool = False  # cfg.noise set: the readings pass through `noisy_reading`
+    failures: int = 0  # FAIL_OFF, or FAIL_STOP / FAIL_DARK / FAIL_BLIND: cfg.failures.mode
+
+
+FAIL_OFF, FAIL_STOP, FAIL_DARK, FAIL_BLIND = range(4)  # Flags.failures
+
+
+def failure_flag(cfg: SimConfig) -> int:
+    """Flags.failures of a config."""
+    if cfg.failures is None:
+        return FAIL_OFF
+    return {"stop": FAIL_STOP, "dark": FAIL_DARK, "blind": FAIL_BLIND}[cfg.failures.mode]
 
 
 class GridScratch(NamedTuple):
@@ -261,8 +288,11 @@ def body_velocity(a, p: ti.template()):
     defaults, 1 and wheel_base, both are exact no-ops: the kinematic model bit for bit.)"""
     v = p.max_speed * a[0]
     w = p.max_turn * (2.0 * a[1] - 1.0)
-    vl = ti.math.clamp(v + p.offset - w * p.wheel_base * 0.5, -p.max_wheel, p.max_wheel)
-    vr = ti.math.clamp(v + p.offset + w * p.wheel_base * 0.5, -p.max_wheel, p.max_wheel)
+    w_k = w * p.turn_gain  # the real robots' drive: s (v + offset -+ k w b / 2); 1, 1 exact
+    vl = ti.math.clamp(p.drive_scale * (v + p.offset - w_k * p.wheel_base * 0.5), -p.max_wheel,
+                       p.max_wheel)  # fmt: skip
+    vr = ti.math.clamp(p.drive_scale * (v + p.offset + w_k * p.wheel_base * 0.5), -p.max_wheel,
+                       p.max_wheel)  # fmt: skip
     vl *= p.efficiency
     vr *= p.efficiency
     return ti.math.vec2((vl + vr) * 0.5, (vr - vl) / p.body_wheel_base)
@@ -293,3 +323,41 @@ def task_swarms(task, n_swarms, tasks):
     first = ti.cast(ti.cast(task, ti.i64) * n_swarms // tasks, ti.i32)
     last = ti.cast(ti.cast(task + 1, ti.i64) * n_swarms // tasks, ti.i32)
     return first, last
+
+
+@ti.func
+def quantised(v, r, on):
+    """v rounded to a multiple of r / 255 (the 8-bit readings over a range r) where on; no
+    clipping. A multiplication by 255 / r, not a division (the same in float64, NumPy)."""
+    return ti.select(on != 0, ti.floor(v * (255.0 / r) + 0.5) * (r / 255.0), v)
+
+
+@ti.func
+def noisy_reading(h, d, hq, g, p: ti.template()):
+    """The real sensors' readings (SPEC-followups B) of one robot in one period: true distances
+    d (4,) m, relative headings hq (4,) rad and field g -> the same three, noisy. h is the
+    robot's step key (`noise.at_step` of its stream at the period): Gaussian noise, 8-bit
+    quantisation over the ranges (sensor_range, 2 pi, field_max), then per-quadrant dropout
+    (sensor_range and 0 rad). Selects and integer hashing only: the lanes still vectorise."""
+    on = p.quantise
+    for q in ti.static(range(4)):
+        dn = noisy_value(d[q], h, noise.CHANNEL_DISTANCE + q, p.noise_d, p.sensor_range, on)
+        hn = noisy_value(hq[q], h, noise.CHANNEL_BEARING + q, p.noise_h, TWO_PI, on)
+        gone = lost(h, q, p.dropout)
+        d[q] = ti.select(gone, p.sensor_range, dn)
+        hq[q] = ti.select(gone, 0.0, hn)
+    return d, hq, noisy_value(g, h, noise.CHANNEL_FIELD, p.noise_g, p.field_max, on)
+
+
+@ti.func
+def noisy_value(v, h, channel: ti.template(), sigma, r, on):
+    """One reading v with Gaussian noise sigma from `channel` of the step key h, then (where
+    on != 0) on the 8-bit grid of range r. Scalars, not Params: loads from the struct inside a
+    lane loop keep LLVM from vectorising it."""
+    return quantised(v + sigma * noise.normal8_at(h, channel), r, on)
+
+
+@ti.func
+def lost(h, q: ti.template(), threshold):
+    """Whether quadrant q's reading is lost (dropout below threshold) at the step key h."""
+    return noise.uniform_at(h, noise.CHANNEL_DROPOUT + q // 2, q % 2) < threshold

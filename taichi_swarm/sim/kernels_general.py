@@ -22,6 +22,10 @@ from .kernels_common import (
     CELL_ITEMS,
     CELL_START,
     COINCIDENT,
+    FAIL_BLIND,
+    FAIL_DARK,
+    FAIL_OFF,
+    FAIL_STOP,
     PI,
     REF,
     ROBOT_CELL,
@@ -45,6 +49,7 @@ from .kernels_common import (
     field_state,
     field_view,
     load_weights,
+    noisy_reading,
     task_swarms,
     vec9,
     wrap,
@@ -60,7 +65,9 @@ def sense_radius(p: ti.template()):
 
 @ti.func
 def sense(s, i, pos: ti.template(), head: ti.template(), grid: ti.template(), p: ti.template(),
-          traces: ti.template(), use_grid: ti.template(), cells: ti.template()):  # fmt: skip
+          traces: ti.template(), use_grid: ti.template(), cells: ti.template(),
+          sensor_noise: ti.template(), failures: ti.template(), keys: ti.template(),
+          fail_period: ti.template(), period):  # fmt: skip
     """Robot i's inputs and record terms from the current state.
 
     Returns a 12-vector: the 9 inputs s of SPEC section 3, then G(p_i), phi_i and the number of
@@ -70,7 +77,10 @@ def sense(s, i, pos: ti.template(), head: ti.template(), grid: ti.template(), p:
     -lx <= ly < lx, and so on round the circle, each edge going to the quadrant it opens
     (`neighbours.see`). use_grid: candidates from the grid `neighbours.build` made in
     cells = (cell_start, cell_items, ...) with cells of side
-    neighbours.cell_side(sense_radius(p)); otherwise all robots.
+    neighbours.cell_side(sense_radius(p)); otherwise all robots. sensor_noise: the inputs
+    are the readings of `noisy_reading` at (keys[s], robot i, period) (G stays true);
+    failures: robots with fail_period[s, j] <= period have failed, and are not seen (dark) or
+    see nothing (blind).
     """
     pi = pos[s, i]
     th = head[s, i]
@@ -79,8 +89,10 @@ def sense(s, i, pos: ti.template(), head: ti.template(), grid: ti.template(), p:
     best_d2, best_j, n_close, acc = neighbours.nearest(
         s, i, pos, head, p.n, c, sn, p.sensor_range, 2.0 * p.r + p.coll_margin, p.order_r2,
         traces, use_grid, neighbours.cell_side(sense_radius(p)), cells[CELL_START],
-        cells[CELL_ITEMS],
+        cells[CELL_ITEMS], ti.static(failures == FAIL_DARK), fail_period, period,
     )  # fmt: skip
+    dv = ti.Vector([0.0, 0.0, 0.0, 0.0])  # raw readings (m, rad) for the sensor noise
+    hv = ti.Vector([0.0, 0.0, 0.0, 0.0])
     out = ti.Vector.zero(ti.f32, 12)
     g = field_at(grid, pi.x, pi.y, p)
     cx = c
@@ -97,9 +109,22 @@ def sense(s, i, pos: ti.template(), head: ti.template(), grid: ti.template(), p:
                 cx += ti.cos(thj)
                 sy += ti.sin(thj)
             seen += 1
+        if ti.static(failures == FAIL_BLIND):
+            if fail_period[s, i] <= period:  # a blind robot's quadrants read empty
+                dq = p.sensor_range
+                hq = 0.0
         out[qq] = 2.0 * dq / p.sensor_range - 1.0  # d - 1 at the default 2 m range
         out[4 + qq] = hq / PI
+        dv[qq] = dq
+        hv[qq] = hq
     out[8] = g / p.field_half - 1.0
+    if ti.static(sensor_noise):
+        hk = noise.at_step(noise.stream(keys[s, 0], keys[s, 1], i), period)
+        dn, hn, gn = noisy_reading(hk, dv, hv, g, p)
+        for qq in ti.static(range(4)):
+            out[qq] = 2.0 * dn[qq] / p.sensor_range - 1.0
+            out[4 + qq] = hn[qq] / PI
+        out[8] = gn / p.field_half - 1.0
     out[9] = g
     if ti.static(traces):
         if p.order_all:  # every robot closer than order_radius (SPEC section 3)
@@ -116,7 +141,8 @@ def sense(s, i, pos: ti.template(), head: ti.template(), grid: ti.template(), p:
 def substep(s, pos: ti.template(), head: ti.template(), cmd: ti.template(),
             disp: ti.template(), p: ti.template(), walls: ti.template(),
             use_grid: ti.template(), cells: ti.template(), heading_noise: ti.template(),
-            keys: ti.template(), step, contact: ti.template()):  # fmt: skip
+            keys: ti.template(), step, contact: ti.template(), failures: ti.template(),
+            fail_period: ti.template(), period):  # fmt: skip
     """Midpoint integration, Jacobi collision passes, then walls (SPEC section 2).
 
     use_grid: each pass is `neighbours.collision_pass`, over neighbour lists kept in
@@ -124,7 +150,9 @@ def substep(s, pos: ti.template(), head: ti.template(), cmd: ti.template(),
     heading_noise: each heading also takes a step heading_step * z, z the deviate of
     (keys[s], robot, step = substeps since reset, heading channel) (`noise`). contact: a robot
     touching another at the substep's start (centres < 2r + collision_margin, over all pairs)
-    realises contact_keep of its forward motion; the fractions go through disp, free here."""
+    realises contact_keep of its forward motion; the fractions go through disp, free here.
+    A stopped robot (failures = FAIL_STOP, fail_period[s, i] <= period) takes no heading step
+    either (its command is already zero)."""
     if ti.static(contact):
         reach2 = (2.0 * p.r + p.coll_margin) ** 2
         for i in range(p.n):
@@ -145,6 +173,9 @@ def substep(s, pos: ti.template(), head: ti.template(), cmd: ti.template(),
         th_new = th + wb * p.dt
         if ti.static(heading_noise):
             z = noise.normal(noise.stream(keys[s, 0], keys[s, 1], i), step, noise.CHANNEL_HEADING)
+            if ti.static(failures == FAIL_STOP):
+                if fail_period[s, i] <= period:
+                    z = 0.0  # a stopped robot does not slip
             th_new += p.heading_step * z
         head[s, i] = wrap(th_new)
     two_r = 2.0 * p.r
@@ -325,6 +356,7 @@ def rollout_swarm(
     grid2: ti.template(), shift: ti.template(), switch: ti.template(), motion: ti.template(),
     measures: ti.template(), msum: ti.template(), mtrace: ti.template(), rfield: ti.template(),
     origin: ti.template(), mscratch: ti.template(),
+    sensor_noise: ti.template(), failures: ti.template(), fail_period: ti.template(),
 ):  # fmt: skip
     """One swarm through n_periods periods (the body of `rollout`)."""
     w1, w2, wo = load_weights(s, wres, wout)
@@ -345,20 +377,36 @@ def rollout_swarm(
                 s, pos, p.n, h, cells[CELL_START], cells[CELL_ITEMS], cells[ROBOT_CELL]
             )
         sx, sy, second = field_state(shift, k, clock + k, p, switch, motion)
+        period = clock + k
+        n_work = 0
         for i in range(p.n):
             o = sense(s, i, pos, head,
                       ti.static(field_view(grid, grid2, sx, sy, second, switch, motion)), p,
-                      traces, use_grid, cells)  # fmt: skip
+                      traces, use_grid, cells, sensor_noise, failures, keys, fail_period,
+                      period)  # fmt: skip
             x = vec9(0.0)
             for m in ti.static(range(N_INPUTS)):
                 x[m] = o[m]
             cmd[s, i] = body_velocity(controller(x, w1, w2, wo, paper), p)
             if ti.static(measures):
                 rfield[s, i] += o[9]
-            g_sum += o[9]
+            if ti.static(failures != FAIL_OFF):
+                failed = fail_period[s, i] <= period
+                if ti.static(failures == FAIL_STOP):
+                    if failed:
+                        cmd[s, i] = ti.math.vec2(0.0, 0.0)  # motors dead
+                if p.count_failed != 0 or not failed:
+                    g_sum += o[9]
+                    n_work += 1
+            else:
+                g_sum += o[9]
             phi_sum += o[10]
             n_coll += o[11]
-        f_k = g_sum / (p.n * p.field_max)
+        f_k = 0.0
+        if ti.static(failures != FAIL_OFF):  # the mean over the robots that count
+            f_k = g_sum / (ti.max(n_work, 1) * p.field_max)
+        else:
+            f_k = g_sum / (p.n * p.field_max)
         f_sum += f_k
         if ti.static(traces):
             mean_field[s, k] = f_k
@@ -381,7 +429,7 @@ def rollout_swarm(
         for sub in range(p.substeps):
             step = (clock + k) * p.substeps + sub
             substep(s, pos, head, cmd, disp, p, walls, use_grid, cells, heading_noise, keys,
-                    step, contact)  # fmt: skip
+                    step, contact, failures, fail_period, period)  # fmt: skip
     fit[s] = f_sum
     if ti.static(measures):
         for q in ti.static(range(msr.SUMS)):
@@ -432,6 +480,9 @@ def rollout(
     rfield: F32Array2D,
     origin: Vec2Array2D,
     mscratch: I32Array3D,
+    sensor_noise: ti.template(),
+    failures: ti.template(),
+    fail_period: I32Array2D,
 ):
     """Advance every swarm by n_periods controller periods starting at global period t0.
 
@@ -445,9 +496,10 @@ def rollout(
     their reset at this launch's first period (`noise`). switch: from period p.switch_period
     after the reset robots sense grid2 (n, n); motion: in row k of the launch they sense the
     map moved by shift[k] (C, 2) m (`kernels_common.field_at`); placeholders when off.
-    measures: the behaviour measures into
-    msum, mtrace (with traces) and rfield, from origin, with the scratch mscratch
-    (`kernels_common.Launch`); any shape when off.
+    measures: the behaviour measures into msum, mtrace (with traces) and rfield, from origin,
+    with the scratch mscratch (`kernels_common.Launch`); any shape when off. sensor_noise: the
+    readings pass through `kernels_common.noisy_reading`; failures (a FAIL_* mode):
+    fail_period (S, N) i32 is each robot's first failed period since the reset.
     """
     n_swarms = pos.shape[0]
     ti.loop_config(block_dim=32)
@@ -459,7 +511,8 @@ def rollout(
                           paper, walls, traces, record, use_grid,
                           (cell_start, cell_items, robot_cell, near, ref), heading_noise, keys,
                           clock, contact, grid2, shift, switch, motion, measures, msum,
-                          mtrace, rfield, origin, mscratch)  # fmt: skip
+                          mtrace, rfield, origin, mscratch, sensor_noise, failures,
+                          fail_period)  # fmt: skip
 
 
 @ti.kernel
@@ -501,7 +554,8 @@ def observe(
             for i in range(p.n):
                 o = sense(s, i, pos, head,
                           ti.static(field_view(grid, grid2, sx, sy, second, switch, motion)), p,
-                          False, use_grid, (cell_start, cell_items))  # fmt: skip
+                          False, use_grid, (cell_start, cell_items), False, FAIL_OFF, cell_start,
+                          cell_start, 0)  # fmt: skip
                 x = vec9(0.0)
                 for m in ti.static(range(N_INPUTS)):
                     x[m] = o[m]
@@ -525,4 +579,5 @@ def run(
         launch.noise_keys, launch.clock, flags.contact_friction, arrays.grid2, launch.field_shift,
         flags.field_switch, flags.field_motion, flags.measures, launch.measure_sums,
         launch.measure_traces, launch.robot_field, launch.origin, launch.measure_scratch,
+        flags.sensor_noise, flags.failures, launch.fail_period,
     )  # fmt: skip

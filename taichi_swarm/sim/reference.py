@@ -135,12 +135,44 @@ def map_offset(cfg: SimConfig, t: float) -> np.ndarray:
     return np.zeros(2)
 
 
-def _observe(cfg, grid, positions, headings, shift=None):
+def quantise(v, r):
+    """The 8-bit readings over a range r: v rounded to a multiple of r / 255 (half up), no
+    clipping."""
+    return np.floor(v * (255 / r) + 0.5) * (r / 255)
+
+
+def noisy_readings(cfg: SimConfig, dist, h, g, keys, step: int):
+    """The real sensors (SPEC-followups B, docs/model.md "Reality gap"): true distances
+    dist (S, N, 4) m, relative headings h (S, N, 4) rad and field g (S, N) -> the readings,
+    from the stream at (keys (S, 2), robot, step = period since the spawn): Gaussian noise,
+    8-bit quantisation over (sensor_range, 2 pi, field_max), then per-quadrant dropout."""
+    sd, sh, sg = cfg.noise.sigmas
+    robots = np.arange(g.shape[1])
+    z = [noise.normal8_np(keys, robots, step, c) for c in range(noise.CHANNEL_DISTANCE, 10)]
+    dist = dist + sd * np.stack(z[0:4], axis=-1)
+    h = h + sh * np.stack(z[4:8], axis=-1)
+    g = g + sg * z[8]
+    if cfg.noise.quantise:
+        dist = quantise(dist, cfg.sensor_range)
+        h = quantise(h, TWO_PI)
+        g = quantise(g, cfg.field_max)
+    u = np.stack([noise.uniform_np(keys, robots, step, noise.CHANNEL_DROPOUT + q // 2, q % 2)
+                  for q in range(4)], axis=-1)  # fmt: skip
+    lost = u < noise.threshold(cfg.noise.dropout)
+    return np.where(lost, cfg.sensor_range, dist), np.where(lost, 0.0, h), g
+
+
+def _observe(cfg, grid, positions, headings, shift=None, failed=None, keys=None, step: int = 0):
     """`observe`, plus the pairwise distances (S, N, N) for the collision count. shift (2,) m:
-    the field's map has moved by it (a robot at p reads the map at p - shift)."""
+    the field's map has moved by it (a robot at p reads the map at p - shift). failed (S, N)
+    bool: the failed robots (cfg.failures: dark ones are not seen, blind ones see nothing);
+    keys (S, 2) uint32 and step (period since the spawn): the sensor noise's draw."""
     delta, d = _pairs(positions)
     bearing = wrap(np.arctan2(delta[..., 1], delta[..., 0]) - headings[:, :, None])
     seen = (d > 0) & (d <= cfg.sensor_range)
+    mode = None if failed is None or cfg.failures is None else cfg.failures.mode
+    if mode == "dark":
+        seen = seen & ~failed[:, None, :]
     in_q = seen[..., None] & (_quadrant(bearing)[..., None] == np.arange(4))  # (S, N, N, 4)
     masked = np.where(in_q, d[..., None], np.inf)
     nearest = np.argmin(masked, axis=2)  # (S, N, 4); argmin takes the first: ties -> lower index
@@ -150,10 +182,16 @@ def _observe(cfg, grid, positions, headings, shift=None):
     h = np.where(empty, 0.0, np.take_along_axis(rel, nearest, axis=2))
     dist = np.where(empty, cfg.sensor_range, dist)
     g = sample_field(cfg, grid, positions if shift is None else positions - shift)
+    gs = g  # the field as sensed; g stays true for the fitness
+    if mode == "blind":  # every quadrant reads empty; the field reading stays
+        dist = np.where(failed[..., None], cfg.sensor_range, dist)
+        h = np.where(failed[..., None], 0.0, h)
+    if cfg.noise is not None and keys is not None:
+        dist, h, gs = noisy_readings(cfg, dist, h, g, keys, step)
     # SPEC writes d_q - 1 and g / 127.5 - 1: these equal 2 d_q / sensor_range - 1 and
     # g / (field_max/2) - 1 at the defaults (2 m, 255), the forms used here (inputs in [-1, 1]).
     obs = np.concatenate(
-        [2 * dist / cfg.sensor_range - 1.0, h / np.pi, (g / (cfg.field_max / 2) - 1.0)[..., None]],
+        [2 * dist / cfg.sensor_range - 1.0, h / np.pi, (gs / (cfg.field_max / 2) - 1.0)[..., None]],
         axis=-1,
     )
     return obs, np.where(empty, -1, nearest), g, d
@@ -193,9 +231,10 @@ def body_velocity(cfg: SimConfig, a: np.ndarray) -> tuple[np.ndarray, np.ndarray
     """SPEC section 2: a (S, N, 2) -> v_b (S, N) m/s, omega_b (S, N) rad/s, via clipped wheels."""
     v = cfg.max_speed * a[..., 0]
     omega = cfg.max_turn_rate * (2.0 * a[..., 1] - 1.0)
-    half = omega * cfg.wheel_base / 2
-    v_l = np.clip(v + cfg.speed_offset - half, -cfg.max_wheel_speed, cfg.max_wheel_speed)
-    v_r = np.clip(v + cfg.speed_offset + half, -cfg.max_wheel_speed, cfg.max_wheel_speed)
+    half = cfg.turn_gain * omega * cfg.wheel_base / 2
+    s = cfg.drive_scale  # the real robots' drive: s (v + offset -+ k omega b / 2)
+    v_l = np.clip(s * (v + cfg.speed_offset - half), -cfg.max_wheel_speed, cfg.max_wheel_speed)
+    v_r = np.clip(s * (v + cfg.speed_offset + half), -cfg.max_wheel_speed, cfg.max_wheel_speed)
     v_l, v_r = cfg.wheel_efficiency * v_l, cfg.wheel_efficiency * v_r  # what the ground realises
     return (v_l + v_r) / 2, (v_r - v_l) / cfg.turning_wheel_base
 
@@ -224,12 +263,13 @@ def resolve_collisions(cfg: SimConfig, positions: np.ndarray, passes: int | None
 
 
 def substep(
-    cfg: SimConfig, positions, headings, v_b, w_b, noise_keys=None, step: int = 0
+    cfg: SimConfig, positions, headings, v_b, w_b, noise_keys=None, step: int = 0, still=None
 ) -> tuple[np.ndarray, np.ndarray]:
     """SPEC section 2, one dt: midpoint integration, wrap, collision passes, then walls if on.
     positions (S, N, 2) m, headings (S, N) rad, v_b (S, N) m/s, w_b (S, N) rad/s. With
     heading_noise, each heading also steps by heading_noise sqrt(dt) z, z the deviate of
-    (noise_keys (S, 2) uint32, robot, step = substeps since the spawn, heading channel)."""
+    (noise_keys (S, 2) uint32, robot, step = substeps since the spawn, heading channel), except
+    for the robots `still` (S, N) bool (stopped by a failure)."""
     if cfg.contact_friction > 0:  # touching at the substep's start: forward motion (1 - mu)
         _, d = _pairs(positions)
         reach = 2 * cfg.robot_radius + cfg.collision_margin
@@ -240,6 +280,8 @@ def substep(
     turn = w_b * cfg.dt
     if cfg.heading_noise > 0:
         z = noise.normal_np(noise_keys, np.arange(headings.shape[1]), step, noise.CHANNEL_HEADING)
+        if still is not None:
+            z = np.where(still, 0.0, z)
         turn = turn + cfg.heading_noise * math.sqrt(cfg.dt) * z
     theta = wrap(headings + turn)
     p = resolve_collisions(cfg, p)
@@ -248,10 +290,14 @@ def substep(
     return p, theta
 
 
-def _record(cfg, g, neighbours, headings, d):
+def _record(cfg, g, neighbours, headings, d, failed=None):
     """SPEC section 3 "Record" from sensed quantities -> f (S,), order (S,), collisions (S,).
-    Order: over every other robot closer than order_radius, or ("perceived") the <= 4 sensed."""
+    Order: over every other robot closer than order_radius, or ("perceived") the <= 4 sensed.
+    With failures and count_failed = False, f is the mean over the working robots (0 if none)."""
     f = g.mean(axis=1) / cfg.field_max
+    if failed is not None and cfg.failures is not None and not cfg.failures.count_failed:
+        work = ~failed
+        f = (g * work).sum(axis=1) / (np.maximum(work.sum(axis=1), 1) * cfg.field_max)
     unit = np.exp(1j * headings)  # e^{i theta}, (S, N)
     if cfg.order_neighbours == "all":
         close = (d < cfg.order_radius) & ~np.eye(d.shape[1], dtype=bool)
@@ -339,11 +385,12 @@ def rollout(
 ) -> dict:  # fmt: skip
     """SPEC section 3: `steps` periods (None: cfg.n_periods) from s_0 = (positions (S, N, 2),
     headings (S, N)). Each period senses and records s_k, acts, then runs cfg.substeps substeps.
-    noise_seeds (S,): the spawn seeds that key the noise stream (needed with heading_noise).
-    clock: periods since the spawn at s_0 (the noise steps and a changing field count from the
-    spawn). Changing fields (docs/model.md): from period cfg.switch_period on the robots sense
-    grid2 (None: built from cfg.switch_landscape), and in period m the map moved by
-    `map_offset(cfg, m control_period)`; fitness and traces read the field they sense.
+    noise_seeds (S,): the spawn seeds that key the noise stream (needed with heading_noise,
+    noise or failures). clock: periods since the spawn at s_0 (the noise steps, failure times
+    and a changing field count from the spawn). Changing fields (docs/model.md): from period
+    cfg.switch_period on the robots sense grid2 (None: built from cfg.switch_landscape), and in
+    period m the map moved by `map_offset(cfg, m control_period)`; fitness and traces read the
+    field they sense.
 
     Returns "fitness" (S,) = mean_k f_k; "mean_field" (f_k), "order", "collisions" (S, steps);
     "final_positions" (S, N, 2), "final_headings" (S, N) = s_T; with record also "positions"
@@ -360,10 +407,14 @@ def rollout(
     theta = wrap(np.array(headings, dtype=np.float64))
     S, N = theta.shape
     keys = None
-    if cfg.heading_noise > 0:
+    if cfg.heading_noise > 0 or cfg.noise is not None or cfg.failures is not None:
         if noise_seeds is None:
-            raise ValueError("noise_seeds: heading_noise > 0 needs the spawn seeds (S,)")
+            raise ValueError("noise_seeds: heading_noise, noise and failures need the spawn "
+                             "seeds (S,)")  # fmt: skip
         keys = noise.split_seed(np.asarray(noise_seeds, dtype=np.uint64).reshape(S))
+    fail_period = None
+    if cfg.failures is not None:
+        fail_period = noise.failure_periods(cfg.failures, cfg.control_period, keys, N)
     f, order = np.zeros((S, steps)), np.zeros((S, steps))
     collisions = np.zeros((S, steps), dtype=np.int64)
     n_rec = math.ceil(steps / record_every)
@@ -378,8 +429,9 @@ def rollout(
         m = clock + k  # periods since the spawn
         now = grid2 if cfg.switch_landscape is not None and m >= cfg.switch_period else grid
         shift = None if cfg.field_motion == "none" else map_offset(cfg, m * cfg.control_period)
-        obs, neighbours, g, d = _observe(cfg, now, p, theta, shift)
-        f[:, k], order[:, k], collisions[:, k] = _record(cfg, g, neighbours, theta, d)
+        failed = None if fail_period is None else fail_period <= m
+        obs, neighbours, g, d = _observe(cfg, now, p, theta, shift, failed, keys, m)
+        f[:, k], order[:, k], collisions[:, k] = _record(cfg, g, neighbours, theta, d, failed)
         if measures:
             for name, value in state_measures(cfg, p, theta, origin).items():
                 traces[name][:, k] = value
@@ -387,8 +439,12 @@ def rollout(
         if record and k % record_every == 0:
             rec_p[:, k // record_every], rec_h[:, k // record_every] = p, theta
         v_b, w_b = body_velocity(cfg, controller(cfg, obs, genomes, w_hidden))
+        still = None
+        if failed is not None and cfg.failures.mode == "stop":  # motors dead
+            still = failed
+            v_b, w_b = np.where(still, 0.0, v_b), np.where(still, 0.0, w_b)
         for sub in range(cfg.substeps):
-            p, theta = substep(cfg, p, theta, v_b, w_b, keys, m * cfg.substeps + sub)
+            p, theta = substep(cfg, p, theta, v_b, w_b, keys, m * cfg.substeps + sub, still)
     out = {"fitness": f.mean(axis=1), "mean_field": f, "order": order, "collisions": collisions,
            "final_positions": p, "final_headings": theta}  # fmt: skip
     if record:
@@ -431,5 +487,6 @@ def evaluate(cfg: SimConfig, genomes, w_hidden, seeds, reduce: str | None = "min
 
 __all__ = [
     "wrap", "spawn", "sample_field", "map_offset", "observe", "controller", "body_velocity",
-    "resolve_collisions", "substep", "metrics", "state_measures", "rollout", "evaluate",
+    "noisy_readings", "resolve_collisions", "substep", "metrics", "state_measures", "rollout",
+    "evaluate",
 ]  # fmt: skip
