@@ -8,7 +8,7 @@ RUNS_DIR ?= runs/$(EXPERIMENT)
 ARCH ?= cpu
 
 .PHONY: venv test lint format bench bench-gpu evolve summary crossval scalability behaviour report clean \
-	calibrate reproduce homo hetero map-elites
+	calibrate reproduce homo hetero map-elites crazythymio transfer ratios robustness
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -79,6 +79,26 @@ homo hetero map-elites: $(STAMP)
 	if [ -f runs/$$name/experiment.json ]; then resume=--resume; else resume=; fi; \
 	$(BIN)/taichi-swarm evolve --config runs/$$name.toml --arch $(ARCH) $$resume && \
 	$(BIN)/taichi-swarm report runs/$$name
+
+# make crazythymio / transfer: the reality-gap experiments (issue 15, docs/model.md "Reality
+# gap"): runs/crazythymio_{homo,hetero}.toml (10 robots, 10 m, 20 Hz, the real sensors' noise,
+# CMA-ES), runs/transfer_{clean,rugged}.toml (evolved without, and with, sensor noise and robot
+# failures); each evolution resumes when rerun, then its robustness re-test.
+crazythymio transfer: $(STAMP)
+	for name in $(if $(filter crazythymio,$@),crazythymio_homo crazythymio_hetero,transfer_clean transfer_rugged); do \
+		if [ -f runs/$$name/experiment.json ]; then resume=--resume; else resume=; fi; \
+		$(BIN)/taichi-swarm evolve --config runs/$$name.toml --arch $(ARCH) $$resume || exit 1; \
+		$(BIN)/taichi-swarm robustness runs/$$name --config runs/$$name.toml --arch $(ARCH) || exit 1; \
+	done
+
+# make ratios EXPERIMENT=hetero: the group-mix x spawn-distance re-test of a two-group experiment;
+# make robustness EXPERIMENT=paper: the robustness re-test, with the study's own controllers.
+ratios: $(STAMP)
+	$(BIN)/taichi-swarm ratios $(RUNS_DIR) --config runs/$(EXPERIMENT).toml --arch $(ARCH)
+
+robustness: $(STAMP)
+	$(BIN)/taichi-swarm robustness $(RUNS_DIR) --config runs/$(EXPERIMENT).toml --arch $(ARCH) \
+		$(if $(filter paper,$(EXPERIMENT)),--reference $(STUDY_H5:study_evolution.h5=original_best_controllers.json))
 
 clean:
 	rm -rf $(VENV) .pytest_cache .ruff_cache *.egg-info

@@ -68,7 +68,13 @@ def cmd_bench(args: argparse.Namespace) -> int:
     for name in ("duration", "ref_duration", "growth_work", "memory_duration"):
         if not getattr(args, name) > 0:
             raise ValueError(f"--{name.replace('_', '-')}: expected a positive number")
-    from .bench.speed import DEFAULT_CASES, environment, format_environment, run_bench
+    from .bench.speed import (
+        DEFAULT_CASES,
+        environment,
+        format_environment,
+        noise_cost,
+        run_bench,
+    )  # fmt: skip
 
     suites = set(args.suite)
     if "all" in suites:
@@ -99,6 +105,12 @@ def cmd_bench(args: argparse.Namespace) -> int:
                 f"{pre.taichi_evals_per_s / kin.taichi_evals_per_s:.0%} of the kinematic "
                 f"model's {kin.taichi_evals_per_s:.1f} (timed back to back)"
             )
+            pair = noise_cost(rows, name)
+            if pair:
+                plain, noisy = pair
+                print(f"{name}'s model with sensor noise: {noisy.taichi_evals_per_s:.1f} evals/s, "
+                      f"{noisy.taichi_evals_per_s / plain.taichi_evals_per_s:.0%} of the "
+                      f"noiseless {plain.taichi_evals_per_s:.1f} (target: >= 85 %)")  # fmt: skip
         payload.update(duration_seconds=args.duration, ref_duration_seconds=ref_duration,
                        rows=[dataclasses.asdict(r) for r in rows])  # fmt: skip
     if "growth" in suites:
@@ -291,6 +303,33 @@ def cmd_ratios(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_robustness(args: argparse.Namespace) -> int:
+    with interrupts.deferred():
+        from .study.robustness import RobustnessConfig, study_controllers
+        from .study.rundir import load_experiment, writer_lock
+
+    rc = RobustnessConfig.load(
+        args.config, repetitions=args.repetitions, duration=args.duration, seed=args.seed,
+        noise_levels=tuple(args.noise_levels) if args.noise_levels else None,
+        failure_fractions=tuple(args.failure_fractions) if args.failure_fractions else None,
+        failure_mode=args.failure_mode, switches=tuple(args.switches) if args.switches else None,
+        arenas=tuple(args.arena) if args.arena else None,
+    )  # fmt: skip
+    exp = load_experiment(args.runs_dir)
+    if args.reference:
+        study_controllers(args.reference, exp)  # a bad file is refused before Taichi starts
+    out = Path(args.out) if args.out else Path(args.runs_dir) / "robustness.h5"
+    with writer_lock(args.runs_dir, "robustness", out):  # refused at once, before Taichi starts
+        with interrupts.deferred():
+            from .study.robustness import run_robustness
+
+            info = backend.init(args.arch or exp.arch, cpu_threads=args.cpu_threads)
+        print(f"backend: {info['arch']} ({info['device']})")
+        run_robustness(args.runs_dir, rc, reference=args.reference, out=out,
+                       overwrite=args.overwrite)  # fmt: skip
+    return 0
+
+
 def cmd_calibrate(args: argparse.Namespace) -> int:
     from .study.calibrate import CalibrationConfig, load_logged
 
@@ -478,6 +517,28 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--overwrite", action="store_true", help="recompute a finished re-test")
     _add_arch(p)
     p.set_defaults(func=cmd_ratios)
+
+    p = sub.add_parser("robustness", help="re-test: each best controller under sensor noise, "
+                       "robot failures and a field switch (the reality gap)")  # fmt: skip
+    p.add_argument("runs_dir", help="experiment directory, e.g. runs/paper")
+    p.add_argument("--config", help="TOML file with a [robustness] table")
+    p.add_argument("--reference", help="also re-test the study's best controllers, e.g. "
+                   "shared/reference/original_best_controllers.json")  # fmt: skip
+    p.add_argument("--repetitions", type=int, help="held-out spawns per condition (default 30)")
+    p.add_argument("--noise-levels", type=float, nargs="+", help="multiples of the real "
+                   "Thymios' sensor noise (default 0 1 2 4)")  # fmt: skip
+    p.add_argument("--failure-fractions", type=float, nargs="+", help="fractions of robots "
+                   "that fail (default 0 0.1 0.25 0.5)")  # fmt: skip
+    p.add_argument("--failure-mode", help="stop, dark or blind (default stop)")
+    p.add_argument("--switches", nargs="+", help="landscapes the field switches to, or none "
+                   "(default none circle_corner)")  # fmt: skip
+    p.add_argument("--arena", type=float, nargs="+", help="arena sizes in m (default: all)")
+    p.add_argument("--duration", type=float, help="seconds per evaluation")
+    p.add_argument("--seed", type=int, help="seed of the held-out spawns")
+    p.add_argument("--out", help="output file (default RUNS_DIR/robustness.h5)")
+    p.add_argument("--overwrite", action="store_true", help="recompute a finished re-test")
+    _add_arch(p)
+    p.set_defaults(func=cmd_robustness)
 
     p = sub.add_parser("calibrate", help="fit the model's drive mechanisms to logged fitness "
                        "of known genomes (e.g. the study's Isaac Gym runs)")  # fmt: skip
