@@ -201,19 +201,26 @@ def report_markdown(
         f"{exp.aggregate} over {exp.repetitions} spawns of {cfg.duration:g} s with N = "
         f"{cfg.n_robots} robots; seed {exp.seed}. Data: `{runs_dir}`.",
         "",
-        "## This experiment and the study",
-        "",
-        comparison_table(
-            data.get("evolution"),
-            data.get("crossval"),
-            data.get("scalability"),
-            data.get("behaviour"),
-        ),
-        "",
-        f"The study's numbers (SPEC section 9) are for {study_numbers.budget()} evaluations; a "
-        "smaller experiment is not expected to reach them.",
-        "",
     ]
+    if exp.optimiser_name == "de" and cfg.n_robots == 14 and cfg.groups is None:
+        lines += [
+            "## This experiment and the study",
+            "",
+            comparison_table(
+                data.get("evolution"),
+                data.get("crossval"),
+                data.get("scalability"),
+                data.get("behaviour"),
+            ),
+            "",
+            f"The study's numbers (SPEC section 9) are for {study_numbers.budget()} "
+            "evaluations; a smaller experiment is not expected to reach them.",
+            "",
+        ]
+    else:  # another optimiser or swarm: the study's numbers answer another question
+        lines += ["This is not the study's problem (its DE on homogeneous swarms of 14 robots), "
+                  "so the report does not compare it with the study's numbers (SPEC section 9).",
+                  ""]  # fmt: skip
     if "evolution" in data:
         lines += [
             "## Evolution",
