@@ -330,6 +330,28 @@ def cmd_robustness(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_adaptive(args: argparse.Namespace) -> int:
+    with interrupts.deferred():
+        from .study.adaptive import AdaptiveConfig
+        from .study.rundir import load_experiment, writer_lock
+
+    rc = AdaptiveConfig.load(
+        args.config, repetitions=args.repetitions, duration=args.duration, seed=args.seed,
+        distances=tuple(args.distances) if args.distances else None,
+    )  # fmt: skip
+    exp = load_experiment(args.runs_dir)
+    load_experiment(args.baseline)
+    out = Path(args.out) if args.out else Path(args.runs_dir) / "adaptive.h5"
+    with writer_lock(args.runs_dir, "adaptive", out):  # refused at once, before Taichi starts
+        with interrupts.deferred():
+            from .study.adaptive import run_adaptive
+
+            info = backend.init(args.arch or exp.arch, cpu_threads=args.cpu_threads)
+        print(f"backend: {info['arch']} ({info['device']})")
+        run_adaptive(args.runs_dir, args.baseline, rc, out=out)
+    return 0
+
+
 def cmd_calibrate(args: argparse.Namespace) -> int:
     from .study.calibrate import CalibrationConfig, load_logged
 
@@ -539,6 +561,20 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--overwrite", action="store_true", help="recompute a finished re-test")
     _add_arch(p)
     p.set_defaults(func=cmd_robustness)
+
+    p = sub.add_parser("adaptive", help="re-test: the adaptive controller (both of a two-group "
+                       "experiment's controllers in every robot) against fixed ones")  # fmt: skip
+    p.add_argument("runs_dir", help="the two-group experiment, e.g. runs/hetero")
+    p.add_argument("--baseline", required=True, help="the homogeneous experiment, e.g. runs/homo")
+    p.add_argument("--config", help="TOML file with an [adaptive] table")
+    p.add_argument("--repetitions", type=int, help="held-out spawns per distance (default 60)")
+    p.add_argument("--distances", type=float, nargs="+", help="spawn distance fractions s "
+                   "(default 0 0.25 0.5 0.75 1)")  # fmt: skip
+    p.add_argument("--duration", type=float, help="seconds per evaluation")
+    p.add_argument("--seed", type=int, help="seed of the held-out spawns")
+    p.add_argument("--out", help="output file (default RUNS_DIR/adaptive.h5)")
+    _add_arch(p)
+    p.set_defaults(func=cmd_adaptive)
 
     p = sub.add_parser("calibrate", help="fit the model's drive mechanisms to logged fitness "
                        "of known genomes (e.g. the study's Isaac Gym runs)")  # fmt: skip

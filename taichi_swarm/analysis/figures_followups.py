@@ -75,3 +75,22 @@ def plot_compare(sources: dict[str, str | Path], title: str = "") -> Figure:
     ax.grid(alpha=0.25, lw=0.5)
     ax.legend(fontsize=7, loc="lower right")
     return fig
+
+
+@styled
+def plot_adaptive(result: dict) -> Figure:
+    """The adaptive re-test (`study.adaptive.read`): fitness against the spawn distance fraction,
+    one line per controller variant, mean ± sd over the shared held-out spawns."""
+    fig = new_figure(4.6, 3.0)
+    ax = fig.subplots()
+    fit, s = np.asarray(result["fitness"]), np.asarray(result["distance"])
+    for v, (name, col) in enumerate(zip(result["variant"], COLOURS, strict=False)):
+        ax.errorbar(s + 0.006 * (v - 1.5), fit[v].mean(axis=-1), yerr=fit[v].std(axis=-1, ddof=1),
+                    marker="o", ms=3, capsize=2, lw=1.3, color=col, label=str(name),
+                    ls="--" if str(name).startswith("adaptive") else "-")  # fmt: skip
+    ax.set_xlabel("spawn distance fraction s (1: the evolution's spawn)")
+    ax.set_ylabel("fitness (mean ± sd)")
+    ax.set_title("Adaptive controller against the fixed ones")
+    ax.grid(alpha=0.25, lw=0.5)
+    ax.legend(fontsize=7)
+    return fig

@@ -15,7 +15,7 @@ from ..config import SimConfig
 
 # Spawn-seed purposes (the first key word); 5 is the calibration's (study/calibrate.py).
 PURPOSES = {"evolution": 0, "crossval": 1, "scalability": 2, "behaviour": 3, "retest": 4,
-            "robustness": 6, "ratios": 7}  # fmt: skip
+            "robustness": 6, "ratios": 7, "adaptive": 8}  # fmt: skip
 RESERVOIR_PURPOSE = 9
 OPTIMISER_PURPOSE = 10  # the generator of run k's optimiser, shared by run k of every arena
 

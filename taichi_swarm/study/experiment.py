@@ -51,7 +51,7 @@ TOP_KEYS = ("name", "seed", "arenas", "runs", "repetitions", "retest_repetitions
 AGGREGATES = ("min", "median", "mean")  # of a candidate's repetitions: its fitness
 RETEST_TABLES = ("crossval", "scalability", "behaviour")  # read by RetestConfig below
 # Tables of the follow-ups' re-tests, read by their own modules (study/ratios.py, robustness.py).
-FOLLOWUP_TABLES = ("ratios", "robustness")
+FOLLOWUP_TABLES = ("ratios", "robustness", "adaptive")
 # Tables of the other commands, keyed by their flags (read by the command line, `--config`).
 COMMAND_TABLES = ("summary", "report", "animate", "bench")
 CLUSTER_TABLE = "cluster"  # where work units run (study.cluster.ClusterSpec); not a result

@@ -171,7 +171,7 @@ def direct_seed(e, q, run, gen, cand, rep) -> int:
 def test_spawn_seed_derivation():
     assert seedlib.PURPOSES == {
         "evolution": 0, "crossval": 1, "scalability": 2, "behaviour": 3, "retest": 4,
-        "robustness": 6, "ratios": 7,
+        "robustness": 6, "ratios": 7, "adaptive": 8,
     }  # fmt: skip
     cases = [(0, (0, 0, 0, 0, 0)), (2022, (0, 3, 17, 24, 1)), (2**40 + 1, (4, 29, 0, 5, 0)),
              (7, (1, 2, 0, 11, 29)), (7, (2, 2, 0, 11, 29)), (7, (3, 0, 0, 2, 0))]  # fmt: skip
