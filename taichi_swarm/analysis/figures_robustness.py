@@ -49,3 +49,37 @@ def plot_robustness(result: dict) -> Figure:
     fig.legend(*axes[0].get_legend_handles_labels(), loc="outside right upper", fontsize=7)
     fig.suptitle("Robustness: each perturbation alone, on held-out spawns", fontsize=9)
     return fig
+
+
+def combine(results: dict[str, dict]) -> dict:
+    """Several robustness results on the same grid as one, each controller relabelled
+    "<key>: <label>" (e.g. the controllers evolved with and without noise, for one figure)."""
+    first = next(iter(results.values()))
+    for key, r in results.items():
+        for axis in ("noise", "failure", "switch"):
+            if list(r[axis]) != list(first[axis]):
+                raise ValueError(f"{key}: its {axis} axis differs from the first result's")
+    return {
+        "fitness": np.concatenate([r["fitness"] for r in results.values()]),
+        "controller": np.array([f"{k}: {c}" for k, r in results.items() for c in r["controller"]]),
+        "arena": np.concatenate([r["arena"] for r in results.values()]),
+        **{axis: first[axis] for axis in ("noise", "failure", "switch")},
+        "retest": first.get("retest", {}),
+    }
+
+
+def transfer_rows(a: dict, b: dict, label_a: str, label_b: str) -> list[dict]:
+    """Per condition of two single-controller robustness results on the same spawns: each
+    mean and the Mann-Whitney U test between them (does b's controller transfer better?)."""
+    from ..study.stats import mann_whitney
+
+    rows = []
+    fa, fb = np.asarray(a["fitness"])[0], np.asarray(b["fitness"])[0]
+    for n, lv in enumerate(a["noise"]):
+        for f, fr in enumerate(a["failure"]):
+            for s, sw in enumerate(a["switch"]):
+                t = mann_whitney(fb[n, f, s], fa[n, f, s])
+                rows.append({"noise": float(lv), "failure": float(fr), "switch": str(sw),
+                             label_a: float(fa[n, f, s].mean()),
+                             label_b: float(fb[n, f, s].mean()), **t})  # fmt: skip
+    return rows
