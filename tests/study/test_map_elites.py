@@ -115,6 +115,12 @@ def test_replay_of_other_candidates_or_tells_is_refused(history):
         ("ranges", [[0, 1], [1, 0], [0, 1]], "optimiser.ranges: expected 3 [low, high] pairs"),
         ("ranker", "best", "optimiser.ranker: expected one of 2imp, imp"),
         ("descriptors", ["alignment", "alignment"], "optimiser.descriptors: expected distinct"),
+        (
+            "descriptors",
+            ["robot_field"],
+            "optimiser.descriptors: expected distinct names from "
+            "alignment, cohesion, separation, n_groups, movement, n_groups_final",
+        ),
         ("sigma0", -1, "optimiser.sigma0: expected a number > 0"),
     ],
 )
@@ -169,3 +175,30 @@ def test_evolve_logs_the_archive_and_resumes_by_replay(tmp_path, monkeypatch):
     np.testing.assert_array_equal(d["candidate_fitness"][1], fit)
     want = pick_descriptors(fit, meas, ("a", "c", "s"))
     np.testing.assert_array_equal(d["descriptors"][1], want)
+
+
+def test_evolve_end_to_end_with_the_simulated_measures(tmp_path):
+    """The real `evaluate` with measures: 2 runs x 3 iterations x 10 candidates x 3 spawns of
+    2 s, 6 robots; resumed after 2 iterations it equals the uninterrupted run, and each
+    candidate's descriptors are the measures of its repetition closest to the median."""
+    from taichi_swarm.sim.evaluate import evaluate
+
+    exp = ExperimentConfig(
+        name="tiny_me_sim", seed=6, arenas=(10.0,), runs=2, repetitions=3, aggregate="median",
+        sim={"duration": 2.0, "n_robots": 6},
+        optimiser=MAPElitesConfig(population=10, generations=3, cells=(4, 4, 4)),
+    )  # fmt: skip
+    straight = run_evolution(exp, tmp_path / "straight", show_progress=False)
+    part = run_evolution(exp.with_overrides(generations=2), tmp_path / "part", show_progress=False)
+    run_evolution(exp, part, resume=True, show_progress=False)
+    for a, b in zip(logged(straight), logged(part), strict=True):
+        assert runlog.content_hash(a) == runlog.content_hash(b)
+    d = logged(straight)[0]
+    names = ("alignment", "cohesion", "separation")
+    cfg = exp.sim_config(10.0)
+    fit, meas = evaluate(cfg, d["candidates"][2], d["reservoir"], d["seeds"][2], reduce=None,
+                         measures=names)  # fmt: skip
+    np.testing.assert_array_equal(fit, d["candidate_fitness"][2])
+    np.testing.assert_array_equal(d["descriptors"][2], pick_descriptors(fit, meas, names))
+    assert 0 <= d["descriptors"].min() and d["descriptors"].max() <= 1
+    assert d["coverage"][-1] > 0 and np.isfinite(d["archive_objective"][-1]).sum() > 1

@@ -27,10 +27,12 @@ from typing import Any
 import numpy as np
 
 from ...config import check_keys, fail, is_int, is_number
+from ...sim.measures import FINAL, SWARM
 from .base import Optimiser
 
 RANKERS = ("2imp", "imp", "2rd", "rd", "2obj", "obj")
 DESCRIPTORS = ("alignment", "cohesion", "separation")
+SCALAR_MEASURES = SWARM + FINAL  # one value per swarm: what a descriptor may be (sim.measures)
 
 
 def _fail(name: str, accepted: str, value: Any):
@@ -74,8 +76,8 @@ class MAPElitesConfig:
         d = self.descriptors
         if not isinstance(d, tuple) or not d or not all(isinstance(x, str) and x for x in d):
             _fail("descriptors", "a non-empty list of measure names", d)
-        if len(set(d)) != len(d):
-            _fail("descriptors", "distinct measure names", d)
+        if len(set(d)) != len(d) or not set(d) <= set(SCALAR_MEASURES):
+            _fail("descriptors", f"distinct names from {', '.join(SCALAR_MEASURES)}", d)
         if not isinstance(self.cells, tuple) or len(self.cells) != len(d) or not all(
             is_int(c) and c >= 1 for c in self.cells
         ):  # fmt: skip
