@@ -15,6 +15,7 @@ import numbers
 import tomllib
 import warnings
 from dataclasses import dataclass
+from fractions import Fraction
 from pathlib import Path
 from typing import Any, NoReturn
 
@@ -33,6 +34,15 @@ N_HIDDEN = 9
 N_OUTPUTS = 2
 STUDY_DURATION = 600.0  # s: one evaluation of the study (SPEC section 2)
 GENOME_SIZE = N_OUTPUTS * N_HIDDEN  # W_out row-major: genes 0-8 -> a0 (speed), 9-17 -> a1 (turn)
+# Heterogeneous swarms (SPEC-followups section A, docs/model.md "Heterogeneous swarms"): the
+# most controllers (groups) per swarm; the lanes kernel holds all of them in thread-local arrays.
+MAX_GROUPS = 4
+GROUP_POLICIES = ("index", "adaptive")
+# The adaptive controller's bands (SPEC-followups section A): field values T_k, and P_k, the
+# probability of controller 0 in band k, of the simulation code and of the real robots' code.
+ADAPTIVE_THRESHOLDS = (229.14699, 178.0845, 127.02098, 75.957306, 0.0)
+ADAPTIVE_TABLES = {"sim": (1.0, 0.75, 0.75, 0.5, 0.5), "robots": (0.0, 0.25, 0.5, 0.75, 0.75)}
+MAX_BANDS = 8
 
 
 # The one set of validators: every config, flag and argument check of the package goes through
@@ -141,6 +151,17 @@ class SimConfig:
     # None: one controller for every robot. Sizes may be 0 (a re-test's group mix) but must
     # add up to n_robots.
     groups: tuple[int, ...] | None = None
+    # How a robot picks its controller: "index", its group's; "adaptive" (two groups; the sizes
+    # are then unused): every robot holds both and, every adaptive_interval, reads its field
+    # value G and uses controller 0 with the probability P_k of the first band k with T_k <= G
+    # (a reading below every T_k: band 0).
+    group_policy: str = "index"  # one of GROUP_POLICIES
+    adaptive_table: str = "sim"  # P_k: "sim" (1, .75, .75, .5, .5) or "robots" (0, .25, .5, .75,
+    # .75), the simulation's and the real robots' code (ADAPTIVE_TABLES)
+    adaptive_probabilities: tuple[float, ...] | None = None  # explicit P_k in [0, 1]; None: table
+    adaptive_thresholds: tuple[float, ...] = ADAPTIVE_THRESHOLDS  # T_k, field units, descending
+    adaptive_interval: float | None = None  # s between re-draws (real robots: 0.25); None: every
+    # control period (the simulation code); at least control_period
     reservoir_scale: float | None = None  # reservoir ~ U(-s, s); None: 1 (original), 2 (paper)
     # Implementation (does not change results, only speed; see docs/model.md)
     neighbour_search: str = "auto"  # one of NEIGHBOUR_SEARCHES; "auto": grid if N > 50
@@ -154,8 +175,9 @@ class SimConfig:
         # TOML gives lists; keep the frozen value hashable and comparable.
         object.__setattr__(self, "bimodal_centres", tuple(tuple(c) for c in self.bimodal_centres))
         object.__setattr__(self, "bimodal_peaks", tuple(self.bimodal_peaks))
-        if isinstance(self.groups, list):
-            object.__setattr__(self, "groups", tuple(self.groups))
+        for name in ("groups", "adaptive_probabilities", "adaptive_thresholds"):
+            if isinstance(getattr(self, name), list):
+                object.__setattr__(self, name, tuple(getattr(self, name)))
         for name in (
             "arena_size", "cell_size", "field_max", "robot_radius", "max_speed", "wheel_base",
             "max_wheel_speed", "dt", "control_period", "duration", "sensor_range",
@@ -187,8 +209,12 @@ class SimConfig:
             g = self.groups
             if not isinstance(g, tuple) or len(g) < 2 or not all(is_int(k) and k >= 0 for k in g):
                 fail("groups", "a list of two or more group sizes >= 0, or unset", self.groups)
+            if len(g) > MAX_GROUPS:
+                fail("groups", f"at most MAX_GROUPS = {MAX_GROUPS} groups", self.groups)
             if sum(g) != self.n_robots:
                 fail("groups", f"sizes that add up to n_robots = {self.n_robots}", self.groups)
+        check_choice("group_policy", self.group_policy, GROUP_POLICIES)
+        self._check_adaptive()
         if self.reservoir_scale is not None:
             check_positive("reservoir_scale", self.reservoir_scale)
         check_choice("neighbour_search", self.neighbour_search, NEIGHBOUR_SEARCHES)
@@ -221,6 +247,41 @@ class SimConfig:
                 f"less than arena_size / 2 = {self.arena_size / 2}",
                 self.robot_radius,
             )
+
+    def _check_adaptive(self) -> None:
+        """The adaptive_* fields: set only with group_policy = "adaptive", and then valid."""
+        if self.group_policy != "adaptive":
+            for name, default in (("adaptive_table", "sim"), ("adaptive_probabilities", None),
+                                  ("adaptive_thresholds", ADAPTIVE_THRESHOLDS),
+                                  ("adaptive_interval", None)):  # fmt: skip
+                if getattr(self, name) != default:
+                    fail(name, "unset unless group_policy = 'adaptive'", getattr(self, name))
+            return
+        if self.groups is None or len(self.groups) != 2:
+            fail("groups", "two groups (their controllers) for group_policy = 'adaptive'",
+                 self.groups)  # fmt: skip
+        check_choice("adaptive_table", self.adaptive_table, tuple(ADAPTIVE_TABLES))
+        t = self.adaptive_thresholds
+        if (not isinstance(t, tuple) or not 1 <= len(t) <= MAX_BANDS
+                or not all(is_number(v) for v in t)
+                or any(a <= b for a, b in zip(t, t[1:], strict=False))):  # fmt: skip
+            fail("adaptive_thresholds", f"1 to {MAX_BANDS} field values, strictly descending", t)
+        probs = self.adaptive_probabilities
+        if probs is None:
+            if len(t) != len(ADAPTIVE_TABLES[self.adaptive_table]):
+                fail("adaptive_probabilities", f"one per threshold ({len(t)}), as the table "
+                     f"{self.adaptive_table!r} has {len(ADAPTIVE_TABLES[self.adaptive_table])}",
+                     probs)  # fmt: skip
+        elif (not isinstance(probs, tuple) or len(probs) != len(t)
+                or not all(is_number(v) and 0 <= v <= 1 for v in probs)):  # fmt: skip
+            fail("adaptive_probabilities", f"{len(t)} numbers in [0, 1], one per threshold", probs)
+        if self.adaptive_interval is not None:
+            check_positive("adaptive_interval", self.adaptive_interval)
+            ratio = self.adaptive_interval / self.control_period
+            frac = Fraction(ratio).limit_denominator(1000)
+            if ratio < 1 - 1e-9 or abs(frac - ratio) > 1e-9 * ratio:
+                fail("adaptive_interval", f"a time >= control_period = {self.control_period} s, "
+                     "a ratio of integers (<= 1000) of it", self.adaptive_interval)  # fmt: skip
 
     # Derived quantities -------------------------------------------------------------------
     @property
@@ -274,8 +335,25 @@ class SimConfig:
 
     @property
     def reservoir_shape(self) -> tuple[int, ...]:
-        """(9, 9) for "original", (2, 9, 9) for "paper"."""
-        return (N_HIDDEN, N_INPUTS) if self.controller == "original" else (2, N_HIDDEN, N_INPUTS)
+        """(9, 9) for "original", (2, 9, 9) for "paper"; with groups (G,) + that, one per group."""
+        one = (N_HIDDEN, N_INPUTS) if self.controller == "original" else (2, N_HIDDEN, N_INPUTS)
+        return one if self.groups is None else (len(self.groups), *one)
+
+    @property
+    def adaptive_p(self) -> tuple[float, ...]:
+        """P_k of the adaptive controller: adaptive_probabilities, else adaptive_table's."""
+        if self.adaptive_probabilities is not None:
+            return tuple(float(v) for v in self.adaptive_probabilities)
+        return ADAPTIVE_TABLES[self.adaptive_table]
+
+    @property
+    def adaptive_ratio(self) -> tuple[int, int]:
+        """The re-draw interval as (num, den) control periods, num / den >= 1: a robot re-draws
+        at period t when floor(t den / num) changes (and at t = 0)."""
+        if self.adaptive_interval is None:
+            return 1, 1
+        frac = Fraction(self.adaptive_interval / self.control_period).limit_denominator(1000)
+        return frac.numerator, frac.denominator
 
     # Serialisation ------------------------------------------------------------------------
     def replace(self, **changes: Any) -> SimConfig:
@@ -285,8 +363,9 @@ class SimConfig:
     def to_dict(self) -> dict[str, Any]:
         """Plain JSON/TOML-friendly values (tuples become lists)."""
         out = dataclasses.asdict(self)
-        if self.groups is not None:
-            out["groups"] = list(self.groups)
+        for name in ("groups", "adaptive_probabilities", "adaptive_thresholds"):
+            if getattr(self, name) is not None:
+                out[name] = list(getattr(self, name))
         out["bimodal_centres"] = [list(c) for c in self.bimodal_centres]
         out["bimodal_peaks"] = list(self.bimodal_peaks)
         return out
@@ -351,4 +430,5 @@ __all__ = [
     "ORDER_NEIGHBOURS",
     "GENOME_SIZE", "STUDY_DURATION", "FieldError", "fail", "is_int", "is_number", "check_int",
     "check_positive", "check_non_negative", "check_bool", "check_choice", "MAX_ROBOTS",
+    "MAX_GROUPS", "GROUP_POLICIES", "ADAPTIVE_THRESHOLDS", "ADAPTIVE_TABLES", "MAX_BANDS",
 ]  # fmt: skip

@@ -153,6 +153,49 @@ def test_simconfig_map_needs_a_file():
         SimConfig(landscape="map", map_file="field.txt")
 
 
+@pytest.mark.parametrize(
+    ("changes", "field"),
+    [
+        ({"groups": (14,)}, "groups"),  # one group is the homogeneous swarm: leave it unset
+        ({"groups": (7, 8)}, "groups"),  # not n_robots
+        ({"groups": (7, -1, 8)}, "groups"),
+        ({"groups": (2, 2, 2, 2, 6)}, "groups"),  # more than MAX_GROUPS
+        ({"group_policy": "random"}, "group_policy"),
+        ({"adaptive_table": "robots"}, "adaptive_table"),  # only with group_policy = "adaptive"
+        ({"adaptive_interval": 0.25}, "adaptive_interval"),
+        ({"group_policy": "adaptive"}, "groups"),  # needs two groups
+        ({"group_policy": "adaptive", "groups": (5, 5, 4)}, "groups"),
+        ({"group_policy": "adaptive", "groups": (7, 7), "adaptive_table": "x"}, "adaptive_table"),
+        ({"group_policy": "adaptive", "groups": (7, 7), "adaptive_thresholds": (1.0, 2.0)},
+         "adaptive_thresholds"),  # not descending
+        ({"group_policy": "adaptive", "groups": (7, 7), "adaptive_thresholds": (9.0, 0.0)},
+         "adaptive_probabilities"),  # the table has 5
+        ({"group_policy": "adaptive", "groups": (7, 7), "adaptive_probabilities": (1.0, 0.5)},
+         "adaptive_probabilities"),
+        ({"group_policy": "adaptive", "groups": (7, 7), "adaptive_thresholds": (9.0, 0.0),
+          "adaptive_probabilities": (1.5, 0.5)}, "adaptive_probabilities"),
+        ({"group_policy": "adaptive", "groups": (7, 7), "adaptive_interval": 0.05},
+         "adaptive_interval"),  # shorter than a control period
+        ({"group_policy": "adaptive", "groups": (7, 7), "adaptive_interval": math.pi / 10},
+         "adaptive_interval"),  # no ratio of small integers
+    ],
+)  # fmt: skip
+def test_groups_and_adaptive_settings_are_checked(changes, field):
+    with pytest.raises(ValueError, match=f"^{field}: ") as exc:
+        SimConfig(**changes)
+    assert "\n" not in str(exc.value)
+
+
+def test_groups_sizes_genome_and_adaptive_settings():
+    cfg = SimConfig.from_dict({"n_robots": 20, "groups": [10, 10], "group_policy": "adaptive",
+                               "adaptive_table": "robots", "adaptive_interval": 0.25})  # fmt: skip
+    assert cfg.groups == (10, 10) and cfg.n_controllers == 2 and cfg.genome_size == 36
+    assert cfg.reservoir_shape == (2, 9, 9) and cfg.adaptive_p == (0, 0.25, 0.5, 0.75, 0.75)
+    assert cfg.adaptive_ratio == (5, 2)  # 2.5 control periods
+    assert SimConfig.from_dict(cfg.to_dict()) == cfg
+    assert SimConfig().n_controllers == 1 and SimConfig().genome_size == 18
+
+
 def test_unknown_config_key_is_named():
     with pytest.raises(ValueError, match="arena_sise"):
         SimConfig.from_dict({"arena_sise": 10.0})

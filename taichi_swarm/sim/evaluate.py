@@ -11,7 +11,7 @@ from collections import OrderedDict
 
 import numpy as np
 
-from ..config import GENOME_SIZE, SimConfig
+from ..config import SimConfig
 from . import seeds as seedlib
 from .simulator import Simulator, check_array, reservoir_batch
 
@@ -32,7 +32,7 @@ def simulator_for(cfg: SimConfig, n_swarms: int) -> Simulator:
 def evaluate(
     cfg: SimConfig, genomes, w_hidden, seeds, reduce: str | None = "min", steps: int | None = None
 ) -> np.ndarray:
-    """Fitness of genomes (P, 18) with reservoir(s) w_hidden over seeds (P, R).
+    """Fitness of genomes (P, cfg.genome_size) with reservoir(s) w_hidden over seeds (P, R).
 
     w_hidden: cfg.reservoir_shape (shared) or (P,) + it (one per candidate). Returns (P,) the
     minimum over the R repetitions (reduce="min", SPEC section 5) or (P, R) with reduce=None.
@@ -41,17 +41,15 @@ def evaluate(
         raise ValueError(f"cfg: expected a SimConfig, got {type(cfg).__name__}")
     if reduce not in ("min", None):
         raise ValueError(f"reduce: expected 'min' or None, got {reduce!r}")
-    g = check_array("genomes", genomes, (None, GENOME_SIZE))
+    g = check_array("genomes", genomes, (None, cfg.genome_size))
     P = g.shape[0]
     if P == 0:
-        raise ValueError("genomes: expected at least one candidate, got shape (0, 18)")
+        raise ValueError(f"genomes: expected at least one candidate, got shape (0, {g.shape[1]})")
     sd = seedlib.check_seeds(seeds, ndim=2)
     if sd.shape[0] != P:
         raise ValueError(f"seeds: expected shape ({P}, R) to match genomes, got {sd.shape}")
     R = sd.shape[1]
     w = reservoir_batch(cfg, w_hidden, P)
-    if cfg.controller == "original":
-        w = w[:, 0]
     sim = simulator_for(cfg, P * R)
     sim.reset(sd.reshape(-1))
     sim.set_controllers(np.repeat(g, R, axis=0), np.repeat(w, R, axis=0))

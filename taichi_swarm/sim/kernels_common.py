@@ -11,9 +11,11 @@ import math
 from dataclasses import dataclass
 from typing import Any, NamedTuple
 
+import numpy as np
 import taichi as ti
 
-from ..config import N_HIDDEN, N_INPUTS, SimConfig
+from ..config import MAX_BANDS, N_HIDDEN, N_INPUTS, SimConfig
+from . import noise
 from .fastmath import sigmoid, softplus
 
 PI = math.pi
@@ -45,10 +47,35 @@ Params = ti.types.struct(
     body_wheel_base=ti.f32,  # the wheel base that turns the body
     heading_step=ti.f32,  # heading_noise * sqrt(dt): sd of one substep's heading change, rad
     contact_keep=ti.f32,  # 1 - contact_friction
+    # The adaptive controller (docs/model.md "Heterogeneous swarms"): bands k < n_bands with
+    # field thresholds band_t[k] (descending) and band_p[k] = round(P_k 2^24), controller 0 when
+    # a 24-bit uniform integer is below it; re-draws where floor(t redraw_den / redraw_num)
+    # changes, t the periods since reset.
+    n_bands=ti.i32,
+    band_t=ti.types.vector(MAX_BANDS, ti.f32),
+    band_p=ti.types.vector(MAX_BANDS, ti.i32),
+    redraw_num=ti.i32,
+    redraw_den=ti.i32,
 )
+
+P_ONE = 1 << 24  # P_k = 1 as a threshold of the 24-bit uniform (`noise.bits24`)
+
+
+def band_table(cfg: SimConfig) -> tuple[np.ndarray, np.ndarray]:
+    """The adaptive bands, padded to MAX_BANDS: thresholds (float32, +inf past n_bands, so no
+    padded band is ever taken) and P_k as integer thresholds round(P_k 2^24) (int32)."""
+    t = np.full(MAX_BANDS, np.inf, np.float32)
+    p = np.zeros(MAX_BANDS, np.int32)
+    if cfg.group_policy == "adaptive":
+        n = len(cfg.adaptive_thresholds)
+        t[:n] = cfg.adaptive_thresholds
+        p[:n] = np.round(np.asarray(cfg.adaptive_p) * P_ONE).astype(np.int32)
+    return t, p
 
 
 def make_params(cfg: SimConfig):
+    band_t, band_p = band_table(cfg)
+    num, den = cfg.adaptive_ratio
     return Params(
         n=cfg.n_robots, substeps=cfg.substeps, iterations=cfg.collision_iterations,
         L=cfg.arena_size, r=cfg.robot_radius, dt=cfg.dt, max_speed=cfg.max_speed,
@@ -59,20 +86,26 @@ def make_params(cfg: SimConfig):
         order_all=int(cfg.order_neighbours == "all"), efficiency=cfg.wheel_efficiency,
         body_wheel_base=cfg.turning_wheel_base,
         heading_step=cfg.heading_noise * math.sqrt(cfg.dt), contact_keep=1 - cfg.contact_friction,
+        n_bands=len(cfg.adaptive_thresholds) if cfg.group_policy == "adaptive" else 0,
+        band_t=ti.Vector(band_t.tolist(), ti.f32), band_p=ti.Vector(band_p.tolist(), ti.i32),
+        redraw_num=num, redraw_den=den,
     )  # fmt: skip
 
 
 @dataclass(frozen=True)
 class SwarmArrays:
     """The device arrays of S swarms that a rollout reads and advances: positions (S, N) vec2
-    [m], headings (S, N) [rad], W_out (S, 2, 9), reservoir (S, 2, 9, 9) (layer 1 unused by
-    "original"), field grid (n, n) [j, i]."""
+    [m], headings (S, N) [rad], W_out (S, 2 G, 9), reservoir (S, 2 G, 9, 9) (layer 1 unused by
+    "original"), field grid (n, n) [j, i]. G = cfg.n_controllers: controller c's rows are
+    2 c, 2 c + 1 of both (so a homogeneous swarm's arrays are those of G = 1); ctrl (S, N) i32 is
+    each robot's controller (its group, or the adaptive choice in use), (1, 1) when G = 1."""
 
     pos: Any
     head: Any
     wout: Any
     wres: Any
     grid: Any
+    ctrl: Any = None
 
 
 @dataclass(frozen=True)
@@ -107,6 +140,8 @@ class Flags:
     use_grid: bool = False  # the general kernel only
     heading_noise: bool = False  # heading_noise > 0: off compiles no hashing at all
     contact_friction: bool = False  # contact_friction > 0: off compiles no contact test
+    n_controllers: int = 1  # G: 1 compiles the homogeneous code, with no per-robot selection
+    adaptive: bool = False  # group_policy = "adaptive": re-draws from the noise stream
 
 
 class GridScratch(NamedTuple):
@@ -205,6 +240,42 @@ def load_weights(s, wres: ti.template(), wout: ti.template()):
     for o, k in ti.static(ti.ndrange(2, N_HIDDEN)):
         wo[o, k] = wout[s, o, k]
     return w1, w2, wo
+
+
+@ti.func
+def load_controller(s, c, wres: ti.template(), wout: ti.template()):
+    """Controller c's weights (w1, w2, wo) of swarm s, from rows 2 c, 2 c + 1."""
+    w1 = mat9(0.0)
+    w2 = mat9(0.0)
+    wo = mat29(0.0)
+    for k, m in ti.static(ti.ndrange(N_HIDDEN, N_INPUTS)):
+        w1[k, m] = wres[s, 2 * c, k, m]
+        w2[k, m] = wres[s, 2 * c + 1, k, m]
+    for o, k in ti.static(ti.ndrange(2, N_HIDDEN)):
+        wo[o, k] = wout[s, 2 * c + o, k]
+    return w1, w2, wo
+
+
+@ti.func
+def redraws(t, p: ti.template()):
+    """Whether the adaptive controller re-draws at period t (since reset), and the re-draw's
+    index floor(t redraw_den / redraw_num), the `period` of its noise key."""
+    t64 = ti.cast(t, ti.i64)
+    idx = t64 * p.redraw_den // p.redraw_num
+    before = (t64 - 1) * p.redraw_den // p.redraw_num
+    return (t64 == 0) | (idx != before), ti.cast(idx, ti.i32)
+
+
+@ti.func
+def adaptive_choice(g, robot_stream, idx, p: ti.template()):
+    """The adaptive controller's choice (0 or 1) for field reading g at re-draw idx: controller 0
+    when the 24-bit uniform of (stream, idx, adaptive channel) is below the P_k of the first
+    band k with T_k <= g (band 0 when none is). Integer compare: exact on every backend."""
+    thr = p.band_p[0]
+    for b in ti.static(range(MAX_BANDS - 1, -1, -1)):  # last to first: the first match wins
+        thr = ti.select(p.band_t[b] <= g, p.band_p[b], thr)
+    u = ti.cast(noise.bits24(robot_stream, idx, noise.CHANNEL_ADAPTIVE), ti.i32)
+    return ti.select(u < thr, 0, 1)
 
 
 @ti.func

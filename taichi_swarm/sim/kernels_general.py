@@ -7,8 +7,9 @@ kernel launch and every write goes to the task's own swarms (no atomics, results
 the thread count). No `from __future__ import annotations` here: Taichi reads the annotations.
 
 All arrays are Taichi ndarrays, batch dimension first: positions (S, N) of vec2 [m], headings
-(S, N) [rad], W_out (S, 2, 9), reservoir (S, 2, 9, 9) (layer 1 unused by "original"), field grid
-(n, n) [j, i]. Model constants arrive in a `kernels_common.Params` struct. With `use_grid`,
+(S, N) [rad], W_out (S, 2 G, 9), reservoir (S, 2 G, 9, 9) (layer 1 unused by "original"; G
+controllers, `kernels_common.SwarmArrays`), field grid (n, n) [j, i]. Model constants arrive in
+a `kernels_common.Params` struct. With `use_grid`,
 sensing and the collision passes find partners through `neighbours` (a uniform grid) instead of
 all pairs, with the same results.
 """
@@ -38,10 +39,13 @@ from .kernels_common import (
     U32Array2D,
     Vec2Array2D,
     Vec2Array3D,
+    adaptive_choice,
     body_velocity,
     controller,
     field_at,
+    load_controller,
     load_weights,
+    redraws,
     task_swarms,
     vec9,
     wrap,
@@ -185,9 +189,11 @@ def rollout_swarm(
     record_every, paper: ti.template(), walls: ti.template(), traces: ti.template(),
     record: ti.template(), use_grid: ti.template(), cells: ti.template(),
     heading_noise: ti.template(), keys: ti.template(), clock, contact: ti.template(),
+    ctrl: ti.template(), n_ctrl: ti.template(), adaptive: ti.template(),
 ):  # fmt: skip
     """One swarm through n_periods periods (the body of `rollout`)."""
     w1, w2, wo = load_weights(s, wres, wout)
+    loaded = 0  # the controller in w1, w2, wo
     if ti.static(use_grid):
         neighbours.invalidate(s, cells[REF])  # positions may have been set since the last launch
     f_sum = 0.0
@@ -205,6 +211,16 @@ def rollout_swarm(
             x = vec9(0.0)
             for m in ti.static(range(N_INPUTS)):
                 x[m] = o[m]
+            if ti.static(n_ctrl > 1):
+                c = ctrl[s, i]
+                if ti.static(adaptive):
+                    redraw, idx = redraws(clock + k, p)
+                    if redraw:
+                        c = adaptive_choice(o[9], noise.stream(keys[s, 0], keys[s, 1], i), idx, p)
+                        ctrl[s, i] = c
+                if c != loaded:  # robots run in index order: groups reload G - 1 times a period
+                    w1, w2, wo = load_controller(s, c, wres, wout)
+                    loaded = c
             cmd[s, i] = body_velocity(controller(x, w1, w2, wo, paper), p)
             g_sum += o[9]
             phi_sum += o[10]
@@ -262,6 +278,9 @@ def rollout(
     keys: U32Array2D,
     clock: ti.i32,
     contact: ti.template(),
+    ctrl: I32Array2D,
+    n_ctrl: ti.template(),
+    adaptive: ti.template(),
 ):
     """Advance every swarm by n_periods controller periods starting at global period t0.
 
@@ -272,7 +291,10 @@ def rollout(
     results as all pairs), with its scratch arrays cell_start (S, K^2 + 1), cell_items (S, N),
     robot_cell (S, N), near (S, N, MAX_NEAR + 1) i32 and ref (S, N) vec2; any shape when off.
     heading_noise: keys (S, 2) u32 are the swarms' stream keys and clock the periods since
-    their reset at this launch's first period (`noise`).
+    their reset at this launch's first period (`noise`). n_ctrl > 1 (groups): robot i runs
+    controller ctrl[s, i] (W_out rows 2 c, 2 c + 1, reservoir rows likewise); adaptive: robots
+    re-draw ctrl[s, i] from their field reading at the re-draw periods
+    (`kernels_common.adaptive_choice`), keyed like heading noise.
     """
     n_swarms = pos.shape[0]
     ti.loop_config(block_dim=32)
@@ -283,7 +305,7 @@ def rollout(
                           collisions, rec_pos, rec_head, p, n_periods, t0, record_every,
                           paper, walls, traces, record, use_grid,
                           (cell_start, cell_items, robot_cell, near, ref), heading_noise, keys,
-                          clock, contact)  # fmt: skip
+                          clock, contact, ctrl, n_ctrl, adaptive)  # fmt: skip
 
 
 @ti.kernel
@@ -302,10 +324,17 @@ def observe(
     cell_items: I32Array2D,
     robot_cell: I32Array2D,
     use_grid: ti.template(),
+    ctrl: I32Array2D,
+    n_ctrl: ti.template(),
+    adaptive: ti.template(),
+    keys: U32Array2D,
+    clock: ti.i32,
 ):
     """obs (S, N, 9): inputs s of the current state; act (S, N, 2): the controller's a.
 
     use_grid and the scratch arrays as in `rollout`; the observations are the same either way.
+    Groups as in `rollout`; adaptive: the controller that period `clock` would use (a re-draw
+    there is made, not stored).
     """
     ti.loop_config(block_dim=32)
     for task in range(tasks):
@@ -321,6 +350,14 @@ def observe(
                 for m in ti.static(range(N_INPUTS)):
                     x[m] = o[m]
                     obs[s, i, m] = o[m]
+                if ti.static(n_ctrl > 1):
+                    c = ctrl[s, i]
+                    if ti.static(adaptive):
+                        redraw, idx = redraws(clock, p)
+                        if redraw:
+                            c = adaptive_choice(o[9], noise.stream(keys[s, 0], keys[s, 1], i),
+                                                idx, p)  # fmt: skip
+                    w1, w2, wo = load_controller(s, c, wres, wout)
                 a = controller(x, w1, w2, wo, paper)
                 act[s, i, 0] = a[0]
                 act[s, i, 1] = a[1]
@@ -337,5 +374,6 @@ def run(
         launch.mean_field, launch.order, launch.collisions, launch.rec_pos, launch.rec_head, p,
         launch.n_periods, launch.t0, launch.record_every, launch.tasks, flags.paper, flags.walls,
         flags.traces, flags.record, *scratch, flags.use_grid, flags.heading_noise,
-        launch.noise_keys, launch.clock, flags.contact_friction,
+        launch.noise_keys, launch.clock, flags.contact_friction, arrays.ctrl,
+        flags.n_controllers, flags.adaptive,
     )  # fmt: skip

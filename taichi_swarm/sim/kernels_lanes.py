@@ -35,9 +35,12 @@ from .kernels_common import (
     U32Array2D,
     Vec2Array2D,
     Vec2Array3D,
+    adaptive_choice,
     body_velocity,
     field_at,
+    load_controller,
     load_weights,
+    redraws,
     task_swarms,
     wrap,
 )  # fmt: skip
@@ -142,6 +145,26 @@ def act_lanes(xs, w1, w2, wo, p: ti.template(), nc: ti.template(), paper: ti.tem
 
 
 @ti.func
+def act_lanes_groups(xs, cl, ws: ti.template(), p: ti.template(), nc: ti.template(),
+                     paper: ti.template(), n_ctrl: ti.template()):  # fmt: skip
+    """`act_lanes` where lane i runs controller cl[i] of ws (a list of (w1, w2, wo)): each
+    controller that some robot runs is computed for every lane (the very code of `act_lanes`,
+    so equal weights give the homogeneous result bit for bit), then selected per lane."""
+    vb = ti.Vector([0.0] * nc)
+    wb = ti.Vector([0.0] * nc)
+    for c in ti.static(range(n_ctrl)):
+        used = 0
+        for i in range(p.n):
+            used |= ti.select(cl[i] == c, 1, 0)
+        if used:  # an empty group, or an adaptive choice nobody made, costs nothing
+            vc, wc = act_lanes(xs, ws[c][0], ws[c][1], ws[c][2], p, nc, paper)
+            for i in range(nc):
+                vb[i] = ti.select(cl[i] == c, vc[i], vb[i])
+                wb[i] = ti.select(cl[i] == c, wc[i], wb[i])
+    return vb, wb
+
+
+@ti.func
 def collide_lanes(px, py, p: ti.template(), nc: ti.template()):
     """One Jacobi pass (SPEC section 2) in gather form: robot i sums its terms over j
     ascending, as `kernels_general.substep`. Returns (dx, dy, overlaps among real robots)."""
@@ -198,10 +221,16 @@ def rollout_swarm_small(
     p: ti.template(), n_periods, t0, record_every, nc: ti.template(), paper: ti.template(),
     walls: ti.template(), traces: ti.template(), record: ti.template(),
     heading_noise: ti.template(), keys: ti.template(), clock, contact: ti.template(),
+    ctrl: ti.template(), n_ctrl: ti.template(), adaptive: ti.template(),
 ):  # fmt: skip
     w1, w2, wo = load_weights(s, wres, wout)
+    ws = [load_controller(s, c, wres, wout) for c in ti.static(range(n_ctrl if n_ctrl > 1 else 0))]
+    cl = ti.Vector([0] * nc)  # each robot's controller (group or adaptive choice)
+    if ti.static(n_ctrl > 1):
+        for i in range(p.n):
+            cl[i] = ctrl[s, i]
     streams = ti.Vector([ti.u32(0)] * nc)  # each robot's noise stream: lane loops touch no ndarray
-    if ti.static(heading_noise):
+    if ti.static(heading_noise or adaptive):
         key_lo = keys[s, 0]
         key_hi = keys[s, 1]
         for i in range(nc):
@@ -222,7 +251,17 @@ def rollout_swarm_small(
             sn[i] = si
             c[i] = ci
         xs, g, phi, close = sense_lanes(px, py, th, c, sn, grid, p, nc, traces)
-        vb, wb = act_lanes(xs, w1, w2, wo, p, nc, paper)
+        if ti.static(adaptive):
+            redraw, idx = redraws(clock + k, p)
+            if redraw:
+                for i in range(nc):
+                    cl[i] = adaptive_choice(g[i], streams[i], idx, p)
+        vb = ti.Vector([0.0] * nc)
+        wb = ti.Vector([0.0] * nc)
+        if ti.static(n_ctrl == 1):
+            vb, wb = act_lanes(xs, w1, w2, wo, p, nc, paper)
+        else:
+            vb, wb = act_lanes_groups(xs, cl, ws, p, nc, paper, n_ctrl)
         g_sum = 0.0  # ascending i, as kernels_general.rollout
         phi_sum = 0.0
         n_close = 0
@@ -274,6 +313,8 @@ def rollout_swarm_small(
     for i in range(p.n):
         pos[s, i] = ti.math.vec2(px[i], py[i])
         head[s, i] = th[i]
+        if ti.static(adaptive):
+            ctrl[s, i] = cl[i]
     fit[s] = f_sum
 
 
@@ -304,6 +345,9 @@ def rollout_small(
     keys: U32Array2D,
     clock: ti.i32,
     contact: ti.template(),
+    ctrl: I32Array2D,
+    n_ctrl: ti.template(),
+    adaptive: ti.template(),
 ):
     """`kernels_general.rollout` for N <= nc <= MAX_SMALL (same arguments, less the scratch arrays);
     tasks as there (`kernels_common.task_swarms`)."""
@@ -314,7 +358,7 @@ def rollout_small(
             rollout_swarm_small(s, pos, head, wout, wres, grid, fit, mean_field, order,
                                 collisions, rec_pos, rec_head, p, n_periods, t0, record_every,
                                 nc, paper, walls, traces, record, heading_noise, keys,
-                                clock, contact)  # fmt: skip
+                                clock, contact, ctrl, n_ctrl, adaptive)  # fmt: skip
 
 
 def run(arrays: SwarmArrays, lane_width: int, p, launch: Launch, flags: Flags) -> None:
@@ -324,5 +368,5 @@ def run(arrays: SwarmArrays, lane_width: int, p, launch: Launch, flags: Flags) -
         launch.mean_field, launch.order, launch.collisions, launch.rec_pos, launch.rec_head, p,
         launch.n_periods, launch.t0, launch.record_every, launch.tasks, lane_width, flags.paper,
         flags.walls, flags.traces, flags.record, flags.heading_noise, launch.noise_keys,
-        launch.clock, flags.contact_friction,
+        launch.clock, flags.contact_friction, arrays.ctrl, flags.n_controllers, flags.adaptive,
     )  # fmt: skip

@@ -10,7 +10,8 @@ and their Irwin-Hall sum, centred and scaled to unit variance, is the normal dev
 variance, tails cut at +-2 sqrt(3) = 3.46 sigma, and integer arithmetic only, so the robot
 loops of the lanes kernel still vectorise (no libm call).
 
-Channels: 0 heading noise (per substep). Steps count substeps since `Simulator.reset`.
+Channels: 0 heading noise (per substep; steps count substeps since `Simulator.reset`), 8 the
+adaptive controller's choice (`bits24`; steps count its re-draws since reset).
 """
 
 import math
@@ -19,6 +20,7 @@ import numpy as np
 import taichi as ti
 
 CHANNEL_HEADING = 0
+CHANNEL_ADAPTIVE = 8  # apart from the low channels, which other mechanisms take
 _M1, _M2 = 0x7FEB352D, 0x846CA68B
 _SCALE = 1.0 / 65536.0
 _SQRT3 = math.sqrt(3.0)
@@ -62,6 +64,14 @@ def normal(robot_stream, step, channel):
     return (u * _SCALE + 2.0 * _SCALE - 2.0) * _SQRT3
 
 
+@ti.func
+def bits24(robot_stream, step, channel):
+    """A uniform integer in [0, 2^24) (u32) at (step, channel) of a robot's `stream`: the top
+    24 bits of the first word that `normal` would hash."""
+    h = lowbias32(robot_stream ^ ti.cast(step, ti.u32))
+    return lowbias32(h ^ (ti.cast(channel, ti.u32) * ti.u32(2))) >> ti.u32(8)
+
+
 def _lowbias32_np(x: np.ndarray) -> np.ndarray:
     x = x ^ (x >> np.uint32(16))
     x = x * np.uint32(_M1)
@@ -84,3 +94,15 @@ def normal_np(keys: np.ndarray, robots, step, channel: int) -> np.ndarray:
             x = _lowbias32_np(h ^ word)
             total = total + (x & np.uint32(0xFFFF)) + (x >> np.uint32(16))
     return (total * _SCALE + 2.0 * _SCALE - 2.0) * _SQRT3
+
+
+def bits24_np(keys: np.ndarray, robots, step, channel: int) -> np.ndarray:
+    """`stream` and `bits24` in NumPy: keys (S, 2) uint32, robots broadcastable against (S, N),
+    one step and channel -> (S, N) uint32 in [0, 2^24)."""
+    keys = np.asarray(keys, dtype=np.uint32)
+    lo, hi = keys[:, 0, None], keys[:, 1, None]
+    robots = np.asarray(robots, dtype=np.uint32)
+    with np.errstate(over="ignore"):
+        h = _lowbias32_np(_lowbias32_np(_lowbias32_np(lo) ^ hi) ^ robots)
+        h = _lowbias32_np(h ^ np.uint32(step))
+        return _lowbias32_np(h ^ np.uint32(2 * channel)) >> np.uint32(8)

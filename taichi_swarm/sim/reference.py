@@ -4,7 +4,8 @@ Written from SPEC.md alone, independently of the Taichi kernels:
 section 1 (world: field sampling, walls), section 2 (robot: wheels, midpoint substep, Jacobi
 collision passes), section 3 (one period: sense, record, act, move; fitness and traces),
 section 4 (the "original" and "paper" controllers), section 5 (repetitions, minimum over R) and
-section 6 (spawn from seeds, exactly). Every number comes from `SimConfig`.
+section 6 (spawn from seeds, exactly); SPEC-followups section A (heterogeneous swarms and the
+adaptive controller). Every number comes from `SimConfig`.
 
 Arrays are batched over S swarms and N robots. Pairwise arrays are (S, N, N) with [s, i, j] =
 "robot j as seen from robot i". Lengths in m, times in s, angles in rad, field values in 0..G_max.
@@ -142,11 +143,9 @@ def _sigmoid(x):
     return np.exp(-np.logaddexp(0.0, -x))  # 1 / (1 + e^-x) without overflow
 
 
-def controller(cfg: SimConfig, obs: np.ndarray, genomes, w_hidden) -> np.ndarray:
-    """SPEC section 4: obs (S, N, 9), genomes (S, 18), w_hidden (S, 9, 9) ("original") or
-    (S, 2, 9, 9) ("paper"; an unbatched reservoir is broadcast) -> a (S, N, 2) in [0, 1]."""
+def _one_controller(cfg: SimConfig, obs, genomes, w) -> np.ndarray:
+    """One controller per swarm: obs (S, N, 9), genomes (S, 18), w (S, 9, 9) / (S, 2, 9, 9)."""
     S = obs.shape[0]
-    w = np.broadcast_to(np.asarray(w_hidden, dtype=np.float64), (S, *cfg.reservoir_shape))
     w_out_t = np.asarray(genomes, dtype=np.float64).reshape(S, N_OUTPUTS, N_HIDDEN).swapaxes(1, 2)
     if cfg.controller == "original":  # h = softplus(W_h s), a = sigmoid(W_out h); s as rows
         h = _softplus(obs @ w.swapaxes(-1, -2))
@@ -154,6 +153,54 @@ def controller(cfg: SimConfig, obs: np.ndarray, genomes, w_hidden) -> np.ndarray
     h1 = _softplus(obs @ w[:, 0].swapaxes(-1, -2))
     h2 = _softplus(h1 @ w[:, 1].swapaxes(-1, -2))
     return (np.tanh(h2 @ w_out_t) + 1.0) / 2.0
+
+
+def groups_of(cfg: SimConfig) -> np.ndarray:
+    """SPEC-followups section A: (N,) int, robot i's group by index (0 when homogeneous)."""
+    if cfg.groups is None:
+        return np.zeros(cfg.n_robots, dtype=np.int64)
+    return np.concatenate([np.full(size, k, dtype=np.int64) for k, size in enumerate(cfg.groups)])
+
+
+def controller(cfg: SimConfig, obs: np.ndarray, genomes, w_hidden, ctrl=None) -> np.ndarray:
+    """SPEC section 4: obs (S, N, 9), genomes (S, cfg.genome_size), w_hidden (S,) +
+    cfg.reservoir_shape (an unbatched reservoir is broadcast) -> a (S, N, 2) in [0, 1].
+
+    With groups, robot i runs controller ctrl[s, i] (S, N) (default its group): genes
+    18 c .. 18 c + 17 and reservoir [c] (SPEC-followups section A)."""
+    S = obs.shape[0]
+    w = np.broadcast_to(np.asarray(w_hidden, dtype=np.float64), (S, *cfg.reservoir_shape))
+    genomes = np.asarray(genomes, dtype=np.float64).reshape(S, cfg.genome_size)
+    if cfg.groups is None:
+        return _one_controller(cfg, obs, genomes, w)
+    ctrl = np.broadcast_to(groups_of(cfg), obs.shape[:2]) if ctrl is None else ctrl
+    a = np.zeros((*obs.shape[:2], N_OUTPUTS))
+    for c in range(cfg.n_controllers):
+        a_c = _one_controller(cfg, obs, genomes[:, GENOME_SIZE * c : GENOME_SIZE * (c + 1)],
+                              w[:, c])  # fmt: skip
+        a = np.where((ctrl == c)[..., None], a_c, a)
+    return a
+
+
+def adaptive_redraws(cfg: SimConfig, t: int) -> tuple[bool, int]:
+    """Whether the adaptive controller re-draws at period t, and the re-draw's index
+    floor(t / interval periods) (the step of its noise key)."""
+    num, den = cfg.adaptive_ratio
+    idx = t * den // num
+    return t == 0 or idx != (t - 1) * den // num, idx
+
+
+def adaptive_choice(cfg: SimConfig, g: np.ndarray, keys: np.ndarray, idx: int) -> np.ndarray:
+    """SPEC-followups section A: readings g (S, N) -> controller (S, N): 0 with probability P_k
+    of the first band k with T_k <= g (band 0 when none is), else 1. The draw is the 24-bit
+    uniform of (keys, robot, idx, adaptive channel) below round(P_k 2^24); thresholds compare
+    as float32, the kernels' precision."""
+    T = np.asarray(cfg.adaptive_thresholds, dtype=np.float32).astype(np.float64)
+    P = np.round(np.asarray(cfg.adaptive_p) * 2**24)
+    match = g[..., None] >= T
+    band = np.where(match.any(axis=-1), match.argmax(axis=-1), 0)
+    u = noise.bits24_np(keys, np.arange(g.shape[1]), idx, noise.CHANNEL_ADAPTIVE)
+    return np.where(u < P[band], 0, 1)
 
 
 def body_velocity(cfg: SimConfig, a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -248,11 +295,15 @@ def rollout(
 ) -> dict:  # fmt: skip
     """SPEC section 3: `steps` periods (None: cfg.n_periods) from s_0 = (positions (S, N, 2),
     headings (S, N)). Each period senses and records s_k, acts, then runs cfg.substeps substeps.
-    noise_seeds (S,): the spawn seeds that key the noise stream (needed with heading_noise).
+    noise_seeds (S,): the spawn seeds that key the noise stream (needed with heading_noise and
+    the adaptive controller). Groups (SPEC-followups section A): genomes (S, cfg.genome_size),
+    w_hidden (S,) + cfg.reservoir_shape; each robot runs its group's controller or, with
+    group_policy = "adaptive", the one drawn at its latest re-draw.
 
     Returns "fitness" (S,) = mean_k f_k; "mean_field" (f_k), "order", "collisions" (S, steps);
     "final_positions" (S, N, 2), "final_headings" (S, N) = s_T; with record also "positions"
-    (S, T', N, 2) and "headings" (S, T', N) of s_k for k % record_every == 0, T' = ceil(T / every).
+    (S, T', N, 2) and "headings" (S, T', N) of s_k for k % record_every == 0, T' = ceil(T / every);
+    with groups "controllers" (S, steps, N), the controller each robot ran in each period.
     """
     steps = cfg.n_periods if steps is None else int(steps)
     if steps < 1 or record_every < 1:
@@ -263,10 +314,14 @@ def rollout(
     theta = wrap(np.array(headings, dtype=np.float64))
     S, N = theta.shape
     keys = None
-    if cfg.heading_noise > 0:
+    adaptive = cfg.group_policy == "adaptive"
+    if cfg.heading_noise > 0 or adaptive:
         if noise_seeds is None:
-            raise ValueError("noise_seeds: heading_noise > 0 needs the spawn seeds (S,)")
+            raise ValueError("noise_seeds: heading_noise > 0 and the adaptive controller need "
+                             "the spawn seeds (S,)")  # fmt: skip
         keys = noise.split_seed(np.asarray(noise_seeds, dtype=np.uint64).reshape(S))
+    ctrl = np.broadcast_to(groups_of(cfg), (S, N)).copy()
+    used = np.zeros((S, steps, N), dtype=np.int64)
     f, order = np.zeros((S, steps)), np.zeros((S, steps))
     collisions = np.zeros((S, steps), dtype=np.int64)
     n_rec = math.ceil(steps / record_every)
@@ -277,22 +332,29 @@ def rollout(
         f[:, k], order[:, k], collisions[:, k] = _record(cfg, g, neighbours, theta, d)
         if record and k % record_every == 0:
             rec_p[:, k // record_every], rec_h[:, k // record_every] = p, theta
-        v_b, w_b = body_velocity(cfg, controller(cfg, obs, genomes, w_hidden))
+        if adaptive:
+            redraw, idx = adaptive_redraws(cfg, k)
+            if redraw:
+                ctrl = adaptive_choice(cfg, g, keys, idx)
+        used[:, k] = ctrl
+        v_b, w_b = body_velocity(cfg, controller(cfg, obs, genomes, w_hidden, ctrl))
         for sub in range(cfg.substeps):
             p, theta = substep(cfg, p, theta, v_b, w_b, keys, k * cfg.substeps + sub)
     out = {"fitness": f.mean(axis=1), "mean_field": f, "order": order, "collisions": collisions,
            "final_positions": p, "final_headings": theta}  # fmt: skip
     if record:
         out["positions"], out["headings"] = rec_p, rec_h
+    if cfg.groups is not None:
+        out["controllers"] = used
     return out
 
 
 def evaluate(cfg: SimConfig, genomes, w_hidden, seeds, reduce: str | None = "min") -> np.ndarray:
-    """SPEC section 5: genomes (P, 18), w_hidden (9, 9) / (2, 9, 9) or per candidate (P, ...),
-    seeds (P, R) -> fitness (P,) = min over R, or (P, R) with reduce=None.
+    """SPEC section 5: genomes (P, cfg.genome_size), w_hidden cfg.reservoir_shape or per
+    candidate (P, ...), seeds (P, R) -> fitness (P,) = min over R, or (P, R) with reduce=None.
 
     Swarm p * R + r is candidate p spawned from seeds[p, r], the whole duration each."""
-    genomes = np.asarray(genomes, dtype=np.float64).reshape(-1, GENOME_SIZE)
+    genomes = np.asarray(genomes, dtype=np.float64).reshape(-1, cfg.genome_size)
     P = genomes.shape[0]
     seeds = np.asarray(seeds).reshape(P, -1)
     R = seeds.shape[1]
@@ -314,5 +376,6 @@ def evaluate(cfg: SimConfig, genomes, w_hidden, seeds, reduce: str | None = "min
 
 __all__ = [
     "wrap", "spawn", "sample_field", "observe", "controller", "body_velocity",
-    "resolve_collisions", "substep", "metrics", "rollout", "evaluate",
+    "resolve_collisions", "substep", "metrics", "rollout", "evaluate", "groups_of",
+    "adaptive_redraws", "adaptive_choice",
 ]  # fmt: skip

@@ -42,12 +42,19 @@ def spawn_seeds(
 
 
 def reservoir(cfg: SimConfig, experiment_seed: int, run: int) -> np.ndarray:
-    """The fixed hidden weights of run k: U(-s, s) of shape cfg.reservoir_shape, float64."""
-    rng = np.random.default_rng(
-        np.random.SeedSequence(int(experiment_seed), spawn_key=(RESERVOIR_PURPOSE, run))
-    )
+    """The fixed hidden weights of run k: U(-s, s) of shape cfg.reservoir_shape, float64.
+
+    With groups, one reservoir per group (SPEC-followups section A), (G, ...): group 0's is the
+    homogeneous draw (key (9, k)), group g > 0's comes from its own key (9, k, g), so group 0 of
+    a heterogeneous run has the reservoir of the homogeneous run k."""
+    one = cfg.reservoir_shape if cfg.groups is None else cfg.reservoir_shape[1:]
     s = cfg.reservoir_range
-    return rng.uniform(-s, s, size=cfg.reservoir_shape)
+    draws = []
+    for group in range(cfg.n_controllers):
+        key = (RESERVOIR_PURPOSE, run) if group == 0 else (RESERVOIR_PURPOSE, run, group)
+        rng = np.random.default_rng(np.random.SeedSequence(int(experiment_seed), spawn_key=key))
+        draws.append(rng.uniform(-s, s, size=one))
+    return draws[0] if cfg.groups is None else np.stack(draws)
 
 
 def de_generator(experiment_seed: int, run: int) -> np.random.Generator:

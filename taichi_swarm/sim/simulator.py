@@ -15,7 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .. import backend
-from ..config import GENOME_SIZE, N_HIDDEN, N_INPUTS, SimConfig, check_int, fail, is_int
+from ..config import N_HIDDEN, N_INPUTS, SimConfig, check_int, fail, is_int
 from . import (
     kernels_common,
     kernels_general,
@@ -74,24 +74,24 @@ def check_array(name: str, value, shape: tuple, finite: bool = True) -> np.ndarr
 
 
 def reservoir_batch(cfg: SimConfig, w_hidden, n: int, name: str = "w_hidden") -> np.ndarray:
-    """Reservoir as (n, 2, 9, 9): accepts cfg.reservoir_shape or (n,) + that shape."""
+    """Reservoir as (n,) + cfg.reservoir_shape: accepts cfg.reservoir_shape or (n,) + it."""
     base = cfg.reservoir_shape
     arr = np.asarray(w_hidden, dtype=np.float64) if w_hidden is not None else None
     if arr is None or arr.shape not in (base, (n, *base)):
         got = None if arr is None else arr.shape
-        raise ValueError(
-            f"{name}: expected shape {base} or {(n, *base)} for controller = "
-            f"{cfg.controller!r}, got {got}"
-        )
+        what = f"controller = {cfg.controller!r}"
+        if cfg.groups is not None:
+            what += f" and {len(cfg.groups)} groups"
+        raise ValueError(f"{name}: expected shape {base} or {(n, *base)} for {what}, got {got}")
     arr = check_array(name, arr, arr.shape)
-    if arr.shape == base:
-        arr = np.broadcast_to(arr, (n, *base))
-    out = np.zeros((n, 2, N_HIDDEN, N_INPUTS))
-    if cfg.controller == "original":
-        out[:, 0] = arr
-    else:
-        out[:] = arr
-    return out
+    return np.broadcast_to(arr, (n, *base))
+
+
+def group_of(cfg: SimConfig) -> np.ndarray:
+    """(N,) int: each robot's group, by index (robots 0 .. groups[0] - 1 are group 0, ...)."""
+    if cfg.groups is None:
+        return np.zeros(cfg.n_robots, np.int64)
+    return np.repeat(np.arange(len(cfg.groups)), cfg.groups)
 
 
 class Simulator:
@@ -107,8 +107,8 @@ class Simulator:
         if not isinstance(cfg, SimConfig):
             raise ValueError(f"cfg: expected a SimConfig, got {type(cfg).__name__}")
         check_int("n_swarms", n_swarms)
-        if cfg.groups is not None:  # the kernels do not read groups yet (issue 14)
-            raise ValueError("groups: heterogeneous swarms are not simulated yet; unset groups")
+        if cfg.group_policy == "adaptive":  # not simulated yet (issue 14, part 2)
+            raise ValueError("group_policy: 'adaptive' is not simulated yet; use 'index'")
         backend.ensure_init()
         import taichi as ti
 
@@ -136,8 +136,13 @@ class Simulator:
         self._tasks = kernels_common.TASKS if backend.arch() in ("x64", "arm64") else S
         self._pos = ti.ndarray(ti.math.vec2, (S, N))
         self._head = ti.ndarray(ti.f32, (S, N))
-        self._wout = ti.ndarray(ti.f32, (S, 2, N_HIDDEN))
-        self._wres = ti.ndarray(ti.f32, (S, 2, N_HIDDEN, N_INPUTS))
+        G = cfg.n_controllers  # controller c in rows 2 c, 2 c + 1 (kernels_common.SwarmArrays)
+        self._wout = ti.ndarray(ti.f32, (S, 2 * G, N_HIDDEN))
+        self._wres = ti.ndarray(ti.f32, (S, 2 * G, N_HIDDEN, N_INPUTS))
+        # Each robot's controller: its group ("index"; the adaptive choice overwrites it).
+        self._ctrl = ti.ndarray(ti.i32, (S, N) if G > 1 else (1, 1))
+        self._ctrl.from_numpy(np.broadcast_to(group_of(cfg), (S, N)).astype(np.int32)
+                              if G > 1 else np.zeros((1, 1), np.int32))  # fmt: skip
         self._grid = ti.ndarray(ti.f32, self.grid.shape)
         self._grid.from_numpy(self.grid)
         self._cmd = ti.ndarray(ti.math.vec2, (S, N))
@@ -159,7 +164,7 @@ class Simulator:
             ref=ti.ndarray(ti.math.vec2, (S, N) if g else (1, 1)),
         )
         self._arrays = kernels_common.SwarmArrays(self._pos, self._head, self._wout,
-                                                  self._wres, self._grid)  # fmt: skip
+                                                  self._wres, self._grid, self._ctrl)  # fmt: skip
         self._buffers: dict = {}  # trace and record buffers, made on first use
         self._has_state = self._has_controllers = False
 
@@ -200,13 +205,28 @@ class Simulator:
         return self._pos.to_numpy(), self._head.to_numpy()
 
     def set_controllers(self, genomes, w_hidden) -> None:
-        """genomes (S, 18); reservoir cfg.reservoir_shape or (S,) + it (SPEC section 4)."""
-        S = self.n_swarms
-        g = check_array("genomes", genomes, (S, GENOME_SIZE))
+        """genomes (S, cfg.genome_size): one W_out (18 genes, SPEC section 4) per group, group
+        0's first; reservoir cfg.reservoir_shape or (S,) + it (with groups (G, ...): one each)."""
+        S, G = self.n_swarms, self.cfg.n_controllers
+        g = check_array("genomes", genomes, (S, self.cfg.genome_size))
         w = reservoir_batch(self.cfg, w_hidden, S)  # validate both before touching the device
-        self._wout.from_numpy(g.reshape(S, 2, N_HIDDEN).astype(np.float32))
-        self._wres.from_numpy(w.astype(np.float32))
+        layers = np.zeros((S, G, 2, N_HIDDEN, N_INPUTS), np.float32)
+        if self.cfg.controller == "original":
+            layers[:, :, 0] = w.reshape(S, G, N_HIDDEN, N_INPUTS)
+        else:
+            layers[:] = w.reshape(S, G, 2, N_HIDDEN, N_INPUTS)
+        self._wout.from_numpy(g.reshape(S, 2 * G, N_HIDDEN).astype(np.float32))
+        self._wres.from_numpy(layers.reshape(S, 2 * G, N_HIDDEN, N_INPUTS))
         self._has_controllers = True
+
+    def controller_index(self) -> np.ndarray:
+        """(S, N) int32: the controller each robot runs: its group, or with group_policy =
+        "adaptive" the choice it used in the last period run (0 before any). Zeros when
+        homogeneous."""
+        S, N = self.n_swarms, self.cfg.n_robots
+        if self.cfg.n_controllers == 1:
+            return np.zeros((S, N), np.int32)
+        return self._ctrl.to_numpy()
 
     def _require(self, state: bool = False, controllers: bool = False) -> None:
         if state and not self._has_state:
@@ -224,7 +244,8 @@ class Simulator:
         kernels_general.observe(
             self._pos, self._head, self._wout, self._wres, self._grid, obs, act,
             self._params, self._tasks, self.cfg.controller == "paper", *self._cells[:3],
-            self.cfg.uses_grid,
+            self.cfg.uses_grid, self._ctrl, self.cfg.n_controllers,
+            self.cfg.group_policy == "adaptive", self._noise_keys, self._clock,
         )  # fmt: skip
         return obs.to_numpy(), act.to_numpy()
 
@@ -232,7 +253,7 @@ class Simulator:
         """(S, N, 9): each robot's inputs s for the current state (SPEC section 3)."""
         self._require(state=True)
         if not self._has_controllers:  # inputs do not depend on the controller
-            self.set_controllers(np.zeros((self.n_swarms, GENOME_SIZE)),
+            self.set_controllers(np.zeros((self.n_swarms, self.cfg.genome_size)),
                                  np.zeros(self.cfg.reservoir_shape))  # fmt: skip
             self._has_controllers = False
         return self._sense()[0]
@@ -277,7 +298,8 @@ class Simulator:
         cfg = self.cfg
         flags = kernels_common.Flags(cfg.controller == "paper", cfg.walls, traces, record,
                                      cfg.uses_grid, cfg.heading_noise > 0,
-                                     cfg.contact_friction > 0)  # fmt: skip
+                                     cfg.contact_friction > 0, cfg.n_controllers,
+                                     cfg.group_policy == "adaptive")  # fmt: skip
         if self.lanes:
             kernels_lanes.run(self._arrays, self.lanes, self._params, launch, flags)
         else:
