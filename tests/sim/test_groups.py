@@ -119,4 +119,3 @@ def test_one_reservoir_per_group_and_group_0_is_the_homogeneous_one():
                           seedlib.reservoir(homo, 11, 3))  # fmt: skip
     assert np.abs(w).max() <= het.reservoir_range
     assert w[1, 0, 0, 0] == pytest.approx(0.0324368, abs=1e-6)  # golden: key (9, run, group)
-
