@@ -107,8 +107,6 @@ class Simulator:
         if not isinstance(cfg, SimConfig):
             raise ValueError(f"cfg: expected a SimConfig, got {type(cfg).__name__}")
         check_int("n_swarms", n_swarms)
-        if cfg.group_policy == "adaptive":  # not simulated yet (issue 14, part 2)
-            raise ValueError("group_policy: 'adaptive' is not simulated yet; use 'index'")
         backend.ensure_init()
         import taichi as ti
 

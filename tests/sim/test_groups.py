@@ -1,14 +1,18 @@
 """Heterogeneous swarms (SimConfig.groups, SPEC-followups section A; docs/model.md
 "Heterogeneous swarms"): robot i runs its group's W_out and reservoir in both kernels, the NumPy
 reference, `evaluate` and `observe`/`actions`; two groups with one controller are the
-homogeneous swarm."""
+homogeneous swarm. The adaptive controller picks its bands' controllers with the configured
+probabilities, exactly as the reference does, on any thread count."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
+from helpers import marked_outputs
 
 import taichi_swarm as ts
+from taichi_swarm import config
+from taichi_swarm.sim import noise
 from taichi_swarm.sim import reference as ref
 from taichi_swarm.sim import seeds as seedlib
 from taichi_swarm.sim.landscapes import field_grid
@@ -119,3 +123,89 @@ def test_one_reservoir_per_group_and_group_0_is_the_homogeneous_one():
                           seedlib.reservoir(homo, 11, 3))  # fmt: skip
     assert np.abs(w).max() <= het.reservoir_range
     assert w[1, 0, 0, 0] == pytest.approx(0.0324368, abs=1e-6)  # golden: key (9, run, group)
+
+
+# The adaptive controller (group_policy = "adaptive") ------------------------------------------
+
+ADAPT = {"n_robots": 20, "groups": (10, 10), "group_policy": "adaptive"}
+
+
+def stepwise(sim, steps):
+    """Run one period at a time: the controller each robot used per period, (steps, S, N)."""
+    used = []
+    for _ in range(steps):
+        sim.run(steps=1)
+        used.append(sim.controller_index())
+    return np.stack(used)
+
+
+@pytest.mark.parametrize("table", ["sim", "robots"])
+def test_adaptive_band_choice_on_uniform_fields(tmp_path, table):
+    """A uniform map inside each band (band 1 exactly at its float32 threshold): the fraction
+    of robot-periods on controller 0 is P_k within 4 standard errors (exact for P = 0, 1)."""
+    T, P = config.ADAPTIVE_THRESHOLDS, config.ADAPTIVE_TABLES[table]
+    values = [240.0, float(np.float32(T[1])), 150.0, 100.0, 30.0]
+    S_, T_ = 10, 40
+    for k, value in enumerate(values):
+        path = tmp_path / f"band{k}.npy"
+        np.save(path, np.full((5, 5), value, np.float32))  # spawned at the centre: all on it
+        cfg = ts.SimConfig(**ADAPT, adaptive_table=table, landscape="map", map_file=str(path),
+                           spawn_distance=0.0)  # fmt: skip
+        sim = ts.Simulator(cfg, S_, kernel="lanes")
+        sim.reset(np.arange(S_) + 100 * k)
+        sim.set_controllers(np.zeros((S_, 36)), np.zeros(cfg.reservoir_shape))
+        frac = np.mean(stepwise(sim, T_) == 0)
+        sd = np.sqrt(P[k] * (1 - P[k]) / (S_ * 20 * T_))
+        assert abs(frac - P[k]) <= 4 * sd, (k, value, frac, P[k])
+
+
+@pytest.mark.parametrize("kernel", ["lanes", "general"])
+def test_adaptive_choices_equal_the_references(kernel):
+    """The choice of every robot in every period is the reference's, exactly; with 0.25 s
+    re-draws the robots keep their choice in between; runs in chunks are the stepwise run."""
+    cfg = ts.SimConfig(**ADAPT, adaptive_interval=0.25)
+    g, w = controllers(cfg)
+    seeds = np.arange(S) + 7
+    sim = ts.Simulator(cfg, S, kernel=kernel)
+    sim.reset(seeds)
+    sim.set_controllers(g, w)
+    pos, head = seedlib.spawn(cfg, seeds)
+    obs, _, field = ref.observe(cfg, field_grid(cfg), pos, head)
+    first = ref.adaptive_choice(cfg, field, noise.split_seed(seeds), 0)
+    np.testing.assert_allclose(sim.actions(), ref.controller(cfg, obs, g, w, first), atol=1e-5)
+    used = stepwise(sim, 30)
+    r = ref.rollout(cfg, field_grid(cfg), pos, head, g, w, steps=30, noise_seeds=seeds)
+    assert np.array_equal(used, r["controllers"].transpose(1, 0, 2))
+    assert 0.2 < used.mean() < 0.8  # both controllers in use (band 4 or 3: P = 0.5)
+    redraws = [t for t in range(30) if ref.adaptive_redraws(cfg, t)[0]]
+    assert redraws[:5] == [0, 3, 5, 8, 10]  # every 2.5 periods
+    for t in range(1, 30):
+        if t not in redraws:
+            assert np.array_equal(used[t], used[t - 1])
+    np.testing.assert_allclose(sim.get_state()[0], r["final_positions"], atol=POS_ATOL)
+    chunked = ts.Simulator(cfg, S, kernel=kernel)
+    chunked.reset(seeds)
+    chunked.set_controllers(g, w)
+    chunked.run(steps=13)
+    chunked.run(steps=17)
+    assert np.array_equal(chunked.get_state()[0], sim.get_state()[0])
+    assert np.array_equal(chunked.controller_index(), used[-1])
+
+
+THREADS = """
+import sys
+import numpy as np
+import taichi_swarm as ts
+from taichi_swarm import config
+ts.init("cpu", cpu_threads=int(sys.argv[1]))
+cfg = ts.SimConfig(n_robots=20, groups=(10, 10), group_policy="adaptive")
+rng = np.random.default_rng(3)
+f = ts.evaluate(cfg, rng.uniform(-2, 2, (6, 36)), rng.uniform(-1, 1, (2, 9, 9)),
+                np.arange(12).reshape(6, 2), reduce=None, steps=40)
+print("FIT:" + f.tobytes().hex())
+"""
+
+
+def test_adaptive_runs_are_the_same_on_1_and_2_threads():
+    one, two = marked_outputs(THREADS, [1, 2], "FIT:")
+    assert one == two

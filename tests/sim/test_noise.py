@@ -59,3 +59,24 @@ def test_channels_are_separate_streams(channel):
     a = noise.normal_np(keys, np.arange(100), 1, channel)
     b = noise.normal_np(keys, np.arange(100), 1, channel + 1)
     assert not np.allclose(a, b)
+
+
+def test_bits24_in_taichi_and_numpy_are_the_same_uniform_integers():
+    keys = noise.split_seed(np.array([5, 2**40 + 17], dtype=np.uint64))
+    out = ti.ndarray(ti.u32, (2, 6, 30))
+    k = ti.ndarray(ti.u32, (2, 2))
+    k.from_numpy(keys)
+
+    @ti.kernel
+    def draw(k: ti.types.ndarray(dtype=ti.u32, ndim=2), out: ti.types.ndarray(dtype=ti.u32,
+                                                                            ndim=3)):  # fmt: skip
+        for s, i, t in ti.ndrange(2, 6, 30):
+            out[s, i, t] = noise.bits24(noise.stream(k[s, 0], k[s, 1], i), t,
+                                        noise.CHANNEL_ADAPTIVE)  # fmt: skip
+
+    draw(k, out)
+    want = np.stack([noise.bits24_np(keys, np.arange(6), t, noise.CHANNEL_ADAPTIVE)
+                     for t in range(30)], axis=-1)  # fmt: skip
+    assert np.array_equal(out.to_numpy(), want)
+    u = np.stack([noise.bits24_np(keys, np.arange(50), t, 8) for t in range(200)]) / 2**24
+    assert u.max() < 1 and abs(u.mean() - 0.5) < 0.01 and abs(u.var() - 1 / 12) < 0.005
