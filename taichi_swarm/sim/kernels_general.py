@@ -7,8 +7,9 @@ kernel launch and every write goes to the task's own swarms (no atomics, results
 the thread count). No `from __future__ import annotations` here: Taichi reads the annotations.
 
 All arrays are Taichi ndarrays, batch dimension first: positions (S, N) of vec2 [m], headings
-(S, N) [rad], W_out (S, 2, 9), reservoir (S, 2, 9, 9) (layer 1 unused by "original"), field grid
-(n, n) [j, i]. Model constants arrive in a `kernels_common.Params` struct. With `use_grid`,
+(S, N) [rad], W_out (S, 2 G, 9), reservoir (S, 2 G, 9, 9) (layer 1 unused by "original"; G
+controllers, `kernels_common.SwarmArrays`), field grid (n, n) [j, i]. Model constants arrive in
+a `kernels_common.Params` struct. With `use_grid`,
 sensing and the collision passes find partners through `neighbours` (a uniform grid) instead of
 all pairs, with the same results.
 """
@@ -43,13 +44,16 @@ from .kernels_common import (
     U32Array2D,
     Vec2Array2D,
     Vec2Array3D,
+    adaptive_choice,
     body_velocity,
     controller,
     field_at,
     field_state,
     field_view,
+    load_controller,
     load_weights,
     noisy_reading,
+    redraws,
     task_swarms,
     vec9,
     wrap,
@@ -357,9 +361,11 @@ def rollout_swarm(
     measures: ti.template(), msum: ti.template(), mtrace: ti.template(), rfield: ti.template(),
     origin: ti.template(), mscratch: ti.template(),
     sensor_noise: ti.template(), failures: ti.template(), fail_period: ti.template(),
+    ctrl: ti.template(), n_ctrl: ti.template(), adaptive: ti.template(),
 ):  # fmt: skip
     """One swarm through n_periods periods (the body of `rollout`)."""
     w1, w2, wo = load_weights(s, wres, wout)
+    loaded = 0  # the controller in w1, w2, wo
     if ti.static(use_grid):
         neighbours.invalidate(s, cells[REF])  # positions may have been set since the last launch
     m_acc = ti.Vector.zero(ti.f32, msr.SUMS)
@@ -387,6 +393,16 @@ def rollout_swarm(
             x = vec9(0.0)
             for m in ti.static(range(N_INPUTS)):
                 x[m] = o[m]
+            if ti.static(n_ctrl > 1):
+                c = ctrl[s, i]
+                if ti.static(adaptive):
+                    redraw, idx = redraws(clock + k, p)
+                    if redraw:
+                        c = adaptive_choice(o[9], noise.stream(keys[s, 0], keys[s, 1], i), idx, p)
+                        ctrl[s, i] = c
+                if c != loaded:  # robots run in index order: groups reload G - 1 times a period
+                    w1, w2, wo = load_controller(s, c, wres, wout)
+                    loaded = c
             cmd[s, i] = body_velocity(controller(x, w1, w2, wo, paper), p)
             if ti.static(measures):
                 rfield[s, i] += o[9]
@@ -483,6 +499,9 @@ def rollout(
     sensor_noise: ti.template(),
     failures: ti.template(),
     fail_period: I32Array2D,
+    ctrl: I32Array2D,
+    n_ctrl: ti.template(),
+    adaptive: ti.template(),
 ):
     """Advance every swarm by n_periods controller periods starting at global period t0.
 
@@ -500,6 +519,9 @@ def rollout(
     with the scratch mscratch (`kernels_common.Launch`); any shape when off. sensor_noise: the
     readings pass through `kernels_common.noisy_reading`; failures (a FAIL_* mode):
     fail_period (S, N) i32 is each robot's first failed period since the reset.
+    n_ctrl > 1 (groups): robot i runs controller ctrl[s, i] (W_out rows 2 c, 2 c + 1, reservoir
+    rows likewise); adaptive: robots re-draw ctrl[s, i] from their field reading at the re-draw
+    periods (`kernels_common.adaptive_choice`), keyed like heading noise.
     """
     n_swarms = pos.shape[0]
     ti.loop_config(block_dim=32)
@@ -512,7 +534,7 @@ def rollout(
                           (cell_start, cell_items, robot_cell, near, ref), heading_noise, keys,
                           clock, contact, grid2, shift, switch, motion, measures, msum,
                           mtrace, rfield, origin, mscratch, sensor_noise, failures,
-                          fail_period)  # fmt: skip
+                          fail_period, ctrl, n_ctrl, adaptive)  # fmt: skip
 
 
 @ti.kernel
@@ -536,11 +558,17 @@ def observe(
     clock: ti.i32,
     switch: ti.template(),
     motion: ti.template(),
+    ctrl: I32Array2D,
+    n_ctrl: ti.template(),
+    adaptive: ti.template(),
+    keys: U32Array2D,
 ):
     """obs (S, N, 9): inputs s of the current state; act (S, N, 2): the controller's a.
 
     use_grid and the scratch arrays as in `rollout`; the observations are the same either way.
-    A changing field as in `rollout`, at period `clock` since the reset (shift (1, 2)).
+    A changing field as in `rollout`, at period `clock` since the reset (shift (1, 2)). Groups
+    as in `rollout`; adaptive: the controller that period `clock` would use (a re-draw there is
+    made, not stored).
     """
     ti.loop_config(block_dim=32)
     for task in range(tasks):
@@ -560,6 +588,14 @@ def observe(
                 for m in ti.static(range(N_INPUTS)):
                     x[m] = o[m]
                     obs[s, i, m] = o[m]
+                if ti.static(n_ctrl > 1):
+                    c = ctrl[s, i]
+                    if ti.static(adaptive):
+                        redraw, idx = redraws(clock, p)
+                        if redraw:
+                            c = adaptive_choice(o[9], noise.stream(keys[s, 0], keys[s, 1], i),
+                                                idx, p)  # fmt: skip
+                    w1, w2, wo = load_controller(s, c, wres, wout)
                 a = controller(x, w1, w2, wo, paper)
                 act[s, i, 0] = a[0]
                 act[s, i, 1] = a[1]
@@ -580,4 +616,5 @@ def run(
         flags.field_switch, flags.field_motion, flags.measures, launch.measure_sums,
         launch.measure_traces, launch.robot_field, launch.origin, launch.measure_scratch,
         flags.sensor_noise, flags.failures, launch.fail_period,
+        arrays.ctrl, flags.n_controllers, flags.adaptive,
     )  # fmt: skip

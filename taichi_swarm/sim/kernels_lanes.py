@@ -40,12 +40,15 @@ from .kernels_common import (
     U32Array2D,
     Vec2Array2D,
     Vec2Array3D,
+    adaptive_choice,
     body_velocity,
     field_at,
     field_state,
     field_view,
+    load_controller,
     load_weights,
     noisy_reading,
+    redraws,
     task_swarms,
     wrap,
 )  # fmt: skip
@@ -176,6 +179,26 @@ def act_lanes(xs, w1, w2, wo, p: ti.template(), nc: ti.template(), paper: ti.tem
         vw = body_velocity(ti.math.vec2(sigmoid(o[0]), sigmoid(o[1])), p)
         vb[i] = vw[0]
         wb[i] = vw[1]
+    return vb, wb
+
+
+@ti.func
+def act_lanes_groups(xs, cl, ws: ti.template(), p: ti.template(), nc: ti.template(),
+                     paper: ti.template(), n_ctrl: ti.template()):  # fmt: skip
+    """`act_lanes` where lane i runs controller cl[i] of ws (a list of (w1, w2, wo)): each
+    controller that some robot runs is computed for every lane (the very code of `act_lanes`,
+    so equal weights give the homogeneous result bit for bit), then selected per lane."""
+    vb = ti.Vector([0.0] * nc)
+    wb = ti.Vector([0.0] * nc)
+    for c in ti.static(range(n_ctrl)):
+        used = 0
+        for i in range(p.n):
+            used |= ti.select(cl[i] == c, 1, 0)
+        if used:  # an empty group, or an adaptive choice nobody made, costs nothing
+            vc, wc = act_lanes(xs, ws[c][0], ws[c][1], ws[c][2], p, nc, paper)
+            for i in range(nc):
+                vb[i] = ti.select(cl[i] == c, vc[i], vb[i])
+                wb[i] = ti.select(cl[i] == c, wc[i], wb[i])
     return vb, wb
 
 
@@ -352,14 +375,20 @@ def rollout_swarm_small(
     measures: ti.template(), msum: ti.template(), mtrace: ti.template(), rfield: ti.template(),
     origin: ti.template(),
     sensor_noise: ti.template(), failures: ti.template(), fail_period: ti.template(),
+    ctrl: ti.template(), n_ctrl: ti.template(), adaptive: ti.template(),
 ):  # fmt: skip
     w1, w2, wo = load_weights(s, wres, wout)
+    ws = [load_controller(s, c, wres, wout) for c in ti.static(range(n_ctrl if n_ctrl > 1 else 0))]
+    cl = ti.Vector([0] * nc)  # each robot's controller (group or adaptive choice)
+    if ti.static(n_ctrl > 1):
+        for i in range(p.n):
+            cl[i] = ctrl[s, i]
     streams = ti.Vector([ti.u32(0)] * nc)  # each robot's noise stream: lane loops touch no ndarray
     fp = ti.Vector([NEVER] * nc)  # each robot's first failed period (padding lanes never fail)
     if ti.static(failures != FAIL_OFF):
         for i in range(p.n):
             fp[i] = fail_period[s, i]
-    if ti.static(heading_noise or sensor_noise):
+    if ti.static(heading_noise or sensor_noise or adaptive):
         key_lo = keys[s, 0]
         key_hi = keys[s, 1]
         for i in range(nc):
@@ -400,7 +429,17 @@ def rollout_swarm_small(
             px, py, th, c, sn, ti.static(field_view(grid, grid2, sx, sy, second, switch, motion)),
             p, nc, traces, hk, failed, sensor_noise, failures,
         )  # fmt: skip
-        vb, wb = act_lanes(xs, w1, w2, wo, p, nc, paper)
+        if ti.static(adaptive):
+            redraw, idx = redraws(clock + k, p)
+            if redraw:
+                for i in range(nc):
+                    cl[i] = adaptive_choice(g[i], streams[i], idx, p)
+        vb = ti.Vector([0.0] * nc)
+        wb = ti.Vector([0.0] * nc)
+        if ti.static(n_ctrl == 1):
+            vb, wb = act_lanes(xs, w1, w2, wo, p, nc, paper)
+        else:
+            vb, wb = act_lanes_groups(xs, cl, ws, p, nc, paper, n_ctrl)
         if ti.static(failures == FAIL_STOP):
             for i in range(nc):  # motors dead: it stands, an obstacle still seen
                 vb[i] = ti.select(failed[i] != 0, 0.0, vb[i])
@@ -478,6 +517,8 @@ def rollout_swarm_small(
     for i in range(p.n):
         pos[s, i] = ti.math.vec2(px[i], py[i])
         head[s, i] = th[i]
+        if ti.static(adaptive):
+            ctrl[s, i] = cl[i]
     fit[s] = f_sum
     if ti.static(measures):
         for q in ti.static(range(msr.SUMS)):
@@ -525,6 +566,9 @@ def rollout_small(
     sensor_noise: ti.template(),
     failures: ti.template(),
     fail_period: I32Array2D,
+    ctrl: I32Array2D,
+    n_ctrl: ti.template(),
+    adaptive: ti.template(),
 ):
     """`kernels_general.rollout` for N <= nc <= MAX_SMALL (same arguments, less the scratch arrays);
     tasks as there (`kernels_common.task_swarms`)."""
@@ -537,7 +581,7 @@ def rollout_small(
                                 nc, paper, walls, traces, record, heading_noise, keys,
                                 clock, contact, grid2, shift, switch, motion, measures,
                                 msum, mtrace, rfield, origin, sensor_noise, failures,
-                                fail_period)  # fmt: skip
+                                fail_period, ctrl, n_ctrl, adaptive)  # fmt: skip
 
 
 def run(arrays: SwarmArrays, lane_width: int, p, launch: Launch, flags: Flags) -> None:
@@ -550,4 +594,5 @@ def run(arrays: SwarmArrays, lane_width: int, p, launch: Launch, flags: Flags) -
         launch.clock, flags.contact_friction, arrays.grid2, launch.field_shift, flags.field_switch,
         flags.field_motion, flags.measures, launch.measure_sums, launch.measure_traces,
         launch.robot_field, launch.origin, flags.sensor_noise, flags.failures, launch.fail_period,
+        arrays.ctrl, flags.n_controllers, flags.adaptive,
     )  # fmt: skip

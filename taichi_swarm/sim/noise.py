@@ -14,8 +14,9 @@ Channels: 0 heading noise (step = substeps since `Simulator.reset`); the sensor 
 SPEC-followups section B (step = control periods since the reset): 1-4 the distances d0-d3,
 5-8 the headings h0-h3, 9 the field g (`normal8_at`: one hash, four 8-bit uniforms, as the
 readings are 8-bit anyway), 10-11 the dropouts of quadrants 0-1 and 2-3 (16-bit uniforms, two
-per hash); 14 the robot failures (step 0, drawn on the host: `failure_periods`). A `normal`
-uses channel words 2c, 2c + 1, the others word 2c, so no two channels share a hash.
+per hash); 14 the robot failures (step 0, drawn on the host: `failure_periods`); 16 the
+adaptive controller's choice (`bits24`; step = its re-draws since the reset). A `normal` uses
+channel words 2c, 2c + 1, the others word 2c, so no two channels share a hash.
 """
 
 import math
@@ -31,6 +32,7 @@ CHANNEL_DROPOUT = 10  # + quadrant // 2; quadrant % 2 picks the 16-bit half
 CHANNEL_FAILURE = 14
 UNIFORM_BITS = 16  # a dropout uniform is one half of a hash
 _SCALE8 = 1.0 / 256.0
+CHANNEL_ADAPTIVE = 16  # above every sensor-noise and failure channel
 _M1, _M2 = 0x7FEB352D, 0x846CA68B
 _SCALE = 1.0 / 65536.0
 _SQRT3 = math.sqrt(3.0)
@@ -106,6 +108,14 @@ def normal_at(h, channel):
     )  # fmt: skip
     # four uniforms (k + 1/2) / 65536 in (0, 1): their sum has mean 2 and variance 1/3
     return (u * _SCALE + 2.0 * _SCALE - 2.0) * _SQRT3
+
+
+@ti.func
+def bits24(robot_stream, step, channel):
+    """A uniform integer in [0, 2^24) (u32) at (step, channel) of a robot's `stream`: the top
+    24 bits of the first word that `normal` would hash."""
+    h = lowbias32(robot_stream ^ ti.cast(step, ti.u32))
+    return lowbias32(h ^ (ti.cast(channel, ti.u32) * ti.u32(2))) >> ti.u32(8)
 
 
 def _lowbias32_np(x: np.ndarray) -> np.ndarray:
@@ -194,3 +204,10 @@ def failure_periods(failures, control_period: float, keys: np.ndarray, n_robots:
     periods = np.ceil(np.where(finite, times, 0.0) / control_period - 1e-9)
     out = np.where(finite, np.minimum(periods, NEVER), NEVER)
     return out.astype(np.int32)
+
+
+def bits24_np(keys: np.ndarray, robots, step, channel: int) -> np.ndarray:
+    """`stream` and `bits24` in NumPy: keys (S, 2) uint32, robots broadcastable against (S, N),
+    one step and channel -> (S, N) uint32 in [0, 2^24)."""
+    with np.errstate(over="ignore"):
+        return _hash_np(keys, robots, step, channel) >> np.uint32(8)

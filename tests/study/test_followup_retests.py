@@ -1,0 +1,92 @@
+"""The follow-ups' re-tests of two-group controllers (study/ratios.py, study/adaptive.py, the
+`ratios` and `adaptive` commands): every stored cell against `evaluate` on its own model.
+
+Two tiny experiments share a seed: a two-group one (4 robots in groups [2, 2]) and a
+homogeneous one (4 robots), 10 m, 2 runs x 2 generations x 4 candidates x 2 repetitions of 3 s.
+"""
+
+from __future__ import annotations
+
+import os
+
+import numpy as np
+import pytest
+from helpers import cli
+
+from taichi_swarm.sim.evaluate import evaluate
+from taichi_swarm.sim.seeds import spawn_seed
+from taichi_swarm.study import adaptive as ad
+from taichi_swarm.study import ratios as rt
+from taichi_swarm.study.evolve import run_evolution
+from taichi_swarm.study.experiment import ExperimentConfig
+from taichi_swarm.study.optimisers.de import DEConfig
+from taichi_swarm.study.rundir import best_controllers
+
+ARCH = os.environ.get("TAICHI_SWARM_TEST_ARCH", "cpu")
+SIM = {"duration": 3.0, "n_robots": 4}
+HETERO = ExperimentConfig(name="het", arenas=(10.0,), runs=2, repetitions=2, arch=ARCH,
+                          de=DEConfig(population=4, generations=2),
+                          sim={**SIM, "groups": [2, 2]})  # fmt: skip
+HOMO = HETERO.replace(name="hom", sim=dict(SIM))
+
+
+@pytest.fixture(scope="module")
+def dirs(tmp_path_factory):
+    root = tmp_path_factory.mktemp("followups")
+    for exp in (HETERO, HOMO):
+        run_evolution(exp, root / exp.name, show_progress=False)
+    return root / "het", root / "hom"
+
+
+def test_group_sizes_follow_the_follow_up():
+    assert [rt.group_sizes(10, r) for r in (0, 0.25, 0.5, 0.75, 1)] == [
+        (0, 10), (2, 7), (5, 5), (7, 2), (10, 0),
+    ]  # fmt: skip
+
+
+def test_ratios_cells_equal_evaluate(dirs):
+    het, _ = dirs
+    rc = rt.RatiosConfig(repetitions=2, ratios=(0.0, 0.5, 1.0), distances=(0.0, 1.0))
+    res = rt.read(rt.run_ratios(het, rc, echo=lambda *a: None))
+    _, best = best_controllers(het)
+    ctl = best[10.0]
+    assert res["fitness"].shape == (1, 3, 2, 2)
+    assert res["group_sizes"][0].tolist() == [[0, 4], [2, 2], [4, 0]]
+    base = HETERO.sim_config(10.0)
+    for d, s in enumerate(rc.distances):
+        seeds = np.array([spawn_seed(HETERO.seed, 7, 0, 10_000, d, r) for r in range(2)])
+        for i, r in enumerate(rc.ratios):
+            n0, n1 = rt.group_sizes(4, r)
+            cfg = base.replace(n_robots=n0 + n1, groups=(n0, n1),
+                               spawn_distance=base.spawn_distance * s)  # fmt: skip
+            want = evaluate(cfg, ctl.genome[None], ctl.reservoir[None], seeds[None], reduce=None)
+            np.testing.assert_allclose(res["fitness"][0, i, d], want[0], rtol=1e-6)
+    own = [row for row in res["statistics"] if row["own"] == 0.5]
+    assert len(own) == 2 * 2  # each other mix at each distance against the evolved one
+    assert "best mix per distance" in rt.format_table(res)
+
+
+def test_ratios_refuses_a_homogeneous_experiment(dirs):
+    _, hom = dirs
+    proc = cli("ratios", str(hom), "--repetitions", "1")
+    assert proc.returncode == 2 and "two-group" in proc.stderr and "Traceback" not in proc.stderr
+
+
+def test_adaptive_rows_equal_evaluate(dirs):
+    het, hom = dirs
+    rc = ad.AdaptiveConfig(repetitions=2, distances=(0.5, 1.0))
+    res = ad.read(ad.run_adaptive(het, hom, rc, echo=lambda *a: None))
+    assert list(res["variant"]) == list(ad.VARIANTS) and res["fitness"].shape == (4, 2, 2)
+    _, bh = best_controllers(het)
+    _, bb = best_controllers(hom)
+    cfgs = ad.variant_configs(HETERO.sim_config(10.0), HOMO.sim_config(10.0))
+    for d, s in enumerate(rc.distances):
+        seeds = np.array([spawn_seed(HETERO.seed, 8, 0, 10_000, d, r) for r in range(2)])
+        for v, name in enumerate(ad.VARIANTS):
+            ctl = bb[10.0] if name == "homogeneous" else bh[10.0]
+            cfg = cfgs[name].replace(spawn_distance=cfgs[name].spawn_distance * s)
+            want = evaluate(cfg, ctl.genome[None], ctl.reservoir[None], seeds[None], reduce=None)
+            np.testing.assert_allclose(res["fitness"][v, d], want[0], rtol=1e-6)
+    assert len(res["statistics"]) == 2 * 2 * 2
+    proc = cli("adaptive", str(het), "--baseline", str(het), "--out", str(het / "x.h5"))
+    assert proc.returncode == 2 and "expected 1" in proc.stderr and not (het / "x.h5").exists()
