@@ -339,14 +339,22 @@ def noisy_reading(h, d, hq, g, p: ti.template()):
     robot's step key (`noise.at_step` of its stream at the period): Gaussian noise, 8-bit
     quantisation over the ranges (sensor_range, 2 pi, field_max), then per-quadrant dropout
     (sensor_range and 0 rad). Selects and integer hashing only: the lanes still vectorise."""
-    on = p.quantise
+    return noisy_reading_of(h, d, hq, g, p.noise_d, p.noise_h, p.noise_g, p.sensor_range,
+                            p.field_max, p.quantise, p.dropout)  # fmt: skip
+
+
+@ti.func
+def noisy_reading_of(h, d, hq, g, sigma_d, sigma_h, sigma_g, range_d, range_g, on, dropout):
+    """`noisy_reading` with the settings of `Params` as values (noise_d, noise_h, noise_g,
+    sensor_range, field_max, quantise, dropout): the lanes kernel passes copies of them that
+    live in thread-local arrays (`kernels_lanes.sense_lanes` says why)."""
     for q in ti.static(range(4)):
-        dn = noisy_value(d[q], h, noise.CHANNEL_DISTANCE + q, p.noise_d, p.sensor_range, on)
-        hn = noisy_value(hq[q], h, noise.CHANNEL_BEARING + q, p.noise_h, TWO_PI, on)
-        gone = lost(h, q, p.dropout)
-        d[q] = ti.select(gone, p.sensor_range, dn)
+        dn = noisy_value(d[q], h, noise.CHANNEL_DISTANCE + q, sigma_d, range_d, on)
+        hn = noisy_value(hq[q], h, noise.CHANNEL_BEARING + q, sigma_h, TWO_PI, on)
+        gone = lost(h, q, dropout)
+        d[q] = ti.select(gone, range_d, dn)
         hq[q] = ti.select(gone, 0.0, hn)
-    return d, hq, noisy_value(g, h, noise.CHANNEL_FIELD, p.noise_g, p.field_max, on)
+    return d, hq, noisy_value(g, h, noise.CHANNEL_FIELD, sigma_g, range_g, on)
 
 
 @ti.func

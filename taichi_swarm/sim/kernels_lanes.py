@@ -45,7 +45,7 @@ from .kernels_common import (
     field_state,
     field_view,
     load_weights,
-    noisy_reading,
+    noisy_reading_of,
     task_swarms,
     wrap,
 )  # fmt: skip
@@ -62,12 +62,18 @@ def lanes(n_robots: int) -> int:
 
 
 @ti.func
+def splat(x, nc: ti.template()):
+    """x in every lane (nc,): a lane loop that reads it loads thread-local memory only."""
+    return ti.Vector([x] * nc)
+
+
+@ti.func
 def sense_lanes(px, py, th, c, sn, grid: ti.template(), p: ti.template(), nc: ti.template(),
                 traces: ti.template(), hk, failed, sensor_noise: ti.template(),
                 failures: ti.template()):  # fmt: skip
     """Every lane's inputs xs (9, nc), field value G (nc,), order term Phi (nc,) and count of
     robots j > i closer than 2r + margin (nc,); the last two only with traces. sensor_noise:
-    the readings pass through `noisy_reading` with the lanes' step keys hk (nc,) u32 (G stays
+    the readings pass through `noisy_reading_of` with the lanes' step keys hk (nc,) u32 (G stays
     true); failures: failed (nc,) i32 marks the failed lanes, unseen (dark) or seeing nothing
     (blind)."""
     range2 = p.sensor_range * p.sensor_range
@@ -120,7 +126,7 @@ def sense_lanes(px, py, th, c, sn, grid: ti.template(), p: ti.template(), nc: ti
                 sensed = found
                 if ti.static(failures == FAIL_BLIND):
                     sensed = found & (failed[i] == 0)  # a blind robot's quadrants read empty
-                # raw readings (m, rad) here; `noisy_reading` and the scaling follow
+                # raw readings (m, rad) here; `noisy_reading_of` and the scaling follow
                 xs[qq, i] = ti.select(sensed, ti.sqrt(bd[qq, i]), p.sensor_range)
                 xs[4 + qq, i] = ti.select(sensed, wrap(th[k] - th[i]), 0.0)
             else:
@@ -141,16 +147,30 @@ def sense_lanes(px, py, th, c, sn, grid: ti.template(), p: ti.template(), nc: ti
         g[i] = field_at(grid, px[i], py[i], p)
         xs[8, i] = g[i] / p.field_half - 1.0
     if ti.static(sensor_noise or failures == FAIL_BLIND):
+        # The settings as lane arrays (issue 15): Taichi loads a setting of p from its global
+        # temporaries (written by the kernel's serial part) right at every use, and in this
+        # loop LLVM does not prove that the stores to xs leave those loads unchanged, so it
+        # neither hoists them nor vectorises the loop ("cannot identify array bounds"): the
+        # dozen hashes per lane ran scalar. Reading thread-local arrays only, it vectorises.
+        sd = splat(p.noise_d, nc)
+        sh = splat(p.noise_h, nc)
+        sg = splat(p.noise_g, nc)
+        rd = splat(p.sensor_range, nc)
+        rg = splat(p.field_max, nc)
+        half = splat(p.field_half, nc)
+        on = splat(p.quantise, nc)
+        drop = splat(p.dropout, nc)
         for i in range(nc):  # a lane loop of its own, without the field's ndarray loads
             d = ti.Vector([xs[0, i], xs[1, i], xs[2, i], xs[3, i]])
             hq = ti.Vector([xs[4, i], xs[5, i], xs[6, i], xs[7, i]])
             gi = g[i]
             if ti.static(sensor_noise):
-                d, hq, gi = noisy_reading(hk[i], d, hq, gi, p)
+                d, hq, gi = noisy_reading_of(hk[i], d, hq, gi, sd[i], sh[i], sg[i], rd[i],
+                                             rg[i], on[i], drop[i])  # fmt: skip
             for qq in ti.static(range(4)):
-                xs[qq, i] = 2.0 * d[qq] / p.sensor_range - 1.0
+                xs[qq, i] = 2.0 * d[qq] / rd[i] - 1.0
                 xs[4 + qq, i] = hq[qq] / PI
-            xs[8, i] = gi / p.field_half - 1.0
+            xs[8, i] = gi / half[i] - 1.0
     return xs, g, phi, close
 
 
