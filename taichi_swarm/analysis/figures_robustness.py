@@ -29,6 +29,9 @@ def plot_robustness(result: dict) -> Figure:
         ("switch", "field after the switch", lambda c: fit[c, 0, 0, :]),
     ]  # fmt: skip
     panels = [p for p in panels if len(result[p[0]]) > 1]
+    kinds = [(float(a), str(c).split()[0]) for a, c in zip(result["arena"], result["controller"],
+                                                            strict=True)]  # fmt: skip
+    by_arena = len(set(kinds)) == len(kinds)  # one "ours" and one "study" line per arena at most
     fig = new_figure(2.6 * len(panels) + 1.6, 2.9)
     axes = fig.subplots(1, len(panels), sharey=True, squeeze=False)[0]
     for ax, (axis, xlabel, cells) in zip(axes, panels, strict=True):
@@ -39,7 +42,8 @@ def plot_robustness(result: dict) -> Figure:
             kind = str(label).split()[0]
             ax.errorbar(x, data.mean(axis=-1), yerr=data.std(axis=-1, ddof=1), capsize=2,
                         marker="o", ms=3, lw=1.2, ls=LINESTYLES.get(kind, "-"),
-                        color=_colour(float(result["arena"][c]), arenas),
+                        color=_colour(float(result["arena"][c]), arenas) if by_arena
+                        else _colour(c, list(range(len(kinds)))),
                         label=str(label))  # fmt: skip
         if axis == "switch":
             ax.set_xticks(x, [str(v) for v in values])
