@@ -33,6 +33,7 @@ from typing import Any
 
 from ..backend import ARCHES
 from ..config import (
+    GENOME_SIZE,
     MAX_ROBOTS,
     SimConfig,
     check_bool,
@@ -108,6 +109,12 @@ class ExperimentConfig:
             fail("optimiser", "a CMAESConfig, a MAPElitesConfig or None (DE)", self.optimiser)
         for a in arenas:  # validate the model once per arena, so errors surface before any run
             self.sim_config(a)
+        genes = self.sim_config(arenas[0]).genome_size  # 18 per controller ([sim] groups)
+        if self.optimiser is None and self.de.n_genes != genes:
+            if self.de.n_genes % GENOME_SIZE:  # not the genome of any number of groups
+                fail("de.n_genes", f"the model's genome size, {genes} ([sim] groups)",
+                     self.de.n_genes)  # fmt: skip
+            object.__setattr__(self, "de", dataclasses.replace(self.de, n_genes=genes))
 
     def sim_config(self, arena: float) -> SimConfig:
         """The SimConfig of one arena; errors name the field as sim.<field>."""

@@ -30,6 +30,12 @@ HETERO = ExperimentConfig(name="het", arenas=(10.0,), runs=2, repetitions=2, arc
 HOMO = HETERO.replace(name="hom", sim=dict(SIM))
 
 
+def held_out(purpose: int, d: int, reps: int) -> np.ndarray:
+    """SPEC 6 keys (purpose, 0, 10 m in mm, distance index, repetition), written out."""
+    return np.array([spawn_seed(HETERO.seed, purpose, 0, 10_000, d, r) for r in range(reps)],
+                    dtype=np.uint64)  # fmt: skip
+
+
 @pytest.fixture(scope="module")
 def dirs(tmp_path_factory):
     root = tmp_path_factory.mktemp("followups")
@@ -54,7 +60,7 @@ def test_ratios_cells_equal_evaluate(dirs):
     assert res["group_sizes"][0].tolist() == [[0, 4], [2, 2], [4, 0]]
     base = HETERO.sim_config(10.0)
     for d, s in enumerate(rc.distances):
-        seeds = np.array([spawn_seed(HETERO.seed, 7, 0, 10_000, d, r) for r in range(2)])
+        seeds = held_out(7, d, 2)
         for i, r in enumerate(rc.ratios):
             n0, n1 = rt.group_sizes(4, r)
             cfg = base.replace(n_robots=n0 + n1, groups=(n0, n1),
@@ -81,7 +87,7 @@ def test_adaptive_rows_equal_evaluate(dirs):
     _, bb = best_controllers(hom)
     cfgs = ad.variant_configs(HETERO.sim_config(10.0), HOMO.sim_config(10.0))
     for d, s in enumerate(rc.distances):
-        seeds = np.array([spawn_seed(HETERO.seed, 8, 0, 10_000, d, r) for r in range(2)])
+        seeds = held_out(8, d, 2)
         for v, name in enumerate(ad.VARIANTS):
             ctl = bb[10.0] if name == "homogeneous" else bh[10.0]
             cfg = cfgs[name].replace(spawn_distance=cfgs[name].spawn_distance * s)

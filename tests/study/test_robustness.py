@@ -64,7 +64,7 @@ def test_every_cell_equals_evaluate_on_its_condition(exp_dir, result):
     assert labels == ["ours 10 m", "study 10 m"]  # the study's 30 and 45 m: no such arena here
     assert res["fitness"].shape == (2, 2, 2, 2, 3)
     c = labels.index("ours 10 m")
-    seeds = np.array([spawn_seed(EXP.seed, 6, 0, 10_000, 0, r) for r in range(3)])
+    seeds = np.array([spawn_seed(EXP.seed, 6, 0, 10_000, 0, r) for r in range(3)], dtype=np.uint64)
     base = EXP.sim_config(10.0)
     for n, lv in enumerate(RC.noise_levels):
         for f, fr in enumerate(RC.failure_fractions):
