@@ -25,10 +25,11 @@ from typing import Any
 import numpy as np
 
 from ..backend import backend_info
-from ..config import SimConfig, check_int, check_keys, fail, is_int, is_number, load_toml
+from ..config import SimConfig, check_int, fail, is_int, is_number
 from ..sim.limits import check_fits
 from ..sim.seeds import arena_millimetres, retest_seeds
 from . import interrupts
+from .experiment import table_values
 from .h5io import atomic_file, now, provenance, write_array
 from .rundir import best_controllers, record_written, run_sources, writer_lock
 from .stats import describe, mann_whitney
@@ -61,13 +62,8 @@ class AdaptiveConfig:
 
     @classmethod
     def load(cls, path: str | Path | None = None, **flags: Any) -> AdaptiveConfig:
-        values: dict[str, Any] = {}
-        if path is not None:
-            table = load_toml(path).get("adaptive", {})
-            check_keys(table, {f.name for f in dataclasses.fields(cls)}, f"{path} [adaptive]")
-            values.update(table)
-        values.update({k: v for k, v in flags.items() if v is not None})
-        return cls(**values)
+        """Defaults, then the table [adaptive] of `path`, then flags that are not None."""
+        return cls(**table_values(cls, "adaptive", path, flags))
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)

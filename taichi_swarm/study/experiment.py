@@ -246,6 +246,21 @@ class ExperimentConfig:
         return dataclasses.replace(self, sim=sim, optimiser=new, **top)
 
 
+def table_values(cls, table: str, path: str | Path | None, flags: dict[str, Any],
+                 exclude: set[str] = frozenset()) -> dict[str, Any]:  # fmt: skip
+    """A re-test's settings: the TOML table [table] of `path` (its keys the fields of dataclass
+    `cls`, less `exclude`; unknown ones are an error naming them), then the flags that are not
+    None; lists become tuples. The class's defaults fill the rest."""
+    values: dict[str, Any] = {}
+    if path is not None:
+        found = load_toml(path).get(table, {})
+        check_keys(found, {f.name for f in dataclasses.fields(cls)} - set(exclude),
+                   f"{path} [{table}]")  # fmt: skip
+        values.update(found)
+    values.update({k: v for k, v in flags.items() if v is not None})
+    return {k: tuple(v) if isinstance(v, list) else v for k, v in values.items()}
+
+
 RETEST_DEFAULTS = {  # held-out spawns per condition
     "crossval": 30,
     "scalability": 30,
@@ -294,16 +309,8 @@ class RetestConfig:
     @classmethod
     def load(cls, kind: str, path: str | Path | None = None, **flags: Any) -> RetestConfig:
         """Defaults, then the TOML table [kind] of `path`, then flags that are not None."""
-        values: dict[str, Any] = {"repetitions": RETEST_DEFAULTS.get(kind, 30)}
-        if path is not None:
-            table = load_toml(path).get(kind, {})
-            check_keys(table, {f.name for f in dataclasses.fields(cls)} - {"kind"},
-                       f"{path} [{kind}]")  # fmt: skip
-            values.update(table)
-        values.update({k: v for k, v in flags.items() if v is not None})
-        for k in ("arenas", "sizes"):
-            if isinstance(values.get(k), list):
-                values[k] = tuple(values[k])
+        values = table_values(cls, kind, path, flags, exclude={"kind"})
+        values.setdefault("repetitions", RETEST_DEFAULTS.get(kind, 30))
         return cls(kind=kind, **values)
 
     def to_dict(self) -> dict[str, Any]:

@@ -25,11 +25,11 @@ from typing import Any
 import numpy as np
 
 from ..backend import backend_info
-from ..config import check_int, check_keys, fail, is_int, is_number, load_toml
+from ..config import check_int, fail, is_int, is_number
 from ..sim.limits import check_fits
 from ..sim.seeds import arena_millimetres, retest_seeds
 from . import interrupts
-from .experiment import ExperimentConfig
+from .experiment import ExperimentConfig, table_values
 from .h5io import atomic_file, now, provenance, write_array
 from .rundir import (
     Controller,
@@ -83,13 +83,7 @@ class RatiosConfig:
     @classmethod
     def load(cls, path: str | Path | None = None, **flags: Any) -> RatiosConfig:
         """Defaults, then the table [ratios] of `path`, then flags that are not None."""
-        values: dict[str, Any] = {}
-        if path is not None:
-            table = load_toml(path).get("ratios", {})
-            check_keys(table, {f.name for f in dataclasses.fields(cls)}, f"{path} [ratios]")
-            values.update(table)
-        values.update({k: v for k, v in flags.items() if v is not None})
-        return cls(**values)
+        return cls(**table_values(cls, "ratios", path, flags))
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)

@@ -37,16 +37,15 @@ from ..config import (
     SimConfig,
     check_choice,
     check_int,
-    check_keys,
     check_non_negative,
     fail,
     is_int,
     is_number,
-    load_toml,
 )  # fmt: skip
 from ..sim.limits import check_fits
 from ..sim.seeds import arena_millimetres, retest_seeds
 from . import interrupts
+from .experiment import table_values
 from .h5io import atomic_file, now, provenance, write_array
 from .rundir import best_controllers, changed_sources, record_written, run_sources, writer_lock
 from .stats import describe, mann_whitney
@@ -109,14 +108,7 @@ class RobustnessConfig:
     @classmethod
     def load(cls, path: str | Path | None = None, **flags: Any) -> RobustnessConfig:
         """Defaults, then the table [robustness] of `path`, then flags that are not None."""
-        values: dict[str, Any] = {}
-        if path is not None:
-            table = load_toml(path).get("robustness", {})
-            check_keys(table, {f.name for f in dataclasses.fields(cls)},
-                       f"{path} [robustness]")  # fmt: skip
-            values.update(table)
-        values.update({k: v for k, v in flags.items() if v is not None})
-        return cls(**values)
+        return cls(**table_values(cls, "robustness", path, flags))
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
