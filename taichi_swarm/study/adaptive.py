@@ -25,11 +25,11 @@ from typing import Any
 import numpy as np
 
 from ..backend import backend_info
-from ..config import SimConfig, check_int, fail, is_int, is_number
+from ..config import SimConfig, check_int, fail, is_number
 from ..sim.limits import check_fits
 from ..sim.seeds import arena_millimetres, retest_seeds
 from . import interrupts
-from .experiment import table_values
+from .experiment import check_scope, table_values
 from .h5io import atomic_file, now, provenance, write_array
 from .rundir import best_controllers, record_written, run_sources, writer_lock
 from .stats import describe, mann_whitney
@@ -55,10 +55,7 @@ class AdaptiveConfig:
         if not d or not all(is_number(x) and 0 <= x <= 1 for x in d) or len(set(d)) != len(d):
             fail("adaptive.distances", "distinct fractions in [0, 1]", self.distances)
         object.__setattr__(self, "distances", tuple(float(x) for x in d))
-        if self.duration is not None and not (is_number(self.duration) and self.duration > 0):
-            fail("adaptive.duration", "seconds > 0", self.duration)
-        if self.seed is not None and not (is_int(self.seed) and self.seed >= 0):
-            fail("adaptive.seed", "a non-negative integer", self.seed)
+        check_scope("adaptive", None, self.duration, self.seed)
 
     @classmethod
     def load(cls, path: str | Path | None = None, **flags: Any) -> AdaptiveConfig:

@@ -261,6 +261,24 @@ def table_values(cls, table: str, path: str | Path | None, flags: dict[str, Any]
     return {k: tuple(v) if isinstance(v, list) else v for k, v in values.items()}
 
 
+def check_scope(table: str, arenas: Any, duration: Any, seed: Any) -> tuple[float, ...] | None:
+    """The fields every re-test shares, checked with errors naming `table.<field>`: arenas
+    (None, or distinct positive sizes in m: returned as a tuple of floats), duration (None or
+    seconds > 0) and seed (None or an integer >= 0)."""
+    if arenas is not None:
+        a = arenas if isinstance(arenas, list | tuple) else (arenas,)
+        if not a or not all(is_number(x) and x > 0 for x in a):
+            fail(f"{table}.arenas", "positive sizes in m", a)
+        if len(set(a)) != len(a):
+            raise ValueError(f"{table}.arenas: expected distinct sizes, got {a!r}")
+        arenas = tuple(float(x) for x in a)
+    if duration is not None and not (is_number(duration) and duration > 0):
+        fail(f"{table}.duration", "seconds > 0", duration)
+    if seed is not None and not (is_int(seed) and seed >= 0):
+        fail(f"{table}.seed", "a non-negative integer", seed)
+    return arenas
+
+
 RETEST_DEFAULTS = {  # held-out spawns per condition
     "crossval": 30,
     "scalability": 30,
@@ -287,24 +305,14 @@ class RetestConfig:
             fail(f"{self.kind}.measures", "false (only the behaviour recording has measures)",
                  self.measures)  # fmt: skip
         check_int(f"{self.kind}.repetitions", self.repetitions)
-        if self.arenas is not None:
-            a = self.arenas if isinstance(self.arenas, list | tuple) else (self.arenas,)
-            if not a or not all(is_number(x) and x > 0 for x in a):
-                fail(f"{self.kind}.arenas", "positive sizes in m", a)
-            if len(set(a)) != len(a):
-                raise ValueError(f"{self.kind}.arenas: expected distinct sizes, got {a!r}")
-            object.__setattr__(self, "arenas", tuple(float(x) for x in a))
+        arenas = check_scope(self.kind, self.arenas, self.duration, self.seed)
+        object.__setattr__(self, "arenas", arenas)
         s = self.sizes if isinstance(self.sizes, list | tuple) else (self.sizes,)
         if not s or not all(is_int(n) and 1 <= n <= MAX_ROBOTS for n in s):
             fail(f"{self.kind}.sizes", f"swarm sizes from 1 to {MAX_ROBOTS}", s)
         if len(set(s)) != len(s):
             raise ValueError(f"{self.kind}.sizes: expected distinct swarm sizes, got {s!r}")
         object.__setattr__(self, "sizes", tuple(s))
-        d = self.duration
-        if d is not None and not (is_number(d) and d > 0):
-            fail(f"{self.kind}.duration", "seconds > 0", d)
-        if self.seed is not None and not (is_int(self.seed) and self.seed >= 0):
-            fail(f"{self.kind}.seed", "a non-negative integer", self.seed)
 
     @classmethod
     def load(cls, kind: str, path: str | Path | None = None, **flags: Any) -> RetestConfig:

@@ -25,11 +25,11 @@ from typing import Any
 import numpy as np
 
 from ..backend import backend_info
-from ..config import check_int, fail, is_int, is_number
+from ..config import check_int, fail, is_number
 from ..sim.limits import check_fits
 from ..sim.seeds import arena_millimetres, retest_seeds
 from . import interrupts
-from .experiment import ExperimentConfig, table_values
+from .experiment import ExperimentConfig, check_scope, table_values
 from .h5io import atomic_file, now, provenance, write_array
 from .rundir import (
     Controller,
@@ -69,16 +69,8 @@ class RatiosConfig:
         check_int("ratios.repetitions", self.repetitions)
         object.__setattr__(self, "ratios", _fractions("ratios", self.ratios))
         object.__setattr__(self, "distances", _fractions("distances", self.distances))
-        if self.arenas is not None:
-            a = self.arenas if isinstance(self.arenas, list | tuple) else (self.arenas,)
-            if not a or not all(is_number(x) and x > 0 for x in a):
-                fail("ratios.arenas", "positive sizes in m", self.arenas)
-            object.__setattr__(self, "arenas", tuple(float(x) for x in a))
-        d = self.duration
-        if d is not None and not (is_number(d) and d > 0):
-            fail("ratios.duration", "seconds > 0", d)
-        if self.seed is not None and not (is_int(self.seed) and self.seed >= 0):
-            fail("ratios.seed", "a non-negative integer", self.seed)
+        arenas = check_scope("ratios", self.arenas, self.duration, self.seed)
+        object.__setattr__(self, "arenas", arenas)
 
     @classmethod
     def load(cls, path: str | Path | None = None, **flags: Any) -> RatiosConfig:

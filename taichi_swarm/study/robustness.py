@@ -39,13 +39,12 @@ from ..config import (
     check_int,
     check_non_negative,
     fail,
-    is_int,
     is_number,
 )  # fmt: skip
 from ..sim.limits import check_fits
 from ..sim.seeds import arena_millimetres, retest_seeds
 from . import interrupts
-from .experiment import table_values
+from .experiment import check_scope, table_values
 from .h5io import atomic_file, now, provenance, write_array
 from .rundir import best_controllers, changed_sources, record_written, run_sources, writer_lock
 from .stats import describe, mann_whitney
@@ -94,16 +93,8 @@ class RobustnessConfig:
             fail("robustness.switches", f"distinct names from {', '.join(choices)}", self.switches)
         object.__setattr__(self, "switches", tuple(sw))
         check_non_negative("robustness.switch_time", self.switch_time)
-        if self.arenas is not None:
-            a = self.arenas if isinstance(self.arenas, list | tuple) else (self.arenas,)
-            if not a or not all(is_number(x) and x > 0 for x in a):
-                fail("robustness.arenas", "positive sizes in m", self.arenas)
-            object.__setattr__(self, "arenas", tuple(float(x) for x in a))
-        d = self.duration
-        if d is not None and not (is_number(d) and d > 0):
-            fail("robustness.duration", "seconds > 0", d)
-        if self.seed is not None and not (is_int(self.seed) and self.seed >= 0):
-            fail("robustness.seed", "a non-negative integer", self.seed)
+        arenas = check_scope("robustness", self.arenas, self.duration, self.seed)
+        object.__setattr__(self, "arenas", arenas)
 
     @classmethod
     def load(cls, path: str | Path | None = None, **flags: Any) -> RobustnessConfig:
