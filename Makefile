@@ -7,7 +7,7 @@ EXPERIMENT ?= quick
 RUNS_DIR ?= runs/$(EXPERIMENT)
 ARCH ?= cpu
 
-.PHONY: venv test lint format bench bench-gpu evolve summary crossval scalability behaviour report clean \
+.PHONY: venv test golden lint format bench bench-gpu evolve summary crossval scalability behaviour report clean \
 	calibrate reproduce homo hetero map-elites crazythymio transfer ratios robustness
 
 $(STAMP): pyproject.toml
@@ -21,6 +21,10 @@ venv: $(STAMP)
 test: $(STAMP)
 	$(BIN)/python -m pytest -q
 
+# make golden: recompute the golden hashes of tests/golden/ (commit a changed hash on its own)
+golden: $(STAMP)
+	$(BIN)/python tests/golden/make_golden.py
+
 lint: $(STAMP)
 	$(BIN)/ruff check taichi_swarm tests
 	$(BIN)/ruff format --check taichi_swarm tests
@@ -29,13 +33,13 @@ format: $(STAMP)
 	$(BIN)/ruff check --fix taichi_swarm tests
 	$(BIN)/ruff format taichi_swarm tests
 
-# make bench: the paper's evaluation table, the cost growth over S and N, and peak memory
-# (~3 min on 2 cores); JSON into $(BENCH_DIR). BENCH_ARGS adds flags (taichi-swarm bench --help).
+# make bench: the paper's evaluation table, the cost growth over S and N, peak memory and the
+# cost of fast-math off (alternating fresh processes) (~6 min on 2 cores); JSON into $(BENCH_DIR). BENCH_ARGS adds flags (taichi-swarm bench --help).
 BENCH_DIR ?= runs/bench
 BENCH_ARGS ?=
 bench: $(STAMP)
 	mkdir -p $(BENCH_DIR)
-	$(BIN)/taichi-swarm bench --arch $(ARCH) --suite main growth memory --preset runs/paper.toml \
+	$(BIN)/taichi-swarm bench --arch $(ARCH) --suite main growth memory fastmath --preset runs/paper.toml \
 		--out $(BENCH_DIR)/bench-$(ARCH).json $(BENCH_ARGS)
 
 # make bench-gpu: the same suites on a GPU, with the growth over S up to 15000 swarms, then the

@@ -2,6 +2,11 @@
 
 An explicitly requested GPU backend never falls back to the CPU silently: if it cannot start,
 `init` raises. `backend_info()` is what every log records.
+
+Taichi's fast-math is off by default (`fast_math=False`): with it on, LLVM may reassociate sums
+and fuse multiply-adds, and it chooses differently for each CPU (AVX2 or AVX-512) and for each
+variant of a kernel, so one result could differ by an ulp from machine to machine. Off, it
+measured as fast (docs/portability.md: what is guaranteed, and the cost).
 """
 
 from __future__ import annotations
@@ -12,28 +17,32 @@ import platform
 import subprocess
 import sys
 
-from .config import check_choice, fail, is_int
+from .config import check_bool, check_choice, fail, is_int
 
 ARCHES = ("cpu", "cuda", "vulkan", "metal", "gpu")
 GPU_ARCHES = ("cuda", "vulkan", "metal")  # what "gpu" tries, in this order
 _state: dict = {}
 
 
-def init(arch: str = "cpu", cpu_threads: int | None = None, **options) -> dict:
+def init(arch: str = "cpu", cpu_threads: int | None = None, fast_math: bool = False,
+         **options) -> dict:  # fmt: skip
     """Start Taichi on `arch` ("cpu", "cuda", "vulkan", "metal" or "gpu" = any GPU).
 
-    Call once per process; a second call with the same arguments is a no-op, with different
-    ones an error (Taichi's state is per process). Returns `backend_info()`.
+    fast_math: Taichi's fast-math (off by default, so that results do not depend on the CPU;
+    a run made with it on resumes only with it on). Call once per process; a second call with
+    the same arguments is a no-op, with different ones an error (Taichi's state is per
+    process). Returns `backend_info()`.
     """
     check_choice("arch", arch, ARCHES)
     if cpu_threads is not None and not (is_int(cpu_threads) and cpu_threads >= 1):
         fail("cpu_threads", "a positive integer or None", cpu_threads)
-    request = (arch, cpu_threads, tuple(sorted(options.items())))
+    check_bool("fast_math", fast_math)
+    request = (arch, cpu_threads, bool(fast_math), tuple(sorted(options.items())))
     if _state:
         if _state["request"] == request:
             return backend_info()
         raise RuntimeError(
-            f"taichi_swarm.init: already initialised with {_state['request'][:2]}; Taichi allows "
+            f"taichi_swarm.init: already initialised with {_state['request'][:3]}; Taichi allows "
             "one backend per process (start a new process for another)"
         )
     import taichi as ti
@@ -47,6 +56,7 @@ def init(arch: str = "cpu", cpu_threads: int | None = None, **options) -> dict:
         enable_fallback=False,  # never report CPU numbers as GPU ones
         log_level=ti.ERROR,  # Taichi's own probe warnings; our error line says it all
         unrolling_limit=0,  # the 9 x 9 reservoir is unrolled on purpose (81 statements)
+        fast_math=bool(fast_math),
     )
     if cpu_threads is not None:
         kwargs["cpu_max_num_threads"] = cpu_threads
@@ -57,7 +67,8 @@ def init(arch: str = "cpu", cpu_threads: int | None = None, **options) -> dict:
         raise RuntimeError(f"arch: backend {arch!r} could not start ({exc})") from None
     ti.set_logging_level(ti.WARN)
     actual = str(ti.lang.impl.current_cfg().arch).split(".")[-1]
-    _state.update(request=request, arch=actual, cpu_threads=cpu_threads)
+    _state.update(request=request, arch=actual, cpu_threads=cpu_threads,
+                  fast_math=bool(fast_math))  # fmt: skip
     return backend_info()
 
 
@@ -98,15 +109,26 @@ def _first_gpu() -> str:
                        "is available)")  # fmt: skip
 
 
-def ensure_init(arch: str = "cpu") -> None:
+def ensure_init(arch: str = "cpu", fast_math: bool | None = None) -> None:
     """Start `arch` if nobody called `init` yet (scripts that only call `evaluate`); if Taichi
-    already runs, it must be on the arch asked for."""
+    already runs, it must be on the arch asked for, and with the fast_math asked for (None:
+    whatever runs, else the default)."""
     if not _state:
-        init(arch)
+        init(arch, fast_math=bool(fast_math))
     elif _state["request"][0] != arch:
         raise RuntimeError(
             f"arch: Taichi already runs on {_state['request'][0]!r} in this process, not {arch!r}"
         )
+    elif fast_math is not None and _state["fast_math"] != bool(fast_math):
+        raise RuntimeError(
+            f"fast_math: Taichi already runs with fast_math = {_state['fast_math']} in this "
+            f"process, not {bool(fast_math)} (start a new process for the other setting)"
+        )
+
+
+def fast_math() -> bool | None:
+    """Whether the running Taichi has fast-math on; None before `init`."""
+    return _state.get("fast_math")
 
 
 def arch() -> str | None:
@@ -136,5 +158,6 @@ def backend_info() -> dict:
         "arch": _state["arch"],
         "device": device,
         "cpu_threads": _state["cpu_threads"] or os.cpu_count(),
+        "fast_math": _state["fast_math"],
         "taichi_version": ".".join(map(str, ti.__version__)),
     }

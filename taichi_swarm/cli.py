@@ -50,9 +50,27 @@ def _add_arch(p: argparse.ArgumentParser) -> None:
         help="Taichi backend (default: the config's, else cpu); a GPU never falls back silently",
     )  # fmt: skip
     p.add_argument("--cpu-threads", type=int, default=None, help="cap on CPU threads")
+    p.add_argument("--fast-math", choices=("on", "off"), default=None,
+                   help="Taichi's fast-math (default: the config's fast_math, else off: "
+                   "results the same on every CPU); a run made with it on resumes only with "
+                   "it on")  # fmt: skip
 
 
-BENCH_SUITES = ("main", "growth", "memory", "agreement", "all")
+def _fast_math(args: argparse.Namespace, exp=None) -> bool:
+    """--fast-math over the experiment's fast_math (default off)."""
+    if getattr(args, "fast_math", None) is not None:
+        return args.fast_math == "on"
+    return bool(exp.fast_math) if exp is not None else False
+
+
+def _init(args: argparse.Namespace, exp=None) -> dict:
+    """Taichi for a command: --arch, --cpu-threads and --fast-math over the experiment's
+    settings (the defaults without one); returns the backend that runs."""
+    arch = args.arch or (exp.arch if exp is not None else "cpu")
+    return backend.init(arch, cpu_threads=args.cpu_threads, fast_math=_fast_math(args, exp))
+
+
+BENCH_SUITES = ("main", "growth", "memory", "agreement", "fastmath", "all")
 
 
 def cmd_bench(args: argparse.Namespace) -> int:
@@ -60,7 +78,8 @@ def cmd_bench(args: argparse.Namespace) -> int:
     import json
 
     least = {"swarms": 1, "robots": 1, "growth_swarms": 1, "growth_robots": 1,
-             "growth_at_swarms": 1, "memory_swarms": 2}  # fmt: skip
+             "growth_at_swarms": 1, "memory_swarms": 2, "fastmath_rounds": 1,
+             "fastmath_swarms": 1}  # fmt: skip
     for name, low in least.items():
         value = getattr(args, name)
         if value is not None and min(value if isinstance(value, list) else [value]) < low:
@@ -80,7 +99,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
     if "all" in suites:
         suites = set(BENCH_SUITES) - {"all"}
     arch = args.arch or "cpu"
-    backend.init(arch, cpu_threads=args.cpu_threads)
+    _init(args)
     env = environment()
     print(format_environment(env), flush=True)
     ref_duration = None if args.no_reference else args.ref_duration
@@ -126,6 +145,21 @@ def cmd_bench(args: argparse.Namespace) -> int:
                           duration=args.memory_duration)  # fmt: skip
         payload["memory"] = [dataclasses.asdict(r) | {"peak_above_init": r.peak_above_init}
                              for r in rows]  # fmt: skip
+    if "fastmath" in suites:
+        if arch != "cpu":
+            print("fastmath: skipped (it times the CPU backend)")
+        else:
+            from .bench.fastmath import run_fastmath
+
+            model = ("kinematic", {})
+            if args.preset:
+                from .study.experiment import ExperimentConfig
+
+                exp = ExperimentConfig.from_toml(args.preset[0])
+                model = (exp.name, {k: v for k, v in exp.sim.items() if k != "duration"})
+            res = run_fastmath(args.fastmath_rounds, args.fastmath_swarms, model=model,
+                               cpu_threads=args.cpu_threads, duration=args.duration)  # fmt: skip
+            payload["fastmath"] = dataclasses.asdict(res) | {"ratio": res.ratio}
     if "agreement" in suites:
         if arch == "cpu":
             print("agreement: skipped (it compares --arch with cpu; give a GPU --arch)")
@@ -149,6 +183,7 @@ def cmd_evolve(args: argparse.Namespace) -> int:
         arenas=tuple(args.arena) if args.arena else None, runs=args.runs,
         duration=args.duration, generations=args.generations, population=args.population,
         seed=args.seed, arch=args.arch,
+        fast_math=None if args.fast_math is None else args.fast_math == "on",
     )  # fmt: skip
     out = Path(args.out) if args.out else Path("runs") / exp.name
     spec = _cluster_spec(args, args.config)
@@ -169,7 +204,7 @@ def _evolve(args: argparse.Namespace, exp, out: Path, spec=None) -> int:
         from .study.summary import format_summary, summarize
 
         if spec is None:  # on a cluster, Taichi starts in the workers only
-            backend.init(exp.arch, cpu_threads=args.cpu_threads)
+            _init(args, exp)
     if spec is None:
         info = backend.backend_info()
         where = f"backend {info['arch']} ({info['device']})"
@@ -236,7 +271,7 @@ def cmd_summary(args: argparse.Namespace) -> int:
     path = Path(args.runs_dir) / "summary.json"
     with writer_lock(args.runs_dir, "summary", path):  # refused at once, before Taichi starts
         with interrupts.deferred():
-            backend.init(args.arch or exp.arch, cpu_threads=args.cpu_threads)
+            _init(args, exp)
         print(format_summary(summarize(args.runs_dir)))
     print(f"written: {path}")
     return 0
@@ -263,14 +298,15 @@ def cmd_retest(args: argparse.Namespace) -> int:
             from .study.retests import run_retest
 
             if spec is None:
-                info = backend.init(args.arch or exp.arch, cpu_threads=args.cpu_threads)
+                info = _init(args, exp)
         units = None
         if spec is None:
             print(f"backend: {info['arch']} ({info['device']})")
         else:  # the conditions run on the workers, Taichi starts only there
             from .study.cluster import Units
 
-            units = stack.enter_context(Units(spec, args.arch or exp.arch))
+            units = stack.enter_context(Units(spec, args.arch or exp.arch,
+                                              _fast_math(args, exp)))  # fmt: skip
             print(f"cluster: {spec.describe()} (arch {args.arch or exp.arch})")
         if args.command == "behaviour":
             record_behaviour(args.runs_dir, rc, out=out, overwrite=args.overwrite, units=units)
@@ -297,7 +333,7 @@ def cmd_ratios(args: argparse.Namespace) -> int:
         with interrupts.deferred():
             from .study.ratios import run_ratios
 
-            info = backend.init(args.arch or exp.arch, cpu_threads=args.cpu_threads)
+            info = _init(args, exp)
         print(f"backend: {info['arch']} ({info['device']})")
         run_ratios(args.runs_dir, rc, out=out, overwrite=args.overwrite)
     return 0
@@ -323,7 +359,7 @@ def cmd_robustness(args: argparse.Namespace) -> int:
         with interrupts.deferred():
             from .study.robustness import run_robustness
 
-            info = backend.init(args.arch or exp.arch, cpu_threads=args.cpu_threads)
+            info = _init(args, exp)
         print(f"backend: {info['arch']} ({info['device']})")
         run_robustness(args.runs_dir, rc, reference=args.reference, out=out,
                        overwrite=args.overwrite)  # fmt: skip
@@ -346,7 +382,7 @@ def cmd_adaptive(args: argparse.Namespace) -> int:
         with interrupts.deferred():
             from .study.adaptive import run_adaptive
 
-            info = backend.init(args.arch or exp.arch, cpu_threads=args.cpu_threads)
+            info = _init(args, exp)
         print(f"backend: {info['arch']} ({info['device']})")
         run_adaptive(args.runs_dir, args.baseline, rc, out=out)
     return 0
@@ -363,7 +399,7 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
     load_logged(args.study)  # check the data before Taichi starts
     from .study.calibrate import calibrate
 
-    info = backend.init(args.arch or "cpu", cpu_threads=args.cpu_threads)
+    info = _init(args)
     print(
         f"calibrate {list(cc.fit)} on {args.study} (fit runs {list(cc.fit_runs)}, held out "
         f"{list(cc.holdout_runs)}); backend {info['arch']} ({info['device']}) -> {args.out}"
@@ -442,7 +478,8 @@ def build_parser() -> argparse.ArgumentParser:
     _add_arch(p)
     p.add_argument("--suite", nargs="+", choices=BENCH_SUITES, default=["main"], help=(
         "main: the paper's evaluation table (default); growth: cost over S and N; memory: peak "
-        "memory; agreement: --arch against cpu; all: every one"))  # fmt: skip
+        "memory; agreement: --arch against cpu; fastmath: the cost of fast-math off; all: "
+        "every one"))  # fmt: skip
     p.add_argument("--swarms", type=int, nargs="+", help="batch sizes S (default: the table)")
     p.add_argument("--robots", type=int, nargs="+", help="swarm sizes N")
     p.add_argument(
@@ -466,6 +503,15 @@ def build_parser() -> argparse.ArgumentParser:
                    help="swarms of the generation and recording (default 1500)")  # fmt: skip
     g.add_argument("--memory-duration", type=float, default=STUDY_DURATION, metavar="SECONDS",
                    help="simulated s (default: the study's 600; same peak past 100)")  # fmt: skip
+    g = p.add_argument_group(
+        "fastmath",
+        "fast-math on against off in alternating fresh "
+        "processes (--suite fastmath), the first --preset's model",
+    )
+    g.add_argument("--fastmath-rounds", type=int, default=3, metavar="K",
+                   help="timings each way (default 3)")  # fmt: skip
+    g.add_argument("--fastmath-swarms", type=int, default=1500, metavar="S",
+                   help="swarms of 14 robots for --duration (default 1500)")  # fmt: skip
     p.add_argument("--out", default=None, help="write every suite's rows as JSON here")
     _add_config(p, "bench")
     p.set_defaults(func=cmd_bench)

@@ -81,7 +81,7 @@ def tiny_cluster(workers: int, out: str) -> dict:
         c = units.client
         t = time.perf_counter()
         [_, info] = c.submit(cluster._in_worker, _noop, "cpu", units.cpu_threads,
-                             pure=False).result()  # fmt: skip
+                             units.fast_math, pure=False).result()  # fmt: skip
         first = time.perf_counter() - t  # Taichi's start in a worker (imports, ti.init)
         c.run(lambda: None)
         trips = []
@@ -90,8 +90,8 @@ def tiny_cluster(workers: int, out: str) -> dict:
             c.submit(_noop, pure=False).result()
             trips.append(time.perf_counter() - t)
         for addr in c.scheduler_info()["workers"]:  # Taichi started, kernels loaded in each
-            c.submit(cluster._in_worker, _warm, "cpu", units.cpu_threads, workers=[addr],
-                     pure=False).result()  # fmt: skip
+            c.submit(cluster._in_worker, _warm, "cpu", units.cpu_threads, units.fast_math,
+                     workers=[addr], pure=False).result()  # fmt: skip
         statuses: list = []
         t = time.perf_counter()
         units_ = cluster.split(exp, units.workers)

@@ -83,9 +83,17 @@ def fastest(run, prepare=lambda: None) -> tuple[float, int]:
     return best, repeats
 
 
-def fastest_run(sim: Simulator, pos, head, steps: int | None = None) -> tuple[float, int]:
-    """`fastest` of `sim.run(steps)`, each from (pos, head)."""
-    return fastest(lambda: sim.run(steps=steps), lambda: sim.set_state(pos, head))
+def fastest_run(sim: Simulator, pos, head, steps: int | None = None,
+                keep: dict | None = None) -> tuple[float, int]:  # fmt: skip
+    """`fastest` of `sim.run(steps)`, each from (pos, head); keep["output"]: the last
+    RunOutput, where a dict is given."""
+
+    def run() -> None:
+        out = sim.run(steps=steps)
+        if keep is not None:
+            keep["output"] = out
+
+    return fastest(run, lambda: sim.set_state(pos, head))
 
 
 def time_reference(cfg: SimConfig, pos, head, genomes, w) -> float:
@@ -155,9 +163,10 @@ def bench_case(
     ref_duration: float | None = 5.0,
     arena: float = 10.0,
     model: tuple[str, dict] = ("kinematic", {}),
+    keep: dict | None = None,
 ) -> BenchRow:
     """Time one (S, N) case (the fastest of `fastest_run`'s runs) of a model (name, SimConfig
-    overrides); ref_duration None skips the reference."""
+    overrides); ref_duration None skips the reference; keep: as `fastest_run`'s."""
     cfg = SimConfig.from_dict({**model[1], "arena_size": arena, "n_robots": N,
                                "duration": duration}, where=f"{model[0]} [sim]")  # fmt: skip
     genomes, w, pos, head = _workload(cfg, S)
@@ -165,7 +174,7 @@ def bench_case(
     sim.set_state(pos, head, noise_seeds=np.arange(S))
     sim.set_controllers(genomes, w)
     sim.run(steps=1)  # compile outside the timing
-    secs, _ = fastest_run(sim, pos, head)
+    secs, _ = fastest_run(sim, pos, head, keep=keep)
     substeps = S * N * cfg.n_periods * cfg.substeps
     # Rates are in paper evaluations (600 s) per second, whatever `duration` was simulated.
     row = BenchRow(S, N, secs, S / secs * duration / PAPER_DURATION, substeps / secs)

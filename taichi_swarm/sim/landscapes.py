@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from ..config import SimConfig
+from . import hostmath
 
 
 def cell_centres(cfg: SimConfig) -> np.ndarray:
@@ -106,7 +107,10 @@ def _grid(cfg: SimConfig, landscape: str, map_file: str | None) -> np.ndarray:
         g = _cone(x, y, 0.0, 0.0, L, cfg.field_max)
     elif landscape == "bimodal_equal":  # min-max normalised over the grid, as the authors did
         decay = BIMODAL_EQUAL_DECAY * L
-        s = sum(np.exp(-np.hypot(x - fx * L, y - fy * L) / decay) for fx, fy in BIMODAL_EQUAL_PEAKS)
+        s = sum(
+            hostmath.exp(-np.hypot(x - fx * L, y - fy * L) / decay)
+            for fx, fy in BIMODAL_EQUAL_PEAKS
+        )
         g = cfg.field_max * (s - s.min()) / (s.max() - s.min())
     elif landscape == "linear_falling":  # the authors' linear: 255 at x = 0, 0 at x = L
         g = cfg.field_max * (1.0 - x / L)
@@ -144,7 +148,7 @@ def field_offset(cfg: SimConfig, t) -> np.ndarray:
     elif cfg.field_motion == "circle":
         r = cfg.field_orbit
         a = h + v * t / r
-        dx, dy = r * (np.sin(a) - math.sin(h)), r * (math.cos(h) - np.cos(a))
+        dx, dy = r * (hostmath.sin(a) - math.sin(h)), r * (math.cos(h) - hostmath.cos(a))
     else:
         dx = dy = np.zeros_like(t)
     return np.stack(np.broadcast_arrays(dx, dy), axis=-1)

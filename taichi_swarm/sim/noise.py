@@ -24,6 +24,8 @@ import math
 import numpy as np
 import taichi as ti
 
+from . import hostmath
+
 CHANNEL_HEADING = 0
 CHANNEL_DISTANCE = 1  # + quadrant
 CHANNEL_BEARING = 5  # + quadrant (the neighbour's relative heading)
@@ -199,7 +201,7 @@ def failure_periods(failures, control_period: float, keys: np.ndarray, n_robots:
         times = np.where(rank < m, failures.time, times)
     if failures.hazard > 0:
         u = (k + 0.5) / 2**32
-        times = np.minimum(times, -np.log(u) / failures.hazard)
+        times = np.minimum(times, -hostmath.log(u) / failures.hazard)
     finite = np.isfinite(times)
     periods = np.ceil(np.where(finite, times, 0.0) / control_period - 1e-9)
     out = np.where(finite, np.minimum(periods, NEVER), NEVER)

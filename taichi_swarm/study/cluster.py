@@ -178,11 +178,12 @@ def _reachable(address: str) -> None:
 
 class Units:
     """A connected cluster: `units(fn, jobs)` runs fn(*job) for every job as work units (each
-    in a worker with Taichi started on `arch`) and returns their results in order; `backend`
+    in a worker with Taichi started on `arch`, with fast-math as `fast_math`) and returns their
+    results in order; `backend`
     is what a worker reports it ran on (for the files' provenance). Use it as a context."""
 
-    def __init__(self, spec: ClusterSpec, arch: str):
-        self.spec, self.arch = spec, arch
+    def __init__(self, spec: ClusterSpec, arch: str, fast_math: bool = False):
+        self.spec, self.arch, self.fast_math = spec, arch, bool(fast_math)
         self.backend: dict | None = None
         self._stack = contextlib.ExitStack()
         self.client = None
@@ -267,8 +268,9 @@ class Units:
                 client.register_plugin(_OneGPU(gpus))
 
     def submit(self, fn, *args, key: str):
-        return self.client.submit(_in_worker, fn, self.arch, self.cpu_threads, *args, key=key,
-                                  retries=self.spec.retries, pure=False)  # fmt: skip
+        return self.client.submit(_in_worker, fn, self.arch, self.cpu_threads, self.fast_math,
+                                  *args, key=key, retries=self.spec.retries,
+                                  pure=False)  # fmt: skip
 
     def __call__(self, fn, jobs: list[tuple]) -> list:
         tag = os.urandom(4).hex()
@@ -310,7 +312,7 @@ def wait_all(units: Units, futures: list, tick, period: float = 0.5) -> list:
 _taichi_thread = None
 
 
-def _in_worker(fn, arch: str, cpu_threads: int | None, *args):
+def _in_worker(fn, arch: str, cpu_threads: int | None, fast_math: bool, *args):
     """fn(*args) in a worker process, Taichi started there first (once per process), on the
     process's one Taichi thread (Taichi must run in the thread that started it, whatever
     thread Dask runs the task in); returns (result, the backend that ran it)."""
@@ -319,16 +321,17 @@ def _in_worker(fn, arch: str, cpu_threads: int | None, *args):
         from concurrent.futures import ThreadPoolExecutor
 
         _taichi_thread = ThreadPoolExecutor(1, thread_name_prefix="taichi")
-    return _taichi_thread.submit(_in_taichi_thread, fn, arch, cpu_threads, *args).result()
+    return _taichi_thread.submit(_in_taichi_thread, fn, arch, cpu_threads, fast_math,
+                                 *args).result()  # fmt: skip
 
 
-def _in_taichi_thread(fn, arch: str, cpu_threads: int | None, *args):
+def _in_taichi_thread(fn, arch: str, cpu_threads: int | None, fast_math: bool, *args):
     from .. import backend
 
     if backend.arch() is None:
-        backend.init(arch, cpu_threads=cpu_threads)
+        backend.init(arch, cpu_threads=cpu_threads, fast_math=fast_math)
     else:
-        backend.ensure_init(arch)
+        backend.ensure_init(arch, fast_math=fast_math)
     return fn(*args), backend.backend_info()
 
 
@@ -437,7 +440,7 @@ def evolve(exp: ExperimentConfig, out_dir: str | Path, spec: ClusterSpec, resume
     from .summary import summarize
 
     out_dir = Path(out_dir)
-    with lock.experiment_lock(out_dir, "evolve"), Units(spec, exp.arch) as units:
+    with lock.experiment_lock(out_dir, "evolve"), Units(spec, exp.arch, exp.fast_math) as units:
         units_ = split(exp, units.workers)
         sizes = {(arena, b - a) for arena, a, b in units_}
         check_fits([(exp.sim_config(arena), n * exp.population * exp.repetitions)
@@ -468,9 +471,9 @@ def evolve(exp: ExperimentConfig, out_dir: str | Path, spec: ClusterSpec, resume
         finally:
             if bar is not None:
                 bar.close()
-        result, _ = units.client.submit(_in_worker, summarize, exp.arch, units.cpu_threads,
-                                        str(out_dir), False, key=f"summary-{token[:8]}",
-                                        retries=spec.retries, pure=False).result()  # fmt: skip
+        result, _ = units.submit(
+            summarize, str(out_dir), False, key=f"summary-{token[:8]}"
+        ).result()
         record_written(out_dir, out_dir / "summary.json")
         write_json_atomic(out_dir / "summary.json", result)
     return result

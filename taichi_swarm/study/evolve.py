@@ -50,7 +50,7 @@ def _check_resumable(out_dir: Path, exp: ExperimentConfig) -> None:
     stored, wanted = load_experiment(out_dir).to_dict(), exp.to_dict()
     tables = ("sim", "de", "optimiser")
     keys = set(stored) | set(wanted)
-    diff = [k for k in sorted(keys) if k not in (*tables, "arch")
+    diff = [k for k in sorted(keys) if k not in (*tables, "arch", "fast_math")
             and stored.get(k) != wanted.get(k)]  # fmt: skip
     for table in tables:
         if table not in stored and table not in wanted:
@@ -103,10 +103,22 @@ def _read_for_resume(path: Path, exp: ExperimentConfig, a: ArenaRuns, k: int) ->
     sizes = (d["candidates"].shape[1:], d["candidate_fitness"].shape[2:])
     if sizes != ((exp.population, exp.n_genes), (exp.repetitions,)):
         wrong.append(f"its population x genes, repetitions are {sizes}")
+    made = made_with_fast_math(attrs)
+    if made != exp.fast_math:
+        wrong.append(f"it was computed with fast_math = {str(made).lower()}, and this run asks "
+                     f"for {str(exp.fast_math).lower()}: resume it with fast_math = "
+                     f"{str(made).lower()} (--fast-math {'on' if made else 'off'}) to continue "
+                     "it bit for bit")  # fmt: skip
     if wrong:
         raise PathError(path, f"not run {k} of this experiment ({'; '.join(wrong)}); `resume` "
                         "cannot continue it")  # fmt: skip
     return d
+
+
+def made_with_fast_math(attrs: dict) -> bool:
+    """The fast-math setting a run file was computed with: its backend_fast_math attribute;
+    files from before that attribute were all computed with Taichi's default, on."""
+    return bool(attrs.get("backend_fast_math", True))
 
 
 def _state_from_runs(rows: list[dict], generations: int) -> DEState:
@@ -237,7 +249,7 @@ def _run_evolution(
                     if a.opt.needs_descriptors else None)  # fmt: skip
             a.opt.resume(rngs, rows, g_start, fit, desc, a.paths)
     if not prepare:
-        backend.ensure_init(exp.arch)
+        backend.ensure_init(exp.arch, fast_math=exp.fast_math)
         info = backend.backend_info()
     if overwrite and existing:
         remove_owned(out_dir)

@@ -7,6 +7,8 @@
     repetitions = 2             # spawns per candidate; fitness is their minimum (section 5)
     retest_repetitions = 10     # held-out spawns per genome in the evolution summary
     arch = "cpu"
+    fast_math = false           # Taichi's fast-math: off (results the same on every CPU); a
+                                # run made with it on resumes only with it on
     [sim]                       # SimConfig fields (arena_size comes from `arenas`)
     duration = 600.0
     [de]                        # DEConfig fields (section 7)
@@ -49,6 +51,7 @@ from .optimisers.base import config_from_table
 from .optimisers.de import DEConfig
 
 TOP_KEYS = ("name", "seed", "arenas", "runs", "repetitions", "retest_repetitions", "arch")
+OPTIONAL_KEYS = ("aggregate", "fast_math")  # in experiment.json only where not the default
 AGGREGATES = ("min", "median", "mean")  # of a candidate's repetitions: its fitness
 RETEST_TABLES = ("crossval", "scalability", "behaviour")  # read by RetestConfig below
 # Tables of the follow-ups' re-tests, read by their own modules (study/ratios.py, robustness.py).
@@ -74,6 +77,7 @@ class ExperimentConfig:
     # another optimiser's settings (a CMAESConfig or MAPElitesConfig); None: DE, with `de`
     optimiser: Any = None
     aggregate: str = "min"  # of the repetitions (P, R): "min" (the study), "median", "mean"
+    fast_math: bool = False  # Taichi's fast-math (backend.init); run files record it
 
     def __post_init__(self) -> None:
         if not isinstance(self.name, str) or not self.name or "/" in self.name:
@@ -104,6 +108,7 @@ class ExperimentConfig:
         if not isinstance(self.de, DEConfig):
             fail("de", "a DEConfig", self.de)
         check_choice("aggregate", self.aggregate, AGGREGATES)
+        check_bool("fast_math", self.fast_math)
         if self.optimiser is not None and type(self.optimiser).__name__ not in (
             "CMAESConfig", "MAPElitesConfig"):  # fmt: skip
             fail("optimiser", "a CMAESConfig, a MAPElitesConfig or None (DE)", self.optimiser)
@@ -174,6 +179,8 @@ class ExperimentConfig:
             out["optimiser"] = {"name": self.optimiser_name, **self.optimiser.to_dict()}
         if self.aggregate != "min":
             out["aggregate"] = self.aggregate
+        if self.fast_math:  # experiments before the setting existed keep their keys
+            out["fast_math"] = True
         return out
 
     def to_json(self) -> str:
@@ -188,13 +195,13 @@ class ExperimentConfig:
             raise ValueError(f"{where}: expected a table of settings")
         tables = ("sim", "de", "optimiser", *RETEST_TABLES, *FOLLOWUP_TABLES, *COMMAND_TABLES,
                   CLUSTER_TABLE)  # fmt: skip
-        unknown = sorted(set(data) - {*TOP_KEYS, "aggregate"} - set(tables))
+        unknown = sorted(set(data) - {*TOP_KEYS, *OPTIONAL_KEYS} - set(tables))
         if unknown:
             raise ValueError(
                 f"{where}: unknown key(s) {', '.join(unknown)}; accepted: "
-                f"{', '.join(TOP_KEYS)}, aggregate, [{'], ['.join(tables)}]"
+                f"{', '.join((*TOP_KEYS, *OPTIONAL_KEYS))}, [{'], ['.join(tables)}]"
             )
-        values = {k: data[k] for k in (*TOP_KEYS, "aggregate") if k in data}
+        values = {k: data[k] for k in (*TOP_KEYS, *OPTIONAL_KEYS) if k in data}
         if "arenas" in values and isinstance(values["arenas"], list):
             values["arenas"] = tuple(values["arenas"])
         sim = data.get("sim", {})
@@ -230,8 +237,9 @@ class ExperimentConfig:
 
     def with_overrides(self, **flags: Any) -> ExperimentConfig:
         """Apply command-line flags (None = not given): arenas, runs, duration, generations,
-        population, seed, arch."""
-        top = {k: flags[k] for k in ("arenas", "runs", "seed", "arch") if flags.get(k) is not None}
+        population, seed, arch, fast_math."""
+        top = {k: flags[k] for k in ("arenas", "runs", "seed", "arch", "fast_math")
+               if flags.get(k) is not None}  # fmt: skip
         sim = dict(self.sim)
         if flags.get("duration") is not None:
             sim["duration"] = float(flags["duration"])

@@ -75,6 +75,7 @@ def provenance(backend: dict) -> dict[str, Any]:
         "backend_arch": str(backend.get("arch")),
         "backend_device": str(backend.get("device")),
         "backend_cpu_threads": int(backend.get("cpu_threads") or 0),
+        "backend_fast_math": bool(backend.get("fast_math", False)),
         **git_info(),
     }
 

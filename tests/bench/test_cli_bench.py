@@ -41,7 +41,8 @@ def test_bench_runs_every_suite_and_writes_json(tmp_path):
         "bench", "--suite", "all", "--arch", "cpu", "--swarms", "2", "--robots", "5",
         "--duration", "1", "--ref-duration", "0.2", "--growth-swarms", "1", "--growth-robots",
         "5", "--growth-at-swarms", "1", "--growth-work", "1e3", "--memory-swarms", "4",
-        "--memory-duration", "1", "--out", str(out),
+        "--memory-duration", "1", "--fastmath-rounds", "1", "--fastmath-swarms", "2",
+        "--out", str(out),
     )  # fmt: skip
     assert proc.returncode == 0, proc.stderr
     first = proc.stdout[proc.stdout.index("backend: ") :].splitlines()[0]
@@ -56,6 +57,10 @@ def test_bench_runs_every_suite_and_writes_json(tmp_path):
     assert [r["case"] for r in data["memory"]] == ["generation", "recorded_rollout",
                                                    "recording_chunk"]  # fmt: skip
     assert all(r["peak_above_init"] >= 0 and r["device_bytes"] > 0 for r in data["memory"])
+    fm = data["fastmath"]  # one timing each way, each in its own process
+    assert len(fm["on"]) == len(fm["off"]) == 1 and fm["ratio"] > 0
+    assert 0 <= fm["max_fitness_difference"] < 1e-3  # the bits may differ, results do not
+    assert "fast-math (kinematic, S = 2, N = 14): median" in proc.stdout
 
 
 def test_bench_bad_suite_is_a_usage_error():

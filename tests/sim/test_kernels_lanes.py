@@ -113,3 +113,22 @@ def test_bad_kernel_names_field_and_values():
     with pytest.raises(ValueError, match=r"^kernel: 'lanes' searches all pairs"):
         ts.Simulator(grid, 2, kernel="lanes")
     assert ts.Simulator(grid, 2).kernel == "general"  # an explicit grid is honoured
+
+
+@pytest.mark.parametrize("n_robots", [5, 20])
+def test_results_do_not_depend_on_the_lane_padding(n_robots):
+    """Lanes >= N are padding: padded to 16 lanes instead of 8 (N = 5: 8 -> 16 lanes, N = 20:
+    24 -> 32) every output is bit-identical, with every mechanism that loops over lanes on
+    (sensor noise, failures, groups, measures; the same cases as the golden hashes)."""
+    from golden.cases import FAMILIES, digest, rollout
+
+    assert kernels_lanes.lanes(n_robots) != -(-n_robots // 16) * 16  # the widths do differ
+    mixed = {"noise": {}, "heading_noise": 0.05, "groups": [2, n_robots - 2],
+             "failures": {"mode": "stop", "fraction": 0.4, "time": 1.0}}  # fmt: skip
+    for overrides, measures in ((FAMILIES["base"], False), (mixed, True)):
+        cfg = {**overrides, "n_robots": n_robots}
+        eight = rollout(cfg, "lanes", measures=measures, lane=8)
+        sixteen = rollout(cfg, "lanes", measures=measures, lane=16)
+        assert digest(eight) == digest(sixteen), [
+            k for k in eight if not np.array_equal(eight[k], sixteen[k])
+        ]

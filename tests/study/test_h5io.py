@@ -52,3 +52,10 @@ def test_provenance_names_the_backend_that_ran():
     p = h5io.provenance(backend.backend_info())
     assert p["backend_arch"] == backend.backend_info()["arch"]
     assert {"taichi_version", "numpy_version", "hdf5_version", "git_commit"} <= set(p)
+
+
+def test_provenance_records_the_fast_math_setting():
+    info = backend.backend_info()
+    assert info["fast_math"] is False  # the default: results the same on every CPU
+    assert h5io.provenance(info)["backend_fast_math"] is False
+    assert h5io.provenance({**info, "fast_math": True})["backend_fast_math"] is True

@@ -267,3 +267,28 @@ def test_resume_of_a_complete_experiment_changes_no_result(tmp_path, straight):
     assert_same_experiment(out, straight.out)
     summary = json.loads((out / "summary.json").read_text())
     assert set(summary["arenas"]) == {"10", "30"}
+
+
+def test_resume_refuses_the_other_fast_math_setting(tmp_path, straight):
+    """A run computed with fast-math on (as every file from before the setting was recorded)
+    resumes only with fast-math on: the default (off) is refused with one line naming the
+    file and the setting, and nothing is touched; `--fast-math on` continues it."""
+    out = tmp_path / "exp"
+    shutil.copytree(straight.out, out)
+    for rel in RUN_FILES:
+        assert root_attrs(out / rel)["backend_fast_math"] is False  # the default, recorded
+        with h5py.File(out / rel, "a") as f:
+            del f.attrs["backend_fast_math"]  # as written before the attribute existed
+    before = {rel: (out / rel).read_bytes() for rel in RUN_FILES}
+    proc = subprocess.run(cli_args(out, GENERATIONS + 1, "--resume"), capture_output=True,
+                          text=True, timeout=300)  # fmt: skip
+    assert proc.returncode == 2, proc.stderr
+    [line] = [ln for ln in proc.stderr.splitlines() if ln.startswith("error:")]
+    assert "fast_math = true" in line and "--fast-math on" in line and "run0.h5" in line
+    assert "Traceback" not in proc.stderr
+    assert {rel: (out / rel).read_bytes() for rel in RUN_FILES} == before
+    evolve(out, GENERATIONS + 1, "--resume", "--fast-math", "on")
+    for rel in RUN_FILES:
+        d = runlog.read_run(out / rel)
+        assert d["generations"] == GENERATIONS + 1
+        assert [s["backend_fast_math"] for s in d["provenance"]][-1] is True
