@@ -87,11 +87,17 @@ def versions() -> dict[str, str]:
     import cma
     import numba
     import ribs
+    import scipy.linalg  # noqa: F401  (its BLAS too, whichever the optimisers load first)
     import taichi
     import threadpoolctl
 
-    blas = [f"{i.get('internal_api')} {i.get('version')} {i.get('architecture')}"
-            for i in threadpoolctl.threadpool_info() if i.get("user_api") == "blas"]  # fmt: skip
+    blas = sorted(
+        {
+            f"{i.get('internal_api')} {i.get('version')} {i.get('architecture')}"
+            for i in threadpoolctl.threadpool_info()
+            if i.get("user_api") == "blas"
+        }
+    )
     libc = " ".join(platform.libc_ver()) or "unknown"
     return {
         "taichi": ".".join(map(str, taichi.__version__)), "numpy": np.__version__,
