@@ -24,6 +24,7 @@ from .style import (
     FIELD_CMAP,
     arena_colour,
     arena_label,
+    legend,
     moving_average,
     new_figure,
     styled,
@@ -317,7 +318,7 @@ def plot_trajectories(source, repetition: int = 0) -> Figure:
         Line2D([], [], ls="none", marker="+", ms=7, color="black", label="arena centre"),
         Line2D([], [], ls=":", color="0.3", label="arena edge"),
     ]
-    fig.legend(handles=handles, loc="outside lower center", ncol=len(handles))
+    legend(fig, handles=handles, loc="outside lower center", ncol=len(handles))
     fig.colorbar(im, ax=list(axes), shrink=0.8, pad=0.02, label="field value G (0–255)")
     fig.suptitle(f"Trajectories of every robot over {seconds:.0f} s (repetition {repetition})")
     return fig

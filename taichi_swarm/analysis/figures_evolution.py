@@ -25,6 +25,7 @@ from .style import (
     arena_colour,
     arena_label,
     field_extent,
+    legend,
     new_figure,
     styled,
 )
@@ -97,7 +98,7 @@ def plot_landscape(source, seed: int = 3) -> Figure:
         Line2D([], [], ls="none", marker="o", ms=3, color="black", label="its robots"),
         Line2D([], [], ls="none", marker="+", ms=7, color="black", label="arena centre"),
     ]
-    fig.legend(handles=handles, loc="outside lower center", ncol=4, fontsize=7.5)
+    legend(fig, handles=handles, loc="outside lower center", ncol=4, fontsize=7.5)
     fig.colorbar(im, ax=list(axes), shrink=0.85, pad=0.02, label="field value G (0–255)")
     return fig
 

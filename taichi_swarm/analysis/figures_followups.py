@@ -81,7 +81,7 @@ def plot_compare(sources: dict[str, str | Path], title: str = "") -> Figure:
 def plot_adaptive(result: dict) -> Figure:
     """The adaptive re-test (`study.adaptive.read`): fitness against the spawn distance fraction,
     one line per controller variant, mean ± sd over the shared held-out spawns."""
-    fig = new_figure(4.6, 3.0)
+    fig = new_figure(5.8, 3.0)
     ax = fig.subplots()
     fit, s = np.asarray(result["fitness"]), np.asarray(result["distance"])
     for v, (name, col) in enumerate(zip(result["variant"], COLOURS, strict=False)):
@@ -92,5 +92,5 @@ def plot_adaptive(result: dict) -> Figure:
     ax.set_ylabel("fitness (mean ± sd)")
     ax.set_title("Adaptive controller against the fixed ones")
     ax.grid(alpha=0.25, lw=0.5)
-    ax.legend(fontsize=7)
+    fig.legend(fontsize=7, loc="outside right upper")  # beside the axes: over no error bar
     return fig

@@ -17,9 +17,19 @@ from matplotlib.patches import Patch
 
 from ..study.stats import mann_whitney
 from .loaders import load_crossval, load_scalability
-from .style import MEAN_COLOUR, arena_colour, arena_label, new_figure, significance_mark, styled
+from .style import (
+    MEAN_COLOUR,
+    arena_colour,
+    arena_label,
+    legend,
+    new_figure,
+    significance_mark,
+    styled,
+)
 
-MARKS_NOTE = "Mann–Whitney U vs own condition: * p<0.05, ** p<0.01, *** p<0.001, ns not sig."
+# no-break spaces (\u00a0) keep each mark with its p when the note wraps (`style.fit_text`)
+MARKS_NOTE = ("Mann–Whitney U vs own condition: *\u00a0p<0.05, **\u00a0p<0.01, "
+              "***\u00a0p<0.001, ns\u00a0not\u00a0sig.")  # fmt: skip
 
 
 def _pvalue(ds: xr.Dataset, axis: str, c: int, own, other) -> float:
@@ -61,7 +71,7 @@ def _brackets(ax, x_own: float, others: list[tuple[float, float]], top: float, s
 
 
 def _panels(n: int, width: float = 2.3, height: float = 2.9):
-    fig = new_figure(width * n + 0.5, height)
+    fig = new_figure(max(width * n + 0.5, 4.2), height)  # one panel: room for the legend
     axes = fig.subplots(1, n, squeeze=False, sharey=True)[0]
     return fig, axes
 
@@ -71,7 +81,8 @@ def _finish(fig: Figure, axes, ylabel: str, handles: list, ylim: tuple[float, fl
     axes[0].set_ylim(*ylim)
     for ax in axes:
         ax.grid(axis="y", alpha=0.25, lw=0.5)
-    fig.legend(
+    legend(
+        fig,
         handles=handles,
         loc="outside lower center",
         ncol=len(handles) + 1,
@@ -87,7 +98,6 @@ def _range(values: np.ndarray) -> tuple[float, float, float]:
     return lo, hi, step
 
 
-@styled
 def _means_and_marks(ax, x, data, ds, dim, c, conditions, own, hi, step, ms) -> float:
     """Mean of each condition as a red dot, and significance brackets from the own condition
     to every other; returns the height the brackets reach (or -inf without brackets)."""
@@ -101,6 +111,7 @@ def _means_and_marks(ax, x, data, ds, dim, c, conditions, own, hi, step, ms) -> 
     return _brackets(ax, x[i], others, hi, step)
 
 
+@styled
 def plot_flexibility(source) -> Figure:
     """Flexibility: fitness F (0-1) of each arena's best controller (one panel per controller)
     tested on held-out spawns in every arena (x). Box plots (median, quartiles, whiskers to

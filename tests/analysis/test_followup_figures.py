@@ -56,4 +56,4 @@ def test_adaptive_figure():
            "variant": np.array(["homogeneous", "heterogeneous", "adaptive (sim)",
                                 "adaptive (robots)"])}  # fmt: skip
     fig = ff.plot_adaptive(res)
-    assert len(fig.axes[0].get_legend().get_texts()) == 4
+    assert len(fig.legends[0].get_texts()) == 4  # beside the axes, over no error bar

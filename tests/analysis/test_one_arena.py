@@ -1,0 +1,99 @@
+"""Figures of a one-arena experiment (issue 20): 10 m x 2 runs x 5 generations x 4 candidates
+of 5 s, with its crossval, scalability and behaviour (with measures) re-tests, made in-process.
+
+Checked as a reader would: no text of any figure outside the figure, none over another.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import pytest
+from matplotlib.text import Text
+
+from taichi_swarm import analysis as an
+from taichi_swarm.analysis import style
+from taichi_swarm.study.behaviour import record_behaviour
+from taichi_swarm.study.evolve import run_evolution
+from taichi_swarm.study.experiment import ExperimentConfig, RetestConfig
+from taichi_swarm.study.optimisers.de import DEConfig
+from taichi_swarm.study.retests import run_retest
+
+ARCH = os.environ.get("TAICHI_SWARM_TEST_ARCH", "cpu")
+QUIET = lambda *a, **k: None  # noqa: E731
+
+
+@pytest.fixture(scope="module")
+def one_arena(tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("one_arena") / "one"
+    exp = ExperimentConfig(name="one", arenas=(10.0,), runs=2, repetitions=2, arch=ARCH,
+                           de=DEConfig(population=4, generations=5),
+                           sim={"duration": 5.0})  # fmt: skip
+    run_evolution(exp, out, show_progress=False)
+    for kind in ("crossval", "scalability"):
+        run_retest(kind, out, RetestConfig.load(kind, repetitions=4, duration=5.0), echo=QUIET)
+    rc = RetestConfig.load("behaviour", repetitions=2, duration=5.0, measures=True)
+    record_behaviour(out, rc, echo=QUIET)
+    return out
+
+
+FIGURE_FUNCTIONS = {
+    "landscape": an.plot_landscape,
+    "efficacy": an.plot_efficacy,
+    "flexibility": an.plot_flexibility,
+    "scalability": an.plot_scalability,
+    "collective_behaviour": an.plot_collective_behaviour,
+    "collisions": an.plot_collisions,
+    "trajectories": an.plot_trajectories,
+}
+
+
+def drawn_texts(fig, dpi: float = style.DPI) -> list[tuple[str, object]]:
+    """(text, window extent) of every non-empty text the figure draws at `dpi` (that of the
+    saved files): titles, labels, tick labels, legends, annotations."""
+    seen, draw = [], Text.draw
+
+    def spy(self, renderer):
+        draw(self, renderer)
+        if self.get_visible() and self.get_text().strip():
+            seen.append((self.get_text(), self.get_window_extent(renderer)))
+
+    Text.draw = spy
+    try:
+        fig.set_dpi(dpi)
+        fig.canvas.draw()
+    finally:
+        Text.draw = draw
+    return seen
+
+
+@pytest.mark.parametrize("name", FIGURE_FUNCTIONS)
+def test_no_text_outside_the_figure(one_arena, name):
+    """The landscape legend ended "its rob…", the trajectories' began "ot path", the
+    scalability title ended "(30 held-ou": every text now lies inside the figure."""
+    fig = FIGURE_FUNCTIONS[name](one_arena)
+    texts = drawn_texts(fig)
+    assert len(texts) > 5
+    box = fig.bbox
+    outside = [(t, e.bounds) for t, e in texts
+               if e.x0 < box.x0 - 0.5 or e.x1 > box.x1 + 0.5 or e.y0 < box.y0 - 0.5
+               or e.y1 > box.y1 + 0.5]  # fmt: skip
+    assert not outside, f"{name}: {outside}"
+    overlaps = [(a, b) for i, (a, ea) in enumerate(texts) for b, eb in texts[i + 1 :]
+                if min(ea.x1, eb.x1) - max(ea.x0, eb.x0) > 1
+                and min(ea.y1, eb.y1) - max(ea.y0, eb.y0) > 1]  # fmt: skip
+    assert not overlaps, f"{name}: texts drawn over each other: {overlaps}"
+
+
+def test_a_legend_too_wide_takes_fewer_columns():
+    fig = style.new_figure(2.5, 3.0)
+    ax = fig.subplots()
+    for k in range(4):
+        ax.plot([0, 1], [k, k], label=f"label {k}")
+    style.legend(fig, loc="outside lower center", ncol=4)
+    style.fit_text(fig)
+    (made,) = fig.legends
+    assert 1 < made._ncols < 4 and fig.get_size_inches()[0] == pytest.approx(2.5)
+    box = fig.bbox
+    assert all(box.x0 <= e.x0 and e.x1 <= box.x1 for _, e in drawn_texts(fig))
