@@ -8,7 +8,7 @@ import numpy as np
 from matplotlib.figure import Figure
 
 from ..study.calibrate import STATISTICS, TOLERANCES
-from .style import arena_colour, arena_label, new_figure, styled
+from .style import arena_colour, arena_label, integer_ticks, new_figure, styled
 
 TITLES = {"mean": "population mean", "sd": "population sd", "best": "best per run (mean)"}
 
@@ -43,6 +43,7 @@ def plot_calibration(result: dict) -> Figure:
                     ax.set_ylabel(f"{arena_label(arena)}\nfitness")
                 if i == len(arenas) - 1:
                     ax.set_xlabel("generation")
+                integer_ticks(ax.xaxis)
     axes[0, 0].legend(fontsize=6, frameon=False)
     params = ", ".join(f"{n} = {v:.3g}" for n, v in result["parameters"].items())
     fig.suptitle(f"calibrated: {params} (band: the tolerance)", fontsize=8)

@@ -25,6 +25,7 @@ from .style import (
     arena_colour,
     arena_label,
     field_extent,
+    integer_ticks,
     legend,
     new_figure,
     styled,
@@ -159,6 +160,7 @@ def plot_efficacy(source, show_study: bool = True) -> Figure:
                 label="paper's text, final" if i == 0 else None,
             )
     ax.set_xlabel("generation")
+    integer_ticks(ax.xaxis)
     ax.set_ylabel("best fitness so far F (0–1)")
     ax.set_xlim(g[0], max(g[-1], 1))
     setting = f", {evo.attrs['duration']:g} s evaluations" if "duration" in evo.attrs else ""

@@ -11,7 +11,7 @@ from matplotlib.figure import Figure
 
 from ..study.stats import describe, mann_whitney
 from .loaders import load_evolution
-from .style import new_figure, styled
+from .style import integer_ticks, new_figure, styled
 
 COLOURS = ("#1b6ca8", "#d1495b", "#3a9d5d", "#edae49", "#66462c")
 
@@ -70,6 +70,7 @@ def plot_compare(sources: dict[str, str | Path], title: str = "") -> Figure:
         t = mann_whitney(final_values(sources[labels[0]]), final_values(sources[labels[1]]))
         ax.plot([], [], " ", label=f"final: Mann–Whitney p = {t['p_value']:.3g}")
     ax.set_xlabel("generation")
+    integer_ticks(ax.xaxis)
     ax.set_ylabel("best fitness so far (0–1)")
     ax.set_title(title or "Best fitness so far, mean ± sd over runs")
     ax.grid(alpha=0.25, lw=0.5)

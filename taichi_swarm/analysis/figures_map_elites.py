@@ -14,7 +14,7 @@ import xarray as xr
 from matplotlib.figure import Figure
 
 from .loaders import load_map_elites
-from .style import arena_colour, arena_label, new_figure, styled
+from .style import arena_colour, arena_label, integer_ticks, new_figure, styled
 
 ARCHIVE_CMAP = "viridis"
 
@@ -58,6 +58,7 @@ def plot_qd_progress(source) -> Figure:
     for ax in axes:
         ax.grid(alpha=0.25, lw=0.5)
         ax.set_xlim(g[0], max(g[-1], 1))
+        integer_ticks(ax.xaxis)
     axes[1].legend(title="arena", loc="lower right")
     return fig
 

@@ -24,6 +24,7 @@ from matplotlib.colors import LinearSegmentedColormap
 from matplotlib.figure import Figure
 from matplotlib.legend import Legend
 from matplotlib.text import Text
+from matplotlib.ticker import MaxNLocator
 
 from ..study import fsio
 
@@ -250,6 +251,11 @@ def new_figure(width: float, height: float, **kwargs) -> Figure:
     fig = Figure(figsize=(width, height), **kwargs)
     FigureCanvasAgg(fig)
     return fig
+
+
+def integer_ticks(axis) -> None:
+    """Ticks only at whole numbers on an axis of generations or iterations (`ax.xaxis`)."""
+    axis.set_major_locator(MaxNLocator(integer=True))
 
 
 def field_extent(arena: float) -> tuple[float, float, float, float]:

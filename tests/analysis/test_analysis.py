@@ -227,6 +227,10 @@ def test_efficacy():
     # Once the runs reach the study's 100 generations, the paper text's final mean ± sd too.
     fig = an.plot_efficacy(evolution_ds(gens=100))
     assert len(fig.axes[0].containers) == 3
+    # generations are whole numbers: no tick at 0.5 on 5 generations
+    (ax,) = an.plot_efficacy(evolution_ds(gens=5), show_study=False).axes
+    ticks = [t for t in ax.get_xticks() if ax.get_xlim()[0] <= t <= ax.get_xlim()[1]]
+    assert ticks and all(float(t).is_integer() for t in ticks)
 
 
 def test_flexibility_boxes_means_and_marks():
