@@ -53,18 +53,30 @@ def smoothing(ds: xr.Dataset) -> tuple[int, float]:
     return w, w * dt
 
 
+PEAK_PROMINENCE = 0.05  # Φ (0-1): the least prominence of a marked peak of order ...
+PEAK_RELATIVE = 0.2  # ... and the least as a fraction of the smoothed curve's range (max - min)
+
+
+def peak_threshold(smooth: np.ndarray) -> float:
+    """The prominence a peak of the smoothed order needs to be marked: PEAK_PROMINENCE, or
+    PEAK_RELATIVE times the curve's range where that is more."""
+    return max(PEAK_PROMINENCE, PEAK_RELATIVE * float(np.ptp(smooth)) if len(smooth) else 0.0)
+
+
 def order_peaks(order: np.ndarray, window: int, n: int = 5) -> np.ndarray:
     """Indices (chronological) of the n highest peaks of the order smoothed over `window`
-    periods, at least max(window, len / (3 n)) periods apart; fewer if the curve has fewer
-    peaks, its maximum if it has none."""
+    periods, at least max(window, len / (3 n)) periods apart, counting only the peaks that
+    stand out: a prominence (the peak's height above the higher of the lowest points between
+    it and a higher part of the curve on either side, `scipy.signal.peak_prominences`) of at
+    least `peak_threshold`, 0.05 in Φ or a fifth of the smoothed curve's range where that is
+    more. Fewer if fewer stand out; none on a flat curve (one that varies by less than 0.05)."""
     from scipy.signal import find_peaks
 
     smooth = moving_average(order, window)
-    idx, _ = find_peaks(smooth, distance=max(1, window, len(order) // (3 * n)))
-    if len(idx) == 0:
-        idx = np.array([int(np.argmax(smooth))])
+    idx, _ = find_peaks(smooth, distance=max(1, window, len(order) // (3 * n)),
+                        prominence=peak_threshold(smooth))  # fmt: skip
     best = idx[np.argsort(smooth[idx])[::-1][:n]]
-    return np.sort(best)
+    return np.sort(best).astype(int)
 
 
 def field_image(cfg, xlim, ylim, resolution: int = 240, period: int = 0, grids=None):
@@ -185,12 +197,15 @@ def plot_collective_behaviour(source, repetition: int = 0, n_peaks: int = 5) -> 
     numbered in time order; right of it, a snapshot of the swarm at each peak (the instant of
     highest raw Φ near it): robots as arrows along their headings over the field (grey,
     darker = higher G), with a scale bar in m. One repetition (`repetition`) per arena.
+    A peak is marked only if it stands out: a prominence of at least 0.05 in Φ, or a fifth of
+    the smoothed curve's range where that is more (`order_peaks`); where none does (a flat
+    curve), the title says so and the snapshots are at evenly spaced times.
     """
     data = behaviour_data(source)
     arenas = list(data)
     fig = new_figure(11.5, 2.05 * len(arenas) + 0.55)
     gs = fig.add_gridspec(len(arenas), 1 + n_peaks, width_ratios=[3.6] + [1.0] * n_peaks)
-    im, snapshot_axes = None, []
+    im, snapshot_axes, flat = None, [], False
     for row, arena in enumerate(arenas):
         ds, col = data[arena].isel(repetition=repetition), arena_colour(arena, arenas)
         t, order, field = ds.time.values, ds.order.values, ds.mean_field.values
@@ -214,8 +229,12 @@ def plot_collective_behaviour(source, repetition: int = 0, n_peaks: int = 5) -> 
                 weight="bold",
             )
         ax.set(ylim=(0, 1.12), xlim=(t[0], t[-1]), ylabel="Φ, $f_t$ (0–1)")
+        title = f"{arena_label(arena)} arena (repetition {repetition})"
+        if not len(peaks):
+            flat = True
+            title += f": no peak of Φ stands out (prominence < {peak_threshold(smooth):.2g})"
         ax.set_title(
-            f"{arena_label(arena)} arena (repetition {repetition})",
+            title,
             color=col,
             weight="bold",
             loc="left",
@@ -227,7 +246,10 @@ def plot_collective_behaviour(source, repetition: int = 0, n_peaks: int = 5) -> 
             ax.legend(loc="upper right", ncol=3, fontsize=7, handlelength=1.5)
         cfg = sim_config_of(ds)
         pos, head = ds.positions.values, ds.headings.values
-        snaps = [snapshot_instant(order, i, w) for i in peaks]
+        if len(peaks):
+            snaps = [snapshot_instant(order, i, w) for i in peaks]
+        else:  # evenly spaced instants, the last one the recording's end
+            snaps = list(np.linspace(0, len(t) - 1, n_peaks).round().astype(int))
         half = (
             max(np.ptp(pos[i][np.all(np.isfinite(pos[i]), axis=1)], axis=0).max() for i in snaps)
             / 2
@@ -242,16 +264,18 @@ def plot_collective_behaviour(source, repetition: int = 0, n_peaks: int = 5) -> 
             sx.set(xlim=xlim, ylim=ylim, aspect="equal", xticks=[], yticks=[])
             for spine in sx.spines.values():
                 spine.set(visible=True, color="0.4", lw=0.6)
+            which = f"{k}: " if len(peaks) else ""
             sx.set_title(
-                f"{k}: t = {t[i]:.1f} s\nΦ = {order[i]:.2f}", fontsize=7.5, linespacing=1.1
+                f"{which}t = {t[i]:.1f} s\nΦ = {order[i]:.2f}", fontsize=7.5, linespacing=1.1
             )
             snapshot_axes.append(sx)
             _scale_bar(sx, xlim, ylim)
     fig.colorbar(
-        im, ax=fig.axes[-n_peaks:], shrink=0.9, pad=0.02, aspect=12, label="field value G (0–255)"
+        im, ax=snapshot_axes, shrink=0.9, pad=0.02, aspect=12, label="field value G (0–255)"
     )
     fig.suptitle(
         "Collective behaviour: order Φ and mean field $f_t$; the swarm at the peaks of order"
+        + (" (at even times where none stands out)" if flat else "")
     )
     return fig
 
@@ -324,4 +348,5 @@ def plot_trajectories(source, repetition: int = 0) -> Figure:
     return fig
 
 
-__all__ = ["plot_collective_behaviour", "plot_collisions", "plot_trajectories", "order_peaks"]
+__all__ = ["plot_collective_behaviour", "plot_collisions", "plot_trajectories", "order_peaks",
+           "peak_threshold"]  # fmt: skip

@@ -18,7 +18,7 @@ import xarray as xr
 
 from ..study.stats import mann_whitney
 from . import study_numbers as study
-from .figures_behaviour import order_peaks, smoothing
+from .figures_behaviour import PEAK_PROMINENCE, PEAK_RELATIVE, order_peaks, smoothing
 from .figures_evolution import final_best
 from .style import moving_average
 
@@ -164,9 +164,12 @@ def behaviour_rows(beh: dict[float, xr.Dataset] | None) -> list[tuple[str, str, 
     return [
         (
             "order peaks at which f_t is rising",
-            f"{rising} of {n_peaks} peaks ({100 * rising / max(n_peaks, 1):.0f} %)",
+            f"{rising} of {n_peaks} peaks ({100 * rising / n_peaks:.0f} %)"
+            if n_peaks
+            else f"no peak of order stands out (prominence < {PEAK_PROMINENCE:g}, or "
+            f"{PEAK_RELATIVE:g} of the curve's range)",
             study.FINDINGS["peaks"],
-            _verdict(rising > n_peaks / 2),
+            _verdict(rising > n_peaks / 2 if n_peaks else None),
         ),
         (
             f"collisions (pairs/period), first {START_FRACTION:.0%} vs rest",

@@ -284,6 +284,24 @@ def test_order_peaks_finds_the_five_highest():
     assert list(order_peaks(x, window=5)) == [210, 350, 490, 630, 770]  # the 5 highest, in order
 
 
+def test_order_peaks_marks_none_on_a_flat_curve():
+    """Φ between 0.43 and 0.45 (issue 20): wiggles are no peaks of order; a peak must stand
+    out by 0.05 in Φ, and by a fifth of the curve's range."""
+    t = np.arange(600)
+    flat = 0.44 + 0.01 * np.sin(t / 7.0)
+    assert len(order_peaks(flat, window=5)) == 0
+    # small bumps on a curve of large swings are not marked, its big peaks are
+    swings = 0.1 + 0.8 * np.exp(-(((t - 300) / 20.0) ** 2)) + 0.06 * np.sin(t / 5.0) ** 8
+    assert list(order_peaks(swings, window=5)) == [int(np.argmax(swings))]
+    fig = an.plot_collective_behaviour({10.0: behaviour_ds(10.0).assign(
+        order=(("repetition", "time"), np.tile(flat.astype(np.float32), (2, 1))))})  # fmt: skip
+    (series,) = [ax for ax in fig.axes if ax.get_ylabel().startswith("Φ")]
+    assert len(series.lines) == 3 and not series.texts  # no peak marker, no number
+    assert "no peak of Φ stands out" in series.get_title(loc="left")
+    snaps = [ax for ax in fig.axes if any(isinstance(c, Quiver) for c in ax.collections)]
+    assert len(snaps) == 5 and snaps[0].get_title().startswith("t = 0.0 s")
+
+
 def test_collective_behaviour_peaks_and_snapshots():
     data = {10.0: behaviour_ds(10.0), 30.0: behaviour_ds(30.0)}
     fig = an.plot_collective_behaviour(data, n_peaks=5)
