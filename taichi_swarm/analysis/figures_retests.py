@@ -3,8 +3,9 @@
 controller in its own arena with N = 5, 14, 50 robots).
 
 Both mark the two-sided Mann-Whitney U test between a controller's own condition and each
-other one (* p < 0.05, ** p < 0.01, *** p < 0.001, ns): the p-values stored in the re-test
-file when it has them, otherwise computed from the fitness table.
+other one (* p < 0.05, ** p < 0.01, *** p < 0.001, ns): the rows of statistics the re-test file
+stores, the same rows its table prints (`study.retests.comparisons`); only data without them
+(made by hand) has them computed, by the function that makes the file's (`retests.statistics`).
 """
 
 from __future__ import annotations
@@ -15,36 +16,26 @@ from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 from matplotlib.patches import Patch
 
-from ..study.stats import mann_whitney
+from ..study import retests
+from ..study.rundir import RETEST_AXIS
+from ..study.stats import significance_mark
 from .loaders import load_crossval, load_scalability
-from .style import (
-    MEAN_COLOUR,
-    arena_colour,
-    arena_label,
-    legend,
-    new_figure,
-    significance_mark,
-    styled,
-)
+from .style import MEAN_COLOUR, arena_colour, arena_label, legend, new_figure, styled
 
 # no-break spaces (\u00a0) keep each mark with its p when the note wraps (`style.fit_text`)
 MARKS_NOTE = ("Mann–Whitney U vs own condition: *\u00a0p<0.05, **\u00a0p<0.01, "
               "***\u00a0p<0.001, ns\u00a0not\u00a0sig.")  # fmt: skip
 
 
-def _pvalue(ds: xr.Dataset, axis: str, c: int, own, other) -> float:
-    """p of controller c's own condition against `other`: the file's, else computed."""
-    for row in ds.attrs.get("statistics", []):
-        if (
-            np.isclose(row["controller_arena"], float(ds.controller_arena[c]))
-            and np.isclose(float(row["own"]), float(own))
-            and np.isclose(float(row["other"]), float(other))
-        ):
-            return float(row["p_value"])
-    values = ds.fitness.isel(controller_arena=c)
-    a = values.sel({axis: own}).values
-    b = values.sel({axis: other}).values
-    return mann_whitney(a, b)["p_value"]
+def statistics(ds: xr.Dataset, kind: str, own_n: int | None = None) -> list[dict]:
+    """The Mann-Whitney rows of a re-test: the file's (`attrs["statistics"]`), else computed
+    as the file's are (`retests.statistics`; own N = own_n, default 14)."""
+    if ds.attrs.get("statistics") is not None:
+        return list(ds.attrs["statistics"])
+    axis = RETEST_AXIS[kind]
+    table = {"fitness": ds.fitness.values, "controller_arena": ds.controller_arena.values,
+             axis: ds[axis].values}  # fmt: skip
+    return retests.statistics(kind, table, 14 if own_n is None else own_n)
 
 
 def _brackets(ax, x_own: float, others: list[tuple[float, float]], top: float, step: float):
@@ -98,17 +89,18 @@ def _range(values: np.ndarray) -> tuple[float, float, float]:
     return lo, hi, step
 
 
-def _means_and_marks(ax, x, data, ds, dim, c, conditions, own, hi, step, ms) -> float:
-    """Mean of each condition as a red dot, and significance brackets from the own condition
-    to every other; returns the height the brackets reach (or -inf without brackets)."""
+def _means_and_marks(ax, x, data, rows, conditions, hi, step, ms) -> float:
+    """Mean of each condition as a red dot, and a significance bracket for each row of
+    statistics (own condition against another); returns the height the brackets reach (or
+    -inf without brackets)."""
     ax.plot(x, [d.mean() for d in data], ls="none", marker="o", ms=ms, color=MEAN_COLOUR,
             mec="white", mew=0.5, zorder=5)  # fmt: skip
-    if own not in conditions:
+    at = {float(c): x[j] for j, c in enumerate(conditions)}
+    rows = [r for r in rows if float(r["own"]) in at and float(r["other"]) in at]
+    if not rows:
         return -np.inf
-    i = conditions.index(own)
-    others = [(x[j], _pvalue(ds, dim, c, own, conditions[j]))
-              for j in range(len(conditions)) if j != i]  # fmt: skip
-    return _brackets(ax, x[i], others, hi, step)
+    own = at[float(rows[0]["own"])]
+    return _brackets(ax, own, [(at[float(r["other"])], r["p_value"]) for r in rows], hi, step)
 
 
 @styled
@@ -121,6 +113,7 @@ def plot_flexibility(source) -> Figure:
     `source`: an experiment directory, crossval.h5, or `load_crossval`'s Dataset.
     """
     ds = source if isinstance(source, xr.Dataset) else load_crossval(source)
+    stats = statistics(ds, "crossval")
     ctrl = [float(a) for a in ds.controller_arena.values]
     tests = [float(a) for a in ds.test_arena.values]
     palette = [*ctrl, *tests]
@@ -141,8 +134,8 @@ def plot_flexibility(source) -> Figure:
         )
         for box, t in zip(bp["boxes"], tests, strict=True):
             box.set(facecolor=arena_colour(t, palette), alpha=0.55, edgecolor="0.15", lw=0.9)
-        top = max(top, _means_and_marks(ax, x, data, ds, "test_arena", c, tests, arena, hi,
-                                        step, ms=4.5))  # fmt: skip
+        rows = retests.comparisons(stats, arena)
+        top = max(top, _means_and_marks(ax, x, data, rows, tests, hi, step, ms=4.5))
         ax.set_xticks(x, [arena_label(t) for t in tests])
         ax.set_xlabel("test arena")
         ax.set_title(
@@ -162,15 +155,17 @@ def plot_flexibility(source) -> Figure:
 
 
 @styled
-def plot_scalability(source, own_n: int = 14, seed: int = 0) -> Figure:
+def plot_scalability(source, own_n: int | None = None, seed: int = 0) -> Figure:
     """Scalability: fitness F (0-1) of each arena's best controller in its own arena (one panel
     per controller) with N robots (x). Violins (kernel density of the repetitions, in the
     arena's colour), every repetition as a grey point (jittered in x), means as red dots, and
-    the Mann-Whitney mark of N = own_n against each other N.
+    the Mann-Whitney mark of the experiment's N against each other N.
 
-    `source`: an experiment directory, scalability.h5, or `load_scalability`'s Dataset.
+    `source`: an experiment directory, scalability.h5, or `load_scalability`'s Dataset (own_n:
+    the own N of a Dataset without statistics, default 14).
     """
     ds = source if isinstance(source, xr.Dataset) else load_scalability(source)
+    stats = statistics(ds, "scalability", own_n)
     ctrl = [float(a) for a in ds.controller_arena.values]
     sizes = [int(n) for n in ds.n_robots.values]
     fit = ds.fitness.values
@@ -192,8 +187,8 @@ def plot_scalability(source, own_n: int = 14, seed: int = 0) -> Figure:
         for i, d in enumerate(data):
             jitter = rng.uniform(-0.09, 0.09, len(d))
             ax.scatter(x[i] + jitter, d, s=9, color="0.35", lw=0, alpha=0.8, zorder=3)
-        top = max(top, _means_and_marks(ax, x, data, ds, "n_robots", c, sizes, own_n, hi, step,
-                                        ms=5))  # fmt: skip
+        rows = retests.comparisons(stats, arena)
+        top = max(top, _means_and_marks(ax, x, data, rows, sizes, hi, step, ms=5))
         ax.set_xticks(x, [str(n) for n in sizes])
         ax.set_xlabel("swarm size N (robots)")
         ax.set_title(
@@ -212,4 +207,4 @@ def plot_scalability(source, own_n: int = 14, seed: int = 0) -> Figure:
     return fig
 
 
-__all__ = ["plot_flexibility", "plot_scalability"]
+__all__ = ["plot_flexibility", "plot_scalability", "statistics"]

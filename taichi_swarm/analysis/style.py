@@ -272,13 +272,6 @@ def moving_average(x: np.ndarray, window: int) -> np.ndarray:
     return uniform_filter1d(x, size=min(int(window), x.shape[-1]), axis=-1, mode="nearest")
 
 
-def significance_mark(p: float) -> str:
-    """* p < 0.05, ** p < 0.01, *** p < 0.001, ns otherwise."""
-    if not np.isfinite(p):
-        return "ns"
-    return "***" if p < 0.001 else "**" if p < 0.01 else "*" if p < 0.05 else "ns"
-
-
 WARNING_COLOUR = "#b2182b"
 
 

@@ -154,6 +154,13 @@ def statistics(kind: str, result: dict, own_n: int) -> list[dict]:
     return rows
 
 
+def comparisons(stats: list[dict], controller_arena: float) -> list[dict]:
+    """The rows of `statistics` of one controller: its own condition against each other one.
+    The one reader of the re-test's p-values: the table prints them and the figures mark
+    them, both from the rows the file stores."""
+    return [r for r in stats if np.isclose(float(r["controller_arena"]), float(controller_arena))]
+
+
 def format_table(kind: str, result: dict, stats: list[dict]) -> str:
     axis_name = OWN_AXIS[kind][0]
     axis = result[axis_name]
@@ -168,7 +175,7 @@ def format_table(kind: str, result: dict, stats: list[dict]) -> str:
         cells = [describe(result["fitness"][c, j]) for j in range(len(axis))]
         cells = [f"{d['mean']:.3f} ± {d['sd']:.3f}" for d in cells]
         lines.append(f"| {arena:g} m | " + " | ".join(cells) + " |")
-    for t in stats:
+    for t in (r for arena in result["controller_arena"] for r in comparisons(stats, arena)):
         lines.append(
             f"{t['controller_arena']:g} m controller, {label(t['own'])} vs {label(t['other'])}: "
             f"Mann-Whitney U p = {t['p_value']:.3g}, rank-biserial r = {t['rank_biserial']:+.2f}"

@@ -47,7 +47,7 @@ from . import interrupts
 from .experiment import check_scope, table_values
 from .h5io import atomic_file, now, provenance, write_array
 from .rundir import best_controllers, changed_sources, record_written, run_sources, writer_lock
-from .stats import describe, mann_whitney
+from .stats import describe, mann_whitney, significance_mark
 
 SCHEMA_VERSION = 1
 DIMS = ("controller", "noise", "failure", "switch", "repetition")
@@ -221,20 +221,34 @@ def format_table(result: dict, stats: list[dict]) -> str:
         "| controller | clean | " + " | ".join(heads) + " |",
         "|---" * (len(heads) + 2) + "|",
     ]
-    by = {(r["controller"], r["noise"], r["failure"], r["switch"]): r for r in stats}
-    for label in result["controller"]:
-        clean = by[str(label), noise[0], failure[0], str(switch[0])]
-        keys = ([(v, failure[0], str(switch[0])) for v in noise[1:]]
-                + [(noise[0], v, str(switch[0])) for v in failure[1:]]
-                + [(noise[0], failure[0], str(v)) for v in switch[1:]])  # fmt: skip
+    for label, axes in single_perturbations(result, stats).items():
         cells = []
-        for k in keys:
-            r = by[(str(label), *k)]
-            p = r.get("p_value", 1.0)
-            mark = "***" if p < 1e-3 else "**" if p < 1e-2 else "*" if p < 0.05 else ""
-            cells.append(f"{100 * r['relative_change']:+.0f} %{mark}")
-        lines.append(f"| {label} | {clean['mean']:.3f} | " + " | ".join(cells) + " |")
+        for r in (r for axis in AXES for r in axes[axis][1:]):
+            mark = significance_mark(r.get("p_value"))
+            cells.append(f"{100 * r['relative_change']:+.0f} %{'' if mark == 'ns' else mark}")
+        lines.append(f"| {label} | {axes['noise'][0]['mean']:.3f} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
+
+
+AXES = ("noise", "failure", "switch")
+
+
+def single_perturbations(result: dict, stats: list[dict]) -> dict[str, dict[str, list[dict]]]:
+    """Per controller label and axis (noise, failure, switch): the statistics row of each of
+    the axis's values, the other two axes at their first, clean, value (the first row of each
+    axis is the clean condition, without a test). The one reader of the p-values of a
+    robustness re-test: the table prints these rows and the figure marks them."""
+    by = {(r["controller"], float(r["noise"]), float(r["failure"]), str(r["switch"])): r
+          for r in stats}  # fmt: skip
+    clean = (float(result["noise"][0]), float(result["failure"][0]), str(result["switch"][0]))
+    out = {}
+    for label in result["controller"]:
+        out[str(label)] = {}
+        for k, axis in enumerate(AXES):
+            keys = [(*clean[:k], float(v) if k < 2 else str(v), *clean[k + 1 :])
+                    for v in result[axis]]  # fmt: skip
+            out[str(label)][axis] = [by[(str(label), *key)] for key in keys]
+    return out
 
 
 def write(path: Path, result: dict, rc: RobustnessConfig, tested: list[Tested],

@@ -25,3 +25,11 @@ def describe(x) -> dict[str, float]:
     """Mean and sample standard deviation (0 for a single value)."""
     x = np.asarray(x, float).ravel()
     return {"mean": float(x.mean()), "sd": float(x.std(ddof=1)) if x.size > 1 else 0.0}
+
+
+def significance_mark(p: float) -> str:
+    """* p < 0.05, ** p < 0.01, *** p < 0.001, ns otherwise (or without a p): the marks of every
+    table and figure of a Mann-Whitney U test."""
+    if p is None or not np.isfinite(p):
+        return "ns"
+    return "***" if p < 0.001 else "**" if p < 0.01 else "*" if p < 0.05 else "ns"

@@ -258,6 +258,33 @@ def test_flexibility_uses_the_files_p_values():
     assert [t.get_text() for t in fig.axes[0].texts] == ["**"]
 
 
+def test_marks_are_the_tables_p_values():
+    """The brackets mark exactly the rows the re-test file stores and its table prints (one
+    reader, `retests.comparisons`): here p = 0.033 for N = 10 (the experiment's own N, not 14)
+    against N = 5, although the made-up data would give ns."""
+    from taichi_swarm.study import retests
+    from taichi_swarm.study.stats import significance_mark
+
+    ds = retest_ds("n_robots", [5, 10, 50], np.zeros((1, 3)))
+    stats = [{"controller_arena": 10.0, "own": 10, "other": 5, "p_value": 0.033,
+              "rank_biserial": 0.4},
+             {"controller_arena": 10.0, "own": 10, "other": 50, "p_value": 0.4,
+              "rank_biserial": 0.1}]  # fmt: skip
+    ds.attrs["statistics"] = stats
+    fig = an.plot_scalability(ds)
+    assert sorted(t.get_text() for t in fig.axes[0].texts) == ["*", "ns"]
+    table = {"fitness": ds.fitness.values, "controller_arena": ds.controller_arena.values,
+             "n_robots": ds.n_robots.values}  # fmt: skip
+    printed = retests.format_table("scalability", table, stats)
+    assert "N=10 vs N=5: Mann-Whitney U p = 0.033" in printed
+    # without stored rows the figure computes them as the file would (own N 14 here)
+    del ds.attrs["statistics"]
+    ds = ds.assign_coords(n_robots=[5, 14, 50])
+    marks = [t.get_text() for t in an.plot_scalability(ds).axes[0].texts]
+    rows = retests.statistics("scalability", {**table, "n_robots": np.array([5, 14, 50])}, 14)
+    assert sorted(marks) == sorted(significance_mark(r["p_value"]) for r in rows)
+
+
 def test_scalability_violins_points_and_means():
     shift = np.array([[0.0, 0.1, -0.05], [0.0, 0.0, 0.0]])
     ds = retest_ds("n_robots", [5, 14, 50], shift, reps=8)

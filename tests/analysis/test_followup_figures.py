@@ -57,3 +57,19 @@ def test_adaptive_figure():
                                 "adaptive (robots)"])}  # fmt: skip
     fig = ff.plot_adaptive(res)
     assert len(fig.legends[0].get_texts()) == 4  # beside the axes, over no error bar
+
+
+def test_robustness_marks_are_the_tables():
+    """The figure marks each condition as the re-test's table does, from the same rows."""
+    from taichi_swarm.study import robustness
+
+    r = robustness_result(0.0)
+    r["statistics"] = robustness.statistics(r)
+    fig = fb.plot_robustness(r)
+    marks = {ax.get_xlabel().split()[0]: [t.get_text() for t in ax.texts] for ax in fig.axes}
+    table = robustness.format_table(r, r["statistics"]).splitlines()[-1]
+    cells = [c.strip() for c in table.strip("|").split("|")][2:]  # noise x1, fail 0.1, 0.5, ...
+    in_table = [c.split("%")[1] for c in cells]
+    assert marks["failed"] == ["***", "***"] == in_table[1:3]
+    assert marks["sensor"] == [m for m in in_table[:1] if m]
+    assert marks["field"] == [m for m in in_table[3:] if m]
