@@ -171,16 +171,37 @@ def _write_report(runs_dir: Path, exp, out: Path, formats: tuple[str, ...], echo
     return out
 
 
-def _md_block(text: str) -> str:
-    """A caption line, a table and trailing lines (as printed by the CLI) as Markdown: the
-    caption as a paragraph, a blank line, the table, and the other lines as a list."""
-    rows = text.splitlines()
-    table = [r for r in rows if r.startswith("|")]
-    rest = [r for r in rows[1:] if not r.startswith("|")]
-    parts = [rows[0], "", *table]
-    if rest:
-        parts += ["", *(f"- {r}" for r in rest)]
-    return "\n".join(parts)
+def md_block(text: str) -> str:
+    """Captions, tables and notes as the CLI prints them, as Markdown: each table with the
+    line printed before it as its caption (a paragraph above it), the lines printed after a
+    table as a list of notes below it, and blank lines between; no empty line becomes a
+    bullet, and no caption comes after its table."""
+    runs: list[tuple[bool, list[str]]] = []  # (is a table, its lines), blank lines dropped
+    for line in text.splitlines():
+        if not line.strip():
+            runs.append((False, []))
+            continue
+        table = line.startswith("|")
+        if runs and runs[-1][0] == table and runs[-1][1]:
+            runs[-1][1].append(line)
+        else:
+            runs.append((table, [line]))
+    runs = [r for r in runs if r[1]]
+    parts: list[str] = []
+    after_table = False
+    for k, (table, lines) in enumerate(runs):
+        if table:
+            parts.append("\n".join(lines))
+            after_table = True
+            continue
+        caption = k + 1 < len(runs) and runs[k + 1][0]
+        notes, head = (lines[:-1], lines[-1:]) if caption else (lines, [])
+        if notes:
+            parts.append("\n".join(f"- {n}" for n in notes) if after_table else " ".join(notes))
+        if head:
+            parts.append(head[0])
+        after_table = after_table and not head
+    return "\n\n".join(parts)
 
 
 def report_markdown(
@@ -206,15 +227,16 @@ def report_markdown(
         lines += [
             "## This experiment and the study",
             "",
+            "This experiment's numbers beside the study's. The study's (SPEC section 9) are "
+            f"for {study_numbers.budget()} evaluations; a smaller experiment is not expected "
+            "to reach them.",
+            "",
             comparison_table(
                 data.get("evolution"),
                 data.get("crossval"),
                 data.get("scalability"),
                 data.get("behaviour"),
             ),
-            "",
-            f"The study's numbers (SPEC section 9) are for {study_numbers.budget()} "
-            "evaluations; a smaller experiment is not expected to reach them.",
             "",
         ]
     else:  # another optimiser or swarm: the study's numbers answer another question
@@ -224,6 +246,8 @@ def report_markdown(
     if "evolution" in data:
         lines += [
             "## Evolution",
+            "",
+            "Final best-so-far fitness of the runs, per arena.",
             "",
             "| arena | runs | final best fitness (mean ± sd) |",
             "|---:|---:|---:|",
@@ -240,7 +264,7 @@ def report_markdown(
             lines += [
                 f"## {'Flexibility' if kind == 'crossval' else 'Scalability'}",
                 "",
-                retests.format_table(kind, table, ds.attrs["statistics"]),
+                md_block(retests.format_table(kind, table, ds.attrs["statistics"])),
                 "",
             ]
     if "behaviour" in data:
@@ -248,7 +272,7 @@ def report_markdown(
         lines += [
             "## Collective behaviour",
             "",
-            _md_block(format_behaviour(read_summary(path))),
+            md_block(format_behaviour(read_summary(path))),
             "",
         ]
     lines += ["## Figures", ""]
@@ -263,10 +287,9 @@ def report_markdown(
             f"{caption(func)} ({others})",
             "",
         ]
-    for key, why in missing.items():
-        lines.append(f"- not drawn ({key}): {why}")
+    lines += [f"- not drawn ({key}): {why}" for key, why in missing.items()]
     return "\n".join(lines).rstrip() + "\n"
 
 
 __all__ = ["write_report", "FIGURES", "MAP_ELITES_FIGURES", "figures_for", "load_all",
-           "report_markdown"]  # fmt: skip
+           "md_block", "report_markdown"]  # fmt: skip

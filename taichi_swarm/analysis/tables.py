@@ -65,6 +65,7 @@ def evolution_rows(evo: xr.Dataset | None) -> list[tuple[str, str, str, str]]:
     tests = "; ".join(f"{a:g} vs {b:g} m p = {p:.2g}" for (a, b), p in pvals.items())
     cell = " > ".join(f"{a:g} m" for a in order) + (f" (Mann–Whitney {tests})" if tests else "")
     ok = order == sorted(finals) and bool(pvals) and all(p < 0.05 for p in pvals.values())
+    ok = ok if len(finals) > 1 else None  # one arena: no ranking to compare
     rows.append(
         ("ranking of the arenas by final best fitness", cell, study.FINDINGS["order"], _verdict(ok))
     )

@@ -1,19 +1,23 @@
-"""Figures of a one-arena experiment (issue 20): 10 m x 2 runs x 5 generations x 4 candidates
-of 5 s, with its crossval, scalability and behaviour (with measures) re-tests, made in-process.
+"""Figures and report of a one-arena experiment (issue 20): 10 m x 2 runs x 5 generations x 4
+candidates of 5 s, with its crossval, scalability and behaviour (with measures) re-tests, made
+in-process.
 
-Checked as a reader would: no text of any figure outside the figure, none over another.
+Checked as a reader would: no text of any figure outside the figure, none over another, and
+report.md well-formed Markdown.
 """
 
 from __future__ import annotations
 
 import os
+import re
 from pathlib import Path
 
 import pytest
+from helpers import cli
 from matplotlib.text import Text
 
 from taichi_swarm import analysis as an
-from taichi_swarm.analysis import style
+from taichi_swarm.analysis import report, style
 from taichi_swarm.study.behaviour import record_behaviour
 from taichi_swarm.study.evolve import run_evolution
 from taichi_swarm.study.experiment import ExperimentConfig, RetestConfig
@@ -97,3 +101,64 @@ def test_a_legend_too_wide_takes_fewer_columns():
     assert 1 < made._ncols < 4 and fig.get_size_inches()[0] == pytest.approx(2.5)
     box = fig.bbox
     assert all(box.x0 <= e.x0 and e.x1 <= box.x1 for _, e in drawn_texts(fig))
+
+
+def test_report_md_is_well_formed(one_arena, tmp_path):
+    """A stray "- " bullet and a caption after its table (issue 20): report.md now puts every
+    caption above its table and every note in a list below it."""
+    out = tmp_path / "report"
+    proc = cli("report", str(one_arena), "--out", str(out), "--formats", "png")
+    assert proc.returncode == 0, proc.stderr
+    assert "warning" not in proc.stderr
+    md = (out / "report.md").read_text()
+    for name in FIGURE_FUNCTIONS:
+        assert (out / f"{name}.png").read_bytes().startswith(b"\x89PNG"), name
+    # one arena: no ranking of arenas to agree or disagree with the study's
+    assert re.search(r"\| ranking of the arenas by final best fitness \| 10 m \| .* \| — \|", md)
+    well_formed(md)
+
+
+def well_formed(md: str) -> None:
+    """No empty bullet; every table after a blank line under its caption (a paragraph), and
+    followed by a blank line; every row with the header's number of cells."""
+    lines = md.splitlines()
+    assert not [ln for ln in lines if re.fullmatch(r"\s*[-*+]\s*", ln)], "empty bullet"
+    k = 0
+    while k < len(lines):
+        if not lines[k].startswith("|"):
+            k += 1
+            continue
+        start = k
+        while k < len(lines) and lines[k].startswith("|"):
+            k += 1
+        table = lines[start:k]
+        assert start >= 2 and lines[start - 1] == "", table[0]
+        caption = lines[start - 2]
+        assert caption and not caption.startswith(("|", "#", "-", "!", "*")), (caption, table[0])
+        assert k == len(lines) or lines[k] == "", (table[0], lines[k])
+        assert re.fullmatch(r"\|(\s*:?-+:?\s*\|)+", table[1]), table[1]
+        cells = table[0].count("|")
+        assert all(row.count("|") == cells for row in table), table
+
+
+def test_md_block_captions_tables_and_notes():
+    text = "\n".join(["cap 1", "| a | b |", "|---|---|", "| 1 | 2 |", "note 1", "note 2", "",
+                      "cap 2", "| c |", "|---|", "| 3 |", "note 3", "cap 3", "| d |",
+                      "|---|"])  # fmt: skip
+    md = report.md_block(text)
+    assert md.split("\n\n") == [
+        "cap 1", "| a | b |\n|---|---|\n| 1 | 2 |", "- note 1\n- note 2",
+        "cap 2", "| c |\n|---|\n| 3 |", "- note 3", "cap 3", "| d |\n|---|",
+    ]  # fmt: skip
+    well_formed(md)
+    # the behaviour summary with measures: two captioned tables, no stray "- " bullet
+    from taichi_swarm.sim.measures import SWARM as MEASURE_TRACES
+    from taichi_swarm.study.behaviour import format_behaviour
+
+    shape = {"mean": 0.1, "sd": 0.0}
+    summary = {10.0: {"fitness": shape, "order": shape, "collisions": shape, "peak_order_s": 1.0,
+                      "shape": "(2, 50, 14, 2)",
+                      "measures": dict.fromkeys(MEASURE_TRACES, shape)}}  # fmt: skip
+    md = report.md_block(format_behaviour(summary))
+    well_formed(md)
+    assert md.split("\n\n")[2] == "behaviour measures (time averages; mean ± sd over repetitions)"
