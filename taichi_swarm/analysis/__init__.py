@@ -10,22 +10,30 @@ Figures: `plot_landscape`, `plot_efficacy`, `plot_flexibility`, `plot_scalabilit
 `plot_collective_behaviour`, `plot_collisions`, `plot_trajectories`, and for MAP-Elites
 `plot_qd_progress`, `plot_archive` (`load_map_elites`); each takes the experiment
 directory or the data its loader returns (`load_evolution`, `load_crossval`,
-`load_scalability`, `load_behaviour` / `load_behaviour_all`).
+`load_scalability`, `load_behaviour` / `load_behaviour_all`). The follow-ups' re-tests:
+`plot_robustness`, `plot_ratios`, `plot_adaptive`, of what `load_robustness`, `load_ratios`
+and `load_adaptive` return.
 """
 
 from .animation import animate
 from .figures_behaviour import plot_collective_behaviour, plot_collisions, plot_trajectories
 from .figures_evolution import plot_efficacy, plot_landscape
+from .figures_followups import plot_adaptive
 from .figures_map_elites import plot_archive, plot_qd_progress
+from .figures_ratios import plot_ratios
 from .figures_retests import plot_flexibility, plot_scalability
+from .figures_robustness import plot_robustness
 from .loaders import (
     MissingData,
     behaviour_arenas,
+    load_adaptive,
     load_behaviour,
     load_behaviour_all,
     load_crossval,
     load_evolution,
     load_map_elites,
+    load_ratios,
+    load_robustness,
     load_scalability,
 )
 from .report import write_report
@@ -34,9 +42,10 @@ from .tables import comparison_table
 
 __all__ = [
     "MissingData", "animate", "arena_colour", "behaviour_arenas", "comparison_table",
-    "load_behaviour", "load_behaviour_all", "load_crossval", "load_evolution", "load_map_elites",
-    "load_scalability", "plot_archive", "plot_collective_behaviour", "plot_collisions",
-    "plot_efficacy", "plot_flexibility", "plot_landscape", "plot_qd_progress", "plot_scalability",
-    "plot_trajectories",
+    "load_adaptive", "load_behaviour", "load_behaviour_all", "load_crossval", "load_evolution",
+    "load_map_elites", "load_ratios", "load_robustness", "load_scalability", "plot_adaptive",
+    "plot_archive", "plot_collective_behaviour", "plot_collisions", "plot_efficacy",
+    "plot_flexibility", "plot_landscape", "plot_qd_progress", "plot_ratios", "plot_robustness",
+    "plot_scalability", "plot_trajectories",
     "save_figure", "write_report",
 ]  # fmt: skip

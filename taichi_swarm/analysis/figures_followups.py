@@ -80,8 +80,13 @@ def plot_compare(sources: dict[str, str | Path], title: str = "") -> Figure:
 
 @styled
 def plot_adaptive(result: dict) -> Figure:
-    """The adaptive re-test (`study.adaptive.read`): fitness against the spawn distance fraction,
-    one line per controller variant, mean ± sd over the shared held-out spawns."""
+    """The adaptive re-test: fitness (0-1) against the spawn distance fraction s (1: where
+    evolution spawned), one line per controller (solid: the fixed homogeneous and
+    heterogeneous ones; dashed: the adaptive one with the simulation's and the robots' field
+    bands), mean ± sd over the held-out spawns they share (points offset a little in s).
+
+    `result`: `study.adaptive.read` output.
+    """
     fig = new_figure(5.8, 3.0)
     ax = fig.subplots()
     fit, s = np.asarray(result["fitness"]), np.asarray(result["distance"])

@@ -37,7 +37,14 @@ def _outline(i: int, d: int):
 
 @styled
 def plot_ratios(result: dict) -> Figure:
-    """`result`: `study.ratios.read` output (or the dict `ratios` returns plus group_sizes)."""
+    """Group mix x spawn distance: the mean fitness (0-1, colour and number) of each two-group
+    controller (one heat map each) with a share r of its robots running controller 0 (x) and
+    spawned at a fraction s of the evolution's spawn distance (y; 0: on the peak), the best mix
+    of each distance outlined in red; beside them, the follow-up's own table (Isaac Gym) where
+    the swarm matches it (N = 10 in the 10 m arena).
+
+    `result`: `study.ratios.read` output (or the dict `ratios` returns plus group_sizes).
+    """
     fit = np.asarray(result["fitness"]).mean(axis=-1)  # (controller, ratio, distance)
     ratios, distances = np.asarray(result["ratio"]), np.asarray(result["distance"])
     arenas = np.asarray(result["controller_arena"])

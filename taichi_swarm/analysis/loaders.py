@@ -9,7 +9,9 @@
   (controller_arena, test_arena | n_robots, repetition), with the Mann-Whitney rows of the file
   in `attrs["statistics"]`;
 - `load_behaviour(src, arena)`: one arena's recording, dims (repetition, time, robot, xy), time
-  in s (the controller periods times the control period).
+  in s (the controller periods times the control period);
+- `load_robustness(src)`, `load_ratios(src)`, `load_adaptive(src)`: the follow-ups' re-tests
+  as their modules read them (`study.robustness.read`, ...).
 
 `src` is the experiment directory or the file itself. A file that is not there raises
 `MissingData` (a ValueError), so the report can skip the figures it feeds.
@@ -176,6 +178,30 @@ def load_scalability(src: str | Path) -> xr.Dataset:
     """fitness (controller_arena, n_robots, repetition) and final_positions of scalability.h5
     (robots beyond a condition's N are NaN)."""
     return _retest(src, "scalability")
+
+
+def load_robustness(src: str | Path) -> dict:
+    """robustness.h5 (`study.robustness.read`): fitness (controller, noise, failure, switch,
+    repetition) and its statistics."""
+    from ..study import robustness
+
+    return robustness.read(_file(src, "robustness.h5", "robustness"))
+
+
+def load_ratios(src: str | Path) -> dict:
+    """ratios.h5 (`study.ratios.read`): fitness (controller_arena, ratio, distance,
+    repetition), the group sizes and the statistics."""
+    from ..study import ratios
+
+    return ratios.read(_file(src, "ratios.h5", "ratios"))
+
+
+def load_adaptive(src: str | Path) -> dict:
+    """adaptive.h5 (`study.adaptive.read`): fitness (variant, distance, repetition) and the
+    statistics."""
+    from ..study import adaptive
+
+    return adaptive.read(_file(src, "adaptive.h5", "adaptive"))
 
 
 def behaviour_arenas(src: str | Path) -> list[float]:

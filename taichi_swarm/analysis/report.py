@@ -3,7 +3,9 @@
 in `RUNS_DIR/report/`.
 
 A figure whose data is missing (no crossval.h5 yet, no behaviour.h5, ...) is skipped with a
-one-line warning; only a missing or foreign RUNS_DIR is an error.
+one-line warning; only a missing or foreign RUNS_DIR is an error. The follow-ups' re-tests
+(`taichi-swarm robustness`, `ratios`, `adaptive`) are drawn, and their tables given, whenever
+their file (robustness.h5, ratios.h5, adaptive.h5) is in RUNS_DIR; without it, silently not.
 """
 
 from __future__ import annotations
@@ -15,26 +17,34 @@ from pathlib import Path
 
 import numpy as np
 
-from ..study import fsio, interrupts, retests
+from ..study import adaptive, fsio, interrupts, ratios, retests, robustness
 from ..study.behaviour import format_behaviour, read_sources, read_summary
 from ..study.rundir import (
     RETEST_AXIS,
     changed_sources,
     load_experiment,
     record_written,
+    run_sources,
     writer_lock,
 )
 from . import study_numbers
 from .figures_behaviour import plot_collective_behaviour, plot_collisions, plot_trajectories
 from .figures_evolution import final_best, plot_efficacy, plot_landscape
+from .figures_followups import plot_adaptive
 from .figures_map_elites import plot_archive, plot_qd_progress
+from .figures_ratios import plot_ratios
 from .figures_retests import plot_flexibility, plot_scalability
+from .figures_robustness import plot_robustness
 from .loaders import (
+    MissingData,
     experiment_dir,
+    load_adaptive,
     load_behaviour_all,
     load_crossval,
     load_evolution,
     load_map_elites,
+    load_ratios,
+    load_robustness,
     load_scalability,
 )
 from .style import save_figure, stamp
@@ -55,21 +65,34 @@ MAP_ELITES_FIGURES: list[tuple[str, Callable, str]] = [
     ("map_elites_progress", plot_qd_progress, "map_elites"),
     ("map_elites_archive", plot_archive, "map_elites"),
 ]
+# drawn whenever the follow-up re-test's file is in the experiment directory
+FOLLOWUP_FIGURES: list[tuple[str, Callable, str]] = [
+    ("robustness", plot_robustness, "robustness"),
+    ("ratios", plot_ratios, "ratios"),
+    ("adaptive", plot_adaptive, "adaptive"),
+]
 LOADERS = {
     "evolution": load_evolution,
     "crossval": load_crossval,
     "scalability": load_scalability,
     "behaviour": load_behaviour_all,
+    "robustness": load_robustness,
+    "ratios": load_ratios,
+    "adaptive": load_adaptive,
 }
+OPTIONAL = {key for _, _, key in FOLLOWUP_FIGURES}  # no file: not run, and no warning
 
 
 def figures_for(exp) -> list[tuple[str, Callable, str]]:
-    """The figures of an experiment: FIGURES, and MAP_ELITES_FIGURES for a MAP-Elites one."""
-    return FIGURES + (MAP_ELITES_FIGURES if exp.optimiser_name == "map_elites" else [])
+    """The figures of an experiment: FIGURES, MAP_ELITES_FIGURES for a MAP-Elites one, and
+    FOLLOWUP_FIGURES (each drawn only where its re-test's file is)."""
+    maps = MAP_ELITES_FIGURES if exp.optimiser_name == "map_elites" else []
+    return FIGURES + maps + FOLLOWUP_FIGURES
 
 
 def load_all(runs_dir: Path, exp=None) -> tuple[dict, dict[str, str]]:
-    """Every data set of an experiment that can be read, and why each other one cannot."""
+    """Every data set of an experiment that can be read, and why each other one cannot (a
+    follow-up re-test that was not run is neither: it is left out)."""
     data, missing = {"experiment": runs_dir}, {}
     loaders = dict(LOADERS)
     if exp is not None and exp.optimiser_name == "map_elites":
@@ -79,6 +102,9 @@ def load_all(runs_dir: Path, exp=None) -> tuple[dict, dict[str, str]]:
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")
                 data[key] = loader(runs_dir)
+        except MissingData as exc:
+            if key not in OPTIONAL:
+                missing[key] = str(exc)
         except ValueError as exc:
             missing[key] = str(exc)
     return data, missing
@@ -124,7 +150,7 @@ def incomplete(evolution, exp) -> str | None:
     return None
 
 
-def stale(runs_dir: Path, data: dict) -> list[str]:
+def stale(runs_dir: Path, data: dict, exp=None) -> list[str]:
     """One line per re-test whose run files changed since it was computed."""
     lines = []
     for kind in ("crossval", "scalability"):
@@ -133,6 +159,13 @@ def stale(runs_dir: Path, data: dict) -> list[str]:
     if "behaviour" in data:
         path = next(iter(data["behaviour"].values())).attrs["path"]
         lines += changed_sources(runs_dir, read_sources(path), "behaviour.h5")
+    for kind in ("robustness", "ratios"):
+        if kind in data:
+            lines += changed_sources(runs_dir, data[kind]["sources"], f"{kind}.h5")
+    if "adaptive" in data:  # its own runs; the baseline experiment's are elsewhere
+        own = run_sources(runs_dir, exp or load_experiment(runs_dir))
+        stored = {k: v for k, v in data["adaptive"]["sources"].items() if k in own}
+        lines += changed_sources(runs_dir, stored, "adaptive.h5")
     return lines
 
 
@@ -146,12 +179,14 @@ def _write_report(runs_dir: Path, exp, out: Path, formats: tuple[str, ...], echo
     if note:
         warnings.warn(f"report: {runs_dir} is {note}; every figure and report.md say so",
                       stacklevel=3)  # fmt: skip
-    notes = stale(runs_dir, data)
+    notes = stale(runs_dir, data, exp)
     for line in notes:
         warnings.warn(f"report: {line}", stacklevel=3)
     written = []
     for name, func, key in figures:
         interrupts.check()
+        if key not in data and key not in missing:  # a follow-up re-test that was not run
+            continue
         if key in missing:
             warnings.warn(f"report: {name} figure skipped ({missing[key]})", stacklevel=2)
             continue
@@ -275,6 +310,14 @@ def report_markdown(
             md_block(format_behaviour(read_summary(path))),
             "",
         ]
+    followups = {
+        "robustness": ("Robustness", lambda r: robustness.format_table(r, r["statistics"])),
+        "ratios": ("Group mix and spawn distance", ratios.format_table),
+        "adaptive": ("Adaptive controller", lambda r: adaptive.format_table(r, r["statistics"])),
+    }
+    for kind, (title, table) in followups.items():
+        if kind in data:
+            lines += [f"## {title}", "", md_block(table(data[kind])), ""]
     lines += ["## Figures", ""]
     for name, func, paths in written:
         shown = next((p for p in paths if p.suffix in (".png", ".svg")), paths[0])
@@ -291,5 +334,5 @@ def report_markdown(
     return "\n".join(lines).rstrip() + "\n"
 
 
-__all__ = ["write_report", "FIGURES", "MAP_ELITES_FIGURES", "figures_for", "load_all",
-           "md_block", "report_markdown"]  # fmt: skip
+__all__ = ["write_report", "FIGURES", "MAP_ELITES_FIGURES", "FOLLOWUP_FIGURES", "figures_for",
+           "load_all", "md_block", "report_markdown"]  # fmt: skip

@@ -158,7 +158,24 @@ def format_table(result: dict, stats: list[dict]) -> str:
     return "\n".join(lines)
 
 
+def write(path: Path, result: dict, stats: list[dict], exp, baseline, rc: AdaptiveConfig,
+          sources: dict[str, str]) -> None:  # fmt: skip
+    """`adaptive.h5`: the fitness table, seeds, statistics, both experiments and provenance."""
+    with atomic_file(path) as f:
+        f.attrs.update(schema_version=SCHEMA_VERSION, kind="adaptive", status="complete",
+                       created_time=now(), experiment_json=exp.to_json(),
+                       baseline_json=baseline.to_json(), retest_json=json.dumps(rc.to_dict()),
+                       statistics_json=json.dumps(stats), runs_json=json.dumps(result["runs"]),
+                       sources_json=json.dumps(sources, sort_keys=True),
+                       **provenance(backend_info()))  # fmt: skip
+        f.create_dataset("variant", data=result["variant"].astype("S")).make_scale()
+        f.create_dataset("distance", data=result["distance"]).make_scale("distance")
+        write_array(f, "fitness", result["fitness"], ("variant", "distance", "repetition"))
+        write_array(f, "seeds", result["seeds"], ("distance", "repetition"))
+
+
 def read(path: str | Path) -> dict:
+    """A complete adaptive.h5 as plain arrays and its JSON attributes; ValueError otherwise."""
     import h5py
 
     try:
@@ -188,17 +205,7 @@ def run_adaptive(hetero_dir: str | Path, homo_dir: str | Path, rc: AdaptiveConfi
         result = adaptive(hetero_dir, homo_dir, rc)
         stats = statistics(result)
         record_written(hetero_dir, path)
-        with atomic_file(path) as f:
-            f.attrs.update(schema_version=SCHEMA_VERSION, kind="adaptive", status="complete",
-                           created_time=now(), experiment_json=exp.to_json(),
-                           baseline_json=exp_b.to_json(), retest_json=json.dumps(rc.to_dict()),
-                           statistics_json=json.dumps(stats), runs_json=json.dumps(result["runs"]),
-                           sources_json=json.dumps(sources, sort_keys=True),
-                           **provenance(backend_info()))  # fmt: skip
-            f.create_dataset("variant", data=result["variant"].astype("S")).make_scale()
-            f.create_dataset("distance", data=result["distance"]).make_scale("distance")
-            write_array(f, "fitness", result["fitness"], ("variant", "distance", "repetition"))
-            write_array(f, "seeds", result["seeds"], ("distance", "repetition"))
+        write(path, result, stats, exp, exp_b, rc, sources)
         echo(format_table(result, stats))
         echo(f"written: {path}")
     return path

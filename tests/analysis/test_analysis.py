@@ -404,6 +404,9 @@ def test_report_cli_writes_every_figure(experiment):
     assert "| quantity | this experiment |" in md and "![efficacy](efficacy.png)" in md
     assert "## Flexibility" in md and "## Collective behaviour" in md
     assert "warning" not in proc.stderr
+    # no robustness.h5, ratios.h5 or adaptive.h5: not drawn, and not named either
+    assert sorted(p.stem for p in out.glob("*.png")) == sorted(FIGURES)
+    assert "robustness" not in md.lower() and "adaptive" not in md.lower()
     # the experiment's manifest lists every file its commands wrote, the report's too
     present = {p.relative_to(experiment).as_posix() for p in experiment.rglob("*") if p.is_file()}
     assert set(rundir.manifest(experiment)) == present

@@ -1,9 +1,10 @@
 """Figures and report of a one-arena experiment (issue 20): 10 m x 2 runs x 5 generations x 4
-candidates of 5 s, with its crossval, scalability and behaviour (with measures) re-tests, made
-in-process.
+candidates of 5 s, its crossval, scalability, behaviour (with measures) and robustness re-tests
+made in-process, and a ratios.h5 and adaptive.h5 of made-up fitness written by their modules'
+own writers (the experiment is not a two-group one; the report draws whatever files it finds).
 
-Checked as a reader would: no text of any figure outside the figure, none over another, and
-report.md well-formed Markdown.
+Checked as a reader would: no text of any figure outside the figure, `report` draws the
+follow-ups' figures whenever their files are there, and report.md is well-formed Markdown.
 """
 
 from __future__ import annotations
@@ -12,20 +13,50 @@ import os
 import re
 from pathlib import Path
 
+import numpy as np
 import pytest
 from helpers import cli
 from matplotlib.text import Text
 
 from taichi_swarm import analysis as an
 from taichi_swarm.analysis import report, style
+from taichi_swarm.analysis.figures_followups import plot_adaptive
+from taichi_swarm.analysis.figures_ratios import plot_ratios
+from taichi_swarm.analysis.figures_robustness import plot_robustness
+from taichi_swarm.study import adaptive, ratios, rundir
 from taichi_swarm.study.behaviour import record_behaviour
 from taichi_swarm.study.evolve import run_evolution
 from taichi_swarm.study.experiment import ExperimentConfig, RetestConfig
 from taichi_swarm.study.optimisers.de import DEConfig
 from taichi_swarm.study.retests import run_retest
+from taichi_swarm.study.robustness import RobustnessConfig, run_robustness
 
 ARCH = os.environ.get("TAICHI_SWARM_TEST_ARCH", "cpu")
 QUIET = lambda *a, **k: None  # noqa: E731
+FOLLOWUPS = ("robustness", "ratios", "adaptive")
+
+
+def write_followups(runs_dir: Path, reps: int = 4, seed: int = 0) -> None:
+    """ratios.h5 and adaptive.h5 of made-up fitness for runs_dir's best controller."""
+    rng = np.random.default_rng(seed)
+    exp, best = rundir.best_controllers(runs_dir)
+    arena = sorted(best)[0]
+    sources = rundir.run_sources(runs_dir, exp)
+    rundir.record_written(runs_dir, runs_dir / "ratios.h5", runs_dir / "adaptive.h5")
+    rc = ratios.RatiosConfig(repetitions=reps, ratios=(0.0, 0.5, 1.0), distances=(0.0, 1.0))
+    res = {"fitness": 0.3 + 0.1 * rng.random((1, 3, 2, reps)),
+           "seeds": np.zeros((1, 2, reps), np.uint64),
+           "group_sizes": np.array([[[0, 14], [7, 7], [14, 0]]]),
+           "controller_arena": np.array([arena]), "ratio": np.array(rc.ratios),
+           "distance": np.array(rc.distances)}  # fmt: skip
+    stats = ratios.statistics(res, {arena: 0.5})
+    ratios.write(runs_dir / "ratios.h5", res, exp, {arena: best[arena]}, rc, stats, sources)
+    ac = adaptive.AdaptiveConfig(repetitions=reps, distances=(0.0, 0.5, 1.0))
+    res = {"fitness": 0.3 + 0.1 * rng.random((4, 3, reps)),
+           "seeds": np.zeros((3, reps), np.uint64), "variant": np.array(adaptive.VARIANTS),
+           "distance": np.array(ac.distances), "arena": arena,
+           "runs": {"heterogeneous": 0, "homogeneous": 0}}  # fmt: skip
+    adaptive.write(runs_dir / "adaptive.h5", res, adaptive.statistics(res), exp, exp, ac, sources)
 
 
 @pytest.fixture(scope="module")
@@ -39,6 +70,10 @@ def one_arena(tmp_path_factory) -> Path:
         run_retest(kind, out, RetestConfig.load(kind, repetitions=4, duration=5.0), echo=QUIET)
     rc = RetestConfig.load("behaviour", repetitions=2, duration=5.0, measures=True)
     record_behaviour(out, rc, echo=QUIET)
+    rc = RobustnessConfig(repetitions=4, noise_levels=(0.0, 1.0), failure_fractions=(0.0, 0.5),
+                          switches=("none",), duration=5.0)  # fmt: skip
+    run_robustness(out, rc, echo=QUIET)
+    write_followups(out)
     return out
 
 
@@ -50,6 +85,9 @@ FIGURE_FUNCTIONS = {
     "collective_behaviour": an.plot_collective_behaviour,
     "collisions": an.plot_collisions,
     "trajectories": an.plot_trajectories,
+    "robustness": lambda d: plot_robustness(an.load_robustness(d)),
+    "ratios": lambda d: plot_ratios(an.load_ratios(d)),
+    "adaptive": lambda d: plot_adaptive(an.load_adaptive(d)),
 }
 
 
@@ -103,16 +141,20 @@ def test_a_legend_too_wide_takes_fewer_columns():
     assert all(box.x0 <= e.x0 and e.x1 <= box.x1 for _, e in drawn_texts(fig))
 
 
-def test_report_md_is_well_formed(one_arena, tmp_path):
-    """A stray "- " bullet and a caption after its table (issue 20): report.md now puts every
-    caption above its table and every note in a list below it."""
+def test_report_draws_the_followup_figures(one_arena, tmp_path):
+    """`report` draws robustness, ratios and adaptive whenever their files are there, lists
+    them in report.md with their tables; without the files, it says nothing of them."""
     out = tmp_path / "report"
     proc = cli("report", str(one_arena), "--out", str(out), "--formats", "png")
     assert proc.returncode == 0, proc.stderr
     assert "warning" not in proc.stderr
     md = (out / "report.md").read_text()
-    for name in FIGURE_FUNCTIONS:
+    for name in (*FIGURE_FUNCTIONS, *FOLLOWUPS):
         assert (out / f"{name}.png").read_bytes().startswith(b"\x89PNG"), name
+    for name in FOLLOWUPS:
+        assert f"![{name}]({name}.png)" in md and f"### {name}" in md
+    assert "## Robustness" in md and "## Group mix and spawn distance" in md
+    assert "## Adaptive controller" in md
     # one arena: no ranking of arenas to agree or disagree with the study's
     assert re.search(r"\| ranking of the arenas by final best fitness \| 10 m \| .* \| — \|", md)
     well_formed(md)
