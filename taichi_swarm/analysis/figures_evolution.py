@@ -25,6 +25,8 @@ from .style import (
     arena_colour,
     arena_label,
     field_extent,
+    integer_ticks,
+    legend,
     new_figure,
     styled,
 )
@@ -97,7 +99,7 @@ def plot_landscape(source, seed: int = 3) -> Figure:
         Line2D([], [], ls="none", marker="o", ms=3, color="black", label="its robots"),
         Line2D([], [], ls="none", marker="+", ms=7, color="black", label="arena centre"),
     ]
-    fig.legend(handles=handles, loc="outside lower center", ncol=4, fontsize=7.5)
+    legend(fig, handles=handles, loc="outside lower center", ncol=4, fontsize=7.5)
     fig.colorbar(im, ax=list(axes), shrink=0.85, pad=0.02, label="field value G (0–255)")
     return fig
 
@@ -158,6 +160,7 @@ def plot_efficacy(source, show_study: bool = True) -> Figure:
                 label="paper's text, final" if i == 0 else None,
             )
     ax.set_xlabel("generation")
+    integer_ticks(ax.xaxis)
     ax.set_ylabel("best fitness so far F (0–1)")
     ax.set_xlim(g[0], max(g[-1], 1))
     setting = f", {evo.attrs['duration']:g} s evaluations" if "duration" in evo.attrs else ""

@@ -11,7 +11,7 @@ from matplotlib.figure import Figure
 
 from ..study.stats import describe, mann_whitney
 from .loaders import load_evolution
-from .style import new_figure, styled
+from .style import integer_ticks, new_figure, styled
 
 COLOURS = ("#1b6ca8", "#d1495b", "#3a9d5d", "#edae49", "#66462c")
 
@@ -70,6 +70,7 @@ def plot_compare(sources: dict[str, str | Path], title: str = "") -> Figure:
         t = mann_whitney(final_values(sources[labels[0]]), final_values(sources[labels[1]]))
         ax.plot([], [], " ", label=f"final: Mann–Whitney p = {t['p_value']:.3g}")
     ax.set_xlabel("generation")
+    integer_ticks(ax.xaxis)
     ax.set_ylabel("best fitness so far (0–1)")
     ax.set_title(title or "Best fitness so far, mean ± sd over runs")
     ax.grid(alpha=0.25, lw=0.5)
@@ -79,9 +80,14 @@ def plot_compare(sources: dict[str, str | Path], title: str = "") -> Figure:
 
 @styled
 def plot_adaptive(result: dict) -> Figure:
-    """The adaptive re-test (`study.adaptive.read`): fitness against the spawn distance fraction,
-    one line per controller variant, mean ± sd over the shared held-out spawns."""
-    fig = new_figure(4.6, 3.0)
+    """The adaptive re-test: fitness (0-1) against the spawn distance fraction s (1: where
+    evolution spawned), one line per controller (solid: the fixed homogeneous and
+    heterogeneous ones; dashed: the adaptive one with the simulation's and the robots' field
+    bands), mean ± sd over the held-out spawns they share (points offset a little in s).
+
+    `result`: `study.adaptive.read` output.
+    """
+    fig = new_figure(5.8, 3.0)
     ax = fig.subplots()
     fit, s = np.asarray(result["fitness"]), np.asarray(result["distance"])
     for v, (name, col) in enumerate(zip(result["variant"], COLOURS, strict=False)):
@@ -92,5 +98,5 @@ def plot_adaptive(result: dict) -> Figure:
     ax.set_ylabel("fitness (mean ± sd)")
     ax.set_title("Adaptive controller against the fixed ones")
     ax.grid(alpha=0.25, lw=0.5)
-    ax.legend(fontsize=7)
+    fig.legend(fontsize=7, loc="outside right upper")  # beside the axes: over no error bar
     return fig

@@ -18,7 +18,7 @@ import xarray as xr
 
 from ..study.stats import mann_whitney
 from . import study_numbers as study
-from .figures_behaviour import order_peaks, smoothing
+from .figures_behaviour import PEAK_PROMINENCE, PEAK_RELATIVE, order_peaks, smoothing
 from .figures_evolution import final_best
 from .style import moving_average
 
@@ -65,6 +65,7 @@ def evolution_rows(evo: xr.Dataset | None) -> list[tuple[str, str, str, str]]:
     tests = "; ".join(f"{a:g} vs {b:g} m p = {p:.2g}" for (a, b), p in pvals.items())
     cell = " > ".join(f"{a:g} m" for a in order) + (f" (Mann–Whitney {tests})" if tests else "")
     ok = order == sorted(finals) and bool(pvals) and all(p < 0.05 for p in pvals.values())
+    ok = ok if len(finals) > 1 else None  # one arena: no ranking to compare
     rows.append(
         ("ranking of the arenas by final best fitness", cell, study.FINDINGS["order"], _verdict(ok))
     )
@@ -164,9 +165,12 @@ def behaviour_rows(beh: dict[float, xr.Dataset] | None) -> list[tuple[str, str, 
     return [
         (
             "order peaks at which f_t is rising",
-            f"{rising} of {n_peaks} peaks ({100 * rising / max(n_peaks, 1):.0f} %)",
+            f"{rising} of {n_peaks} peaks ({100 * rising / n_peaks:.0f} %)"
+            if n_peaks
+            else f"no peak of order stands out (prominence < {PEAK_PROMINENCE:g}, or "
+            f"{PEAK_RELATIVE:g} of the curve's range)",
             study.FINDINGS["peaks"],
-            _verdict(rising > n_peaks / 2),
+            _verdict(rising > n_peaks / 2 if n_peaks else None),
         ),
         (
             f"collisions (pairs/period), first {START_FRACTION:.0%} vs rest",

@@ -227,6 +227,10 @@ def test_efficacy():
     # Once the runs reach the study's 100 generations, the paper text's final mean ± sd too.
     fig = an.plot_efficacy(evolution_ds(gens=100))
     assert len(fig.axes[0].containers) == 3
+    # generations are whole numbers: no tick at 0.5 on 5 generations
+    (ax,) = an.plot_efficacy(evolution_ds(gens=5), show_study=False).axes
+    ticks = [t for t in ax.get_xticks() if ax.get_xlim()[0] <= t <= ax.get_xlim()[1]]
+    assert ticks and all(float(t).is_integer() for t in ticks)
 
 
 def test_flexibility_boxes_means_and_marks():
@@ -254,6 +258,33 @@ def test_flexibility_uses_the_files_p_values():
     assert [t.get_text() for t in fig.axes[0].texts] == ["**"]
 
 
+def test_marks_are_the_tables_p_values():
+    """The brackets mark exactly the rows the re-test file stores and its table prints (one
+    reader, `retests.comparisons`): here p = 0.033 for N = 10 (the experiment's own N, not 14)
+    against N = 5, although the made-up data would give ns."""
+    from taichi_swarm.study import retests
+    from taichi_swarm.study.stats import significance_mark
+
+    ds = retest_ds("n_robots", [5, 10, 50], np.zeros((1, 3)))
+    stats = [{"controller_arena": 10.0, "own": 10, "other": 5, "p_value": 0.033,
+              "rank_biserial": 0.4},
+             {"controller_arena": 10.0, "own": 10, "other": 50, "p_value": 0.4,
+              "rank_biserial": 0.1}]  # fmt: skip
+    ds.attrs["statistics"] = stats
+    fig = an.plot_scalability(ds)
+    assert sorted(t.get_text() for t in fig.axes[0].texts) == ["*", "ns"]
+    table = {"fitness": ds.fitness.values, "controller_arena": ds.controller_arena.values,
+             "n_robots": ds.n_robots.values}  # fmt: skip
+    printed = retests.format_table("scalability", table, stats)
+    assert "N=10 vs N=5: Mann-Whitney U p = 0.033" in printed
+    # without stored rows the figure computes them as the file would (own N 14 here)
+    del ds.attrs["statistics"]
+    ds = ds.assign_coords(n_robots=[5, 14, 50])
+    marks = [t.get_text() for t in an.plot_scalability(ds).axes[0].texts]
+    rows = retests.statistics("scalability", {**table, "n_robots": np.array([5, 14, 50])}, 14)
+    assert sorted(marks) == sorted(significance_mark(r["p_value"]) for r in rows)
+
+
 def test_scalability_violins_points_and_means():
     shift = np.array([[0.0, 0.1, -0.05], [0.0, 0.0, 0.0]])
     ds = retest_ds("n_robots", [5, 14, 50], shift, reps=8)
@@ -278,6 +309,24 @@ def test_order_peaks_finds_the_five_highest():
     heights = [0.5, 0.9, 0.6, 0.8, 0.7, 0.95, 0.3]
     x = sum(h * np.exp(-(((t - 70 - 140 * k) / 8.0) ** 2)) for k, h in enumerate(heights))
     assert list(order_peaks(x, window=5)) == [210, 350, 490, 630, 770]  # the 5 highest, in order
+
+
+def test_order_peaks_marks_none_on_a_flat_curve():
+    """Φ between 0.43 and 0.45 (issue 20): wiggles are no peaks of order; a peak must stand
+    out by 0.05 in Φ, and by a fifth of the curve's range."""
+    t = np.arange(600)
+    flat = 0.44 + 0.01 * np.sin(t / 7.0)
+    assert len(order_peaks(flat, window=5)) == 0
+    # small bumps on a curve of large swings are not marked, its big peaks are
+    swings = 0.1 + 0.8 * np.exp(-(((t - 300) / 20.0) ** 2)) + 0.06 * np.sin(t / 5.0) ** 8
+    assert list(order_peaks(swings, window=5)) == [int(np.argmax(swings))]
+    fig = an.plot_collective_behaviour({10.0: behaviour_ds(10.0).assign(
+        order=(("repetition", "time"), np.tile(flat.astype(np.float32), (2, 1))))})  # fmt: skip
+    (series,) = [ax for ax in fig.axes if ax.get_ylabel().startswith("Φ")]
+    assert len(series.lines) == 3 and not series.texts  # no peak marker, no number
+    assert "no peak of Φ stands out" in series.get_title(loc="left")
+    snaps = [ax for ax in fig.axes if any(isinstance(c, Quiver) for c in ax.collections)]
+    assert len(snaps) == 5 and snaps[0].get_title().startswith("t = 0.0 s")
 
 
 def test_collective_behaviour_peaks_and_snapshots():
@@ -355,6 +404,9 @@ def test_report_cli_writes_every_figure(experiment):
     assert "| quantity | this experiment |" in md and "![efficacy](efficacy.png)" in md
     assert "## Flexibility" in md and "## Collective behaviour" in md
     assert "warning" not in proc.stderr
+    # no robustness.h5, ratios.h5 or adaptive.h5: not drawn, and not named either
+    assert sorted(p.stem for p in out.glob("*.png")) == sorted(FIGURES)
+    assert "robustness" not in md.lower() and "adaptive" not in md.lower()
     # the experiment's manifest lists every file its commands wrote, the report's too
     present = {p.relative_to(experiment).as_posix() for p in experiment.rglob("*") if p.is_file()}
     assert set(rundir.manifest(experiment)) == present
