@@ -4,8 +4,9 @@ calls (about 10-15 % of a rollout's time on the CPU for the controller alone, an
 condition for `kernels_lanes`' loops over robots to become SIMD code).
 
 Accuracy (tests/test_fastmath.py): for |x| <= 20, where the controller's arguments live, about
-two float32 ulps (error below 2.5e-7 max(1, value)); relative errors grow to ~4e-6 at |x| = 87
-because Taichi's fast_math folds the two-constant range reduction, on values below 1e-8.
+two float32 ulps (error below 2.5e-7 max(1, value)); with Taichi's fast-math on (no longer the
+default) relative errors grow to ~4e-6 at |x| = 87, because it folds the two-constant range
+reduction, on values below 1e-8.
 Unlike log(1 + exp(-|x|)) in float32, `softplus` keeps its relative accuracy for very
 negative x.
 """
@@ -72,8 +73,8 @@ PIO2_LO = 7.54978995489188216e-8
 def sincos(x):
     """(sin x, cos x): x = j pi/2 + r, |r| <= pi/4, minimax polynomials on r (Cephes sinf /
     cosf), the quadrant j applied by selects so that loops over robots vectorise (a libm call
-    per lane does not). Error <= 1.2e-7 for the |x| <= 4 of headings; fast_math folds the
-    reduction's constants, so it grows with |x| (1.4e-6 at |x| = 30)."""
+    per lane does not). Error <= 1.2e-7 for the |x| <= 4 of headings; with fast-math on, the
+    reduction's constants are folded, so it grows with |x| (1.4e-6 at |x| = 30)."""
     j = ti.round(x * 0.6366197723675814)
     r = ((x - j * PIO2_HI) - j * PIO2_MID) - j * PIO2_LO
     z = r * r

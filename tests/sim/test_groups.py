@@ -37,23 +37,17 @@ def controllers(cfg, seed=2):
 
 @pytest.mark.parametrize("groups", [(7, 7), (0, 14), (14, 0)])
 def test_groups_with_one_controller_are_the_homogeneous_swarm(groups):
-    """Bit for bit in the lanes kernel. The general kernel (and `observe`, which serves
-    `actions`) picks each robot's weights at run time, and Taichi's fast-math rounds the same
-    controller differently in that context: there they agree to float32 rounding (with
-    fast_math off they are bit-identical too; docs/model.md)."""
+    """Bit for bit in both kernels and in `actions` (the general kernel and `observe` pick
+    each robot's weights at run time; with fast-math on, the default before it was turned off,
+    that context rounded the same controller differently; docs/model.md)."""
     base = ts.SimConfig(n_robots=N)
     het = base.replace(groups=groups)
     g, w = controllers(base)
     for kernel in ("lanes", "general"):
         (a, pa, ha, act_a) = run(base, g, w, kernel)
         (b, pb, hb, act_b) = run(het, np.tile(g, 2), np.stack([w, w], 1), kernel)
-        np.testing.assert_allclose(act_a, act_b, rtol=0, atol=1e-6)
-        if kernel == "lanes":
-            for x, y in ((a.fitness, b.fitness), (pa, pb), (ha, hb)):
-                assert np.array_equal(x, y)
-        else:
-            np.testing.assert_allclose(pa, pb, rtol=0, atol=1e-5)
-            np.testing.assert_allclose(a.fitness, b.fitness, rtol=0, atol=1e-6)
+        for x, y in ((a.fitness, b.fitness), (pa, pb), (ha, hb), (act_a, act_b)):
+            assert np.array_equal(x, y), kernel
 
 
 def test_an_empty_group_leaves_the_other_group_alone():
