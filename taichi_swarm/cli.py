@@ -159,7 +159,10 @@ def cmd_bench(args: argparse.Namespace) -> int:
                 model = (exp.name, {k: v for k, v in exp.sim.items() if k != "duration"})
             res = run_fastmath(args.fastmath_rounds, args.fastmath_swarms, model=model,
                                cpu_threads=args.cpu_threads, duration=args.duration)  # fmt: skip
-            payload["fastmath"] = dataclasses.asdict(res) | {"ratio": res.ratio}
+            payload["fastmath"] = dataclasses.asdict(res) | {
+                "ratio": res.ratio,
+                "cpu_ratio": res.cpu_ratio,
+            }
     if "agreement" in suites:
         if arch == "cpu":
             print("agreement: skipped (it compares --arch with cpu; give a GPU --arch)")

@@ -23,8 +23,10 @@ class FastMathResult:
     n_swarms: int
     n_robots: int
     model: str
-    on: list[float] = field(default_factory=list)  # evals/s per timing, fast-math on
+    on: list[float] = field(default_factory=list)  # evals/s per timing (wall), fast-math on
     off: list[float] = field(default_factory=list)  # and off
+    on_cpu: list[float] = field(default_factory=list)  # evals per CPU-second of the process
+    off_cpu: list[float] = field(default_factory=list)
     max_fitness_difference: float = 0.0  # over the swarms, on against off
 
     @property
@@ -32,13 +34,19 @@ class FastMathResult:
         """Median rate with fast-math off over the median with it on (1 = no cost)."""
         return float(np.median(self.off) / np.median(self.on))
 
+    @property
+    def cpu_ratio(self) -> float:
+        """The same in evaluations per CPU-second (less sensitive to other work)."""
+        return float(np.median(self.off_cpu) / np.median(self.on_cpu))
+
 
 def _time_one(fast_math: bool, S: int, N: int, model: tuple[str, dict], cpu_threads,
-              duration: float) -> tuple[float, list[float]]:  # fmt: skip
+              duration: float) -> tuple[float, float, list[float]]:  # fmt: skip
     backend.init("cpu", cpu_threads=cpu_threads, fast_math=fast_math)
     keep: dict = {}
     row = bench_case(S, N, duration=duration, ref_duration=None, model=model, keep=keep)
-    return row.taichi_evals_per_s, keep["output"].fitness.tolist()
+    per_cpu = S * duration / PAPER_DURATION / keep["cpu_seconds"]
+    return row.taichi_evals_per_s, per_cpu, keep["output"].fitness.tolist()
 
 
 def run_fastmath(rounds: int = 3, S: int = 1500, N: int = 14, model=("kinematic", {}),
@@ -49,16 +57,18 @@ def run_fastmath(rounds: int = 3, S: int = 1500, N: int = 14, model=("kinematic"
     fitness = {}
     for r in range(rounds):
         for fm in (True, False) if r % 2 == 0 else (False, True):
-            rate, fit = backend.in_fresh_process(_time_one, fm, S, N, model, cpu_threads,
-                                                 duration)  # fmt: skip
+            rate, per_cpu, fit = backend.in_fresh_process(_time_one, fm, S, N, model,
+                                                          cpu_threads, duration)  # fmt: skip
             (result.on if fm else result.off).append(rate)
+            (result.on_cpu if fm else result.off_cpu).append(per_cpu)
             fitness[fm] = np.asarray(fit)
-            progress(f"fast-math {'on ' if fm else 'off'} round {r + 1}: {rate:8.1f} evals/s")
+            progress(f"fast-math {'on ' if fm else 'off'} round {r + 1}: {rate:8.1f} evals/s, "
+                     f"{per_cpu:8.1f} per CPU-second")  # fmt: skip
     result.max_fitness_difference = float(np.max(np.abs(fitness[True] - fitness[False])))
     progress(
         f"fast-math ({model[0]}, S = {S}, N = {N}): median {np.median(result.on):.1f} evals/s "
         f"on, {np.median(result.off):.1f} off: off runs at {result.ratio:.1%} of on's speed "
-        f"(cost {1 - result.ratio:+.1%}); fitness on against off differs by at most "
-        f"{result.max_fitness_difference:.2g}"
+        f"(a cost of {1 - result.ratio:.1%}); per CPU-second {result.cpu_ratio:.1%}; fitness "
+        f"on against off differs by at most {result.max_fitness_difference:.2g}"
     )
     return result

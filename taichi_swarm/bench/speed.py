@@ -85,13 +85,18 @@ def fastest(run, prepare=lambda: None) -> tuple[float, int]:
 
 def fastest_run(sim: Simulator, pos, head, steps: int | None = None,
                 keep: dict | None = None) -> tuple[float, int]:  # fmt: skip
-    """`fastest` of `sim.run(steps)`, each from (pos, head); keep["output"]: the last
-    RunOutput, where a dict is given."""
+    """`fastest` of `sim.run(steps)`, each from (pos, head); where a dict `keep` is given,
+    keep["output"] is the last RunOutput and keep["cpu_seconds"] the least CPU time of the
+    process (all its threads) over the calls, which a machine shared with other work inflates
+    less than the wall time."""
 
     def run() -> None:
+        cpu = time.process_time()
         out = sim.run(steps=steps)
         if keep is not None:
+            cpu = time.process_time() - cpu
             keep["output"] = out
+            keep["cpu_seconds"] = min(cpu, keep.get("cpu_seconds", cpu))
 
     return fastest(run, lambda: sim.set_state(pos, head))
 
