@@ -20,6 +20,11 @@ FIXTURES = Path(__file__).parent / "fixtures"
 
 
 def pytest_configure(config):
+    # the command line in a subprocess imports this checkout's package wherever it runs (a test
+    # may run it in a temporary folder; the editable install may point to another checkout)
+    root = str(Path(__file__).resolve().parents[1])
+    os.environ["PYTHONPATH"] = os.pathsep.join(
+        p for p in (root, os.environ.get("PYTHONPATH")) if p)  # fmt: skip
     ts.init(arch=ARCH)
 
 
