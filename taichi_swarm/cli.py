@@ -420,10 +420,11 @@ def cmd_animate(args: argparse.Namespace) -> int:
         from .analysis.animation import animate
         from .analysis.loaders import behaviour_arenas
 
+    from .config import check_file
+
     src = Path(args.behaviour)
-    if not (src.is_file() or (src / "behaviour.h5").is_file()):
-        raise ValueError(f"BEHAVIOUR_H5: no such file {str(src)!r} (written by "
-                         "`taichi-swarm behaviour`)")  # fmt: skip
+    check_file("BEHAVIOUR_H5", src / "behaviour.h5" if src.is_dir() else src,
+               " (written by `taichi-swarm behaviour`)")  # fmt: skip
     arena = args.arena if args.arena is not None else behaviour_arenas(src)[0]
     out = Path(args.out) if args.out else Path(f"swarm_arena{arena:g}.gif")
     animate(src, arena, out, repetition=args.repetition, fps=args.fps, every=args.every,

@@ -12,6 +12,8 @@ import dataclasses
 import json
 import math
 import numbers
+import os
+import stat
 import tomllib
 import warnings
 from dataclasses import dataclass
@@ -577,11 +579,42 @@ def check_keys(data: Any, known: set[str], where: str) -> None:
         )
 
 
+FILE_KINDS = ((stat.S_ISDIR, "a directory"), (stat.S_ISFIFO, "a FIFO"),
+              (stat.S_ISCHR, "a character device"), (stat.S_ISBLK, "a block device"),
+              (stat.S_ISSOCK, "a socket"))  # fmt: skip
+
+
+def file_kind(path: str | Path) -> str | None:
+    """None where `path` is a regular file (symlinks followed); else what stands there, in words:
+    "missing", "a directory", "a FIFO", "a character device", ... . Every reader of a file asks
+    this before it opens it: opening a FIFO blocks until something writes into it, and a device
+    such as /dev/zero never ends."""
+    try:
+        mode = os.stat(path).st_mode
+    except (FileNotFoundError, NotADirectoryError):
+        return "missing"
+    except OSError as exc:
+        return f"unreadable ({(exc.strerror or str(exc)).lower()})"
+    if stat.S_ISREG(mode):
+        return None
+    return next((what for test, what in FILE_KINDS if test(mode)), "not a regular file")
+
+
+def check_file(name: str, path: str | Path, hint: str = "") -> Path:
+    """`path` as a Path if it is a regular file; else a FieldError naming `name`: "name: no such
+    file 'x'" or "name: 'x' is a FIFO, not a regular file" (then `hint`, e.g. what writes it)."""
+    kind = file_kind(path)
+    if kind == "missing":
+        raise FieldError(name, f"no such file {str(path)!r}{hint}")
+    if kind is not None:
+        tail = "" if kind.startswith("unreadable") else ", not a regular file"
+        raise FieldError(name, f"{str(path)!r} is {kind}{tail}{hint}")
+    return Path(path)
+
+
 def load_toml(path: str | Path) -> dict[str, Any]:
-    """Read a TOML file with one-line errors for a missing or malformed file."""
-    path = Path(path)
-    if not path.is_file():
-        raise ValueError(f"config: no such file {str(path)!r}")
+    """Read a TOML file with one-line errors for a missing, malformed or special file."""
+    path = check_file("config", path)
     try:
         with path.open("rb") as fh:
             data = tomllib.load(fh)
@@ -605,5 +638,6 @@ __all__ = [
     "GENOME_SIZE", "STUDY_DURATION", "FieldError", "fail", "is_int", "is_number", "check_int",
     "check_positive", "check_non_negative", "check_bool", "check_choice", "MAX_ROBOTS",
     "SensorNoise", "RobotFailures", "NOISE_PROFILES", "DROPOUT", "FAILURE_MODES",
+    "file_kind", "check_file",
     "MAX_GROUPS", "GROUP_POLICIES", "ADAPTIVE_THRESHOLDS", "ADAPTIVE_TABLES", "MAX_BANDS",
 ]  # fmt: skip

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import errno
 import os
 import platform
@@ -24,6 +25,43 @@ def cli(*args: str, cwd: Path | None = None) -> subprocess.CompletedProcess:
         [sys.executable, "-m", "taichi_swarm.cli", *args],
         capture_output=True, text=True, timeout=300, cwd=cwd, env=env,
     )  # fmt: skip
+
+
+# A writer that lets go of a reader stuck on a FIFO, in its own process (h5py blocks in open()
+# holding the GIL, so no thread of the stuck process could).
+_RELEASE = """
+import os, sys, time
+path, seconds = sys.argv[1], float(sys.argv[2])
+time.sleep(seconds)
+while True:
+    try:
+        fd = os.open(path, os.O_WRONLY | os.O_NONBLOCK)  # ENXIO while nobody reads
+    except OSError:
+        time.sleep(0.05)
+        continue
+    os.close(fd)
+    print("released", flush=True)
+    time.sleep(seconds)
+"""
+
+
+@contextlib.contextmanager
+def fifo(path: Path, seconds: float = 20.0):
+    """A FIFO at `path` (whatever stood there removed) for the block. Opening it to read blocks
+    until a writer comes, as h5py's open would: should a reader still wait after `seconds`, a
+    writer process opens and closes it, so that the test fails instead of hanging; the yielded
+    dict's "blocked" says (after the block) whether that happened."""
+    path = Path(path)
+    path.unlink(missing_ok=True)
+    os.mkfifo(path)
+    state = {"blocked": False}
+    proc = subprocess.Popen([sys.executable, "-c", _RELEASE, str(path), str(seconds)],
+                            stdout=subprocess.PIPE, text=True)  # fmt: skip
+    try:
+        yield state
+    finally:
+        proc.kill()
+        state["blocked"] = "released" in proc.communicate()[0]
 
 
 def marked_outputs(script: str, args: list, mark: str) -> list[str]:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -84,6 +85,25 @@ def test_load_toml_errors(tmp_path):
     good = tmp_path / "good.toml"
     good.write_text("[sim]\nn_robots = 5\n")
     assert SimConfig.from_toml(good, table="sim").n_robots == 5
+
+
+def test_something_else_than_a_file_is_named_not_opened(tmp_path):
+    """A directory, a device or a FIFO given as a TOML file: what it is, not "no such file" (and
+    a FIFO is never opened: that would block until something writes into it)."""
+    from helpers import fifo
+
+    with pytest.raises(ValueError, match=f"^config: '{tmp_path}' is a directory, not a regular "
+                       "file$"):  # fmt: skip
+        config.load_toml(tmp_path)
+    with pytest.raises(ValueError, match="^config: '/dev/zero' is a character device, not a "
+                       "regular file$"):  # fmt: skip
+        config.load_toml("/dev/zero")
+    with fifo(tmp_path / "pipe.toml") as state:
+        with pytest.raises(ValueError, match="pipe.toml' is a FIFO, not a regular file$"):
+            config.load_toml(tmp_path / "pipe.toml")
+    assert not state["blocked"]
+    assert config.file_kind(tmp_path / "none") == "missing"
+    assert config.check_file("x", __file__) == Path(__file__)
 
 
 def test_a_binary_file_is_named_not_decoded(tmp_path):

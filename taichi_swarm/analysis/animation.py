@@ -15,7 +15,7 @@ from matplotlib.animation import FFMpegWriter, PillowWriter
 from matplotlib.collections import LineCollection
 from matplotlib.patches import Rectangle
 
-from ..config import fail, is_int, is_number
+from ..config import check_file, fail, is_int, is_number
 from ..study import fsio, interrupts
 from .figures_behaviour import (
     _towards_centre,
@@ -59,10 +59,7 @@ class _GifWriter(PillowWriter):
 def _check(path: Path, out: Path, repetition: int, fps: float, every: int, trail: float):
     if path.is_dir():
         path = path / "behaviour.h5"
-    if not path.is_file():
-        raise ValueError(
-            f"BEHAVIOUR_H5: no such file {str(path)!r} (written by `taichi-swarm behaviour`)"
-        )
+    check_file("BEHAVIOUR_H5", path, " (written by `taichi-swarm behaviour`)")
     if out.suffix.lower() not in FORMATS:
         raise ValueError(f"--out: expected a .gif or .mp4 file, got {str(out)!r}")
     if out.suffix.lower() == ".mp4" and shutil.which("ffmpeg") is None:

@@ -27,6 +27,7 @@ import xarray as xr
 from ..config import SimConfig
 from ..sim.landscapes import field_grid
 from ..study import runlog
+from ..study.fsio import check_regular
 from ..study.rundir import (
     RETEST_AXIS,
     load_experiment,
@@ -49,7 +50,7 @@ def experiment_dir(path: str | Path, option: str = "RUNS_DIR") -> Path:
 
 def _file(src: str | Path, name: str, option: str) -> Path:
     src = Path(src)
-    path = src / name if src.is_dir() else src
+    path = check_regular(src / name if src.is_dir() else src)  # a FIFO: named, not opened
     if not path.is_file():
         raise MissingData(f"{option}: no {name} at {str(path)!r}")
     return path
@@ -187,7 +188,7 @@ def behaviour_arenas(src: str | Path) -> list[float]:
 
 def _open_behaviour(path: Path) -> h5py.File:
     try:
-        f = h5py.File(path, "r")
+        f = h5py.File(check_regular(path), "r")
     except OSError as exc:
         raise ValueError(f"behaviour: {path} is unreadable ({exc})") from None
     if f.attrs.get("kind") != "behaviour":

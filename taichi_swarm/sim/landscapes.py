@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..config import SimConfig
+from ..config import SimConfig, check_file
 
 
 def cell_centres(cfg: SimConfig) -> np.ndarray:
@@ -35,8 +35,7 @@ def load_map(path: str | Path) -> np.ndarray:
     """
     path = Path(path)
     suffix = path.suffix.lower()
-    if not path.is_file():
-        raise ValueError(f"map_file: no such file {str(path)!r} (a .npy or grayscale .png)")
+    check_file("map_file", path, " (a .npy or grayscale .png)")
     if suffix == ".npy":
         try:
             data = np.load(path, allow_pickle=False)

@@ -22,7 +22,7 @@ from ..backend import backend_info
 from ..sim.limits import check_fits
 from ..sim.measures import SWARM as MEASURE_TRACES
 from ..sim.seeds import arena_millimetres, retest_seeds
-from . import interrupts
+from . import fsio, interrupts
 from .experiment import RetestConfig
 from .h5io import atomic_file, now, provenance, scale, write_array
 from .retests import SCHEMA_VERSION
@@ -181,7 +181,7 @@ def record_arena(cfg, ctl, seeds: np.ndarray, measures: bool = False) -> dict:
 def read_sources(path: str | Path) -> dict[str, str] | None:
     """The run-file hashes a behaviour.h5 recorded (`rundir.run_sources`; None if none)."""
     try:
-        with h5py.File(path, "r") as f:
+        with h5py.File(fsio.check_regular(path), "r") as f:
             sources = f.attrs.get("sources_json")
     except OSError as exc:
         raise ValueError(f"{path}: unreadable ({exc})") from None
@@ -192,7 +192,7 @@ def read_summary(path: str | Path) -> dict:
     """Per arena: fitness, mean order, mean collisions and the time of the highest order."""
 
     try:
-        with h5py.File(path, "r") as f:
+        with h5py.File(fsio.check_regular(path), "r") as f:
             if f.attrs.get("kind") != "behaviour":
                 raise ValueError(f"{path}: not a behaviour recording")
             out = {}

@@ -31,7 +31,7 @@ from typing import Any
 import h5py
 import numpy as np
 
-from ..config import SimConfig, check_int, check_keys, fail, is_number, load_toml
+from ..config import SimConfig, check_file, check_int, check_keys, fail, is_number, load_toml
 from ..sim.seeds import arena_millimetres
 from .fsio import write_atomic
 
@@ -70,9 +70,7 @@ class LoggedRuns:
 def load_logged(path: str | Path) -> dict[float, LoggedRuns]:
     """Read a study file (groups arena<L> with genomes, genome_fitness, reservoir and the root
     attributes runs and generations_with_genomes, as `study_evolution.h5`); one-line errors."""
-    path = Path(path)
-    if not path.is_file():
-        raise ValueError(f"STUDY_H5: no such file {str(path)!r}")
+    path = check_file("STUDY_H5", path)
     try:
         with h5py.File(path, "r") as f:
             runs = np.asarray(f.attrs["runs"], dtype=np.int64)

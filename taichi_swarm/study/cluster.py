@@ -414,17 +414,10 @@ def split(exp: ExperimentConfig, workers: int) -> list[tuple[float, int, int]]:
 
 def _held(out_dir: Path, exp: ExperimentConfig, unit: tuple[float, int, int]) -> int:
     """Generations the unit's runs all hold now (attributes only, no HDF5 file locks)."""
-    import h5py
+    from .runlog import held_generations
 
     arena, a, b = unit
-    held = []
-    for path in run_paths(out_dir, exp, arena)[a:b]:
-        try:
-            with h5py.File(path, "r", locking=False) as f:
-                held.append(int(f.attrs.get("generations_complete", 0)))
-        except (OSError, ValueError, TypeError):
-            held.append(0)
-    return min(held)
+    return min(held_generations(p) for p in run_paths(out_dir, exp, arena)[a:b])
 
 
 def evolve(exp: ExperimentConfig, out_dir: str | Path, spec: ClusterSpec, resume: bool = False,

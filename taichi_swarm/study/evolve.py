@@ -18,7 +18,6 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-import h5py
 import numpy as np
 
 from .. import backend
@@ -347,14 +346,7 @@ def saved_generations(out_dir: str | Path, exp: ExperimentConfig) -> tuple[int, 
     out_dir = Path(out_dir)
     if not (out_dir / "experiment.json").is_file():
         return None
-    held = []
-    for arena in exp.arenas:
-        for path in run_paths(out_dir, exp, arena):
-            try:
-                with h5py.File(path, "r", locking=False) as f:
-                    held.append(int(f.attrs.get("generations_complete", 0)))
-            except (OSError, ValueError, TypeError):
-                held.append(0)
+    held = [runlog.held_generations(p) for a in exp.arenas for p in run_paths(out_dir, exp, a)]
     return min(held), max(held)
 
 

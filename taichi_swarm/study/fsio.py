@@ -18,7 +18,7 @@ import re
 from collections.abc import Callable
 from pathlib import Path
 
-from ..config import FieldError
+from ..config import FieldError, file_kind
 from . import interrupts
 
 REASONS = {
@@ -186,7 +186,18 @@ def write_atomic(path: str | Path, data: bytes | str | Callable[[], bytes]) -> P
     return path
 
 
+def check_regular(path: str | Path) -> Path:
+    """`path`, unless something other than a regular file stands there: then a PathError
+    "not a regular file (a FIFO)", before anything opens it (opening a FIFO blocks until a
+    writer comes, reading /dev/zero never ends). A missing file passes: its reader says so."""
+    kind = file_kind(path)
+    if kind not in (None, "missing") and not kind.startswith("unreadable"):
+        raise PathError(path, f"not a regular file ({kind})")
+    return Path(path)
+
+
 def read_bytes(path: str | Path) -> bytes:
+    check_regular(path)
     try:
         return Path(path).read_bytes()
     except OSError as exc:

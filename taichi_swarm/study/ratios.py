@@ -30,6 +30,7 @@ from ..sim.limits import check_fits
 from ..sim.seeds import arena_millimetres, retest_seeds
 from . import interrupts
 from .experiment import ExperimentConfig, check_scope, table_values
+from .fsio import check_regular
 from .h5io import atomic_file, now, provenance, write_array
 from .rundir import (
     Controller,
@@ -216,7 +217,7 @@ def read(path: str | Path) -> dict:
     import h5py
 
     try:
-        with h5py.File(path, "r") as f:
+        with h5py.File(check_regular(path), "r") as f:
             if f.attrs.get("kind") != "ratios" or f.attrs.get("status") != "complete":
                 raise ValueError(f"ratios: {path} is not a complete ratios re-test file")
             out = {k: f[k][()] for k in ("fitness", "controller_arena", "ratio", "distance",

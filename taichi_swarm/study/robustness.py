@@ -45,6 +45,7 @@ from ..sim.limits import check_fits
 from ..sim.seeds import arena_millimetres, retest_seeds
 from . import interrupts
 from .experiment import check_scope, table_values
+from .fsio import check_regular
 from .h5io import atomic_file, now, provenance, write_array
 from .rundir import best_controllers, changed_sources, record_written, run_sources, writer_lock
 from .stats import describe, mann_whitney
@@ -263,7 +264,7 @@ def read(path: str | Path) -> dict:
     import h5py
 
     try:
-        with h5py.File(path, "r") as f:
+        with h5py.File(check_regular(path), "r") as f:
             if f.attrs.get("kind") != "robustness" or f.attrs.get("status") != "complete":
                 raise ValueError(f"robustness: {path} is not a complete robustness re-test file")
             out = {k: f[k][()] for k in ("fitness", "noise", "failure", "arena")}

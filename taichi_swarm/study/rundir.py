@@ -61,7 +61,7 @@ UNIT_LOCK_SUFFIX = ".lock"
 
 def _read_json(out_dir: Path) -> dict:
     path = Path(out_dir) / EXPERIMENT_FILE
-    if not path.is_file():
+    if not path.exists():  # something else than a file there: `read_bytes` names it
         raise ValueError(f"{out_dir}: not an experiment directory (no {EXPERIMENT_FILE})")
     try:
         data = json.loads(fsio.read_bytes(path))
@@ -275,7 +275,7 @@ def read_retest(path: Path, kind: str) -> dict:
     experiment. Raises ValueError naming the file when it is not such a file."""
     axis = RETEST_AXIS[kind]
     try:
-        with h5py.File(path, "r") as f:
+        with h5py.File(fsio.check_regular(path), "r") as f:
             if f.attrs.get("kind") != kind or f.attrs.get("status") != "complete":
                 raise ValueError(f"{kind}: {path} is not a complete {kind} re-test file")
             out = {k: f[k][()] for k in ("fitness", "controller_arena", axis, "run")}

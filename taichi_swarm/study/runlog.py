@@ -49,7 +49,7 @@ from typing import Any
 import h5py
 import numpy as np
 
-from .fsio import PathError
+from .fsio import PathError, check_regular
 from .h5io import atomic_file, attach, now, scale, write_array
 
 SCHEMA_VERSION = 1
@@ -279,7 +279,7 @@ def mark_complete(path: Path) -> None:
 
 def open_run(path: Path) -> h5py.File:
     """Open a run file read-only, with a one-line error if it is not a readable v1 run log."""
-    path = Path(path)
+    path = check_regular(path)  # a FIFO or a device: h5py's open would block, or never end
     try:
         f = h5py.File(path, "r")
     except OSError as exc:
@@ -296,6 +296,18 @@ def open_run(path: Path) -> h5py.File:
         f.close()
         raise PathError(path, "run log lacks its evolution/checkpoint/controller groups")
     return f
+
+
+def held_generations(path: Path) -> int:
+    """The generations a run file says it holds (`generations_complete`), 0 where it is missing,
+    not a regular file or unreadable: attributes only, without HDF5 file locks, so it is quick
+    and safe after an interrupt and while another process writes the file."""
+    try:
+        check_regular(path)
+        with h5py.File(path, "r", locking=False) as f:
+            return int(f.attrs.get("generations_complete", 0))
+    except (OSError, ValueError, TypeError):
+        return 0
 
 
 def read_run(path: Path) -> dict[str, Any]:

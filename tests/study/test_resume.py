@@ -267,3 +267,26 @@ def test_resume_of_a_complete_experiment_changes_no_result(tmp_path, straight):
     assert_same_experiment(out, straight.out)
     summary = json.loads((out / "summary.json").read_text())
     assert set(summary["arenas"]) == {"10", "30"}
+
+
+def test_a_fifo_in_place_of_a_run_file_is_refused_at_once(tmp_path, straight):
+    """--resume hung on a FIFO in place of a run file (and ignored the first SIGTERM while it
+    did): it names the file at once, and changes nothing."""
+    from helpers import fifo
+
+    from taichi_swarm.study.evolve import run_evolution
+    from taichi_swarm.study.rundir import load_experiment
+
+    out = tmp_path / "exp"
+    shutil.copytree(straight.out, out)
+    runlog.truncate(out / "arena10/run0.h5", 3)
+    pipe = out / "arena30/run1.h5"
+    with fifo(pipe) as state:
+        before = {p: p.read_bytes() for p in out.rglob("*") if p.is_file()}
+        t = time.monotonic()
+        with pytest.raises(ValueError, match=f"^{pipe}: not a regular file \\(a FIFO\\); "
+                           "`resume` trusts none of it"):  # fmt: skip
+            run_evolution(load_experiment(out), out, resume=True, show_progress=False)
+        assert time.monotonic() - t < 10
+        assert {p: p.read_bytes() for p in out.rglob("*") if p.is_file()} == before
+    assert not state["blocked"]

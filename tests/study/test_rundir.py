@@ -71,6 +71,22 @@ def test_complete_runs_and_the_best_controller(tmp_path):
     assert (ctl.run, ctl.fitness) == (1, 0.5) and np.all(ctl.reservoir == 0.5)
 
 
+def test_a_fifo_in_place_of_a_run_file_is_skipped_not_opened(tmp_path):
+    """summary, the re-tests and the report read the runs through complete_runs and
+    run_sources: a FIFO there is named and skipped (h5py's open would block for ever)."""
+    from helpers import fifo
+
+    rundir.write_json_atomic(tmp_path / "experiment.json", EXP.to_dict())
+    a, b = rundir.run_paths(tmp_path, EXP, 10.0)
+    fake_run(a, 0.3)
+    with fifo(b) as state:
+        with pytest.warns(UserWarning, match=f"{b}: not a regular file \\(a FIFO\\); skipped"):
+            assert [k for k, _ in rundir.complete_runs(tmp_path, EXP, 10.0)] == [0]
+        sources = rundir.run_sources(tmp_path, EXP)
+        assert sources["arena10/run1.h5"] == "damaged: not a regular file (a FIFO)"
+    assert not state["blocked"]
+
+
 def test_stored_sim_config_is_the_one_record(tmp_path):
     cfg = SimConfig(arena_size=30.0, control_period=0.2)
     assert rundir.stored_sim_config({"sim_config_json": cfg.to_json()}) == cfg

@@ -72,6 +72,26 @@ def test_readers_name_a_file_that_is_no_run_log(tmp_path, run_file):
         runlog.read_run(run_file)
 
 
+def test_a_fifo_or_a_device_is_named_never_opened(tmp_path, run_file):
+    """h5py's open of a FIFO blocks until something writes into it (summary, report, the
+    re-tests and resume hung, and an interrupt's "what is saved" with them): every reader asks
+    first what stands there."""
+    from helpers import fifo
+
+    runlog.append_generation(run_file, row(0), {}, 0)
+    assert runlog.held_generations(run_file) == 1
+    pipe = tmp_path / "arena10" / "run1.h5"
+    with fifo(pipe) as state:
+        with pytest.raises(ValueError, match=f"^{pipe}: not a regular file \\(a FIFO\\)$"):
+            runlog.read_run(pipe)
+        assert runlog.held_generations(pipe) == 0  # the interrupt's count: no wait either
+    assert not state["blocked"]
+    with pytest.raises(ValueError, match="^/dev/zero: not a regular file \\(a character "
+                       "device\\)$"):  # fmt: skip
+        runlog.open_run("/dev/zero")
+    assert runlog.held_generations(tmp_path / "none.h5") == 0
+
+
 def test_plain_value():
     assert runlog.plain_value(b"x") == "x" and runlog.plain_value(np.int64(3)) == 3
     assert isinstance(runlog.plain_value(np.float32(1.5)), float)

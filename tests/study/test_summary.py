@@ -66,3 +66,19 @@ def test_no_complete_run_is_an_error(tmp_path, experiment):
         pytest.raises(ValueError, match="no complete run to summarise"),
     ):
         summarize(copy)
+
+
+def test_a_fifo_in_place_of_a_run_file_is_named_and_skipped(tmp_path, experiment):
+    """`summary` hung on a FIFO in place of a run file (h5py's open blocks): now it names the
+    file, skips it and summarises the other runs."""
+    import shutil
+
+    from helpers import fifo
+
+    copy = tmp_path / "exp"
+    shutil.copytree(experiment, copy)
+    with fifo(copy / "arena10" / "run1.h5") as state:
+        with pytest.warns(UserWarning, match="run1.h5: not a regular file \\(a FIFO\\); skipped"):
+            s = summarize(copy, write=False)
+    assert not state["blocked"]
+    assert s["arenas"]["10"]["runs"] == [0, 2] and s["arenas"]["30"]["runs"] == [0, 1, 2]
