@@ -39,6 +39,7 @@ import math
 import os
 import socket
 import subprocess
+import threading
 import time
 import warnings
 from dataclasses import dataclass, field
@@ -176,6 +177,48 @@ def _reachable(address: str) -> None:
         pass
 
 
+class NotAScheduler(ValueError):
+    """Something answers at the address, but not as a Dask scheduler does."""
+
+
+def _handshake(address: str) -> None:
+    """Raise NotAScheduler unless a Dask scheduler answers at `address` within CONNECT_TIMEOUT:
+    distributed's connect waits for the handshake's reply for ever once a connection is open
+    (a web server on that port never sends one), and Client(timeout=) does not bound that wait.
+    The exchange runs in a thread of its own, with its own event loop."""
+    import asyncio
+
+    from distributed.comm import connect
+
+    async def identity():
+        comm = await connect(address, timeout=CONNECT_TIMEOUT)
+        try:
+            await comm.write({"op": "identity", "reply": True})
+            return await comm.read()
+        finally:
+            comm.abort()
+
+    box: dict = {}
+
+    def run() -> None:
+        try:
+            box["reply"] = asyncio.run(asyncio.wait_for(identity(), CONNECT_TIMEOUT))
+        except BaseException as exc:  # noqa: BLE001 - reported below, in the caller's thread
+            box["error"] = exc
+
+    thread = threading.Thread(target=run, name="dask-handshake", daemon=True)
+    thread.start()
+    thread.join(CONNECT_TIMEOUT + 2)
+    error = box.get("error")
+    if isinstance(error, OSError) and not isinstance(error, TimeoutError):
+        raise error
+    reply = box.get("reply")
+    if not isinstance(reply, dict) or reply.get("type") != "Scheduler":
+        what = f"a Dask {reply['type']}" if isinstance(reply, dict) and "type" in reply else (
+            "something that accepts connections but sends no Dask handshake")  # fmt: skip
+        raise NotAScheduler(f"what answers there is {what}, not a Dask scheduler")
+
+
 class Units:
     """A connected cluster: `units(fn, jobs)` runs fn(*job) for every job as work units (each
     in a worker with Taichi started on `arch`) and returns their results in order; `backend`
@@ -214,6 +257,7 @@ class Units:
             address = spec.scheduler if "://" in spec.scheduler else f"tcp://{spec.scheduler}"
             try:
                 _reachable(address)  # a closed port answers at once, not after Dask's retries
+                _handshake(address)  # a server that is not Dask's: within the timeout too
                 client = distributed.Client(address, timeout=CONNECT_TIMEOUT)
             except Exception as exc:  # noqa: BLE001 - whatever answered, it is no scheduler
                 why = str(exc).splitlines()[0] if str(exc) else type(exc).__name__

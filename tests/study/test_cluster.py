@@ -211,6 +211,35 @@ def test_wrong_scheduler_fails_fast_with_one_line_and_writes_nothing(tmp_path):
     assert not out.exists() and not list(tmp_path.iterdir())
 
 
+def test_a_server_that_is_not_dask_fails_fast_with_one_line_and_keeps_no_lock(tmp_path):
+    """A web server as --scheduler: distributed's handshake waited for ever (200 s and more,
+    experiment.lock held); now one line within the timeout, and nothing left behind."""
+    import http.server
+
+    server = http.server.ThreadingHTTPServer(("127.0.0.1", 0), http.server.SimpleHTTPRequestHandler)
+    threading.Thread(target=server.serve_forever, daemon=True).start()
+    out = tmp_path / "exp"
+    try:
+        t = time.monotonic()
+        proc = subprocess.run(
+            [sys.executable, "-m", "taichi_swarm.cli", "evolve", *FLAGS, "--out", str(out),
+             "--scheduler", f"tcp://127.0.0.1:{server.server_port}", "--quiet"],
+            capture_output=True, text=True, timeout=120,
+        )  # fmt: skip
+        seconds = time.monotonic() - t
+    finally:
+        server.shutdown()
+        server.server_close()
+    lines = proc.stderr.strip().splitlines()
+    assert proc.returncode == 2 and len(lines) == 1, proc.stderr[-2000:]
+    assert lines[0] == (f"error: --scheduler: no Dask scheduler answers at tcp://127.0.0.1:"
+                        f"{server.server_port} within 10 s (what answers there is something that "
+                        "accepts connections but sends no Dask handshake, not a Dask scheduler); "
+                        "check the address, or start one (docs/cluster.md)")  # fmt: skip
+    assert seconds < 30, seconds
+    assert not out.exists() and not list(tmp_path.iterdir())
+
+
 def test_a_unit_of_another_driver_writes_nothing(tmp_path):
     """A unit whose token is not the one the experiment's lock names now (its driver died, or
     another took over) stops before writing anything."""
