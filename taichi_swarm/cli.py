@@ -305,7 +305,7 @@ def cmd_ratios(args: argparse.Namespace) -> int:
 
 def cmd_robustness(args: argparse.Namespace) -> int:
     with interrupts.deferred():
-        from .study.robustness import RobustnessConfig, study_controllers
+        from .study.robustness import RobustnessConfig, check_times, study_controllers
         from .study.rundir import load_experiment, writer_lock
 
     rc = RobustnessConfig.load(
@@ -316,6 +316,7 @@ def cmd_robustness(args: argparse.Namespace) -> int:
         arenas=tuple(args.arena) if args.arena else None,
     )  # fmt: skip
     exp = load_experiment(args.runs_dir)
+    check_times(rc, [exp.sim_config(a) for a in exp.arenas])  # before Taichi starts, too
     if args.reference:
         study_controllers(args.reference, exp)  # a bad file is refused before Taichi starts
     out = Path(args.out) if args.out else Path(args.runs_dir) / "robustness.h5"

@@ -53,6 +53,12 @@ GRID_THRESHOLD = 50
 # The most robots in one swarm (docs/model.md, "Limits"): spawning and the neighbour grid scale
 # linearly, but a 600 s rollout of 10 000 robots already takes about 20 s per swarm on 2 cores.
 MAX_ROBOTS = 10_000
+# The longest evaluation (docs/model.md, "Limits"): a simulated day, 144 times the study's 600 s
+# (the study's swarm takes about half a CPU second per simulated day in a large batch on 2
+# cores); beyond it a value is a typo (1e12 would compute until killed). MAX_SUBSTEPS is that day
+# in the default 0.05 s substeps: a smaller dt may not make an evaluation longer than that.
+MAX_DURATION = 86_400.0
+MAX_SUBSTEPS = 1_728_000
 N_INPUTS = 9  # s = [d0..d3 - 1, h0..h3 / pi, g / 127.5 - 1]   (SPEC section 3)
 N_HIDDEN = 9
 N_OUTPUTS = 2
@@ -111,6 +117,14 @@ def check_positive(name: str, value: Any) -> float:
 def check_non_negative(name: str, value: Any) -> float:
     if not is_number(value) or not value >= 0:
         fail(name, "a number >= 0", value)
+    return float(value)
+
+
+def check_duration(name: str, value: Any) -> float:
+    """Seconds of one evaluation: > 0 and at most MAX_DURATION (a simulated day)."""
+    if not is_number(value) or not 0 < value <= MAX_DURATION:
+        fail(name, f"seconds > 0 and at most {MAX_DURATION:g} (MAX_DURATION, a simulated day; "
+             'docs/model.md "Limits")', value)  # fmt: skip
     return float(value)
 
 
@@ -398,12 +412,31 @@ class SimConfig:
             fail(
                 "duration", f"at least one control period ({self.control_period} s)", self.duration
             )
+        check_duration("duration", self.duration)
+        if self.duration / self.dt > MAX_SUBSTEPS * (1 + 1e-9):
+            fail("dt", f"at least duration / MAX_SUBSTEPS = {self.duration / MAX_SUBSTEPS:.3g} s "
+                 f"(at most {MAX_SUBSTEPS} physics substeps per evaluation; docs/model.md "
+                 '"Limits")', self.dt)  # fmt: skip
         if 2 * self.robot_radius >= self.arena_size:
             fail(
                 "robot_radius",
                 f"less than arena_size / 2 = {self.arena_size / 2}",
                 self.robot_radius,
             )
+
+    def unreached_times(self) -> dict[str, float]:
+        """The times of events that no control period of one evaluation (`duration`) reaches:
+        "switch_time" of a field switch, "failures.time" of failing `fraction`. A Simulator
+        may run past `duration`, so the config allows them; an evolution or a re-test, which
+        evaluates exactly `duration`, refuses them (the event would silently never happen)."""
+        out = {}
+        if self.switch_landscape is not None and self.switch_period >= self.n_periods:
+            out["switch_time"] = self.switch_time
+        f = self.failures
+        if f is not None and f.fraction > 0:
+            if math.ceil(f.time / self.control_period - 1e-9) >= self.n_periods:
+                out["failures.time"] = f.time
+        return out
 
     def _check_adaptive(self) -> None:
         """The adaptive_* fields: set only with group_policy = "adaptive", and then valid."""
@@ -638,6 +671,6 @@ __all__ = [
     "GENOME_SIZE", "STUDY_DURATION", "FieldError", "fail", "is_int", "is_number", "check_int",
     "check_positive", "check_non_negative", "check_bool", "check_choice", "MAX_ROBOTS",
     "SensorNoise", "RobotFailures", "NOISE_PROFILES", "DROPOUT", "FAILURE_MODES",
-    "file_kind", "check_file",
+    "file_kind", "check_file", "check_duration", "MAX_DURATION", "MAX_SUBSTEPS",
     "MAX_GROUPS", "GROUP_POLICIES", "ADAPTIVE_THRESHOLDS", "ADAPTIVE_TABLES", "MAX_BANDS",
 ]  # fmt: skip

@@ -141,6 +141,8 @@ def test_an_empty_file_says_that_the_defaults_apply(tmp_path):
         ("dt", 0.0),
         ("duration", -600.0),
         ("duration", 0.01),  # less than one control period
+        ("duration", 1e12),  # past MAX_DURATION: it computed until killed
+        ("dt", 1e-7),  # past MAX_SUBSTEPS per evaluation
         ("control_period", 0.07),  # not a multiple of dt
         ("sensor_range", -2.0),
         ("spawn_spacing", -0.4),
@@ -228,3 +230,16 @@ def test_groups_sizes_genome_and_adaptive_settings():
 def test_unknown_config_key_is_named():
     with pytest.raises(ValueError, match="arena_sise"):
         SimConfig.from_dict({"arena_sise": 10.0})
+
+
+def test_times_that_no_period_of_an_evaluation_reaches():
+    cfg = SimConfig(duration=5.0)
+    assert cfg.unreached_times() == {}
+    assert cfg.replace(duration=config.MAX_DURATION).n_periods == 864_000
+    switch = cfg.replace(switch_landscape="linear")  # the default switch_time, 300 s
+    assert switch.unreached_times() == {"switch_time": 300.0}
+    assert switch.replace(switch_time=4.9).unreached_times() == {}  # the last period senses it
+    assert switch.replace(switch_time=4.95).unreached_times() == {"switch_time": 4.95}
+    fail = cfg.replace(failures={"fraction": 0.5, "time": 5.0})
+    assert fail.unreached_times() == {"failures.time": 5.0}
+    assert cfg.replace(failures={"hazard": 0.1, "time": 9.0}).unreached_times() == {}

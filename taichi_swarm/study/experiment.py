@@ -38,6 +38,7 @@ from ..config import (
     SimConfig,
     check_bool,
     check_choice,
+    check_duration,
     check_int,
     check_keys,
     fail,
@@ -108,7 +109,10 @@ class ExperimentConfig:
             "CMAESConfig", "MAPElitesConfig"):  # fmt: skip
             fail("optimiser", "a CMAESConfig, a MAPElitesConfig or None (DE)", self.optimiser)
         for a in arenas:  # validate the model once per arena, so errors surface before any run
-            self.sim_config(a)
+            cfg = self.sim_config(a)
+            for name, t in cfg.unreached_times().items():
+                fail(f"sim.{name}", "a time before the end of an evaluation (duration = "
+                     f"{cfg.duration:g} s), else it never happens", t)  # fmt: skip
         genes = self.sim_config(arenas[0]).genome_size  # 18 per controller ([sim] groups)
         if self.optimiser is None and self.de.n_genes != genes:
             if self.de.n_genes % GENOME_SIZE:  # not the genome of any number of groups
@@ -272,8 +276,8 @@ def check_scope(table: str, arenas: Any, duration: Any, seed: Any) -> tuple[floa
         if len(set(a)) != len(a):
             raise ValueError(f"{table}.arenas: expected distinct sizes, got {a!r}")
         arenas = tuple(float(x) for x in a)
-    if duration is not None and not (is_number(duration) and duration > 0):
-        fail(f"{table}.duration", "seconds > 0", duration)
+    if duration is not None:
+        check_duration(f"{table}.duration", duration)
     if seed is not None and not (is_int(seed) and seed >= 0):
         fail(f"{table}.seed", "a non-negative integer", seed)
     return arenas

@@ -137,6 +137,21 @@ def condition_config(cfg: SimConfig, rc: RobustnessConfig, noise: float, failure
     return cfg.replace(**changes) if changes else cfg
 
 
+def check_times(rc: RobustnessConfig, configs: list[SimConfig]) -> None:
+    """The switch and the failures within every evaluation of the re-test (its duration, else
+    each controller's model's): a switch_time or failure_time that no period reaches would
+    silently test nothing, so it is refused, naming the field."""
+    switch = next((sw for sw in rc.switches if sw != NO_SWITCH), NO_SWITCH)
+    for cfg in configs:
+        probe = condition_config(cfg, rc, 0.0, max(rc.failure_fractions), switch)
+        late = probe.unreached_times()
+        for name, field in (("switch_time", "switch_time"), ("failures.time", "failure_time")):
+            if name in late:
+                fail(f"robustness.{field}", "a time before the end of the re-test's evaluations "
+                     f"(duration = {probe.duration:g} s), else it never happens",
+                     late[name])  # fmt: skip
+
+
 def study_controllers(path: str | Path, exp) -> list[Tested]:
     """The study's best controllers (original_best_controllers.json), each with the model of
     experiment `exp` in its arena (the calibrated physics of the reproduction)."""
@@ -160,6 +175,7 @@ def robustness(tested: list[Tested], rc: RobustnessConfig, seed: int) -> dict:
     controller of that arena in one batch on the arena's shared held-out spawns."""
     from ..sim.evaluate import evaluate  # Taichi: the report reads this module without it
 
+    check_times(rc, [t.config for t in tested])
     R = rc.repetitions
     shape = (len(tested), len(rc.noise_levels), len(rc.failure_fractions), len(rc.switches), R)
     fit = np.empty(shape)

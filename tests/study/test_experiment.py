@@ -62,6 +62,18 @@ BAD_TOML = {
     "repetitions float": ("repetitions = 2.5\n", ("repetitions",)),
     "[de] not a table": ("de = 3\n", ("de",)),
     "invalid TOML": ("runs = = 3\n[sim\n", ("TOML",)),
+    # past the limits: computed until killed, after experiment.json and empty run files
+    "sim.duration of 1e12 s": ("[sim]\nduration = 1e12\n", ("sim.duration", "at most 86400")),
+    "sim.dt of 1e-7 s": ("[sim]\ndt = 1e-7\ncontrol_period = 1e-6\n", ("sim.dt", "1728000")),
+    # what no period of an evaluation reaches would silently never happen
+    "switch after the end": (
+        '[sim]\nduration = 5.0\nswitch_landscape = "circle_corner"\n',
+        ("sim.switch_time", "duration = 5 s", "300.0"),
+    ),
+    "failures after the end": (
+        "[sim]\nduration = 5.0\n[sim.failures]\nfraction = 0.5\ntime = 5.0\n",
+        ("sim.failures.time", "duration = 5 s"),
+    ),
 }
 
 
@@ -123,6 +135,7 @@ def test_missing_config_file_through_the_cli(tmp_path):
         (("--duration", "-1"), ("duration",)),
         (("--arena", "10", "-30"), ("arenas",)),
         (("--generations", "0"), ("generations",)),
+        (("--duration", "1e12"), ("duration", "at most 86400 (MAX_DURATION")),
     ],
 )
 def test_bad_flags_through_the_cli(tmp_path, flags, names):
@@ -383,3 +396,12 @@ def test_resume_with_changed_duration_names_the_field(copy):
                cwd=copy.parent)  # fmt: skip
     assert snapshot(copy) == before
     assert_cli_error(proc, "--resume", "sim.duration")
+
+
+def test_a_re_test_duration_past_the_limit_is_refused():
+    from taichi_swarm.study.experiment import RetestConfig, check_scope
+
+    with pytest.raises(ValueError, match="^crossval.duration: expected seconds > 0 and at most "
+                       "86400 \\(MAX_DURATION"):  # fmt: skip
+        RetestConfig.load("crossval", duration=1e12)
+    assert check_scope("robustness", None, 86400, None) is None

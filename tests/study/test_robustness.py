@@ -92,12 +92,14 @@ def test_statistics_and_table(result):
 
 def test_cli_keeps_a_finished_file_and_refuses_bad_input(exp_dir, result):
     _, ref = result
-    kept = cli("robustness", str(exp_dir), "--reference", str(ref))
+    kept = cli("robustness", str(exp_dir), "--reference", str(ref), "--switches", "none")
     assert kept.returncode == 0 and "kept the finished robustness re-test" in kept.stdout
     before = (exp_dir / "robustness.h5").read_bytes()
     bad = [(["--failure-mode", "broken"], "failure_mode"),
            (["--noise-levels", "-1"], "noise_levels"), (["--switches", "nowhere"], "switches"),
-           (["--reference", str(exp_dir / "experiment.json")], "--reference")]  # fmt: skip
+           (["--reference", str(exp_dir / "experiment.json"), "--switches", "none"],
+            "--reference"),
+           ([], "robustness.switch_time")]  # the default 300 s, in evaluations of 3 s  # fmt: skip
     for args, field in bad:
         proc = cli("robustness", str(exp_dir), "--out", str(exp_dir / "x.h5"), *args)
         assert proc.returncode == 2 and "Traceback" not in proc.stderr, proc.stderr
@@ -107,3 +109,20 @@ def test_cli_keeps_a_finished_file_and_refuses_bad_input(exp_dir, result):
     assert not (exp_dir / "x.h5").exists()
     with h5py.File(exp_dir / "robustness.h5", "r") as f:
         assert f.attrs["kind"] == "robustness" and f["fitness"].shape == (2, 2, 2, 2, 3)
+
+
+def test_a_switch_or_a_failure_after_the_evaluations_end_is_refused():
+    """They were accepted silently: the condition tested nothing."""
+    cfg = EXP.sim_config(10.0)  # 3 s evaluations
+    rb.check_times(RC, [cfg])  # a switch at 1.5 s, failures at 0 s
+    late = [(dict(switch_time=3.0), "robustness.switch_time"),
+            (dict(failure_time=3.0), "robustness.failure_time"),
+            (dict(duration=1.0), "robustness.switch_time")]  # fmt: skip
+    for change, field in late:
+        rc = rb.RobustnessConfig(**{**RC.to_dict(), **change})
+        with pytest.raises(ValueError, match=f"^{field}: expected a time before the end of the "
+                           "re-test's evaluations \\(duration = [13] s\\)"):  # fmt: skip
+            rb.check_times(rc, [cfg])
+    rb.check_times(rb.RobustnessConfig(**{**RC.to_dict(), "switches": ("none",),
+                                          "failure_fractions": (0.0,), "switch_time": 9.0,
+                                          "failure_time": 9.0}), [cfg])  # fmt: skip
