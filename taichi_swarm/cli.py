@@ -155,7 +155,9 @@ def cmd_evolve(args: argparse.Namespace) -> int:
     from .sim.limits import check_fits
 
     if spec is None:  # a cluster checks each work unit's batch, on its workers
-        check_fits(exp.simulators())  # memory, before Taichi starts and before any file is written
+        # memory (the simulators' and MAP-Elites' archives), before Taichi starts and before
+        # any file is written
+        check_fits(exp.simulators(), extra=exp.optimiser_arrays(len(exp.arenas) * exp.runs))
     from .study.lock import experiment_lock
 
     with experiment_lock(out, "evolve"):  # a second writer is refused before Taichi starts

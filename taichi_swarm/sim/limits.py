@@ -76,20 +76,27 @@ def available_bytes() -> int | None:
         return None
 
 
-def check_fits(needs: list[tuple[SimConfig, int]], available: int | None = None) -> None:
+def check_fits(needs: list[tuple[SimConfig, int]], available: int | None = None,
+               extra: list[tuple[str, int, str, str]] = ()) -> None:  # fmt: skip
     """FieldError unless the simulators `needs` = [(config, swarms), ...] fit into memory at
-    once (each holds its grid and swarms; the largest grid is built last, at its peak)."""
-    if not needs:
+    once (each holds its grid and swarms; the largest grid is built last, at its peak), with the
+    arrays `extra` = [(field, bytes, what they are, what to do), ...] held beside them (an
+    optimiser's, such as MAP-Elites' archives): the error names the field of the largest part."""
+    if not needs and not extra:
         return
     available = available_bytes() if available is None else available
     if available is None:
         return
     kept = sum(simulator_bytes(cfg, s) for cfg, s in needs)
-    build = max(GRID_BUILD_BYTES * grid_cells(cfg) for cfg, _ in needs)
-    total = kept + build
+    build = max((GRID_BUILD_BYTES * grid_cells(cfg) for cfg, _ in needs), default=0)
+    others = sum(e[1] for e in extra)
+    total = kept + build + others
     if total <= available:
         return
     have = f"this machine has {available / GiB:.1f} GiB available"
+    if others >= total / 2:  # the optimiser's arrays are what does not fit
+        field, size, what, advice = max(extra, key=lambda e: e[1])
+        raise FieldError(field, f"{what} need about {size / GiB:.3g} GiB, and {have}; {advice}")
     grids = build + sum(GRID_KEEP_BYTES * grid_cells(cfg) for cfg, _ in needs)
     if grids >= total / 2:  # the field grids are what does not fit: name the largest
         cfg = max((cfg for cfg, _ in needs), key=grid_cells)

@@ -478,7 +478,8 @@ def evolve(exp: ExperimentConfig, out_dir: str | Path, spec: ClusterSpec, resume
         units_ = split(exp, units.workers)
         sizes = {(arena, b - a) for arena, a, b in units_}
         check_fits([(exp.sim_config(arena), n * exp.population * exp.repetitions)
-                    for arena, n in sizes])  # fmt: skip
+                    for arena, n in sizes],
+                   extra=exp.optimiser_arrays(max(n for _, n in sizes)))  # fmt: skip
         prepare_directory(exp, out_dir, resume=resume, overwrite=overwrite)
         token = lock.held_token(out_dir)
         echo(f"cluster: {spec.describe()}, {len(units_)} work units "

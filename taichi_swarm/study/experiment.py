@@ -134,6 +134,19 @@ class ExperimentConfig:
         swarms = self.runs * self.population * self.repetitions
         return [(self.sim_config(a), swarms) for a in self.arenas]
 
+    def optimiser_arrays(self, runs: int) -> list[tuple[str, int, str, str]]:
+        """What the optimisers of `runs` runs hold beside the simulators, for `check_fits`'s
+        `extra`: MAP-Elites' archives (cells x genes each); DE's and CMA-ES's P x n are
+        nothing beside a batch of swarms."""
+        if self.optimiser_name != "map_elites":
+            return []
+        c = self.optimiser
+        size = runs * c.archive_bytes(self.n_genes)
+        cells = " x ".join(map(str, c.cells))
+        return [("optimiser.cells", size, f"{runs} MAP-Elites archive{'s' if runs > 1 else ''} "
+                 f"(one per run and arena) of {cells} = {c.n_cells:,} cells of "
+                 f"{self.n_genes} genes", "use fewer cells")]  # fmt: skip
+
     @property
     def optimiser_name(self) -> str:
         """ "de", "cmaes" or "map_elites"."""

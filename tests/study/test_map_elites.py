@@ -130,6 +130,37 @@ def test_bad_settings_one_line_naming_the_field(field, value, message):
     assert str(info.value).startswith(message) and "\n" not in str(info.value)
 
 
+def test_an_archive_too_large_for_memory_is_refused_up_front(tmp_path):
+    """cells = [1000, 1000, 1000] failed with a NumPy _ArrayMemoryError traceback (268 GiB) once
+    the optimiser started; now one line naming the field and the GiB, before anything is
+    written, as for a population too large."""
+    from helpers import cli
+
+    from taichi_swarm.sim.limits import GiB, check_fits
+
+    big = ExperimentConfig(arenas=(10.0,), runs=3, optimiser=MAPElitesConfig(
+        cells=(1000, 1000, 1000)))  # fmt: skip
+    ((field, size, what, _),) = big.optimiser_arrays(3)
+    assert field == "optimiser.cells" and size == 3 * 10**9 * (8 * 24 + 5)
+    assert what == ("3 MAP-Elites archives (one per run and arena) of 1000 x 1000 x 1000 = "
+                    "1,000,000,000 cells of 18 genes")  # fmt: skip
+    with pytest.raises(
+        ValueError,
+        match="^optimiser.cells: 3 MAP-Elites archives .* need about "
+        "550 GiB, and this machine has 16.0 GiB available; use fewer cells$",
+    ):
+        check_fits(big.simulators(), available=16 * GiB, extra=big.optimiser_arrays(3))
+    check_fits(EXP.simulators(), available=GiB, extra=EXP.optimiser_arrays(2))  # 10 x 10 x 10
+    toml = tmp_path / "big.toml"
+    toml.write_text('[optimiser]\nname = "map_elites"\ncells = [1000, 1000, 1000]\n')
+    proc = cli("evolve", "--config", str(toml), "--out", str(tmp_path / "out"), "--quiet")
+    lines = proc.stderr.strip().splitlines()
+    assert proc.returncode == 2 and len(lines) == 1 and "Traceback" not in proc.stderr, lines
+    assert lines[0].startswith("error: optimiser.cells: 12 MAP-Elites archives (one per run and "
+                               "arena) of 1000 x 1000 x 1000 = 1,000,000,000 cells")  # fmt: skip
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["big.toml"]
+
+
 def test_runs_map_elites_toml():
     exp = ExperimentConfig.from_toml("runs/map_elites.toml")
     assert exp.optimiser == MAPElitesConfig()  # the follow-up's settings are the defaults

@@ -103,6 +103,12 @@ class MAPElitesConfig:
     def n_cells(self) -> int:
         return math.prod(self.cells)
 
+    def archive_bytes(self, n_genes: int) -> int:
+        """Bytes of one run's archive: per cell pyribs' solution (n_genes), objective, measures
+        (m) and threshold as float64, its occupied flag and index (measured: 189 bytes per cell
+        at 18 genes and 3 descriptors), and the row of objectives each generation logs."""
+        return self.n_cells * (8 * (n_genes + len(self.descriptors) + 3) + 5)
+
     def to_dict(self) -> dict[str, Any]:
         out = dataclasses.asdict(self)
         out["descriptors"] = list(self.descriptors)
