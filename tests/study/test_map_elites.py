@@ -110,7 +110,8 @@ def test_replay_of_other_candidates_or_tells_is_refused(history):
 @pytest.mark.parametrize(
     "field, value, message",
     [
-        ("population", 12, "optimiser.population: expected a multiple of emitters = 5"),
+        ("population", 12, "optimiser.population: expected an integer multiple of emitters = 5"),
+        ("population", 10.0, "optimiser.population: expected an integer multiple of emitters"),
         ("cells", [10, 10], "optimiser.cells: expected 3 integers >= 1, one per descriptor"),
         ("ranges", [[0, 1], [1, 0], [0, 1]], "optimiser.ranges: expected 3 [low, high] pairs"),
         ("ranker", "best", "optimiser.ranker: expected one of 2imp, imp"),

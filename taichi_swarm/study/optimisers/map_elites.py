@@ -67,8 +67,8 @@ class MAPElitesConfig:
         if not is_int(self.population) or self.population < self.emitters or (
             self.population % self.emitters
         ):  # fmt: skip
-            _fail("population", f"a multiple of emitters = {self.emitters} (the batch per "
-                  "emitter is population / emitters)", self.population)  # fmt: skip
+            _fail("population", f"an integer multiple of emitters = {self.emitters} (the batch "
+                  "per emitter is population / emitters)", self.population)  # fmt: skip
         if not is_int(self.generations) or self.generations < 1:
             _fail("generations", "an integer >= 1", self.generations)
         if self.ranker not in RANKERS:
