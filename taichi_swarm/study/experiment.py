@@ -15,7 +15,7 @@
     # or, for another optimiser (study/optimisers; SPEC-followups A, C), instead of [de]:
     # aggregate = "median"      # of the repetitions: "min" (the study, default), "median", "mean"
     # [optimiser]
-    # name = "cmaes"            # "de" (default; then the [de] fields) | "cmaes" | "map_elites"
+    # name = "cmaes"            # required: "de" (then the [de] fields) | "cmaes" | "map_elites"
     # population = 30           # plus that optimiser's fields
     [crossval]                  # re-tests (retests.RetestConfig): repetitions, arenas,
     repetitions = 30            # sizes (scalability), duration, seed

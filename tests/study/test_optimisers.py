@@ -47,6 +47,9 @@ def test_registry_and_its_errors():
     assert isinstance(base.make("cmaes", CMAESConfig(), 1, 18), CMAES)
     with pytest.raises(ValueError, match="optimiser.name: expected one of de, cmaes"):
         base.config_from_table({"name": "nelder_mead"})
+    with pytest.raises(ValueError, match=r"^optimiser.name: missing; expected one of de, cmaes, "
+                       r"map_elites \(for DE a \[de\] table alone will do\)$"):  # fmt: skip
+        ExperimentConfig.from_dict({"optimiser": {"population": 30, "sigma0": 0.5}})
     with pytest.raises(ValueError, match=r"de.n_genes: expected the model's genome size 36"):
         base.make("de", DEConfig(), 1, 36)
 

@@ -121,10 +121,14 @@ class Optimiser(ABC):
 
 
 def config_from_table(table: dict[str, Any], where: str = "optimiser"):
-    """The settings of an `[optimiser]` table: `name` picks the optimiser (default "de"), the
-    other keys are its config's fields; errors name the field as optimiser.<field>."""
+    """The settings of an `[optimiser]` table: `name` picks the optimiser (required: a missing
+    one silently ran DE with the other optimiser's settings refused or mistaken), the other keys
+    are its config's fields; errors name the field as optimiser.<field>."""
     table = dict(table)
-    name = table.pop("name", "de")
+    if "name" not in table:
+        raise FieldError(f"{where}.name", f"missing; expected one of {', '.join(OPTIMISERS)} "
+                         "(for DE a [de] table alone will do)")  # fmt: skip
+    name = table.pop("name")
     if name not in OPTIMISERS:
         raise ValueError(f"{where}.name: expected one of {', '.join(OPTIMISERS)}, got {name!r}")
     cls = config_class(name)
