@@ -192,7 +192,10 @@ def _run_evolution(
             "`overwrite` replaces it",
         )  # fmt: skip
     if resume and not existing:
-        raise FieldError("resume", f"{out_dir} holds no experiment to resume")
+        raise FieldError("resume", f"{out_dir} holds no experiment to resume (no "
+                         "experiment.json: nothing of one was saved, e.g. it was killed while "
+                         "starting); run the same command without `resume` to start it",
+                         )  # fmt: skip
     if overwrite and existing:  # remove only what the old experiment wrote (its manifest)
         foreign = foreign_files(out_dir)
         if foreign:

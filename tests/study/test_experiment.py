@@ -342,6 +342,29 @@ def test_resume_of_nothing_is_refused(tmp_path):
     assert not out.exists() or not any(out.iterdir())
 
 
+def test_resume_after_a_kill_during_start_up_says_to_start_it(tmp_path, capsys):
+    """A SIGKILL while `evolve` started leaves at most its lock file: --resume says how to
+    start the experiment, not only that there is none."""
+    import socket
+
+    gone = subprocess.Popen(["true"])
+    gone.wait()  # its pid: a process that no longer runs, as a SIGKILLed evolve's
+    out = tmp_path / "exp"
+    out.mkdir()
+    (out / "experiment.lock").write_text(
+        json.dumps(
+            {"pid": gone.pid, "host": socket.gethostname(), "command": "evolve", "since": "then"}
+        )
+    )
+    assert cli_main(["evolve", *SMALL, "--out", str(out), "--resume"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 2 and "taking over the stale lock" in err[0], err
+    assert err[1] == (
+        f"error: --resume: {out} holds no experiment to resume (no experiment.json: nothing of "
+        "one was saved, e.g. it was killed while starting); run the same command without "
+        "--resume to start it")  # fmt: skip
+
+
 def test_overwrite_replaces_the_experiment(copy):
     old = runlog.read_run(copy / "arena10/run0.h5")
     # re-tests and a report of the old runs (in its manifest, as their commands list them)
