@@ -87,9 +87,36 @@ class FieldError(ValueError):
         self.field, self.message = field, message
 
 
+SHOWN = 200  # characters of a value that an error line echoes at most
+SHOWN_ENTRIES = 8  # entries of a long list that it echoes
+
+
+def shown(value: Any) -> str:
+    """repr(value) short enough for an error line: a list or tuple of more than SHOWN_ENTRIES
+    entries shows its first ones and its length ("[1.0, 2.0, ..., 8.0, ... (4000000 entries)]"),
+    any other repr past SHOWN characters its start and its length."""
+    if isinstance(value, list | tuple) and len(value) > SHOWN_ENTRIES:
+        head = ", ".join(shown(v) for v in value[:SHOWN_ENTRIES])
+        ends = "[]" if isinstance(value, list) else "()"
+        return f"{ends[0]}{head}, ... ({len(value)} entries){ends[1]}"
+    text = repr(value)
+    if len(text) > SHOWN:
+        return f"{text[:SHOWN]}... ({len(text)} characters)"
+    return text
+
+
+def shown_names(names: list[str]) -> str:
+    """Names for an error line: all of them, or the first SHOWN_ENTRIES and how many more."""
+    more = len(names) - SHOWN_ENTRIES
+    head = ", ".join(shown(n)[1:-1] if isinstance(n, str) else shown(n)
+                     for n in names[:SHOWN_ENTRIES])  # fmt: skip
+    return head + (f" and {more} more" if more > 0 else "")
+
+
 def fail(name: str, accepted: str, value: Any) -> NoReturn:
-    """Raise the one-line error of a bad field: `name: expected accepted, got value`."""
-    raise FieldError(name, f"expected {accepted}, got {value!r}")
+    """Raise the one-line error of a bad field: `name: expected accepted, got value` (a long
+    value shortened: `shown`)."""
+    raise FieldError(name, f"expected {accepted}, got {shown(value)}")
 
 
 def is_int(value: Any) -> bool:
@@ -146,7 +173,7 @@ def check_nested_keys(data: Any, known: set[str], where: str) -> None:
         fail(where, "a table of settings", data)
     unknown = sorted(set(data) - known)
     if unknown:
-        raise FieldError(f"{where}.{unknown[0]}",
+        raise FieldError(f"{where}.{shown_names(unknown[:1])}",
                          f"unknown key; accepted: {', '.join(sorted(known))}")  # fmt: skip
 
 
@@ -608,7 +635,7 @@ def check_keys(data: Any, known: set[str], where: str) -> None:
     unknown = sorted(set(data) - known)
     if unknown:
         raise ValueError(
-            f"{where}: unknown key(s) {', '.join(unknown)}; accepted: {', '.join(sorted(known))}"
+            f"{where}: unknown key(s) {shown_names(unknown)}; accepted: {', '.join(sorted(known))}"
         )
 
 
@@ -671,6 +698,7 @@ __all__ = [
     "GENOME_SIZE", "STUDY_DURATION", "FieldError", "fail", "is_int", "is_number", "check_int",
     "check_positive", "check_non_negative", "check_bool", "check_choice", "MAX_ROBOTS",
     "SensorNoise", "RobotFailures", "NOISE_PROFILES", "DROPOUT", "FAILURE_MODES",
-    "file_kind", "check_file", "check_duration", "MAX_DURATION", "MAX_SUBSTEPS",
+    "file_kind", "check_file", "shown", "shown_names", "check_duration", "MAX_DURATION",
+    "MAX_SUBSTEPS",
     "MAX_GROUPS", "GROUP_POLICIES", "ADAPTIVE_THRESHOLDS", "ADAPTIVE_TABLES", "MAX_BANDS",
 ]  # fmt: skip

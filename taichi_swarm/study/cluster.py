@@ -46,7 +46,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from ..config import fail, is_int
+from ..config import fail, is_int, shown_names
 from . import fsio, interrupts, lock
 from .experiment import ExperimentConfig
 from .rundir import UNIT_LOCK_SUFFIX, record_written, run_paths, write_json_atomic
@@ -87,7 +87,7 @@ class ClusterSpec:
         table = dict(table or {})
         unknown = sorted(set(table) - set(KEYS))
         if unknown:
-            raise ValueError(f"{where}: unknown key(s) {', '.join(unknown)}; accepted: "
+            raise ValueError(f"{where}: unknown key(s) {shown_names(unknown)}; accepted: "
                              f"{', '.join(KEYS)}")  # fmt: skip
         if cluster is not None or scheduler is not None:  # flags win over the whole table
             table = {k: v for k, v in table.items() if k == "retries"}

@@ -45,6 +45,7 @@ from ..config import (
     is_int,
     is_number,
     load_toml,
+    shown_names,
 )  # fmt: skip
 from .optimisers.base import config_from_table
 from .optimisers.de import DEConfig
@@ -56,6 +57,7 @@ RETEST_TABLES = ("crossval", "scalability", "behaviour")  # read by RetestConfig
 FOLLOWUP_TABLES = ("ratios", "robustness", "adaptive")
 # Tables of the other commands, keyed by their flags (read by the command line, `--config`).
 COMMAND_TABLES = ("summary", "report", "animate", "bench")
+MAX_ARENAS = 1000  # arenas of one experiment (the study has 3): every one's simulator at once
 CLUSTER_TABLE = "cluster"  # where work units run (study.cluster.ClusterSpec); not a result
 
 
@@ -86,6 +88,9 @@ class ExperimentConfig:
             arenas = (arenas,)
         if not isinstance(arenas, list | tuple) or not arenas:
             fail("arenas", "a non-empty list of arena sizes in m", self.arenas)
+        if len(arenas) > MAX_ARENAS:  # before the per-arena checks, which would take minutes
+            fail("arenas", f"at most MAX_ARENAS = {MAX_ARENAS} arena sizes (each a simulator "
+                 "of its own, held at once)", self.arenas)  # fmt: skip
         if not all(is_number(a) and a > 0 for a in arenas):
             fail("arenas", "positive arena sizes in m", self.arenas)
         arenas = tuple(float(a) for a in arenas)
@@ -208,7 +213,7 @@ class ExperimentConfig:
         unknown = sorted(set(data) - {*TOP_KEYS, "aggregate"} - set(tables))
         if unknown:
             raise ValueError(
-                f"{where}: unknown key(s) {', '.join(unknown)}; accepted: "
+                f"{where}: unknown key(s) {shown_names(unknown)}; accepted: "
                 f"{', '.join(TOP_KEYS)}, aggregate, [{'], ['.join(tables)}]"
             )
         values = {k: data[k] for k in (*TOP_KEYS, "aggregate") if k in data}
@@ -287,7 +292,7 @@ def check_scope(table: str, arenas: Any, duration: Any, seed: Any) -> tuple[floa
         if not a or not all(is_number(x) and x > 0 for x in a):
             fail(f"{table}.arenas", "positive sizes in m", a)
         if len(set(a)) != len(a):
-            raise ValueError(f"{table}.arenas: expected distinct sizes, got {a!r}")
+            fail(f"{table}.arenas", "distinct sizes", a)
         arenas = tuple(float(x) for x in a)
     if duration is not None:
         check_duration(f"{table}.duration", duration)
@@ -328,7 +333,7 @@ class RetestConfig:
         if not s or not all(is_int(n) and 1 <= n <= MAX_ROBOTS for n in s):
             fail(f"{self.kind}.sizes", f"swarm sizes from 1 to {MAX_ROBOTS}", s)
         if len(set(s)) != len(s):
-            raise ValueError(f"{self.kind}.sizes: expected distinct swarm sizes, got {s!r}")
+            fail(f"{self.kind}.sizes", "distinct swarm sizes", s)
         object.__setattr__(self, "sizes", tuple(s))
 
     @classmethod
