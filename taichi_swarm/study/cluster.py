@@ -473,7 +473,8 @@ def evolve(exp: ExperimentConfig, out_dir: str | Path, spec: ClusterSpec, resume
     from .evolve import prepare_directory
     from .summary import summarize
 
-    out_dir = Path(out_dir)
+    # the workers run elsewhere (another folder, another host): they get the absolute path
+    out_dir = Path(os.path.abspath(out_dir))
     with lock.experiment_lock(out_dir, "evolve"), Units(spec, exp.arch) as units:
         units_ = split(exp, units.workers)
         sizes = {(arena, b - a) for arena, a, b in units_}

@@ -94,11 +94,14 @@ def address():
 
 
 def test_a_local_cluster_from_the_command_line_equals_a_local_run(tmp_path, reference, address):
+    """Also with a relative --out while the workers run in another folder (this test's): the
+    units were told the relative path and stopped ("its lock is now held by nobody")."""
     out = tmp_path / "exp"
+    assert Path.cwd() != tmp_path  # where the workers were started
     proc = subprocess.run(
-        [sys.executable, "-m", "taichi_swarm.cli", "evolve", *FLAGS, "--out", str(out),
+        [sys.executable, "-m", "taichi_swarm.cli", "evolve", *FLAGS, "--out", "exp",
          "--scheduler", address],
-        capture_output=True, text=True, timeout=120,
+        capture_output=True, text=True, timeout=120, cwd=tmp_path,
     )  # fmt: skip
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert "2 work units (10 m runs 0-2, 30 m runs 0-2)" in proc.stdout
