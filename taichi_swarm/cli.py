@@ -176,7 +176,7 @@ def _evolve(args: argparse.Namespace, exp, out: Path, spec=None) -> int:
         info = backend.backend_info()
         where = f"backend {info['arch']} ({info['device']})"
     else:
-        where = f"arch {exp.arch} on {spec.describe()}"
+        where = f"arch {exp.arch} on {spec.describe(len(exp.arenas) * exp.runs)}"
     print(f"experiment {exp.name!r}: arenas {list(exp.arenas)}, {exp.runs} runs, "
           f"{exp.generations} generations x {exp.population} candidates x "
           f"{exp.repetitions} repetitions of {exp.sim_config(exp.arenas[0]).duration:g} s; "

@@ -123,12 +123,36 @@ class ClusterSpec:
                  value)  # fmt: skip
         return cls(slurm=dict(value), retries=retries, cpu_threads=cpu_threads)
 
-    def describe(self) -> str:
+    def local_workers(self, units: int | None = None) -> tuple[int, str | None]:
+        """The worker processes `local:N` starts: N, but at most one per usable core of this
+        machine and one per work unit (`units`, where known): more only add start-up time
+        (local:64 on 2 cores: 122 s against 26 s for local:2), and the results do not depend on
+        the count. With the line that says so, where that is fewer than N (else None)."""
+        cores = usable_cores()
+        n = min(self.local, cores, units or self.local)
+        if n == self.local:
+            return n, None
+        why = [f"{cores} usable core{'s' if cores > 1 else ''}"]
+        if units is not None and units < min(self.local, cores):
+            why.append(f"{units} work unit{'s' if units > 1 else ''}")
+        return n, (f"--cluster: local:{self.local} on {' for '.join(why)}: starting {n} worker "
+                   f"process{'es' if n > 1 else ''} (one per core and unit; more would only "
+                   "add start-up time, and the results do not depend on it)")  # fmt: skip
+
+    def describe(self, units: int | None = None) -> str:
         if self.local is not None:
-            return f"a local cluster of {self.local} worker processes"
+            return f"a local cluster of {self.local_workers(units)[0]} worker processes"
         if self.scheduler is not None:
             return f"the Dask scheduler at {self.scheduler}"
         return f"a Slurm cluster of {self.slurm.get('jobs', 1)} jobs"
+
+
+def usable_cores() -> int:
+    """The CPU cores this process may run on (its affinity mask: a Slurm job's, a container's)."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except (AttributeError, OSError):
+        return os.cpu_count() or 1
 
 
 def _visible_gpus() -> list[str]:
@@ -224,8 +248,8 @@ class Units:
     in a worker with Taichi started on `arch`) and returns their results in order; `backend`
     is what a worker reports it ran on (for the files' provenance). Use it as a context."""
 
-    def __init__(self, spec: ClusterSpec, arch: str):
-        self.spec, self.arch = spec, arch
+    def __init__(self, spec: ClusterSpec, arch: str, units: int | None = None):
+        self.spec, self.arch, self.units = spec, arch, units  # units: how many, where known
         self.backend: dict | None = None
         self._stack = contextlib.ExitStack()
         self.client = None
@@ -278,17 +302,20 @@ class Units:
                               "start them with --nthreads 1 and more --nworkers",
                               stacklevel=2)  # fmt: skip
         elif spec.local is not None:
+            n, note = spec.local_workers(self.units)
+            if note:
+                warnings.warn(note, stacklevel=2)
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")  # "port 8787 in use" and the like
                 cluster = distributed.LocalCluster(
-                    n_workers=spec.local, threads_per_worker=1, processes=True,
+                    n_workers=n, threads_per_worker=1, processes=True,
                     dashboard_address=None, silence_logs=50,  # one line per failure: ours
                 )  # fmt: skip
             self._stack.enter_context(cluster)
             client = self._stack.enter_context(distributed.Client(cluster))
-            self.workers = spec.local
+            self.workers = n
             if self.cpu_threads is None:
-                self.cpu_threads = max(1, (os.cpu_count() or 1) // spec.local)
+                self.cpu_threads = max(1, (os.cpu_count() or 1) // n)
         else:
             try:
                 from dask_jobqueue import SLURMCluster
@@ -475,7 +502,8 @@ def evolve(exp: ExperimentConfig, out_dir: str | Path, spec: ClusterSpec, resume
 
     # the workers run elsewhere (another folder, another host): they get the absolute path
     out_dir = Path(os.path.abspath(out_dir))
-    with lock.experiment_lock(out_dir, "evolve"), Units(spec, exp.arch) as units:
+    most = len(exp.arenas) * exp.runs  # work units: at most one run each
+    with lock.experiment_lock(out_dir, "evolve"), Units(spec, exp.arch, most) as units:
         units_ = split(exp, units.workers)
         sizes = {(arena, b - a) for arena, a, b in units_}
         check_fits([(exp.sim_config(arena), n * exp.population * exp.repetitions)
@@ -483,7 +511,7 @@ def evolve(exp: ExperimentConfig, out_dir: str | Path, spec: ClusterSpec, resume
                    extra=exp.optimiser_arrays(max(n for _, n in sizes)))  # fmt: skip
         prepare_directory(exp, out_dir, resume=resume, overwrite=overwrite)
         token = lock.held_token(out_dir)
-        echo(f"cluster: {spec.describe()}, {len(units_)} work units "
+        echo(f"cluster: {spec.describe(most)}, {len(units_)} work units "
              f"({', '.join(f'{L:g} m runs {a}-{b - 1}' for L, a, b in units_)})")  # fmt: skip
         futures = [units.submit(evolve_unit, exp, str(out_dir), arena, a, b, token,
                                 key=f"evolve-{exp.name}-arena{arena:g}-runs{a}-{b}-{token[:8]}")

@@ -303,6 +303,37 @@ def test_cluster_flags_and_table():
         cluster.ClusterSpec.parse(None, None, {"workers": 3})
 
 
+def test_local_starts_at_most_one_worker_per_core_and_unit(monkeypatch):
+    """local:64 on 2 cores started 64 workers for 2 units without a word (122 s against 26 s
+    for local:2): now at most one per usable core and work unit, and one line saying so."""
+    monkeypatch.setattr(cluster, "usable_cores", lambda: 2)
+    spec = cluster.ClusterSpec.parse("local:64")
+    assert spec.local_workers(units=6) == (
+        2,
+        (
+            "--cluster: local:64 on 2 usable cores: starting 2 worker processes (one per core and "
+            "unit; more would only add start-up time, and the results do not depend on it)"
+        ),
+    )
+    n, note = spec.local_workers(units=1)
+    assert n == 1 and note.startswith("--cluster: local:64 on 2 usable cores for 1 work unit: "
+                                      "starting 1 worker process (")  # fmt: skip
+    assert cluster.ClusterSpec(local=2).local_workers(units=6) == (2, None)
+    assert spec.describe(units=6) == "a local cluster of 2 worker processes"
+    started = {}
+
+    class FakeCluster:  # what Units asks distributed for, without starting processes
+        def __init__(self, n_workers, **kw):
+            started["n_workers"] = n_workers
+            raise RuntimeError("stop here")
+
+    monkeypatch.setattr(distributed, "LocalCluster", FakeCluster)
+    with pytest.warns(UserWarning, match="local:64 on 2 usable cores: starting 2 worker"):
+        with pytest.raises(RuntimeError, match="stop here"):
+            cluster.Units(spec, "cpu", units=4).__enter__()
+    assert started == {"n_workers": 2}
+
+
 def test_the_slurm_example_makes_its_job_script():
     """runs/paper-slurm.toml's [cluster.slurm]: the job script SLURMCluster would submit (here
     none is: jobs = 0); the experiment itself is runs/paper.toml's."""
