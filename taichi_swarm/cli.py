@@ -624,20 +624,39 @@ def _add_config(p: argparse.ArgumentParser, table: str) -> None:
                    "(names as the flags, - as _); flags given here win")  # fmt: skip
 
 
+def _table_flags(parser: argparse.ArgumentParser, command: str):
+    """A sub-command's parser and the flags a [command] table may set (their dests)."""
+    sub = next(a for a in parser._subparsers._group_actions if a.dest == "command")
+    subparser = sub.choices[command]
+    settable = {a.dest for a in subparser._actions if a.option_strings and a.dest != "help"}
+    return subparser, settable - {"config"}
+
+
 def apply_config(parser: argparse.ArgumentParser, argv: list[str] | None, args) -> None:
     """Fill the flags of `summary`, `report`, `animate` and `bench` that the command line did
-    not give from the [command] table of --config (SPEC section 10: --config everywhere)."""
+    not give from the [command] table of --config (SPEC section 10: --config everywhere). For
+    `evolve`, whose experiment file may hold all those tables and the re-tests', check them
+    now as their own commands would (it ignored them: a typo surfaced after the evolution)."""
     from .study.experiment import COMMAND_TABLES
 
-    if args.command not in COMMAND_TABLES or not args.config:
+    if not args.config:
         return
     from .config import check_keys, load_toml
 
+    if args.command == "evolve":
+        from .study.experiment import check_retest_tables
+
+        data = load_toml(args.config)
+        for command in COMMAND_TABLES:
+            if command in data:
+                check_keys(data[command], _table_flags(parser, command)[1],
+                           f"{args.config} [{command}]")  # fmt: skip
+        check_retest_tables(args.config)
+        return
+    if args.command not in COMMAND_TABLES:
+        return
     table = load_toml(args.config).get(args.command, {})
-    sub = next(a for a in parser._subparsers._group_actions if a.dest == "command")
-    subparser = sub.choices[args.command]
-    settable = {a.dest for a in subparser._actions if a.option_strings and a.dest != "help"}
-    settable -= {"config"}
+    subparser, settable = _table_flags(parser, args.command)
     check_keys(table, settable, f"{args.config} [{args.command}]")
     # which flags the command line gave: parse again with every default unset
     given = argparse.Namespace()

@@ -685,10 +685,14 @@ def load_toml(path: str | Path) -> dict[str, Any]:
                          f"{exc.start} cannot be decoded)") from None  # fmt: skip
     except OSError as exc:
         raise ValueError(f"config: {path} cannot be read ({exc.strerror or exc})") from None
-    if not data:
+    if not data and str(path) not in _SAID_EMPTY:  # once, however many readers read it
+        _SAID_EMPTY.add(str(path))
         warnings.warn(f"config: {path} holds no settings; the built-in defaults apply",
                       stacklevel=2)  # fmt: skip
     return data
+
+
+_SAID_EMPTY: set[str] = set()
 
 
 __all__ = [

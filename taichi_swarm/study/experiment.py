@@ -268,6 +268,23 @@ class ExperimentConfig:
         return dataclasses.replace(self, sim=sim, optimiser=new, **top)
 
 
+def check_retest_tables(path: str | Path) -> None:
+    """The re-test tables of an experiment file ([crossval], [scalability], [behaviour],
+    [ratios], [robustness], [adaptive]) read as their commands read them, errors and all:
+    `evolve` checks them before it starts, so that a typo there surfaces now, not after the
+    evolution (it ignored them)."""
+    import importlib
+
+    data = load_toml(path)
+    for kind in RETEST_TABLES:
+        if kind in data:
+            RetestConfig.load(kind, path)
+    for table in FOLLOWUP_TABLES:
+        if table in data:
+            module = importlib.import_module(f"{__package__}.{table}")
+            getattr(module, f"{table.capitalize()}Config").load(path)
+
+
 def table_values(cls, table: str, path: str | Path | None, flags: dict[str, Any],
                  exclude: set[str] = frozenset()) -> dict[str, Any]:  # fmt: skip
     """A re-test's settings: the TOML table [table] of `path` (its keys the fields of dataclass

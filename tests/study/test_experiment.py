@@ -119,6 +119,29 @@ def test_bad_toml_through_the_cli(tmp_path, case):
         assert str(path) in proc.stderr
 
 
+# the other commands' tables of an experiment file: evolve ignored them, their commands refuse
+OTHER_TABLES = {
+    "[crossval] typo": ("[crossval]\nrepetitons = 3\n", ("[crossval]", "repetitons")),
+    "[behaviour] bad value": ("[behaviour]\nrepetitions = 0\n", ("behaviour.repetitions",)),
+    "[robustness] typo": ("[robustness]\nswitch_tme = 3.0\n", ("[robustness]", "switch_tme")),
+    "[ratios] bad value": ("[ratios]\nratios = [2.0]\n", ("ratios.ratios",)),
+    "[adaptive] typo": ("[adaptive]\ndistance = [0.5]\n", ("[adaptive]", "distance")),
+    "[report] typo": ('[report]\nformat = ["svg"]\n', ("[report]", "format", "formats")),
+    "[animate] typo": ("[animate]\nfsp = 5\n", ("[animate]", "fsp")),
+    "[bench] typo": ("[bench]\nswarm = [3]\n", ("[bench]", "swarm")),
+    "[summary] typo": ('[summary]\narc = "cpu"\n', ("[summary]", "arc")),
+}
+
+
+@pytest.mark.parametrize("case", OTHER_TABLES)
+def test_the_other_commands_tables_are_checked_before_the_evolution(tmp_path, case):
+    text, names = OTHER_TABLES[case]
+    path = write(tmp_path, text)
+    out = tmp_path / "out"
+    assert_cli_error(cli("evolve", "--config", str(path), "--out", str(out), "--quiet"), *names)
+    assert not out.exists()
+
+
 def test_missing_config_file_through_the_cli(tmp_path):
     out = tmp_path / "out"
     proc = cli("evolve", "--config", str(tmp_path / "nowhere.toml"), "--out", str(out),
