@@ -363,7 +363,10 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
                  holdout_runs=tuple(args.holdout_runs) if args.holdout_runs is not None else None,
                  generations=tuple(args.generations) if args.generations else None)  # fmt: skip
     cc = CalibrationConfig.from_toml(args.config, **flags)
-    load_logged(args.study)  # check the data before Taichi starts
+    load_logged(args.study)  # check the data before Taichi starts, and the log of --out
+    from .study.calibrate import Evaluations, log_key
+
+    Evaluations(Path(args.out) / "calibration.h5", list(cc.fit), log_key(cc, args.study))
     from .study.calibrate import calibrate
 
     info = backend.init(args.arch or "cpu", cpu_threads=args.cpu_threads)

@@ -33,7 +33,7 @@ import numpy as np
 
 from ..config import SimConfig, check_file, check_int, check_keys, fail, is_number, load_toml
 from ..sim.seeds import arena_millimetres
-from .fsio import write_atomic
+from .fsio import PathError, check_regular, write_atomic
 
 CALIBRATION_PURPOSE = 5  # spawn seeds of calibration scoring (SPEC section 6 purposes 0-4 taken)
 STATISTICS = ("mean", "sd", "best")
@@ -88,6 +88,9 @@ def load_logged(path: str | Path) -> dict[float, LoggedRuns]:
                         f"STUDY_H5: {path} [{name}]: genomes {genomes.shape} and genome_fitness "
                         f"{fitness.shape} do not match {len(runs)} runs x {len(gens)} generations"
                     )
+                for label, values in (("genome_fitness", fitness), ("genomes", genomes),
+                                      ("reservoir", reservoirs)):  # fmt: skip
+                    _check_finite(path, name, label, values, runs, gens)
                 out[arena] = LoggedRuns(arena, runs, gens, genomes, reservoirs, fitness)
     except OSError as exc:
         raise ValueError(f"STUDY_H5: {path} is not a readable HDF5 file ({exc})") from None
@@ -96,6 +99,42 @@ def load_logged(path: str | Path) -> dict[float, LoggedRuns]:
     if not out:
         raise ValueError(f"STUDY_H5: {path} holds no arena<L> group")
     return dict(sorted(out.items()))
+
+
+def _check_finite(path: Path, group: str, label: str, values: np.ndarray, runs, gens) -> None:
+    """ValueError naming the first entry of a logged dataset that is not a finite number (a NaN
+    fitness made every loss NaN, and the fit "finished" with loss nan)."""
+    try:
+        bad = ~np.isfinite(np.asarray(values, dtype=float))
+    except (TypeError, ValueError):
+        raise ValueError(f"STUDY_H5: {path} [{group}]: {label} is not numeric") from None
+    if not bad.any():
+        return
+    first = np.argwhere(bad)[0]
+    where = f"first at run {runs[first[0]]}"
+    if label == "genome_fitness":
+        where += f", generation {gens[first[1]]}, candidate {first[2]}"
+    raise ValueError(f"STUDY_H5: {path} [{group}]: {label} holds {int(bad.sum())} values that "
+                     f"are not finite numbers ({where}); calibration needs every one")  # fmt: skip
+
+
+def file_sha256(path: str | Path) -> str:
+    """SHA-256 (hex) of a file's bytes."""
+    import hashlib
+
+    with open(check_file("STUDY_H5", path), "rb") as fh:
+        return hashlib.file_digest(fh, "sha256").hexdigest()
+
+
+def log_key(cc: CalibrationConfig, study: str | Path) -> dict[str, Any]:
+    """What the loss at a point depends on, which the evaluation log records and a rerun must
+    match to replay it: the study file (its SHA-256), the parameters fitted (in order) and the
+    settings that choose and score its data (the fixed model, the fit runs, the generations,
+    the repetitions and the seed). The start values and the budget change which points are
+    asked, not the loss at a point."""
+    return {"study_sha256": file_sha256(study), "parameters": list(cc.fit), "sim": cc.sim,
+            "fit_runs": list(cc.fit_runs), "repetitions": cc.repetitions, "seed": cc.seed,
+            "generations": None if cc.generations is None else list(cc.generations)}  # fmt: skip
 
 
 def statistics(fitness: np.ndarray) -> dict[str, np.ndarray]:
@@ -235,17 +274,50 @@ def _select_generations(cc: CalibrationConfig, data: LoggedRuns) -> LoggedRuns:
 
 class Evaluations:
     """The log of loss evaluations (calibration.h5): parameters, loss and worst per evaluation,
-    appended atomically; `lookup` returns a logged result for the same parameters (replay)."""
+    appended atomically, under the `key` of the calibration (`log_key`); `lookup` returns a
+    logged result for the same parameters (replay). A log of another calibration (another key,
+    or none), or a file that is no such log, is refused with one line naming it."""
 
-    def __init__(self, path: Path, names: list[str]):
-        self.path, self.names = Path(path), names
+    def __init__(self, path: Path, names: list[str], key: dict[str, Any]):
+        self.path, self.names, self.key = Path(path), names, key
         self.x = np.zeros((0, len(names)))
         self.values = np.zeros((0, 2))
         if self.path.exists():
-            with h5py.File(self.path, "r") as f:
-                if list(json.loads(f.attrs["parameters"])) != names:
-                    raise ValueError(f"--out: {self.path} logs other parameters; use another --out")
-                self.x, self.values = f["x"][()], f["loss_worst"][()]
+            self.x, self.values = self._read()
+
+    def _read(self) -> tuple[np.ndarray, np.ndarray]:
+        path, again = self.path, "use another --out, or remove it to start again"
+        try:
+            with h5py.File(check_regular(path), "r") as f:
+                lacks = [n for n in ("x", "loss_worst") if not isinstance(f.get(n), h5py.Dataset)]
+                lacks += [f"attribute {n}" for n in ("parameters",) if n not in f.attrs]
+                if lacks:
+                    raise KeyError(", ".join(lacks))
+                stored = f.attrs.get("key_json")
+                x, values = f["x"][()], f["loss_worst"][()]
+                names = json.loads(f.attrs["parameters"])
+        except (OSError, KeyError, TypeError, ValueError) as exc:
+            if isinstance(exc, PathError):
+                raise
+            why = f"it lacks {exc.args[0]}" if isinstance(exc, KeyError) else (
+                str(exc).splitlines()[0])  # fmt: skip
+            raise ValueError(f"--out: {path} is not an evaluation log of calibrate ({why}); "
+                             f"{again}") from None  # fmt: skip
+        if stored is None:
+            raise ValueError(f"--out: {path} records no key of the calibration it logs (an "
+                             "earlier version wrote it), so a replay could give another "
+                             f"calibration's losses; {again}")  # fmt: skip
+        stored = json.loads(stored)
+        if stored != json.loads(json.dumps(self.key)) or list(names) != self.names:
+            diff = sorted(k for k in set(stored) | set(self.key)
+                          if stored.get(k) != json.loads(json.dumps(self.key.get(k))))  # fmt: skip
+            what = ", ".join("the study file" if k == "study_sha256" else k for k in diff)
+            raise ValueError(f"--out: {path} logs the evaluations of another calibration "
+                             f"({what or 'parameters'} differ); {again}")  # fmt: skip
+        if x.ndim != 2 or x.shape[1] != len(self.names) or values.shape != (len(x), 2):
+            raise ValueError(f"--out: {path} is not an evaluation log of calibrate (x "
+                             f"{x.shape}, loss_worst {values.shape}); {again}")  # fmt: skip
+        return x, values
 
     def lookup(self, x: np.ndarray) -> tuple[float, float] | None:
         hit = np.flatnonzero(np.all(self.x == x, axis=1))
@@ -258,6 +330,7 @@ class Evaluations:
         self.values = np.vstack([self.values, value])
         with atomic_file(self.path) as f:
             f.attrs["parameters"] = json.dumps(self.names)
+            f.attrs["key_json"] = json.dumps(self.key, sort_keys=True)
             f["x"], f["loss_worst"] = self.x, self.values
 
 
@@ -290,7 +363,7 @@ def calibrate(study: str | Path, out: str | Path, cc: CalibrationConfig, progres
     hi = np.array([PARAMETERS[n][1] for n in names])
     fit_set = {a: d.subset(cc.fit_runs) for a, d in data.items()}
     logged_fit = {a: statistics(d.fitness) for a, d in fit_set.items()}
-    log = Evaluations(out / "calibration.h5", names)
+    log = Evaluations(out / "calibration.h5", names, log_key(cc, study))
 
     def evaluate_loss(u: np.ndarray) -> tuple[float, float]:
         x = lo + np.clip(u, 0, 1) * (hi - lo)  # CMA-ES works in the unit box

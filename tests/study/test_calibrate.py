@@ -112,6 +112,76 @@ def test_a_fit_recovers_a_known_efficiency_and_replays(tmp_path):
 
 
 FIXTURE = Path(__file__).resolve().parents[1] / "fixtures" / "study_slice.h5"
+
+
+def test_logged_fitness_that_is_not_a_number_is_refused(tmp_path):
+    """NaN in the logged fitness made every loss NaN, and calibrate exited 0 with "loss nan"."""
+    from helpers import cli
+
+    fitness = np.full((2, 2, 3), 0.3)
+    fitness[1, 0, 2] = np.nan
+    study = tmp_path / "nan.h5"
+    write_study(study, np.zeros((2, 2, 3, 18)), np.zeros((2, 9, 9)), fitness, runs=[4, 5],
+                gens=[0, 9])  # fmt: skip
+    message = (
+        f"STUDY_H5: {study} [arena10]: genome_fitness holds 1 values that are not finite "
+        "numbers (first at run 5, generation 0, candidate 2); calibration needs every one"
+    )
+    with pytest.raises(ValueError) as info:
+        cal.load_logged(study)
+    assert str(info.value) == message
+    proc = cli("calibrate", str(study), "--out", str(tmp_path / "cal"), "--quiet")
+    assert proc.returncode == 2 and proc.stderr.strip().splitlines() == [f"error: {message}"]
+    assert not (tmp_path / "cal").exists()
+
+
+KEY = {"study_sha256": "ab" * 32, "parameters": ["wheel_efficiency"], "sim": {"duration": 8.0},
+       "fit_runs": [0, 1], "repetitions": 2, "seed": 3, "generations": None}  # fmt: skip
+
+
+def test_the_log_replays_only_its_own_calibration(tmp_path):
+    """The log checked only the parameter names: another config's (other fit runs, another
+    duration) or another study file's losses were replayed (eta 0.694 where a fresh fit gave
+    0.811). Now it is keyed on them, and a log of another calibration is refused."""
+    path = tmp_path / "calibration.h5"
+    log = cal.Evaluations(path, ["wheel_efficiency"], KEY)
+    log.append(np.array([0.5]), (1.5, 0.7))
+    again = cal.Evaluations(path, ["wheel_efficiency"], json.loads(json.dumps(KEY)))
+    assert again.lookup(np.array([0.5])) == (1.5, 0.7) and again.lookup(np.array([0.6])) is None
+    other = {**KEY, "fit_runs": [0, 1, 2], "sim": {"duration": 20.0}}
+    with pytest.raises(ValueError, match=f"^--out: {path} logs the evaluations of another "
+                       "calibration \\(fit_runs, sim differ\\); use another --out, or remove "
+                       "it to start again$"):  # fmt: skip
+        cal.Evaluations(path, ["wheel_efficiency"], other)
+    with pytest.raises(ValueError, match="\\(the study file differ\\)"):
+        cal.Evaluations(path, ["wheel_efficiency"], {**KEY, "study_sha256": "cd" * 32})
+    with h5py.File(path, "a") as f:  # a log of an earlier version: no key
+        del f.attrs["key_json"]
+    with pytest.raises(ValueError, match="records no key of the calibration it logs"):
+        cal.Evaluations(path, ["wheel_efficiency"], KEY)
+    key = cal.log_key(cal.CalibrationConfig(), FIXTURE)
+    assert len(key["study_sha256"]) == 64 and key["fit_runs"] == list(range(14))
+
+
+def test_a_foreign_file_as_the_log_is_one_line(tmp_path):
+    """A foreign HDF5 (or one without loss_worst) as calibration.h5: KeyError traceback."""
+    from helpers import cli
+
+    out = tmp_path / "cal"
+    out.mkdir()
+    with h5py.File(out / "calibration.h5", "w") as f:
+        f.attrs["parameters"] = json.dumps(["wheel_efficiency", "heading_noise"])
+        f["x"] = np.zeros((1, 2))
+    proc = cli("calibrate", str(FIXTURE), "--out", str(out), "--quiet")
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr, proc.stderr
+    assert proc.stderr.strip().splitlines() == [
+        f"error: --out: {out / 'calibration.h5'} is not an evaluation log of calibrate (it lacks "
+        "loss_worst); use another --out, or remove it to start again"]  # fmt: skip
+    (out / "calibration.h5").write_bytes(b"not HDF5")
+    with pytest.raises(ValueError, match="is not an evaluation log of calibrate \\(Unable to"):
+        cal.Evaluations(out / "calibration.h5", ["wheel_efficiency"], KEY)
+
+
 PAPER = Path(__file__).resolve().parents[2] / "runs" / "paper.toml"
 
 
