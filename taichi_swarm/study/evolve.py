@@ -37,9 +37,9 @@ from .rundir import (
     existing_outputs,
     foreign_files,
     load_experiment,
+    not_this_run,
     remove_owned,
     run_paths,
-    stored_sim_config,
     write_experiment,
 )
 
@@ -86,22 +86,7 @@ def _read_for_resume(path: Path, exp: ExperimentConfig, a: ArenaRuns, k: int) ->
     except PathError as exc:
         raise PathError(exc.path, f"{exc.message}; `resume` trusts none of it: restore the file, "
                         "or start again with `overwrite`") from None  # fmt: skip
-    attrs, wrong = d["attrs"], []
-    if attrs.get("run") != k:
-        wrong.append(f"it is run {attrs.get('run')!r}")
-    if attrs.get("experiment_seed") != exp.seed:
-        wrong.append(f"its seed is {attrs.get('experiment_seed')!r}, not {exp.seed}")
-    try:
-        same_model = stored_sim_config(attrs) == a.config
-    except (KeyError, ValueError):
-        same_model = False
-    if not same_model:
-        wrong.append("its model (sim_config_json) is another")
-    if not np.array_equal(d["reservoir"], a.reservoirs[a.runs.index(k)]):
-        wrong.append("its reservoir is another")
-    sizes = (d["candidates"].shape[1:], d["candidate_fitness"].shape[2:])
-    if sizes != ((exp.population, exp.n_genes), (exp.repetitions,)):
-        wrong.append(f"its population x genes, repetitions are {sizes}")
+    wrong = not_this_run(d, exp, a.arena, k, a.reservoirs[a.runs.index(k)])
     if wrong:
         raise PathError(path, f"not run {k} of this experiment ({'; '.join(wrong)}); `resume` "
                         "cannot continue it")  # fmt: skip

@@ -173,8 +173,39 @@ def load_experiment(out_dir: Path) -> ExperimentConfig:
     return ExperimentConfig.from_dict(data, where=str(Path(out_dir) / EXPERIMENT_FILE))
 
 
+def not_this_run(data: dict, exp: ExperimentConfig, arena: float, k: int,
+                 reservoir: np.ndarray | None = None) -> list[str]:  # fmt: skip
+    """What makes a run file's data (`runlog.read_run`) other than run k of arena `arena` of
+    experiment `exp`: its run index, seed, model, reservoir (`reservoir`, else drawn from the
+    experiment seed) or sizes; [] for that run. The one check of that fact: `evolve --resume`
+    refuses such a file, and summary and the re-tests skip it (a file copied or symlinked in
+    from another experiment)."""
+    from ..sim.seeds import reservoir as draw_reservoir
+
+    attrs, wrong = data["attrs"], []
+    if attrs.get("run") != k:
+        wrong.append(f"it is run {attrs.get('run')!r}")
+    if attrs.get("experiment_seed") != exp.seed:
+        wrong.append(f"its seed is {attrs.get('experiment_seed')!r}, not {exp.seed}")
+    cfg = exp.sim_config(arena)
+    try:
+        same_model = stored_sim_config(attrs) == cfg
+    except (KeyError, ValueError):
+        same_model = False
+    if not same_model:
+        wrong.append("its model (sim_config_json) is another")
+    want = draw_reservoir(cfg, exp.seed, k) if reservoir is None else reservoir
+    if not np.array_equal(data["reservoir"], want):
+        wrong.append("its reservoir is another")
+    sizes = (data["candidates"].shape[1:], data["candidate_fitness"].shape[2:])
+    if sizes != ((exp.population, exp.n_genes), (exp.repetitions,)):
+        wrong.append(f"its population x genes, repetitions are {sizes}")
+    return wrong
+
+
 def complete_runs(out_dir: Path, exp: ExperimentConfig, arena: float) -> list[tuple[int, dict]]:
-    """(run index, run data) of the complete, readable runs of an arena; others warned about."""
+    """(run index, run data) of the complete, readable runs of an arena that are this
+    experiment's (`not_this_run`, and no more generations than it plans); others warned about."""
     out = []
     for k, path in enumerate(run_paths(out_dir, exp, arena)):
         if not path.exists():
@@ -184,6 +215,14 @@ def complete_runs(out_dir: Path, exp: ExperimentConfig, arena: float) -> list[tu
             data = runlog.read_run(path)
         except ValueError as exc:
             warnings.warn(f"{exc}; skipped", stacklevel=2)
+            continue
+        wrong = not_this_run(data, exp, arena, k)
+        if data["generations"] > exp.generations:
+            wrong.append(f"it holds {data['generations']} generations, the experiment plans "
+                         f"{exp.generations}")  # fmt: skip
+        if wrong:
+            warnings.warn(f"{path}: not run {k} of this experiment ({'; '.join(wrong)}); "
+                          "skipped", stacklevel=2)  # fmt: skip
             continue
         if data["attrs"].get("status") != "complete":
             warnings.warn(f"{path}: incomplete run (status {data['attrs'].get('status')}), skipped",

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from taichi_swarm.config import SimConfig
-from taichi_swarm.study import rundir
+from taichi_swarm.study import rundir, runlog
 from taichi_swarm.study.experiment import ExperimentConfig
 from taichi_swarm.study.optimisers.de import DEConfig
 
@@ -18,14 +18,18 @@ EXP = ExperimentConfig(name="t", arenas=(10.0, 12.5), runs=2,
                        de=DEConfig(population=4, generations=2), sim={"duration": 2.0})  # fmt: skip
 
 
-def fake_run(path, best: float, status: str = "complete") -> None:
-    """A run file through the real writer, with made-up generations."""
+def fake_run(path, best: float, status: str = "complete", generations: int = 2) -> None:
+    """Run k of EXP (its index, seed, model and reservoir, from the path) through the real
+    writer, with made-up generations."""
+    from taichi_swarm.sim.seeds import reservoir
     from taichi_swarm.study import runlog
 
-    attrs = {"run": 0, "sim_config_json": SimConfig().to_json()}
-    runlog.create(path, attrs=attrs, reservoir=np.full((9, 9), best), population=4, genes=18,
-                  repetitions=2)  # fmt: skip
-    for g in range(2):
+    arena, k = float(path.parent.name[len("arena") :]), int(path.stem[len("run") :])
+    cfg = EXP.sim_config(arena)
+    attrs = {"run": k, "experiment_seed": EXP.seed, "sim_config_json": cfg.to_json()}
+    runlog.create(path, attrs=attrs, reservoir=reservoir(cfg, EXP.seed, k), population=4,
+                  genes=18, repetitions=2)  # fmt: skip
+    for g in range(generations):
         runlog.append_generation(path, {
             "candidates": np.zeros((4, 18)), "candidate_fitness": np.zeros((4, 2)),
             "seeds": np.zeros((4, 2), np.uint64), "population": np.zeros((4, 18)),
@@ -68,7 +72,32 @@ def test_complete_runs_and_the_best_controller(tmp_path):
         exp, best = rundir.best_controllers(tmp_path)
     assert exp == EXP and set(best) == {10.0}
     ctl = best[10.0]
-    assert (ctl.run, ctl.fitness) == (1, 0.5) and np.all(ctl.reservoir == 0.5)
+    assert (ctl.run, ctl.fitness) == (1, 0.5) and np.all(ctl.genome == 0.5)
+
+
+def test_a_run_of_another_experiment_is_skipped_as_resume_refuses_it(tmp_path):
+    """summary counted a run file symlinked in from another experiment (40 generations where
+    10 are planned; the final best moved), though --resume refuses it: the same check now."""
+    rundir.write_json_atomic(tmp_path / "experiment.json", EXP.to_dict())
+    a, b = rundir.run_paths(tmp_path, EXP, 10.0)
+    fake_run(a, 0.3)
+    other = tmp_path / "other" / "arena10" / "run1.h5"
+    fake_run(other, 0.9, generations=5)  # run 1 of the same settings, beyond the 2 planned
+    b.symlink_to(other)
+    with pytest.warns(UserWarning, match=f"^{b}: not run 1 of this experiment \\(it holds 5 "
+                      "generations, the experiment plans 2\\); skipped$"):  # fmt: skip
+        assert [k for k, _ in rundir.complete_runs(tmp_path, EXP, 10.0)] == [0]
+    b.unlink()
+    b.symlink_to(a)  # run 0's file as run 1
+    with pytest.warns(UserWarning, match="not run 1 of this experiment \\(it is run 0; its "
+                      "reservoir is another\\); skipped"):  # fmt: skip
+        assert [k for k, _ in rundir.complete_runs(tmp_path, EXP, 10.0)] == [0]
+    data = runlog.read_run(a)
+    assert rundir.not_this_run(data, EXP, 10.0, 0) == []
+    assert rundir.not_this_run(data, EXP.replace(seed=1), 10.0, 0) == [
+        f"its seed is {EXP.seed}, not 1",
+        "its reservoir is another",
+    ]
 
 
 def test_a_fifo_in_place_of_a_run_file_is_skipped_not_opened(tmp_path):
