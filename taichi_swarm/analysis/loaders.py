@@ -30,6 +30,7 @@ from ..study import runlog
 from ..study.fsio import check_regular
 from ..study.rundir import (
     RETEST_AXIS,
+    foreign_run,
     load_experiment,
     read_retest,
     run_paths,
@@ -57,7 +58,9 @@ def _file(src: str | Path, name: str, option: str) -> Path:
 
 
 def load_evolution(runs_dir: str | Path) -> xr.Dataset:
-    """best_fitness (arena, run, generation) over every readable run; status (arena, run)."""
+    """best_fitness (arena, run, generation) over every readable run of the experiment (a run
+    file of another experiment, `rundir.foreign_run`, is skipped as summary skips it); status
+    (arena, run), "missing" for a run not read."""
     runs_dir = experiment_dir(runs_dir)
     exp = load_experiment(runs_dir)
     curves, status = {}, {}
@@ -66,17 +69,20 @@ def load_evolution(runs_dir: str | Path) -> xr.Dataset:
             if not path.exists():
                 continue
             try:
-                with runlog.open_run(path) as f:
-                    runlog.verify(f, path)  # a damaged file is skipped, with its reason
-                    curves[arena, k] = f["evolution/best_fitness"][()]
-                    status[arena, k] = str(runlog.plain_value(f.attrs.get("status", "")))
+                data = runlog.read_run(path)  # a damaged file is skipped, with its reason
             except ValueError as exc:
                 warnings.warn(f"{exc}; skipped", stacklevel=2)
-    curves = {key: c for key, c in curves.items() if len(c)}
-    if not curves:
+                continue
+            why = foreign_run(data, exp, arena, k, path)
+            if why:
+                warnings.warn(f"{why}; skipped", stacklevel=2)
+                continue
+            curves[arena, k] = data["best_fitness"]
+            status[arena, k] = str(data["attrs"].get("status", ""))
+    if not any(len(c) for c in curves.values()):
         raise MissingData(f"RUNS_DIR: {runs_dir} holds no evolution run with a generation")
     arenas = [a for a in exp.arenas if any(key[0] == a for key in curves)]
-    G = max(len(c) for c in curves.values())
+    G = max(len(c) for c in curves.values())  # a run read with no generation: NaN throughout
     best = np.full((len(arenas), exp.runs, G), np.nan)
     stat = np.full((len(arenas), exp.runs), "missing", dtype=object)
     for (arena, k), c in curves.items():

@@ -110,15 +110,28 @@ def write_report(
 
 def incomplete(evolution, exp) -> str | None:
     """ "incomplete: 3 of 10 generations" when some run of the experiment holds fewer than it
-    plans (a missing run holds none), "incomplete: ..." when a run is not marked complete; None
-    for a finished experiment."""
-    planned = exp.generations
-    fewest = 0
-    if evolution is not None and set(exp.arenas) <= set(evolution.arena.values.tolist()):
-        fewest = int((~np.isnan(evolution.best_fitness.values)).sum(axis=-1).min())
+    plans, "incomplete: 1 of 4 runs missing or unreadable" (and what the others hold) when some
+    run could not be read, "incomplete: ..." when a run is not marked complete; None for a
+    finished experiment."""
+    planned, total = exp.generations, len(exp.arenas) * exp.runs
+    read = np.zeros(0, dtype=int)  # the generations of each run that was read
+    status = np.zeros(0, dtype=str)
+    if evolution is not None:
+        status = evolution.status.values.ravel()
+        held = (~np.isnan(evolution.best_fitness.values)).sum(axis=-1).ravel()
+        read, status = held[status != "missing"], status[status != "missing"]
+    missing = total - len(read)
+    fewest = int(read.min()) if len(read) else 0
+    if missing:
+        runs = f"{missing} of {total} run{'s' if total > 1 else ''} missing or unreadable"
+        if not len(read):
+            return f"incomplete: {runs}"
+        others = "the other holds" if len(read) == 1 else "the others hold"
+        held = f"all {planned}" if fewest >= planned else f"{fewest} of {planned}"
+        return f"incomplete: {runs}; {others} {held} generations"
     if fewest < planned:
         return f"incomplete: {fewest} of {planned} generations"
-    unfinished = int((evolution.status.values != "complete").sum())
+    unfinished = int((status != "complete").sum())
     if unfinished:
         return f"incomplete: {unfinished} run{'s' if unfinished > 1 else ''} not marked complete"
     return None

@@ -203,6 +203,18 @@ def not_this_run(data: dict, exp: ExperimentConfig, arena: float, k: int,
     return wrong
 
 
+def foreign_run(data: dict, exp: ExperimentConfig, arena: float, k: int, path: Path) -> str:
+    """Why the run file at `path` (its data) is not run k of the experiment in its directory,
+    in one line naming it: `not_this_run`, or more generations than the experiment plans
+    (what a file of a longer experiment holds); "" where it is that run. What the readers of
+    finished runs (summary, the re-tests, the report) skip."""
+    wrong = not_this_run(data, exp, arena, k)
+    if data["generations"] > exp.generations:
+        wrong.append(f"it holds {data['generations']} generations, the experiment plans "
+                     f"{exp.generations}")  # fmt: skip
+    return f"{path}: not run {k} of this experiment ({'; '.join(wrong)})" if wrong else ""
+
+
 def complete_runs(out_dir: Path, exp: ExperimentConfig, arena: float) -> list[tuple[int, dict]]:
     """(run index, run data) of the complete, readable runs of an arena that are this
     experiment's (`not_this_run`, and no more generations than it plans); others warned about."""
@@ -216,13 +228,9 @@ def complete_runs(out_dir: Path, exp: ExperimentConfig, arena: float) -> list[tu
         except ValueError as exc:
             warnings.warn(f"{exc}; skipped", stacklevel=2)
             continue
-        wrong = not_this_run(data, exp, arena, k)
-        if data["generations"] > exp.generations:
-            wrong.append(f"it holds {data['generations']} generations, the experiment plans "
-                         f"{exp.generations}")  # fmt: skip
-        if wrong:
-            warnings.warn(f"{path}: not run {k} of this experiment ({'; '.join(wrong)}); "
-                          "skipped", stacklevel=2)  # fmt: skip
+        why = foreign_run(data, exp, arena, k, path)
+        if why:
+            warnings.warn(f"{why}; skipped", stacklevel=2)
             continue
         if data["attrs"].get("status") != "complete":
             warnings.warn(f"{path}: incomplete run (status {data['attrs'].get('status')}), skipped",

@@ -403,6 +403,50 @@ def test_a_half_finished_experiment_says_so_on_every_figure(experiment, tmp_path
     assert "- **stale:** behaviour.h5: " in md
 
 
+def test_incomplete_names_runs_that_could_not_be_read():
+    """One run complete and another unreadable read "incomplete: 0 of 10 generations"."""
+    from types import SimpleNamespace
+
+    from taichi_swarm.analysis.report import incomplete
+
+    exp = SimpleNamespace(generations=3, arenas=(10.0,), runs=2)
+    best = np.full((1, 2, 3), np.nan)
+    best[0, 0] = [0.1, 0.2, 0.3]
+    evo = xr.Dataset(
+        {
+            "best_fitness": (("arena", "run", "generation"), best),
+            "status": (("arena", "run"), np.array([["complete", "missing"]])),
+        }
+    )
+    assert incomplete(evo, exp) == ("incomplete: 1 of 2 runs missing or unreadable; the other "
+                                    "holds all 3 generations")  # fmt: skip
+    best[0, 0, 2] = np.nan
+    assert incomplete(evo, exp).endswith("; the other holds 2 of 3 generations")
+    assert incomplete(None, exp) == "incomplete: 2 of 2 runs missing or unreadable"
+    evo["status"][:] = [["complete", "running"]]
+    best[0, 1] = best[0, 0] = [0.1, 0.2, 0.3]
+    assert incomplete(evo, exp) == "incomplete: 1 run not marked complete"
+    evo["status"][:] = [["complete", "complete"]]
+    assert incomplete(evo, exp) is None
+
+
+def test_a_report_with_a_fifo_and_an_unreadable_run_says_so(experiment, tmp_path):
+    """report hung on a FIFO in place of a run file; with one run unreadable it said
+    "incomplete: 0 of 3 generations"."""
+    from helpers import fifo
+
+    part = partial_copy(experiment, tmp_path / "part")
+    (part / "arena30/run1.h5").write_bytes(b"not HDF5")
+    with fifo(part / "arena10/run1.h5") as state:
+        with pytest.warns(UserWarning) as caught:
+            an.write_report(part, formats=("png",), echo=QUIET)
+    assert not state["blocked"]
+    note = "incomplete: 2 of 4 runs missing or unreadable; the others hold all 3 generations"
+    assert f"report: {part} is {note}; every figure and report.md say so" in [
+        str(w.message) for w in caught]  # fmt: skip
+    assert f"**{note[0].upper()}{note[1:]}.**" in (part / "report" / "report.md").read_text()
+
+
 def test_report_bad_dir_is_a_one_line_error(tmp_path, capsys):
     assert cli.main(["report", str(tmp_path / "nowhere")]) == 2
     err = capsys.readouterr().err.strip().splitlines()
