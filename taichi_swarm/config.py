@@ -88,12 +88,12 @@ class FieldError(ValueError):
 
 
 SHOWN = 200  # characters of a value that an error line echoes at most
-SHOWN_ENTRIES = 8  # entries of a long list that it echoes
+SHOWN_ENTRIES = 20  # entries of a long list that it echoes
 
 
 def shown(value: Any) -> str:
     """repr(value) short enough for an error line: a list or tuple of more than SHOWN_ENTRIES
-    entries shows its first ones and its length ("[1.0, 2.0, ..., 8.0, ... (4000000 entries)]"),
+    entries shows its first ones and its length ("[1.0, 2.0, ..., 20.0, ... (4000000 entries)]"),
     any other repr past SHOWN characters its start and its length."""
     if isinstance(value, list | tuple) and len(value) > SHOWN_ENTRIES:
         head = ", ".join(shown(v) for v in value[:SHOWN_ENTRIES])

@@ -457,7 +457,8 @@ def test_a_huge_list_is_echoed_short(tmp_path):
     """A 4-million-entry arenas list gave a 41.8 MB error line (here 40 000 entries)."""
     from taichi_swarm.config import shown
 
-    assert shown(list(range(10))) == "[0, 1, 2, 3, 4, 5, 6, 7, ... (10 entries)]"
+    assert shown(list(range(30))) == f"[{', '.join(map(str, range(20)))}, ... (30 entries)]"
+    assert shown(list(range(20))) == repr(list(range(20)))
     assert shown("x" * 1000) == repr("x" * 200)[:200] + "... (1002 characters)"
     assert shown((1.0, 2.0)) == "(1.0, 2.0)"
     path = tmp_path / "many.toml"
@@ -465,9 +466,9 @@ def test_a_huge_list_is_echoed_short(tmp_path):
     proc = cli("evolve", "--config", str(path), "--out", str(tmp_path / "out"), "--quiet")
     line = assert_cli_error(proc, "arenas")
     assert line == ("error: arenas: expected at most MAX_ARENAS = 1000 arena sizes (each a "
-                    "simulator of its own, held at once), got (10.0, 10.0, 10.0, 10.0, 10.0, "
-                    "10.0, 10.0, 10.0, ... (40000 entries))")  # fmt: skip
+                    "simulator of its own, held at once), got ("
+                    + "10.0, " * 20 + "... (40000 entries))")  # fmt: skip
     with pytest.raises(ValueError) as info:
         ExperimentConfig.from_dict({f"key{i}": 1 for i in range(100_000)})
-    assert len(str(info.value)) < 400 and "key0, key1, " in str(info.value)
-    assert "and 99992 more" in str(info.value)
+    assert len(str(info.value)) < 600 and "key0, key1, " in str(info.value)
+    assert "and 99980 more" in str(info.value)
