@@ -17,6 +17,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import warnings
 from pathlib import Path
 
@@ -134,7 +135,7 @@ def load_map_elites(runs_dir: str | Path) -> xr.Dataset:
                     if evo["generation"].shape[0]:
                         rows[arena, k] = {n: evo[n][()] for n in ("qd_score", "coverage")}
                         rows[arena, k]["archive"] = evo["archive_objective"][-1]
-            except (ValueError, KeyError) as exc:
+            except (ValueError, KeyError, OSError) as exc:  # OSError: a damaged chunk
                 warnings.warn(f"{path}: {exc}; skipped", stacklevel=2)
     if not rows:
         raise MissingData(f"map_elites: {runs_dir} holds no MAP-Elites run with an iteration")
@@ -192,15 +193,22 @@ def behaviour_arenas(src: str | Path) -> list[float]:
         return sorted(stored_sim_config(g.attrs).arena_size for g in f.values())
 
 
-def _open_behaviour(path: Path) -> h5py.File:
+@contextlib.contextmanager
+def _open_behaviour(path: Path):
+    """A behaviour.h5 open for the block; what HDF5 raises while the block reads it (a damaged
+    chunk: an OSError that names no file) becomes one line naming the file."""
     try:
         f = h5py.File(check_regular(path), "r")
     except OSError as exc:
         raise ValueError(f"behaviour: {path} is unreadable ({exc})") from None
-    if f.attrs.get("kind") != "behaviour":
-        f.close()
-        raise ValueError(f"behaviour: {path} is not a behaviour recording")
-    return f
+    with f:
+        if f.attrs.get("kind") != "behaviour":
+            raise ValueError(f"behaviour: {path} is not a behaviour recording")
+        try:
+            yield f
+        except (OSError, KeyError) as exc:
+            why = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+            raise ValueError(f"behaviour: {path} is damaged and cannot be read ({why})") from None
 
 
 def load_behaviour(src: str | Path, arena: float, option: str = "--arena") -> xr.Dataset:

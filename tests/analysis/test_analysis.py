@@ -10,6 +10,7 @@ run on the tiny experiment, the report and the animation through the command lin
 
 from __future__ import annotations
 
+import json
 import os
 import shutil
 import subprocess
@@ -504,6 +505,29 @@ def test_animate_bad_input(experiment, tmp_path, monkeypatch, capsys):
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "error: --out: writing .mp4 needs ffmpeg" in err[0]
     assert not list(tmp_path.glob("*.gif")) and not list(tmp_path.glob("*.mp4"))
+
+
+def test_a_damaged_recording_names_its_file(experiment, tmp_path, capsys):
+    """A damaged chunk of behaviour.h5 failed with "error: file system: ..." (HDF5's OSError
+    names no file): now the line names it."""
+    import h5py
+
+    beh = tmp_path / "behaviour.h5"
+    shutil.copy(experiment / "behaviour.h5", beh)
+    with h5py.File(beh, "r") as f:
+        name = next(iter(f))
+        info = f[f"{name}/positions"].id.get_chunk_info(0)
+    data = bytearray(beh.read_bytes())
+    data[info.byte_offset : info.byte_offset + info.size] = b"\xff" * info.size
+    beh.write_bytes(bytes(data))
+    arena = SimConfig.from_dict(json.loads(h5py.File(beh, "r")[name].attrs["sim_config_json"]))
+    out = tmp_path / "a.gif"
+    argv = ["animate", str(beh), "--arena", f"{arena.arena_size:g}", "--out", str(out)]
+    assert cli.main(argv) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith(f"error: behaviour: {beh} is damaged and cannot "
+                                               "be read ("), err  # fmt: skip
+    assert not out.exists()
 
 
 def execute(nb, cwd: Path):
