@@ -193,7 +193,9 @@ def cmd_evolve(args: argparse.Namespace) -> int:
     from .sim.limits import check_fits
 
     if spec is None:  # a cluster checks each work unit's batch, on its workers
-        check_fits(exp.simulators())  # memory, before Taichi starts and before any file is written
+        # memory (the simulators' and MAP-Elites' archives), before Taichi starts and before
+        # any file is written
+        check_fits(exp.simulators(), extra=exp.optimiser_arrays(len(exp.arenas) * exp.runs))
     from .study.lock import experiment_lock
 
     with experiment_lock(out, "evolve"):  # a second writer is refused before Taichi starts
@@ -212,7 +214,7 @@ def _evolve(args: argparse.Namespace, exp, out: Path, spec=None) -> int:
         info = backend.backend_info()
         where = f"backend {info['arch']} ({info['device']})"
     else:
-        where = f"arch {exp.arch} on {spec.describe()}"
+        where = f"arch {exp.arch} on {spec.describe(len(exp.arenas) * exp.runs)}"
     print(f"experiment {exp.name!r}: arenas {list(exp.arenas)}, {exp.runs} runs, "
           f"{exp.generations} generations x {exp.population} candidates x "
           f"{exp.repetitions} repetitions of {exp.sim_config(exp.arenas[0]).duration:g} s; "
@@ -344,7 +346,7 @@ def cmd_ratios(args: argparse.Namespace) -> int:
 
 def cmd_robustness(args: argparse.Namespace) -> int:
     with interrupts.deferred():
-        from .study.robustness import RobustnessConfig, study_controllers
+        from .study.robustness import RobustnessConfig, check_times, study_controllers
         from .study.rundir import load_experiment, writer_lock
 
     rc = RobustnessConfig.load(
@@ -355,6 +357,7 @@ def cmd_robustness(args: argparse.Namespace) -> int:
         arenas=tuple(args.arena) if args.arena else None,
     )  # fmt: skip
     exp = load_experiment(args.runs_dir)
+    check_times(rc, [exp.sim_config(a) for a in exp.arenas])  # before Taichi starts, too
     if args.reference:
         study_controllers(args.reference, exp)  # a bad file is refused before Taichi starts
     out = Path(args.out) if args.out else Path(args.runs_dir) / "robustness.h5"
@@ -399,7 +402,10 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
                  holdout_runs=tuple(args.holdout_runs) if args.holdout_runs is not None else None,
                  generations=tuple(args.generations) if args.generations else None)  # fmt: skip
     cc = CalibrationConfig.from_toml(args.config, **flags)
-    load_logged(args.study)  # check the data before Taichi starts
+    load_logged(args.study)  # check the data before Taichi starts, and the log of --out
+    from .study.calibrate import Evaluations, log_key
+
+    Evaluations(Path(args.out) / "calibration.h5", list(cc.fit), log_key(cc, args.study))
     from .study.calibrate import calibrate
 
     info = _init(args)
@@ -459,10 +465,11 @@ def cmd_animate(args: argparse.Namespace) -> int:
         from .analysis.animation import animate
         from .analysis.loaders import behaviour_arenas
 
+    from .config import check_file
+
     src = Path(args.behaviour)
-    if not (src.is_file() or (src / "behaviour.h5").is_file()):
-        raise ValueError(f"BEHAVIOUR_H5: no such file {str(src)!r} (written by "
-                         "`taichi-swarm behaviour`)")  # fmt: skip
+    check_file("BEHAVIOUR_H5", src / "behaviour.h5" if src.is_dir() else src,
+               " (written by `taichi-swarm behaviour`)")  # fmt: skip
     arena = args.arena if args.arena is not None else behaviour_arenas(src)[0]
     out = Path(args.out) if args.out else Path(f"swarm_arena{arena:g}.gif")
     animate(src, arena, out, repetition=args.repetition, fps=args.fps, every=args.every,
@@ -669,20 +676,39 @@ def _add_config(p: argparse.ArgumentParser, table: str) -> None:
                    "(names as the flags, - as _); flags given here win")  # fmt: skip
 
 
+def _table_flags(parser: argparse.ArgumentParser, command: str):
+    """A sub-command's parser and the flags a [command] table may set (their dests)."""
+    sub = next(a for a in parser._subparsers._group_actions if a.dest == "command")
+    subparser = sub.choices[command]
+    settable = {a.dest for a in subparser._actions if a.option_strings and a.dest != "help"}
+    return subparser, settable - {"config"}
+
+
 def apply_config(parser: argparse.ArgumentParser, argv: list[str] | None, args) -> None:
     """Fill the flags of `summary`, `report`, `animate` and `bench` that the command line did
-    not give from the [command] table of --config (SPEC section 10: --config everywhere)."""
+    not give from the [command] table of --config (SPEC section 10: --config everywhere). For
+    `evolve`, whose experiment file may hold all those tables and the re-tests', check them
+    now as their own commands would (it ignored them: a typo surfaced after the evolution)."""
     from .study.experiment import COMMAND_TABLES
 
-    if args.command not in COMMAND_TABLES or not args.config:
+    if not args.config:
         return
     from .config import check_keys, load_toml
 
+    if args.command == "evolve":
+        from .study.experiment import check_retest_tables
+
+        data = load_toml(args.config)
+        for command in COMMAND_TABLES:
+            if command in data:
+                check_keys(data[command], _table_flags(parser, command)[1],
+                           f"{args.config} [{command}]")  # fmt: skip
+        check_retest_tables(args.config)
+        return
+    if args.command not in COMMAND_TABLES:
+        return
     table = load_toml(args.config).get(args.command, {})
-    sub = next(a for a in parser._subparsers._group_actions if a.dest == "command")
-    subparser = sub.choices[args.command]
-    settable = {a.dest for a in subparser._actions if a.option_strings and a.dest != "help"}
-    settable -= {"config"}
+    subparser, settable = _table_flags(parser, args.command)
     check_keys(table, settable, f"{args.config} [{args.command}]")
     # which flags the command line gave: parse again with every default unset
     given = argparse.Namespace()

@@ -12,6 +12,8 @@ import dataclasses
 import json
 import math
 import numbers
+import os
+import stat
 import tomllib
 import warnings
 from dataclasses import dataclass
@@ -51,6 +53,12 @@ GRID_THRESHOLD = 50
 # The most robots in one swarm (docs/model.md, "Limits"): spawning and the neighbour grid scale
 # linearly, but a 600 s rollout of 10 000 robots already takes about 20 s per swarm on 2 cores.
 MAX_ROBOTS = 10_000
+# The longest evaluation (docs/model.md, "Limits"): a simulated day, 144 times the study's 600 s
+# (the study's swarm takes about half a CPU second per simulated day in a large batch on 2
+# cores); beyond it a value is a typo (1e12 would compute until killed). MAX_SUBSTEPS is that day
+# in the default 0.05 s substeps: a smaller dt may not make an evaluation longer than that.
+MAX_DURATION = 86_400.0
+MAX_SUBSTEPS = 1_728_000
 N_INPUTS = 9  # s = [d0..d3 - 1, h0..h3 / pi, g / 127.5 - 1]   (SPEC section 3)
 N_HIDDEN = 9
 N_OUTPUTS = 2
@@ -79,9 +87,36 @@ class FieldError(ValueError):
         self.field, self.message = field, message
 
 
+SHOWN = 200  # characters of a value that an error line echoes at most
+SHOWN_ENTRIES = 20  # entries of a long list that it echoes
+
+
+def shown(value: Any) -> str:
+    """repr(value) short enough for an error line: a list or tuple of more than SHOWN_ENTRIES
+    entries shows its first ones and its length ("[1.0, 2.0, ..., 20.0, ... (4000000 entries)]"),
+    any other repr past SHOWN characters its start and its length."""
+    if isinstance(value, list | tuple) and len(value) > SHOWN_ENTRIES:
+        head = ", ".join(shown(v) for v in value[:SHOWN_ENTRIES])
+        ends = "[]" if isinstance(value, list) else "()"
+        return f"{ends[0]}{head}, ... ({len(value)} entries){ends[1]}"
+    text = repr(value)
+    if len(text) > SHOWN:
+        return f"{text[:SHOWN]}... ({len(text)} characters)"
+    return text
+
+
+def shown_names(names: list[str]) -> str:
+    """Names for an error line: all of them, or the first SHOWN_ENTRIES and how many more."""
+    more = len(names) - SHOWN_ENTRIES
+    head = ", ".join(shown(n)[1:-1] if isinstance(n, str) else shown(n)
+                     for n in names[:SHOWN_ENTRIES])  # fmt: skip
+    return head + (f" and {more} more" if more > 0 else "")
+
+
 def fail(name: str, accepted: str, value: Any) -> NoReturn:
-    """Raise the one-line error of a bad field: `name: expected accepted, got value`."""
-    raise FieldError(name, f"expected {accepted}, got {value!r}")
+    """Raise the one-line error of a bad field: `name: expected accepted, got value` (a long
+    value shortened: `shown`)."""
+    raise FieldError(name, f"expected {accepted}, got {shown(value)}")
 
 
 def is_int(value: Any) -> bool:
@@ -112,6 +147,14 @@ def check_non_negative(name: str, value: Any) -> float:
     return float(value)
 
 
+def check_duration(name: str, value: Any) -> float:
+    """Seconds of one evaluation: > 0 and at most MAX_DURATION (a simulated day)."""
+    if not is_number(value) or not 0 < value <= MAX_DURATION:
+        fail(name, f"seconds > 0 and at most {MAX_DURATION:g} (MAX_DURATION, a simulated day; "
+             'docs/model.md "Limits")', value)  # fmt: skip
+    return float(value)
+
+
 def check_bool(name: str, value: Any) -> bool:
     if not isinstance(value, bool):
         fail(name, "true or false", value)
@@ -130,7 +173,7 @@ def check_nested_keys(data: Any, known: set[str], where: str) -> None:
         fail(where, "a table of settings", data)
     unknown = sorted(set(data) - known)
     if unknown:
-        raise FieldError(f"{where}.{unknown[0]}",
+        raise FieldError(f"{where}.{shown_names(unknown[:1])}",
                          f"unknown key; accepted: {', '.join(sorted(known))}")  # fmt: skip
 
 
@@ -396,12 +439,31 @@ class SimConfig:
             fail(
                 "duration", f"at least one control period ({self.control_period} s)", self.duration
             )
+        check_duration("duration", self.duration)
+        if self.duration / self.dt > MAX_SUBSTEPS * (1 + 1e-9):
+            fail("dt", f"at least duration / MAX_SUBSTEPS = {self.duration / MAX_SUBSTEPS:.3g} s "
+                 f"(at most {MAX_SUBSTEPS} physics substeps per evaluation; docs/model.md "
+                 '"Limits")', self.dt)  # fmt: skip
         if 2 * self.robot_radius >= self.arena_size:
             fail(
                 "robot_radius",
                 f"less than arena_size / 2 = {self.arena_size / 2}",
                 self.robot_radius,
             )
+
+    def unreached_times(self) -> dict[str, float]:
+        """The times of events that no control period of one evaluation (`duration`) reaches:
+        "switch_time" of a field switch, "failures.time" of failing `fraction`. A Simulator
+        may run past `duration`, so the config allows them; an evolution or a re-test, which
+        evaluates exactly `duration`, refuses them (the event would silently never happen)."""
+        out = {}
+        if self.switch_landscape is not None and self.switch_period >= self.n_periods:
+            out["switch_time"] = self.switch_time
+        f = self.failures
+        if f is not None and f.fraction > 0:
+            if math.ceil(f.time / self.control_period - 1e-9) >= self.n_periods:
+                out["failures.time"] = f.time
+        return out
 
     def _check_adaptive(self) -> None:
         """The adaptive_* fields: set only with group_policy = "adaptive", and then valid."""
@@ -573,15 +635,46 @@ def check_keys(data: Any, known: set[str], where: str) -> None:
     unknown = sorted(set(data) - known)
     if unknown:
         raise ValueError(
-            f"{where}: unknown key(s) {', '.join(unknown)}; accepted: {', '.join(sorted(known))}"
+            f"{where}: unknown key(s) {shown_names(unknown)}; accepted: {', '.join(sorted(known))}"
         )
 
 
+FILE_KINDS = ((stat.S_ISDIR, "a directory"), (stat.S_ISFIFO, "a FIFO"),
+              (stat.S_ISCHR, "a character device"), (stat.S_ISBLK, "a block device"),
+              (stat.S_ISSOCK, "a socket"))  # fmt: skip
+
+
+def file_kind(path: str | Path) -> str | None:
+    """None where `path` is a regular file (symlinks followed); else what stands there, in words:
+    "missing", "a directory", "a FIFO", "a character device", ... . Every reader of a file asks
+    this before it opens it: opening a FIFO blocks until something writes into it, and a device
+    such as /dev/zero never ends."""
+    try:
+        mode = os.stat(path).st_mode
+    except (FileNotFoundError, NotADirectoryError):
+        return "missing"
+    except OSError as exc:
+        return f"unreadable ({(exc.strerror or str(exc)).lower()})"
+    if stat.S_ISREG(mode):
+        return None
+    return next((what for test, what in FILE_KINDS if test(mode)), "not a regular file")
+
+
+def check_file(name: str, path: str | Path, hint: str = "") -> Path:
+    """`path` as a Path if it is a regular file; else a FieldError naming `name`: "name: no such
+    file 'x'" or "name: 'x' is a FIFO, not a regular file" (then `hint`, e.g. what writes it)."""
+    kind = file_kind(path)
+    if kind == "missing":
+        raise FieldError(name, f"no such file {str(path)!r}{hint}")
+    if kind is not None:
+        tail = "" if kind.startswith("unreadable") else ", not a regular file"
+        raise FieldError(name, f"{str(path)!r} is {kind}{tail}{hint}")
+    return Path(path)
+
+
 def load_toml(path: str | Path) -> dict[str, Any]:
-    """Read a TOML file with one-line errors for a missing or malformed file."""
-    path = Path(path)
-    if not path.is_file():
-        raise ValueError(f"config: no such file {str(path)!r}")
+    """Read a TOML file with one-line errors for a missing, malformed or special file."""
+    path = check_file("config", path)
     try:
         with path.open("rb") as fh:
             data = tomllib.load(fh)
@@ -592,10 +685,14 @@ def load_toml(path: str | Path) -> dict[str, Any]:
                          f"{exc.start} cannot be decoded)") from None  # fmt: skip
     except OSError as exc:
         raise ValueError(f"config: {path} cannot be read ({exc.strerror or exc})") from None
-    if not data:
+    if not data and str(path) not in _SAID_EMPTY:  # once, however many readers read it
+        _SAID_EMPTY.add(str(path))
         warnings.warn(f"config: {path} holds no settings; the built-in defaults apply",
                       stacklevel=2)  # fmt: skip
     return data
+
+
+_SAID_EMPTY: set[str] = set()
 
 
 __all__ = [
@@ -605,5 +702,7 @@ __all__ = [
     "GENOME_SIZE", "STUDY_DURATION", "FieldError", "fail", "is_int", "is_number", "check_int",
     "check_positive", "check_non_negative", "check_bool", "check_choice", "MAX_ROBOTS",
     "SensorNoise", "RobotFailures", "NOISE_PROFILES", "DROPOUT", "FAILURE_MODES",
+    "file_kind", "check_file", "shown", "shown_names", "check_duration", "MAX_DURATION",
+    "MAX_SUBSTEPS",
     "MAX_GROUPS", "GROUP_POLICIES", "ADAPTIVE_THRESHOLDS", "ADAPTIVE_TABLES", "MAX_BANDS",
 ]  # fmt: skip

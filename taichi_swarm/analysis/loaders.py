@@ -19,6 +19,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import warnings
 from pathlib import Path
 
@@ -29,8 +30,10 @@ import xarray as xr
 from ..config import SimConfig
 from ..sim.landscapes import field_grid
 from ..study import runlog
+from ..study.fsio import check_regular
 from ..study.rundir import (
     RETEST_AXIS,
+    foreign_run,
     load_experiment,
     read_retest,
     run_paths,
@@ -51,14 +54,16 @@ def experiment_dir(path: str | Path, option: str = "RUNS_DIR") -> Path:
 
 def _file(src: str | Path, name: str, option: str) -> Path:
     src = Path(src)
-    path = src / name if src.is_dir() else src
+    path = check_regular(src / name if src.is_dir() else src)  # a FIFO: named, not opened
     if not path.is_file():
         raise MissingData(f"{option}: no {name} at {str(path)!r}")
     return path
 
 
 def load_evolution(runs_dir: str | Path) -> xr.Dataset:
-    """best_fitness (arena, run, generation) over every readable run; status (arena, run)."""
+    """best_fitness (arena, run, generation) over every readable run of the experiment (a run
+    file of another experiment, `rundir.foreign_run`, is skipped as summary skips it); status
+    (arena, run), "missing" for a run not read."""
     runs_dir = experiment_dir(runs_dir)
     exp = load_experiment(runs_dir)
     curves, status = {}, {}
@@ -67,17 +72,20 @@ def load_evolution(runs_dir: str | Path) -> xr.Dataset:
             if not path.exists():
                 continue
             try:
-                with runlog.open_run(path) as f:
-                    runlog.verify(f, path)  # a damaged file is skipped, with its reason
-                    curves[arena, k] = f["evolution/best_fitness"][()]
-                    status[arena, k] = str(runlog.plain_value(f.attrs.get("status", "")))
+                data = runlog.read_run(path)  # a damaged file is skipped, with its reason
             except ValueError as exc:
                 warnings.warn(f"{exc}; skipped", stacklevel=2)
-    curves = {key: c for key, c in curves.items() if len(c)}
-    if not curves:
+                continue
+            why = foreign_run(data, exp, arena, k, path)
+            if why:
+                warnings.warn(f"{why}; skipped", stacklevel=2)
+                continue
+            curves[arena, k] = data["best_fitness"]
+            status[arena, k] = str(data["attrs"].get("status", ""))
+    if not any(len(c) for c in curves.values()):
         raise MissingData(f"RUNS_DIR: {runs_dir} holds no evolution run with a generation")
     arenas = [a for a in exp.arenas if any(key[0] == a for key in curves)]
-    G = max(len(c) for c in curves.values())
+    G = max(len(c) for c in curves.values())  # a run read with no generation: NaN throughout
     best = np.full((len(arenas), exp.runs, G), np.nan)
     stat = np.full((len(arenas), exp.runs), "missing", dtype=object)
     for (arena, k), c in curves.items():
@@ -129,7 +137,7 @@ def load_map_elites(runs_dir: str | Path) -> xr.Dataset:
                     if evo["generation"].shape[0]:
                         rows[arena, k] = {n: evo[n][()] for n in ("qd_score", "coverage")}
                         rows[arena, k]["archive"] = evo["archive_objective"][-1]
-            except (ValueError, KeyError) as exc:
+            except (ValueError, KeyError, OSError) as exc:  # OSError: a damaged chunk
                 warnings.warn(f"{path}: {exc}; skipped", stacklevel=2)
     if not rows:
         raise MissingData(f"map_elites: {runs_dir} holds no MAP-Elites run with an iteration")
@@ -211,15 +219,22 @@ def behaviour_arenas(src: str | Path) -> list[float]:
         return sorted(stored_sim_config(g.attrs).arena_size for g in f.values())
 
 
-def _open_behaviour(path: Path) -> h5py.File:
+@contextlib.contextmanager
+def _open_behaviour(path: Path):
+    """A behaviour.h5 open for the block; what HDF5 raises while the block reads it (a damaged
+    chunk: an OSError that names no file) becomes one line naming the file."""
     try:
-        f = h5py.File(path, "r")
+        f = h5py.File(check_regular(path), "r")
     except OSError as exc:
         raise ValueError(f"behaviour: {path} is unreadable ({exc})") from None
-    if f.attrs.get("kind") != "behaviour":
-        f.close()
-        raise ValueError(f"behaviour: {path} is not a behaviour recording")
-    return f
+    with f:
+        if f.attrs.get("kind") != "behaviour":
+            raise ValueError(f"behaviour: {path} is not a behaviour recording")
+        try:
+            yield f
+        except (OSError, KeyError) as exc:
+            why = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+            raise ValueError(f"behaviour: {path} is damaged and cannot be read ({why})") from None
 
 
 def load_behaviour(src: str | Path, arena: float, option: str = "--arena") -> xr.Dataset:

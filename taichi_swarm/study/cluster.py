@@ -39,13 +39,14 @@ import math
 import os
 import socket
 import subprocess
+import threading
 import time
 import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from ..config import fail, is_int
+from ..config import fail, is_int, shown_names
 from . import fsio, interrupts, lock
 from .experiment import ExperimentConfig
 from .rundir import UNIT_LOCK_SUFFIX, record_written, run_paths, write_json_atomic
@@ -86,7 +87,7 @@ class ClusterSpec:
         table = dict(table or {})
         unknown = sorted(set(table) - set(KEYS))
         if unknown:
-            raise ValueError(f"{where}: unknown key(s) {', '.join(unknown)}; accepted: "
+            raise ValueError(f"{where}: unknown key(s) {shown_names(unknown)}; accepted: "
                              f"{', '.join(KEYS)}")  # fmt: skip
         if cluster is not None or scheduler is not None:  # flags win over the whole table
             table = {k: v for k, v in table.items() if k == "retries"}
@@ -122,12 +123,36 @@ class ClusterSpec:
                  value)  # fmt: skip
         return cls(slurm=dict(value), retries=retries, cpu_threads=cpu_threads)
 
-    def describe(self) -> str:
+    def local_workers(self, units: int | None = None) -> tuple[int, str | None]:
+        """The worker processes `local:N` starts: N, but at most one per usable core of this
+        machine and one per work unit (`units`, where known): more only add start-up time
+        (local:64 on 2 cores: 122 s against 26 s for local:2), and the results do not depend on
+        the count. With the line that says so, where that is fewer than N (else None)."""
+        cores = usable_cores()
+        n = min(self.local, cores, units or self.local)
+        if n == self.local:
+            return n, None
+        why = [f"{cores} usable core{'s' if cores > 1 else ''}"]
+        if units is not None and units < min(self.local, cores):
+            why.append(f"{units} work unit{'s' if units > 1 else ''}")
+        return n, (f"--cluster: local:{self.local} on {' for '.join(why)}: starting {n} worker "
+                   f"process{'es' if n > 1 else ''} (one per core and unit; more would only "
+                   "add start-up time, and the results do not depend on it)")  # fmt: skip
+
+    def describe(self, units: int | None = None) -> str:
         if self.local is not None:
-            return f"a local cluster of {self.local} worker processes"
+            return f"a local cluster of {self.local_workers(units)[0]} worker processes"
         if self.scheduler is not None:
             return f"the Dask scheduler at {self.scheduler}"
         return f"a Slurm cluster of {self.slurm.get('jobs', 1)} jobs"
+
+
+def usable_cores() -> int:
+    """The CPU cores this process may run on (its affinity mask: a Slurm job's, a container's)."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except (AttributeError, OSError):
+        return os.cpu_count() or 1
 
 
 def _visible_gpus() -> list[str]:
@@ -176,14 +201,59 @@ def _reachable(address: str) -> None:
         pass
 
 
+class NotAScheduler(ValueError):
+    """Something answers at the address, but not as a Dask scheduler does."""
+
+
+def _handshake(address: str) -> None:
+    """Raise NotAScheduler unless a Dask scheduler answers at `address` within CONNECT_TIMEOUT:
+    distributed's connect waits for the handshake's reply for ever once a connection is open
+    (a web server on that port never sends one), and Client(timeout=) does not bound that wait.
+    The exchange runs in a thread of its own, with its own event loop."""
+    import asyncio
+
+    from distributed.comm import connect
+
+    async def identity():
+        comm = await connect(address, timeout=CONNECT_TIMEOUT)
+        try:
+            await comm.write({"op": "identity", "reply": True})
+            return await comm.read()
+        finally:
+            comm.abort()
+
+    box: dict = {}
+
+    def run() -> None:
+        try:
+            box["reply"] = asyncio.run(asyncio.wait_for(identity(), CONNECT_TIMEOUT))
+        except BaseException as exc:  # noqa: BLE001 - reported below, in the caller's thread
+            box["error"] = exc
+
+    thread = threading.Thread(target=run, name="dask-handshake", daemon=True)
+    thread.start()
+    thread.join(CONNECT_TIMEOUT + 2)
+    error = box.get("error")
+    if isinstance(error, OSError) and not isinstance(error, TimeoutError):
+        raise error
+    reply = box.get("reply")
+    if not isinstance(reply, dict) or reply.get("type") != "Scheduler":
+        what = f"a Dask {reply['type']}" if isinstance(reply, dict) and "type" in reply else (
+            "something that accepts connections but sends no Dask handshake")  # fmt: skip
+        raise NotAScheduler(f"what answers there is {what}, not a Dask scheduler")
+
+
 class Units:
     """A connected cluster: `units(fn, jobs)` runs fn(*job) for every job as work units (each
     in a worker with Taichi started on `arch`, with fast-math as `fast_math`) and returns their
     results in order; `backend`
     is what a worker reports it ran on (for the files' provenance). Use it as a context."""
 
-    def __init__(self, spec: ClusterSpec, arch: str, fast_math: bool = False):
+    def __init__(
+        self, spec: ClusterSpec, arch: str, fast_math: bool = False, units: int | None = None
+    ):
         self.spec, self.arch, self.fast_math = spec, arch, bool(fast_math)
+        self.units = units  # how many work units, where known
         self.backend: dict | None = None
         self._stack = contextlib.ExitStack()
         self.client = None
@@ -215,6 +285,7 @@ class Units:
             address = spec.scheduler if "://" in spec.scheduler else f"tcp://{spec.scheduler}"
             try:
                 _reachable(address)  # a closed port answers at once, not after Dask's retries
+                _handshake(address)  # a server that is not Dask's: within the timeout too
                 client = distributed.Client(address, timeout=CONNECT_TIMEOUT)
             except Exception as exc:  # noqa: BLE001 - whatever answered, it is no scheduler
                 why = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
@@ -235,17 +306,20 @@ class Units:
                               "start them with --nthreads 1 and more --nworkers",
                               stacklevel=2)  # fmt: skip
         elif spec.local is not None:
+            n, note = spec.local_workers(self.units)
+            if note:
+                warnings.warn(note, stacklevel=2)
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")  # "port 8787 in use" and the like
                 cluster = distributed.LocalCluster(
-                    n_workers=spec.local, threads_per_worker=1, processes=True,
+                    n_workers=n, threads_per_worker=1, processes=True,
                     dashboard_address=None, silence_logs=50,  # one line per failure: ours
                 )  # fmt: skip
             self._stack.enter_context(cluster)
             client = self._stack.enter_context(distributed.Client(cluster))
-            self.workers = spec.local
+            self.workers = n
             if self.cpu_threads is None:
-                self.cpu_threads = max(1, (os.cpu_count() or 1) // spec.local)
+                self.cpu_threads = max(1, (os.cpu_count() or 1) // n)
         else:
             try:
                 from dask_jobqueue import SLURMCluster
@@ -417,17 +491,10 @@ def split(exp: ExperimentConfig, workers: int) -> list[tuple[float, int, int]]:
 
 def _held(out_dir: Path, exp: ExperimentConfig, unit: tuple[float, int, int]) -> int:
     """Generations the unit's runs all hold now (attributes only, no HDF5 file locks)."""
-    import h5py
+    from .runlog import held_generations
 
     arena, a, b = unit
-    held = []
-    for path in run_paths(out_dir, exp, arena)[a:b]:
-        try:
-            with h5py.File(path, "r", locking=False) as f:
-                held.append(int(f.attrs.get("generations_complete", 0)))
-        except (OSError, ValueError, TypeError):
-            held.append(0)
-    return min(held)
+    return min(held_generations(p) for p in run_paths(out_dir, exp, arena)[a:b])
 
 
 def evolve(exp: ExperimentConfig, out_dir: str | Path, spec: ClusterSpec, resume: bool = False,
@@ -439,15 +506,19 @@ def evolve(exp: ExperimentConfig, out_dir: str | Path, spec: ClusterSpec, resume
     from .evolve import prepare_directory
     from .summary import summarize
 
-    out_dir = Path(out_dir)
-    with lock.experiment_lock(out_dir, "evolve"), Units(spec, exp.arch, exp.fast_math) as units:
+    # the workers run elsewhere (another folder, another host): they get the absolute path
+    out_dir = Path(os.path.abspath(out_dir))
+    most = len(exp.arenas) * exp.runs  # work units: at most one run each
+    with lock.experiment_lock(out_dir, "evolve"), Units(spec, exp.arch, exp.fast_math,
+                                                         most) as units:  # fmt: skip
         units_ = split(exp, units.workers)
         sizes = {(arena, b - a) for arena, a, b in units_}
         check_fits([(exp.sim_config(arena), n * exp.population * exp.repetitions)
-                    for arena, n in sizes])  # fmt: skip
+                    for arena, n in sizes],
+                   extra=exp.optimiser_arrays(max(n for _, n in sizes)))  # fmt: skip
         prepare_directory(exp, out_dir, resume=resume, overwrite=overwrite)
         token = lock.held_token(out_dir)
-        echo(f"cluster: {spec.describe()}, {len(units_)} work units "
+        echo(f"cluster: {spec.describe(most)}, {len(units_)} work units "
              f"({', '.join(f'{L:g} m runs {a}-{b - 1}' for L, a, b in units_)})")  # fmt: skip
         futures = [units.submit(evolve_unit, exp, str(out_dir), arena, a, b, token,
                                 key=f"evolve-{exp.name}-arena{arena:g}-runs{a}-{b}-{token[:8]}")

@@ -18,7 +18,6 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-import h5py
 import numpy as np
 
 from .. import backend
@@ -38,9 +37,9 @@ from .rundir import (
     existing_outputs,
     foreign_files,
     load_experiment,
+    not_this_run,
     remove_owned,
     run_paths,
-    stored_sim_config,
     write_experiment,
 )
 
@@ -87,23 +86,8 @@ def _read_for_resume(path: Path, exp: ExperimentConfig, a: ArenaRuns, k: int) ->
     except PathError as exc:
         raise PathError(exc.path, f"{exc.message}; `resume` trusts none of it: restore the file, "
                         "or start again with `overwrite`") from None  # fmt: skip
-    attrs, wrong = d["attrs"], []
-    if attrs.get("run") != k:
-        wrong.append(f"it is run {attrs.get('run')!r}")
-    if attrs.get("experiment_seed") != exp.seed:
-        wrong.append(f"its seed is {attrs.get('experiment_seed')!r}, not {exp.seed}")
-    try:
-        same_model = stored_sim_config(attrs) == a.config
-    except (KeyError, ValueError):
-        same_model = False
-    if not same_model:
-        wrong.append("its model (sim_config_json) is another")
-    if not np.array_equal(d["reservoir"], a.reservoirs[a.runs.index(k)]):
-        wrong.append("its reservoir is another")
-    sizes = (d["candidates"].shape[1:], d["candidate_fitness"].shape[2:])
-    if sizes != ((exp.population, exp.n_genes), (exp.repetitions,)):
-        wrong.append(f"its population x genes, repetitions are {sizes}")
-    made = made_with_fast_math(attrs)
+    wrong = not_this_run(d, exp, a.arena, k, a.reservoirs[a.runs.index(k)])
+    made = made_with_fast_math(d["attrs"])
     if made != exp.fast_math:
         wrong.append(f"it was computed with fast_math = {str(made).lower()}, and this run asks "
                      f"for {str(exp.fast_math).lower()}: resume it with fast_math = "
@@ -164,7 +148,8 @@ def run_evolution(
     out_dir = Path(out_dir)
     if resume and overwrite:
         raise FieldError("resume", "`resume` and `overwrite` exclude each other; choose one")
-    check_fits(exp.simulators())  # field grids and arrays, before any file is written
+    # field grids and arrays, MAP-Elites' archives, before any file is written
+    check_fits(exp.simulators(), extra=exp.optimiser_arrays(len(exp.arenas) * exp.runs))
     with experiment_lock(out_dir, "evolve"):  # one writer: what follows reads and writes it
         _run_evolution(exp, out_dir, resume, overwrite, show_progress)
     return out_dir
@@ -204,7 +189,10 @@ def _run_evolution(
             "`overwrite` replaces it",
         )  # fmt: skip
     if resume and not existing:
-        raise FieldError("resume", f"{out_dir} holds no experiment to resume")
+        raise FieldError("resume", f"{out_dir} holds no experiment to resume (no "
+                         "experiment.json: nothing of one was saved, e.g. it was killed while "
+                         "starting); run the same command without `resume` to start it",
+                         )  # fmt: skip
     if overwrite and existing:  # remove only what the old experiment wrote (its manifest)
         foreign = foreign_files(out_dir)
         if foreign:
@@ -359,14 +347,7 @@ def saved_generations(out_dir: str | Path, exp: ExperimentConfig) -> tuple[int, 
     out_dir = Path(out_dir)
     if not (out_dir / "experiment.json").is_file():
         return None
-    held = []
-    for arena in exp.arenas:
-        for path in run_paths(out_dir, exp, arena):
-            try:
-                with h5py.File(path, "r", locking=False) as f:
-                    held.append(int(f.attrs.get("generations_complete", 0)))
-            except (OSError, ValueError, TypeError):
-                held.append(0)
+    held = [runlog.held_generations(p) for a in exp.arenas for p in run_paths(out_dir, exp, a)]
     return min(held), max(held)
 
 

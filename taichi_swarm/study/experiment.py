@@ -17,7 +17,7 @@
     # or, for another optimiser (study/optimisers; SPEC-followups A, C), instead of [de]:
     # aggregate = "median"      # of the repetitions: "min" (the study, default), "median", "mean"
     # [optimiser]
-    # name = "cmaes"            # "de" (default; then the [de] fields) | "cmaes" | "map_elites"
+    # name = "cmaes"            # required: "de" (then the [de] fields) | "cmaes" | "map_elites"
     # population = 30           # plus that optimiser's fields
     [crossval]                  # re-tests (retests.RetestConfig): repetitions, arenas,
     repetitions = 30            # sizes (scalability), duration, seed
@@ -40,12 +40,14 @@ from ..config import (
     SimConfig,
     check_bool,
     check_choice,
+    check_duration,
     check_int,
     check_keys,
     fail,
     is_int,
     is_number,
     load_toml,
+    shown_names,
 )  # fmt: skip
 from .optimisers.base import config_from_table
 from .optimisers.de import DEConfig
@@ -58,6 +60,7 @@ RETEST_TABLES = ("crossval", "scalability", "behaviour")  # read by RetestConfig
 FOLLOWUP_TABLES = ("ratios", "robustness", "adaptive")
 # Tables of the other commands, keyed by their flags (read by the command line, `--config`).
 COMMAND_TABLES = ("summary", "report", "animate", "bench")
+MAX_ARENAS = 1000  # arenas of one experiment (the study has 3): every one's simulator at once
 CLUSTER_TABLE = "cluster"  # where work units run (study.cluster.ClusterSpec); not a result
 
 
@@ -89,6 +92,9 @@ class ExperimentConfig:
             arenas = (arenas,)
         if not isinstance(arenas, list | tuple) or not arenas:
             fail("arenas", "a non-empty list of arena sizes in m", self.arenas)
+        if len(arenas) > MAX_ARENAS:  # before the per-arena checks, which would take minutes
+            fail("arenas", f"at most MAX_ARENAS = {MAX_ARENAS} arena sizes (each a simulator "
+                 "of its own, held at once)", self.arenas)  # fmt: skip
         if not all(is_number(a) and a > 0 for a in arenas):
             fail("arenas", "positive arena sizes in m", self.arenas)
         arenas = tuple(float(a) for a in arenas)
@@ -113,7 +119,10 @@ class ExperimentConfig:
             "CMAESConfig", "MAPElitesConfig"):  # fmt: skip
             fail("optimiser", "a CMAESConfig, a MAPElitesConfig or None (DE)", self.optimiser)
         for a in arenas:  # validate the model once per arena, so errors surface before any run
-            self.sim_config(a)
+            cfg = self.sim_config(a)
+            for name, t in cfg.unreached_times().items():
+                fail(f"sim.{name}", "a time before the end of an evaluation (duration = "
+                     f"{cfg.duration:g} s), else it never happens", t)  # fmt: skip
         genes = self.sim_config(arenas[0]).genome_size  # 18 per controller ([sim] groups)
         if self.optimiser is None and self.de.n_genes != genes:
             if self.de.n_genes % GENOME_SIZE:  # not the genome of any number of groups
@@ -134,6 +143,19 @@ class ExperimentConfig:
         candidates x repetitions at once (what `sim.limits.check_fits` checks up front)."""
         swarms = self.runs * self.population * self.repetitions
         return [(self.sim_config(a), swarms) for a in self.arenas]
+
+    def optimiser_arrays(self, runs: int) -> list[tuple[str, int, str, str]]:
+        """What the optimisers of `runs` runs hold beside the simulators, for `check_fits`'s
+        `extra`: MAP-Elites' archives (cells x genes each); DE's and CMA-ES's P x n are
+        nothing beside a batch of swarms."""
+        if self.optimiser_name != "map_elites":
+            return []
+        c = self.optimiser
+        size = runs * c.archive_bytes(self.n_genes)
+        cells = " x ".join(map(str, c.cells))
+        return [("optimiser.cells", size, f"{runs} MAP-Elites archive{'s' if runs > 1 else ''} "
+                 f"(one per run and arena) of {cells} = {c.n_cells:,} cells of "
+                 f"{self.n_genes} genes", "use fewer cells")]  # fmt: skip
 
     @property
     def optimiser_name(self) -> str:
@@ -198,7 +220,7 @@ class ExperimentConfig:
         unknown = sorted(set(data) - {*TOP_KEYS, *OPTIONAL_KEYS} - set(tables))
         if unknown:
             raise ValueError(
-                f"{where}: unknown key(s) {', '.join(unknown)}; accepted: "
+                f"{where}: unknown key(s) {shown_names(unknown)}; accepted: "
                 f"{', '.join((*TOP_KEYS, *OPTIONAL_KEYS))}, [{'], ['.join(tables)}]"
             )
         values = {k: data[k] for k in (*TOP_KEYS, *OPTIONAL_KEYS) if k in data}
@@ -254,6 +276,23 @@ class ExperimentConfig:
         return dataclasses.replace(self, sim=sim, optimiser=new, **top)
 
 
+def check_retest_tables(path: str | Path) -> None:
+    """The re-test tables of an experiment file ([crossval], [scalability], [behaviour],
+    [ratios], [robustness], [adaptive]) read as their commands read them, errors and all:
+    `evolve` checks them before it starts, so that a typo there surfaces now, not after the
+    evolution (it ignored them)."""
+    import importlib
+
+    data = load_toml(path)
+    for kind in RETEST_TABLES:
+        if kind in data:
+            RetestConfig.load(kind, path)
+    for table in FOLLOWUP_TABLES:
+        if table in data:
+            module = importlib.import_module(f"{__package__}.{table}")
+            getattr(module, f"{table.capitalize()}Config").load(path)
+
+
 def table_values(cls, table: str, path: str | Path | None, flags: dict[str, Any],
                  exclude: set[str] = frozenset()) -> dict[str, Any]:  # fmt: skip
     """A re-test's settings: the TOML table [table] of `path` (its keys the fields of dataclass
@@ -278,10 +317,10 @@ def check_scope(table: str, arenas: Any, duration: Any, seed: Any) -> tuple[floa
         if not a or not all(is_number(x) and x > 0 for x in a):
             fail(f"{table}.arenas", "positive sizes in m", a)
         if len(set(a)) != len(a):
-            raise ValueError(f"{table}.arenas: expected distinct sizes, got {a!r}")
+            fail(f"{table}.arenas", "distinct sizes", a)
         arenas = tuple(float(x) for x in a)
-    if duration is not None and not (is_number(duration) and duration > 0):
-        fail(f"{table}.duration", "seconds > 0", duration)
+    if duration is not None:
+        check_duration(f"{table}.duration", duration)
     if seed is not None and not (is_int(seed) and seed >= 0):
         fail(f"{table}.seed", "a non-negative integer", seed)
     return arenas
@@ -319,7 +358,7 @@ class RetestConfig:
         if not s or not all(is_int(n) and 1 <= n <= MAX_ROBOTS for n in s):
             fail(f"{self.kind}.sizes", f"swarm sizes from 1 to {MAX_ROBOTS}", s)
         if len(set(s)) != len(s):
-            raise ValueError(f"{self.kind}.sizes: expected distinct swarm sizes, got {s!r}")
+            fail(f"{self.kind}.sizes", "distinct swarm sizes", s)
         object.__setattr__(self, "sizes", tuple(s))
 
     @classmethod

@@ -10,6 +10,7 @@ run on the tiny experiment, the report and the animation through the command lin
 
 from __future__ import annotations
 
+import json
 import os
 import shutil
 import subprocess
@@ -455,6 +456,50 @@ def test_a_half_finished_experiment_says_so_on_every_figure(experiment, tmp_path
     assert "- **stale:** behaviour.h5: " in md
 
 
+def test_incomplete_names_runs_that_could_not_be_read():
+    """One run complete and another unreadable read "incomplete: 0 of 10 generations"."""
+    from types import SimpleNamespace
+
+    from taichi_swarm.analysis.report import incomplete
+
+    exp = SimpleNamespace(generations=3, arenas=(10.0,), runs=2)
+    best = np.full((1, 2, 3), np.nan)
+    best[0, 0] = [0.1, 0.2, 0.3]
+    evo = xr.Dataset(
+        {
+            "best_fitness": (("arena", "run", "generation"), best),
+            "status": (("arena", "run"), np.array([["complete", "missing"]])),
+        }
+    )
+    assert incomplete(evo, exp) == ("incomplete: 1 of 2 runs missing or unreadable; the other "
+                                    "holds all 3 generations")  # fmt: skip
+    best[0, 0, 2] = np.nan
+    assert incomplete(evo, exp).endswith("; the other holds 2 of 3 generations")
+    assert incomplete(None, exp) == "incomplete: 2 of 2 runs missing or unreadable"
+    evo["status"][:] = [["complete", "running"]]
+    best[0, 1] = best[0, 0] = [0.1, 0.2, 0.3]
+    assert incomplete(evo, exp) == "incomplete: 1 run not marked complete"
+    evo["status"][:] = [["complete", "complete"]]
+    assert incomplete(evo, exp) is None
+
+
+def test_a_report_with_a_fifo_and_an_unreadable_run_says_so(experiment, tmp_path):
+    """report hung on a FIFO in place of a run file; with one run unreadable it said
+    "incomplete: 0 of 3 generations"."""
+    from helpers import fifo
+
+    part = partial_copy(experiment, tmp_path / "part")
+    (part / "arena30/run1.h5").write_bytes(b"not HDF5")
+    with fifo(part / "arena10/run1.h5") as state:
+        with pytest.warns(UserWarning) as caught:
+            an.write_report(part, formats=("png",), echo=QUIET)
+    assert not state["blocked"]
+    note = "incomplete: 2 of 4 runs missing or unreadable; the others hold all 3 generations"
+    assert f"report: {part} is {note}; every figure and report.md say so" in [
+        str(w.message) for w in caught]  # fmt: skip
+    assert f"**{note[0].upper()}{note[1:]}.**" in (part / "report" / "report.md").read_text()
+
+
 def test_report_bad_dir_is_a_one_line_error(tmp_path, capsys):
     assert cli.main(["report", str(tmp_path / "nowhere")]) == 2
     err = capsys.readouterr().err.strip().splitlines()
@@ -512,6 +557,29 @@ def test_animate_bad_input(experiment, tmp_path, monkeypatch, capsys):
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "error: --out: writing .mp4 needs ffmpeg" in err[0]
     assert not list(tmp_path.glob("*.gif")) and not list(tmp_path.glob("*.mp4"))
+
+
+def test_a_damaged_recording_names_its_file(experiment, tmp_path, capsys):
+    """A damaged chunk of behaviour.h5 failed with "error: file system: ..." (HDF5's OSError
+    names no file): now the line names it."""
+    import h5py
+
+    beh = tmp_path / "behaviour.h5"
+    shutil.copy(experiment / "behaviour.h5", beh)
+    with h5py.File(beh, "r") as f:
+        name = next(iter(f))
+        info = f[f"{name}/positions"].id.get_chunk_info(0)
+    data = bytearray(beh.read_bytes())
+    data[info.byte_offset : info.byte_offset + info.size] = b"\xff" * info.size
+    beh.write_bytes(bytes(data))
+    arena = SimConfig.from_dict(json.loads(h5py.File(beh, "r")[name].attrs["sim_config_json"]))
+    out = tmp_path / "a.gif"
+    argv = ["animate", str(beh), "--arena", f"{arena.arena_size:g}", "--out", str(out)]
+    assert cli.main(argv) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith(f"error: behaviour: {beh} is damaged and cannot "
+                                               "be read ("), err  # fmt: skip
+    assert not out.exists()
 
 
 def execute(nb, cwd: Path):

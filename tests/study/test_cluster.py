@@ -94,11 +94,14 @@ def address():
 
 
 def test_a_local_cluster_from_the_command_line_equals_a_local_run(tmp_path, reference, address):
+    """Also with a relative --out while the workers run in another folder (this test's): the
+    units were told the relative path and stopped ("its lock is now held by nobody")."""
     out = tmp_path / "exp"
+    assert Path.cwd() != tmp_path  # where the workers were started
     proc = subprocess.run(
-        [sys.executable, "-m", "taichi_swarm.cli", "evolve", *FLAGS, "--out", str(out),
+        [sys.executable, "-m", "taichi_swarm.cli", "evolve", *FLAGS, "--out", "exp",
          "--scheduler", address],
-        capture_output=True, text=True, timeout=120,
+        capture_output=True, text=True, timeout=120, cwd=tmp_path,
     )  # fmt: skip
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert "2 work units (10 m runs 0-2, 30 m runs 0-2)" in proc.stdout
@@ -211,6 +214,35 @@ def test_wrong_scheduler_fails_fast_with_one_line_and_writes_nothing(tmp_path):
     assert not out.exists() and not list(tmp_path.iterdir())
 
 
+def test_a_server_that_is_not_dask_fails_fast_with_one_line_and_keeps_no_lock(tmp_path):
+    """A web server as --scheduler: distributed's handshake waited for ever (200 s and more,
+    experiment.lock held); now one line within the timeout, and nothing left behind."""
+    import http.server
+
+    server = http.server.ThreadingHTTPServer(("127.0.0.1", 0), http.server.SimpleHTTPRequestHandler)
+    threading.Thread(target=server.serve_forever, daemon=True).start()
+    out = tmp_path / "exp"
+    try:
+        t = time.monotonic()
+        proc = subprocess.run(
+            [sys.executable, "-m", "taichi_swarm.cli", "evolve", *FLAGS, "--out", str(out),
+             "--scheduler", f"tcp://127.0.0.1:{server.server_port}", "--quiet"],
+            capture_output=True, text=True, timeout=120,
+        )  # fmt: skip
+        seconds = time.monotonic() - t
+    finally:
+        server.shutdown()
+        server.server_close()
+    lines = proc.stderr.strip().splitlines()
+    assert proc.returncode == 2 and len(lines) == 1, proc.stderr[-2000:]
+    assert lines[0] == (f"error: --scheduler: no Dask scheduler answers at tcp://127.0.0.1:"
+                        f"{server.server_port} within 10 s (what answers there is something that "
+                        "accepts connections but sends no Dask handshake, not a Dask scheduler); "
+                        "check the address, or start one (docs/cluster.md)")  # fmt: skip
+    assert seconds < 30, seconds
+    assert not out.exists() and not list(tmp_path.iterdir())
+
+
 def test_a_unit_of_another_driver_writes_nothing(tmp_path):
     """A unit whose token is not the one the experiment's lock names now (its driver died, or
     another took over) stops before writing anything."""
@@ -269,6 +301,37 @@ def test_cluster_flags_and_table():
         cluster.ClusterSpec.parse("local:x")
     with pytest.raises(ValueError, match="unknown key"):
         cluster.ClusterSpec.parse(None, None, {"workers": 3})
+
+
+def test_local_starts_at_most_one_worker_per_core_and_unit(monkeypatch):
+    """local:64 on 2 cores started 64 workers for 2 units without a word (122 s against 26 s
+    for local:2): now at most one per usable core and work unit, and one line saying so."""
+    monkeypatch.setattr(cluster, "usable_cores", lambda: 2)
+    spec = cluster.ClusterSpec.parse("local:64")
+    assert spec.local_workers(units=6) == (
+        2,
+        (
+            "--cluster: local:64 on 2 usable cores: starting 2 worker processes (one per core and "
+            "unit; more would only add start-up time, and the results do not depend on it)"
+        ),
+    )
+    n, note = spec.local_workers(units=1)
+    assert n == 1 and note.startswith("--cluster: local:64 on 2 usable cores for 1 work unit: "
+                                      "starting 1 worker process (")  # fmt: skip
+    assert cluster.ClusterSpec(local=2).local_workers(units=6) == (2, None)
+    assert spec.describe(units=6) == "a local cluster of 2 worker processes"
+    started = {}
+
+    class FakeCluster:  # what Units asks distributed for, without starting processes
+        def __init__(self, n_workers, **kw):
+            started["n_workers"] = n_workers
+            raise RuntimeError("stop here")
+
+    monkeypatch.setattr(distributed, "LocalCluster", FakeCluster)
+    with pytest.warns(UserWarning, match="local:64 on 2 usable cores: starting 2 worker"):
+        with pytest.raises(RuntimeError, match="stop here"):
+            cluster.Units(spec, "cpu", units=4).__enter__()
+    assert started == {"n_workers": 2}
 
 
 def test_the_slurm_example_makes_its_job_script():

@@ -62,6 +62,18 @@ BAD_TOML = {
     "repetitions float": ("repetitions = 2.5\n", ("repetitions",)),
     "[de] not a table": ("de = 3\n", ("de",)),
     "invalid TOML": ("runs = = 3\n[sim\n", ("TOML",)),
+    # past the limits: computed until killed, after experiment.json and empty run files
+    "sim.duration of 1e12 s": ("[sim]\nduration = 1e12\n", ("sim.duration", "at most 86400")),
+    "sim.dt of 1e-7 s": ("[sim]\ndt = 1e-7\ncontrol_period = 1e-6\n", ("sim.dt", "1728000")),
+    # what no period of an evaluation reaches would silently never happen
+    "switch after the end": (
+        '[sim]\nduration = 5.0\nswitch_landscape = "circle_corner"\n',
+        ("sim.switch_time", "duration = 5 s", "300.0"),
+    ),
+    "failures after the end": (
+        "[sim]\nduration = 5.0\n[sim.failures]\nfraction = 0.5\ntime = 5.0\n",
+        ("sim.failures.time", "duration = 5 s"),
+    ),
 }
 
 
@@ -107,6 +119,29 @@ def test_bad_toml_through_the_cli(tmp_path, case):
         assert str(path) in proc.stderr
 
 
+# the other commands' tables of an experiment file: evolve ignored them, their commands refuse
+OTHER_TABLES = {
+    "[crossval] typo": ("[crossval]\nrepetitons = 3\n", ("[crossval]", "repetitons")),
+    "[behaviour] bad value": ("[behaviour]\nrepetitions = 0\n", ("behaviour.repetitions",)),
+    "[robustness] typo": ("[robustness]\nswitch_tme = 3.0\n", ("[robustness]", "switch_tme")),
+    "[ratios] bad value": ("[ratios]\nratios = [2.0]\n", ("ratios.ratios",)),
+    "[adaptive] typo": ("[adaptive]\ndistance = [0.5]\n", ("[adaptive]", "distance")),
+    "[report] typo": ('[report]\nformat = ["svg"]\n', ("[report]", "format", "formats")),
+    "[animate] typo": ("[animate]\nfsp = 5\n", ("[animate]", "fsp")),
+    "[bench] typo": ("[bench]\nswarm = [3]\n", ("[bench]", "swarm")),
+    "[summary] typo": ('[summary]\narc = "cpu"\n', ("[summary]", "arc")),
+}
+
+
+@pytest.mark.parametrize("case", OTHER_TABLES)
+def test_the_other_commands_tables_are_checked_before_the_evolution(tmp_path, case):
+    text, names = OTHER_TABLES[case]
+    path = write(tmp_path, text)
+    out = tmp_path / "out"
+    assert_cli_error(cli("evolve", "--config", str(path), "--out", str(out), "--quiet"), *names)
+    assert not out.exists()
+
+
 def test_missing_config_file_through_the_cli(tmp_path):
     out = tmp_path / "out"
     proc = cli("evolve", "--config", str(tmp_path / "nowhere.toml"), "--out", str(out),
@@ -123,6 +158,7 @@ def test_missing_config_file_through_the_cli(tmp_path):
         (("--duration", "-1"), ("duration",)),
         (("--arena", "10", "-30"), ("arenas",)),
         (("--generations", "0"), ("generations",)),
+        (("--duration", "1e12"), ("duration", "at most 86400 (MAX_DURATION")),
     ],
 )
 def test_bad_flags_through_the_cli(tmp_path, flags, names):
@@ -329,6 +365,29 @@ def test_resume_of_nothing_is_refused(tmp_path):
     assert not out.exists() or not any(out.iterdir())
 
 
+def test_resume_after_a_kill_during_start_up_says_to_start_it(tmp_path, capsys):
+    """A SIGKILL while `evolve` started leaves at most its lock file: --resume says how to
+    start the experiment, not only that there is none."""
+    import socket
+
+    gone = subprocess.Popen(["true"])
+    gone.wait()  # its pid: a process that no longer runs, as a SIGKILLed evolve's
+    out = tmp_path / "exp"
+    out.mkdir()
+    (out / "experiment.lock").write_text(
+        json.dumps(
+            {"pid": gone.pid, "host": socket.gethostname(), "command": "evolve", "since": "then"}
+        )
+    )
+    assert cli_main(["evolve", *SMALL, "--out", str(out), "--resume"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 2 and "taking over the stale lock" in err[0], err
+    assert err[1] == (
+        f"error: --resume: {out} holds no experiment to resume (no experiment.json: nothing of "
+        "one was saved, e.g. it was killed while starting); run the same command without "
+        "--resume to start it")  # fmt: skip
+
+
 def test_overwrite_replaces_the_experiment(copy):
     old = runlog.read_run(copy / "arena10/run0.h5")
     # re-tests and a report of the old runs (in its manifest, as their commands list them)
@@ -383,3 +442,33 @@ def test_resume_with_changed_duration_names_the_field(copy):
                cwd=copy.parent)  # fmt: skip
     assert snapshot(copy) == before
     assert_cli_error(proc, "--resume", "sim.duration")
+
+
+def test_a_re_test_duration_past_the_limit_is_refused():
+    from taichi_swarm.study.experiment import RetestConfig, check_scope
+
+    with pytest.raises(ValueError, match="^crossval.duration: expected seconds > 0 and at most "
+                       "86400 \\(MAX_DURATION"):  # fmt: skip
+        RetestConfig.load("crossval", duration=1e12)
+    assert check_scope("robustness", None, 86400, None) is None
+
+
+def test_a_huge_list_is_echoed_short(tmp_path):
+    """A 4-million-entry arenas list gave a 41.8 MB error line (here 40 000 entries)."""
+    from taichi_swarm.config import shown
+
+    assert shown(list(range(30))) == f"[{', '.join(map(str, range(20)))}, ... (30 entries)]"
+    assert shown(list(range(20))) == repr(list(range(20)))
+    assert shown("x" * 1000) == repr("x" * 200)[:200] + "... (1002 characters)"
+    assert shown((1.0, 2.0)) == "(1.0, 2.0)"
+    path = tmp_path / "many.toml"
+    path.write_text("arenas = [" + ", ".join(["10.0"] * 40_000) + "]\n")
+    proc = cli("evolve", "--config", str(path), "--out", str(tmp_path / "out"), "--quiet")
+    line = assert_cli_error(proc, "arenas")
+    assert line == ("error: arenas: expected at most MAX_ARENAS = 1000 arena sizes (each a "
+                    "simulator of its own, held at once), got ("
+                    + "10.0, " * 20 + "... (40000 entries))")  # fmt: skip
+    with pytest.raises(ValueError) as info:
+        ExperimentConfig.from_dict({f"key{i}": 1 for i in range(100_000)})
+    assert len(str(info.value)) < 600 and "key0, key1, " in str(info.value)
+    assert "and 99980 more" in str(info.value)

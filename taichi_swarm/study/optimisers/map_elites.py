@@ -67,8 +67,8 @@ class MAPElitesConfig:
         if not is_int(self.population) or self.population < self.emitters or (
             self.population % self.emitters
         ):  # fmt: skip
-            _fail("population", f"a multiple of emitters = {self.emitters} (the batch per "
-                  "emitter is population / emitters)", self.population)  # fmt: skip
+            _fail("population", f"an integer multiple of emitters = {self.emitters} (the batch "
+                  "per emitter is population / emitters)", self.population)  # fmt: skip
         if not is_int(self.generations) or self.generations < 1:
             _fail("generations", "an integer >= 1", self.generations)
         if self.ranker not in RANKERS:
@@ -102,6 +102,12 @@ class MAPElitesConfig:
     @property
     def n_cells(self) -> int:
         return math.prod(self.cells)
+
+    def archive_bytes(self, n_genes: int) -> int:
+        """Bytes of one run's archive: per cell pyribs' solution (n_genes), objective, measures
+        (m) and threshold as float64, its occupied flag and index (measured: 189 bytes per cell
+        at 18 genes and 3 descriptors), and the row of objectives each generation logs."""
+        return self.n_cells * (8 * (n_genes + len(self.descriptors) + 3) + 5)
 
     def to_dict(self) -> dict[str, Any]:
         out = dataclasses.asdict(self)
