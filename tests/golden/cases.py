@@ -77,7 +77,9 @@ EVOLUTIONS = {
                 "cells": [4, 4, 4],
             },
         },
-        ("ribs", "numba", "blas"),
+        # pyribs' CMA-ES takes np.log of an array for its weights: NumPy's AVX-512 loop rounds
+        # otherwise than its AVX2 one, so the hash depends on the dispatch level (numpy_simd)
+        ("ribs", "numba", "blas", "numpy_simd"),
     ),  # fmt: skip
 }
 
@@ -99,10 +101,14 @@ def versions() -> dict[str, str]:
         }
     )
     libc = " ".join(platform.libc_ver()) or "unknown"
+    from numpy._core._multiarray_umath import __cpu_dispatch__, __cpu_features__
+
+    # the SIMD targets NumPy dispatches its loops to here (NPY_DISABLE_CPU_FEATURES lowers them)
+    simd = " ".join(t for t in __cpu_dispatch__ if __cpu_features__.get(t)) or "baseline"
     return {
         "taichi": ".".join(map(str, taichi.__version__)), "numpy": np.__version__,
         "libc": libc, "cma": cma.__version__.split()[0], "ribs": ribs.__version__,
-        "numba": numba.__version__, "blas": "; ".join(blas) or "none",
+        "numba": numba.__version__, "blas": "; ".join(blas) or "none", "numpy_simd": simd,
     }  # fmt: skip
 
 

@@ -2,7 +2,9 @@
 
     python tests/golden/make_golden.py [--only NAME ...]
 
-A regenerated hash goes in a commit of its own that says why it changed (README.md here).
+A case keeps one record (hash and versions) per set of versions it was computed under: a run
+replaces the record of this machine's versions and keeps the others. A regenerated hash goes
+in a commit of its own that says why it changed (README.md here).
 """
 
 from __future__ import annotations
@@ -38,13 +40,17 @@ def main(argv: list[str] | None = None) -> int:
     here = cases.versions()
     out = {"command": COMMAND, "cases": {}}
     for name in names:
-        if args.only and name not in args.only and name in old["cases"]:
-            out["cases"][name] = old["cases"][name]
+        kept = old["cases"].get(name, {}).get("records", [])
+        deps = cases.depends(name)
+        mine = {k: here[k] for k in deps}
+        if args.only and name not in args.only and kept:
+            out["cases"][name] = {"records": kept}
             continue
         sha = cases.compute(name)
-        deps = cases.depends(name)
-        out["cases"][name] = {"sha256": sha, "versions": {k: here[k] for k in deps}}
-        was = old["cases"].get(name, {}).get("sha256")
+        # a record made under other versions (another machine's) stays beside this one
+        others = [r for r in kept if r["versions"] != mine and set(r["versions"]) == set(deps)]
+        was = next((r["sha256"] for r in kept if r["versions"] == mine), None)
+        out["cases"][name] = {"records": [{"sha256": sha, "versions": mine}, *others]}
         print(f"{name}: {sha[:16]}" + ("" if was in (None, sha) else f" (was {was[:16]})"))
     path.write_text(json.dumps(out, indent=1, sort_keys=True) + "\n")
     print(f"written: {path}")

@@ -1,14 +1,14 @@
-"""Determinism (SPEC.md sections 2 and 6): the same seeds give bit-identical fitness in separate
-processes and with any CPU thread count. Spawns and reservoirs are drawn on the host from NumPy
-streams, each thread writes only its own swarm and collision sums are gathered in a fixed order,
-so nothing depends on scheduling.
+"""Determinism (SPEC.md sections 2 and 6): the same seeds give bit-identical fitness in one
+process, whatever the batch (tests/test_golden.py checks every case in another process on one
+thread). Spawns and reservoirs are drawn on the host from NumPy streams, each thread writes only
+its own swarm and collision sums are gathered in a fixed order, so nothing depends on
+scheduling.
 """
 
 from __future__ import annotations
 
-import os
-
 import numpy as np
+import pytest
 from helpers import marked_outputs
 
 import taichi_swarm as ts
@@ -57,18 +57,17 @@ def _run_processes(threads: list[int]) -> list[str]:
     return marked_outputs(SCRIPT, threads, MARK)
 
 
-def test_bit_identical_across_processes_and_thread_counts():
-    one, two, two_again = _run_processes([1, 2, 2])
-    assert one == two == two_again
+@pytest.mark.gpu
+def test_a_gpu_backend_agrees_closely_with_the_cpu():
+    """Bits across processes and thread counts are tests/test_golden.py's (every case on one
+    thread in a fresh process against all cores here); a GPU backend rounds differently and
+    must still agree closely with a CPU process over 300 periods."""
+    [one] = _run_processes([1])
     fitness = np.frombuffer(bytes.fromhex(one), dtype=np.float64).reshape(8, 2)
     assert np.all((fitness > 0) & (fitness < 1)) and np.ptp(fitness) > 0.01  # a real result
-    # this process (the session's backend, default thread count) agrees when it is the CPU
     cfg, genomes, reservoirs, sd = _problem()
     here = ts.evaluate(cfg, genomes, reservoirs, sd, reduce=None, steps=STEPS)
-    if os.environ.get("TAICHI_SWARM_TEST_ARCH", "cpu") == "cpu":
-        assert here.tobytes().hex() == one
-    else:  # a GPU backend rounds differently; it must still agree closely over 300 periods
-        np.testing.assert_allclose(here, fitness, rtol=0, atol=1e-3)
+    np.testing.assert_allclose(here, fitness, rtol=0, atol=1e-3)
 
 
 def test_repeatable_in_process():

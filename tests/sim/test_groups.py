@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from helpers import marked_outputs
 
 import taichi_swarm as ts
 from taichi_swarm import config
@@ -184,22 +183,3 @@ def test_adaptive_choices_equal_the_references(kernel):
     chunked.run(steps=17)
     assert np.array_equal(chunked.get_state()[0], sim.get_state()[0])
     assert np.array_equal(chunked.controller_index(), used[-1])
-
-
-THREADS = """
-import sys
-import numpy as np
-import taichi_swarm as ts
-from taichi_swarm import config
-ts.init("cpu", cpu_threads=int(sys.argv[1]))
-cfg = ts.SimConfig(n_robots=20, groups=(10, 10), group_policy="adaptive")
-rng = np.random.default_rng(3)
-f = ts.evaluate(cfg, rng.uniform(-2, 2, (6, 36)), rng.uniform(-1, 1, (2, 9, 9)),
-                np.arange(12).reshape(6, 2), reduce=None, steps=40)
-print("FIT:" + f.tobytes().hex())
-"""
-
-
-def test_adaptive_runs_are_the_same_on_1_and_2_threads():
-    one, two = marked_outputs(THREADS, [1, 2], "FIT:")
-    assert one == two

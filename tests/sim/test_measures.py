@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from helpers import marked_outputs
 
 import taichi_swarm as ts
 from taichi_swarm.config import FieldError
@@ -190,27 +189,6 @@ def test_group_field():
     np.testing.assert_allclose(msr.group_field(rf, (0, 5)), [[0.0, 0.5]])  # empty group: 0
     with pytest.raises(ValueError, match="groups"):
         msr.group_field(rf, (2, 2))
-
-
-SCRIPT = """
-import sys
-import numpy as np
-import taichi_swarm as ts
-from taichi_swarm.sim.measures import MEASURES
-ts.init("cpu", cpu_threads=int(sys.argv[1]))
-rng = np.random.default_rng(1)
-cfg = ts.SimConfig(n_robots=14, spawn_box=6.0, spawn_spacing=0.12, duration=3.0,
-                   measure_definitions=sys.argv[2] if len(sys.argv) > 2 else "corrected")
-g, w = rng.uniform(-2, 2, (8, 18)), rng.uniform(-1, 1, (9, 9))
-seeds = np.arange(16).reshape(8, 2)
-_, m = ts.evaluate(cfg, g, w, seeds, reduce=None, measures=MEASURES[:-1])
-print("M:" + b"".join(v.tobytes() for v in m.values()).hex(), flush=True)
-"""
-
-
-def test_measures_are_the_same_with_any_thread_count():
-    one, two = marked_outputs(SCRIPT, [1, 2], "M:")
-    assert one == two and len(one) > 100
 
 
 def test_grid_narrower_than_the_measures_radius_scans_all_pairs():

@@ -7,7 +7,6 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from helpers import marked_outputs
 
 import taichi_swarm as ts
 from taichi_swarm.sim import reference as ref
@@ -133,24 +132,6 @@ def test_order_over_every_robot_within_the_radius(mode, kernel):
         assert phi0 == pytest.approx(4 / 6, abs=0.01)
     else:
         assert phi0 == pytest.approx(0.0, abs=0.01)
-
-
-THREADS = """
-import sys
-import numpy as np
-import taichi_swarm as ts
-ts.init("cpu", cpu_threads=int(sys.argv[1]))
-cfg = ts.SimConfig(n_robots=14, wheel_efficiency=0.6, body_wheel_base=0.095, heading_noise=0.4)
-rng = np.random.default_rng(3)
-f = ts.evaluate(cfg, rng.uniform(-2, 2, (6, 18)), rng.uniform(-1, 1, (9, 9)),
-                np.arange(12).reshape(6, 2), reduce=None, steps=200)
-print("FIT:" + f.tobytes().hex())
-"""
-
-
-def test_noisy_runs_are_the_same_on_1_and_2_threads():
-    one, two = marked_outputs(THREADS, [1, 2], "FIT:")
-    assert one == two
 
 
 @pytest.mark.parametrize("kernel", ["lanes", "general"])

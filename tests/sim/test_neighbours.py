@@ -13,7 +13,6 @@ import os
 
 import numpy as np
 import pytest
-from helpers import marked_outputs
 
 import taichi_swarm as ts
 from taichi_swarm.config import GRID_THRESHOLD
@@ -198,30 +197,3 @@ def test_pile_up_and_a_new_state_between_runs():
     assert_runs_same(out)
     pos2 = rng.uniform(4.0, 6.0, (S, n, 2))
     assert_runs_same(run_pair(sims, pos2, head, 10, rng))
-
-
-# --------------------------------------------------------------------------------------------
-# Determinism
-# --------------------------------------------------------------------------------------------
-
-MARK = "STATE:"
-SCRIPT = f"""
-import sys
-import numpy as np
-import taichi_swarm as ts
-ts.init("cpu", cpu_threads=int(sys.argv[1]))
-cfg = ts.SimConfig(n_robots=150, neighbour_search="grid")
-rng = np.random.default_rng(3)
-sim = ts.Simulator(cfg, 4)
-sim.reset(np.arange(4))
-sim.set_controllers(rng.uniform(-2, 2, (4, 18)), rng.uniform(-1, 1, (4, 9, 9)))
-out = sim.run(steps=30, traces=True)
-pos, head = sim.get_state()
-blob = b"".join(a.tobytes() for a in (out.fitness, out.order, out.collisions, pos, head))
-print("{MARK}" + blob.hex(), flush=True)
-"""
-
-
-def test_grid_bit_identical_across_thread_counts():
-    blobs = marked_outputs(SCRIPT, [1, 2], MARK)
-    assert blobs[0] == blobs[1]

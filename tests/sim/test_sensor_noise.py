@@ -7,7 +7,6 @@ the fitness on true positions, and the same noisy run on 1 and 2 threads.
 import numpy as np
 import pytest
 import taichi as ti
-from helpers import marked_outputs
 
 import taichi_swarm as ts
 from taichi_swarm.config import DROPOUT, FieldError, SensorNoise
@@ -185,22 +184,3 @@ def test_real_drive_scales_speed_and_turn():
     v, w = ref.body_velocity(ts.SimConfig(), a)
     v2, w2 = ref.body_velocity(ts.SimConfig(drive_scale=0.2, turn_gain=2.75), a)
     assert v2 == pytest.approx(0.2 * v) and w2 == pytest.approx(0.55 * w)
-
-
-THREADS = """
-import sys
-import numpy as np
-import taichi_swarm as ts
-ts.init("cpu", cpu_threads=int(sys.argv[1]))
-cfg = ts.SimConfig(n_robots=14, noise={}, heading_noise=0.3,
-                   failures={"mode": "blind", "hazard": 0.05, "count_failed": False})
-rng = np.random.default_rng(3)
-f = ts.evaluate(cfg, rng.uniform(-2, 2, (6, 18)), rng.uniform(-1, 1, (9, 9)),
-                np.arange(12).reshape(6, 2), reduce=None, steps=200)
-print("FIT:" + f.tobytes().hex())
-"""
-
-
-def test_noisy_runs_with_failures_are_the_same_on_1_and_2_threads():
-    one, two = marked_outputs(THREADS, [1, 2], "FIT:")
-    assert one == two
