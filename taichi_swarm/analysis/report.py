@@ -184,10 +184,11 @@ def stale(runs_dir: Path, data: dict, exp=None) -> list[str]:
 
 def _write_report(runs_dir: Path, exp, out: Path, formats: tuple[str, ...], echo) -> Path:
     figures = figures_for(exp)
-    names = [f"{name}.{fmt}" for name, _, _ in figures for fmt in formats]
-    record_written(runs_dir, *(out / n for n in (*names, "report.md")))  # before writing
-    fsio.make_dirs(out)
     data, missing = load_all(runs_dir, exp)
+    # the manifest names what may be written, before it is: the figures whose data is here
+    names = [f"{name}.{fmt}" for name, _, key in figures if key in data for fmt in formats]
+    record_written(runs_dir, *(out / n for n in (*names, "report.md")))
+    fsio.make_dirs(out)
     note = incomplete(data.get("evolution"), exp)
     if note:
         warnings.warn(f"report: {runs_dir} is {note}; every figure and report.md say so",
