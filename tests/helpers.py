@@ -64,30 +64,44 @@ def fifo(path: Path, seconds: float = 20.0):
         state["blocked"] = "released" in proc.communicate()[0]
 
 
-def marked_outputs(script: str, args: list, mark: str) -> list[str]:
-    """Run `python -c script ARG` for every ARG, concurrently, each a fresh process (its own
-    ti.init, on the CPU whatever TAICHI_SWARM_TEST_ARCH says); returns, per ARG, the one
-    line of its output that starts with `mark`, less the mark."""
+@contextlib.contextmanager
+def started(script: str, arg):
+    """`python -c script ARG` started in a fresh process (its own ti.init, on the CPU whatever
+    TAICHI_SWARM_TEST_ARCH says, cwd the repository root) while the block runs; killed if the
+    block raises. Read its output after the block with `marked_line`."""
     env = {k: v for k, v in os.environ.items() if k != "TAICHI_SWARM_TEST_ARCH"}
-    procs = [
-        subprocess.Popen(
-            [sys.executable, "-c", script, str(a)],
-            cwd=Path(__file__).resolve().parents[1],
-            env=env,
-            text=True,
-            stdout=subprocess.PIPE,
-            stderr=subprocess.PIPE,
-        )  # fmt: skip
-        for a in args
-    ]
-    outputs = []
-    for a, proc in zip(args, procs, strict=True):
-        out, err = proc.communicate(timeout=300)
-        assert proc.returncode == 0, f"argument {a} failed:\n{err[-3000:]}"
-        lines = [line for line in out.splitlines() if line.startswith(mark)]
-        assert len(lines) == 1, out
-        outputs.append(lines[0][len(mark) :])
-    return outputs
+    proc = subprocess.Popen(
+        [sys.executable, "-c", script, str(arg)],
+        cwd=Path(__file__).resolve().parents[1],
+        env=env,
+        text=True,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+    )  # fmt: skip
+    try:
+        yield proc
+    except BaseException:
+        proc.kill()
+        proc.communicate()
+        raise
+
+
+def marked_line(proc: subprocess.Popen, mark: str) -> str:
+    """The one line of a started process's output that starts with `mark`, less the mark; the
+    process must exit 0."""
+    out, err = proc.communicate(timeout=300)
+    assert proc.returncode == 0, f"{proc.args[-1]} failed:\n{err[-3000:]}"
+    lines = [line for line in out.splitlines() if line.startswith(mark)]
+    assert len(lines) == 1, out
+    return lines[0][len(mark) :]
+
+
+def marked_outputs(script: str, args: list, mark: str) -> list[str]:
+    """Run `python -c script ARG` for every ARG, concurrently, each a fresh process (`started`);
+    returns, per ARG, the one line of its output that starts with `mark`, less the mark."""
+    with contextlib.ExitStack() as stack:
+        procs = [stack.enter_context(started(script, a)) for a in args]
+    return [marked_line(proc, mark) for proc in procs]
 
 
 def assert_versions(attrs) -> None:

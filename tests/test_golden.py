@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 from golden import cases
-from helpers import marked_outputs
+from helpers import marked_line, started
 
 RECORDED = json.loads((Path(__file__).parent / "golden" / "hashes.json").read_text())
 
@@ -33,6 +33,31 @@ def here(name: str) -> str:
     return cases.compute(name)
 
 
+# every case in a fresh process with Taichi on one thread (cwd: the repository root)
+ONE_THREAD = """
+import json, sys
+sys.path.insert(0, "tests")
+from golden import cases
+import taichi_swarm as ts
+ts.init("cpu", cpu_threads=int(sys.argv[1]))
+print("SHA:" + json.dumps({name: cases.compute(name) for name in cases.cases()}), flush=True)
+"""
+
+
+def test_every_case_is_the_same_in_another_process_on_one_thread(arch):
+    """The thread-count and cross-process check of every kernel, mechanism family and
+    optimiser at once (one thread against this process's all cores), whatever the versions:
+    each thread writes only its own swarm or robot, and the host draws every random number."""
+    if arch != "cpu":
+        pytest.skip("this process runs on a GPU backend: tests/sim/test_determinism.py compares")
+    with started(ONE_THREAD, 1) as proc:  # it runs while this process computes its own
+        mine = {name: here(name) for name in cases.cases()}
+    other = json.loads(marked_line(proc, "SHA:"))
+    assert sorted(other) == sorted(mine)
+    differ = [name for name in sorted(other) if other[name] != mine[name]]
+    assert not differ, f"one thread gives other bits: {differ}"
+
+
 @pytest.mark.parametrize("name", sorted(cases.cases()))
 def test_golden_hash(name, arch):
     if arch != "cpu":
@@ -52,27 +77,3 @@ def test_golden_hash(name, arch):
         f"{name} changed under the recorded versions: a result moved; if on purpose, "
         "regenerate with `make golden` in a commit of its own that says why"
     )
-
-
-# every case in a fresh process with Taichi on one thread (cwd: the repository root)
-ONE_THREAD = """
-import json, sys
-sys.path.insert(0, "tests")
-from golden import cases
-import taichi_swarm as ts
-ts.init("cpu", cpu_threads=int(sys.argv[1]))
-print("SHA:" + json.dumps({name: cases.compute(name) for name in cases.cases()}), flush=True)
-"""
-
-
-def test_every_case_is_the_same_in_another_process_on_one_thread(arch):
-    """The thread-count and cross-process check of every kernel, mechanism family and
-    optimiser at once (one thread against this process's all cores), whatever the versions:
-    each thread writes only its own swarm or robot, and the host draws every random number."""
-    if arch != "cpu":
-        pytest.skip("this process runs on a GPU backend: tests/sim/test_determinism.py compares")
-    [line] = marked_outputs(ONE_THREAD, [1], "SHA:")
-    other = json.loads(line)
-    assert sorted(other) == sorted(cases.cases())
-    differ = [name for name in sorted(other) if other[name] != here(name)]
-    assert not differ, f"one thread gives other bits: {differ}"
