@@ -194,18 +194,24 @@ def test_retests_on_a_cluster_equal_local_ones(tmp_path, reference, address):
         assert any("fitness" in s for s in seen), seen
 
 
+def evolve_on(scheduler: str, out: Path) -> tuple[subprocess.CompletedProcess, float]:
+    """`evolve` of the tiny experiment into out with --scheduler: the process, its seconds."""
+    t = time.monotonic()
+    proc = subprocess.run(
+        [sys.executable, "-m", "taichi_swarm.cli", "evolve", *FLAGS, "--out", str(out),
+         "--scheduler", scheduler, "--quiet"],
+        capture_output=True, text=True, timeout=120,
+    )  # fmt: skip
+    return proc, time.monotonic() - t
+
+
 def test_wrong_scheduler_fails_fast_with_one_line_and_writes_nothing(tmp_path):
     with socket.socket() as s:  # a port nobody listens on
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
     out = tmp_path / "exp"
-    t = time.monotonic()
-    proc = subprocess.run(
-        [sys.executable, "-m", "taichi_swarm.cli", "evolve", *FLAGS, "--out", str(out),
-         "--scheduler", f"tcp://127.0.0.1:{port}", "--quiet"],
-        capture_output=True, text=True, timeout=60,
-    )  # fmt: skip
-    assert time.monotonic() - t < 30
+    proc, seconds = evolve_on(f"tcp://127.0.0.1:{port}", out)
+    assert seconds < 30
     assert proc.returncode == 2
     lines = proc.stderr.strip().splitlines()
     want = f"error: --scheduler: no Dask scheduler answers at tcp://127.0.0.1:{port} within 10 s"
@@ -223,13 +229,7 @@ def test_a_server_that_is_not_dask_fails_fast_with_one_line_and_keeps_no_lock(tm
     threading.Thread(target=server.serve_forever, daemon=True).start()
     out = tmp_path / "exp"
     try:
-        t = time.monotonic()
-        proc = subprocess.run(
-            [sys.executable, "-m", "taichi_swarm.cli", "evolve", *FLAGS, "--out", str(out),
-             "--scheduler", f"tcp://127.0.0.1:{server.server_port}", "--quiet"],
-            capture_output=True, text=True, timeout=120,
-        )  # fmt: skip
-        seconds = time.monotonic() - t
+        proc, seconds = evolve_on(f"tcp://127.0.0.1:{server.server_port}", out)
     finally:
         server.shutdown()
         server.server_close()
