@@ -25,7 +25,7 @@ def pytest_configure(config):
     root = str(Path(__file__).resolve().parents[1])
     os.environ["PYTHONPATH"] = os.pathsep.join(
         p for p in (root, os.environ.get("PYTHONPATH")) if p)  # fmt: skip
-    ts.init(arch=ARCH)
+    ts.init(arch=ARCH, fast_math=False)  # the deterministic setting, whatever the default
 
 
 def pytest_collection_modifyitems(config, items):

@@ -39,7 +39,7 @@ import json, sys
 sys.path.insert(0, "tests")
 from golden import cases
 import taichi_swarm as ts
-ts.init("cpu", cpu_threads=int(sys.argv[1]))
+ts.init("cpu", cpu_threads=int(sys.argv[1]), fast_math=False)
 print("SHA:" + json.dumps({name: cases.compute(name) for name in cases.cases()}), flush=True)
 """
 

@@ -29,7 +29,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--only", nargs="+", metavar="NAME", help="recompute only these cases")
     p.add_argument("--out", default=str(HERE / "hashes.json"))
     args = p.parse_args(argv)
-    ts.init("cpu")
+    ts.init("cpu", fast_math=False)  # golden bits are the deterministic setting's
     path = Path(args.out)
     old = json.loads(path.read_text()) if path.exists() else {"cases": {}}
     names = list(cases.cases())

@@ -37,7 +37,7 @@ SCRIPT = (
     SETUP
     + f"""
 import sys
-ts.init("cpu", cpu_threads=int(sys.argv[1]))
+ts.init("cpu", cpu_threads=int(sys.argv[1]), fast_math=False)
 cfg, genomes, reservoirs, sd = problem()
 fitness = ts.evaluate(cfg, genomes, reservoirs, sd, reduce=None, steps={STEPS})
 assert fitness.shape == (8, 2) and fitness.dtype == np.float64
