@@ -317,6 +317,15 @@ class Evaluations:
         if x.ndim != 2 or x.shape[1] != len(self.names) or values.shape != (len(x), 2):
             raise ValueError(f"--out: {path} is not an evaluation log of calibrate (x "
                              f"{x.shape}, loss_worst {values.shape}); {again}")  # fmt: skip
+        # a loss of finite logged data is finite: anything else is damage, and a NaN replayed
+        # as a loss steers the fit silently
+        for label, rows in (("x", x), ("loss_worst", values)):
+            bad = ~np.isfinite(np.asarray(rows, dtype=float)).all(axis=1)
+            if bad.any():
+                raise ValueError(f"--out: {path} holds values that are not finite numbers "
+                                 f"({label} of evaluation {int(np.flatnonzero(bad)[0])}); a "
+                                 "calibration logs only finite ones, so the log is damaged: "
+                                 f"{again}")  # fmt: skip
         return x, values
 
     def lookup(self, x: np.ndarray) -> tuple[float, float] | None:

@@ -182,6 +182,34 @@ def test_a_foreign_file_as_the_log_is_one_line(tmp_path):
         cal.Evaluations(out / "calibration.h5", ["wheel_efficiency"], KEY)
 
 
+@pytest.mark.parametrize(("dataset", "value"), [("loss_worst", np.nan), ("x", np.inf)])
+def test_a_log_holding_values_that_are_not_finite_is_one_line(tmp_path, dataset, value):
+    """A NaN loss in the log (a damaged or edited file) was replayed: calibrate exited 0 with
+    another fit (wheel_efficiency 0.77 where the log's own calibration gave 0.96) and rewrote
+    the log; an infinite x was kept and counted. A loss is always finite: the log is refused."""
+    from helpers import cli
+
+    out = tmp_path / "cal"
+    path = out / "calibration.h5"
+    names = ["wheel_efficiency", "heading_noise"]  # calibrate's defaults, as the CLI runs it
+    log = cal.Evaluations(path, names, cal.log_key(cal.CalibrationConfig(), FIXTURE))
+    for i in range(3):
+        log.append(np.array([0.5 + i / 10, 0.2]), (10.0 - i, 2.0))
+    with h5py.File(path, "a") as f:
+        f[dataset][1, 0] = value
+    before = path.read_bytes()
+    what = "x" if dataset == "x" else "loss_worst"
+    message = (f"--out: {path} holds values that are not finite numbers ({what} of evaluation "
+               "1); a calibration logs only finite ones, so the log is damaged: use another "
+               "--out, or remove it to start again")  # fmt: skip
+    with pytest.raises(ValueError) as info:
+        cal.Evaluations(path, names, cal.log_key(cal.CalibrationConfig(), FIXTURE))
+    assert str(info.value) == message
+    proc = cli("calibrate", str(FIXTURE), "--out", str(out), "--quiet")
+    assert proc.returncode == 2 and proc.stderr.strip().splitlines() == [f"error: {message}"]
+    assert path.read_bytes() == before and sorted(p.name for p in out.iterdir()) == [path.name]
+
+
 PAPER = Path(__file__).resolve().parents[2] / "runs" / "paper.toml"
 
 
