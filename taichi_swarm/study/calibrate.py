@@ -373,9 +373,11 @@ def calibrate(study: str | Path, out: str | Path, cc: CalibrationConfig, progres
     fit_set = {a: d.subset(cc.fit_runs) for a, d in data.items()}
     logged_fit = {a: statistics(d.fitness) for a, d in fit_set.items()}
     log = Evaluations(out / "calibration.h5", names, log_key(cc, study))
+    asked = set()  # the points of this fit: the log may hold more (another budget's)
 
     def evaluate_loss(u: np.ndarray) -> tuple[float, float]:
         x = lo + np.clip(u, 0, 1) * (hi - lo)  # CMA-ES works in the unit box
+        asked.add(tuple(x.tolist()))
         hit = log.lookup(x)
         if hit is None:
             params = dict(zip(names, x.tolist(), strict=True))
@@ -418,7 +420,7 @@ def calibrate(study: str | Path, out: str | Path, cc: CalibrationConfig, progres
         # loss = sum of squared deviations in tolerances: +1 is one tolerance-unit worse
         sigma[n] = float(math.sqrt(2.0 / curv) * (hi[i] - lo[i])) if curv > 0 else float("nan")
     result = {"study": str(study), "config": cc.to_dict(), "parameters": best,
-              "uncertainty": sigma, "tolerances": TOLERANCES, "evaluations": len(log.x),
+              "uncertainty": sigma, "tolerances": TOLERANCES, "evaluations": len(asked),
               "sets": {}}  # fmt: skip
     for label, runs in (("fit", cc.fit_runs), ("holdout", cc.holdout_runs)):
         if not runs:

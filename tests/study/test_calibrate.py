@@ -210,6 +210,28 @@ def test_a_log_holding_values_that_are_not_finite_is_one_line(tmp_path, dataset,
     assert path.read_bytes() == before and sorted(p.name for p in out.iterdir()) == [path.name]
 
 
+def test_a_replayed_log_of_another_budget_counts_only_this_fit(tmp_path):
+    """A rerun with a smaller budget replays the log of the larger one (the loss at a point is
+    the same), but calibration.json's `evaluations` said how many the log held (16), not how
+    many this calibration asked (8, as a fresh one says)."""
+    rng = np.random.default_rng(1)
+    genomes, reservoirs = rng.uniform(-3, 3, (1, 1, 3, 18)), rng.uniform(-1, 1, (1, 9, 9))
+    study = tmp_path / "study.h5"
+    write_study(study, genomes, reservoirs, np.full((1, 1, 3), 0.2), [0], [0])
+    cc = cal.CalibrationConfig(fit={"wheel_efficiency": 0.6}, sim={"duration": 2.0},
+                               fit_runs=(0,), holdout_runs=(), evaluations=6, seed=3)  # fmt: skip
+    quiet = lambda s: None  # noqa: E731
+    fresh = cal.calibrate(study, tmp_path / "fresh", cc, echo=quiet)
+    out = tmp_path / "cal"
+    larger = cal.calibrate(study, out, cc.__class__(**{**cc.to_dict(), "evaluations": 12}),
+                           echo=quiet)  # fmt: skip
+    replayed = cal.calibrate(study, out, cc, echo=quiet)
+    assert replayed == fresh
+    assert replayed["evaluations"] == fresh["evaluations"] < larger["evaluations"]
+    held = cal.Evaluations(out / "calibration.h5", ["wheel_efficiency"], cal.log_key(cc, study))
+    assert len(held.x) >= larger["evaluations"]  # the log keeps both fits' points
+
+
 PAPER = Path(__file__).resolve().parents[2] / "runs" / "paper.toml"
 
 
