@@ -97,16 +97,23 @@ def load_all(runs_dir: Path, exp=None) -> tuple[dict, dict[str, str]]:
     loaders = dict(LOADERS)
     if exp is not None and exp.optimiser_name == "map_elites":
         loaders["map_elites"] = load_map_elites
+    skipped: dict[str, None] = {}
     for key, loader in loaders.items():
         try:
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore")
+            with warnings.catch_warnings(record=True) as caught:
+                warnings.simplefilter("always")
                 data[key] = loader(runs_dir)
         except MissingData as exc:
             if key not in OPTIONAL:
                 missing[key] = str(exc)
         except ValueError as exc:
             missing[key] = str(exc)
+        # the loaders' other lines are the figures' "skipped (...)"; these name a file left
+        # out and why (a FIFO, a foreign run), which "incomplete: 1 of 4 runs" does not
+        skipped.update((str(w.message), None) for w in caught
+                       if str(w.message).endswith("; skipped"))  # fmt: skip
+    for line in skipped:  # once each: several loaders read the same run files
+        warnings.warn(line, stacklevel=3)
     return data, missing
 
 

@@ -500,6 +500,27 @@ def test_a_report_with_a_fifo_and_an_unreadable_run_says_so(experiment, tmp_path
     assert f"**{note[0].upper()}{note[1:]}.**" in (part / "report" / "report.md").read_text()
 
 
+def test_a_report_names_each_run_file_it_skipped(experiment, tmp_path):
+    """report said only "1 of 4 runs missing or unreadable" for a FIFO or a foreign run file
+    in place of a run (its loaders' lines, which name the file and why, were silenced; summary
+    names it): each skipped file is named once, as summary names it."""
+    from helpers import fifo
+
+    part = partial_copy(experiment, tmp_path / "part")
+    pipe, foreign = part / "arena10/run1.h5", part / "arena30/run1.h5"
+    foreign.unlink()
+    foreign.symlink_to(part / "arena30/run0.h5")  # run 0 as run 1
+    with fifo(pipe) as state:
+        with pytest.warns(UserWarning) as caught:
+            an.write_report(part, formats=("png",), echo=QUIET)
+    assert not state["blocked"]
+    said = [str(w.message) for w in caught]
+    assert said.count(f"{pipe}: not a regular file (a FIFO); skipped") == 1, said
+    assert [s for s in said if s.startswith(f"{foreign}: not run 1 of this experiment")] == [
+        f"{foreign}: not run 1 of this experiment (it is run 0; its reservoir is another); "
+        "skipped"]  # fmt: skip
+
+
 def test_report_bad_dir_is_a_one_line_error(tmp_path, capsys):
     assert cli.main(["report", str(tmp_path / "nowhere")]) == 2
     err = capsys.readouterr().err.strip().splitlines()
