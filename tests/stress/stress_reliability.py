@@ -5,8 +5,8 @@ Not part of `make test` (pytest collects only test_*.py): run it by hand, about 
 
     python tests/stress/stress_reliability.py [--quick] [--groups kills races ...]
         [--kills 25] [--races 10] [--signals 10] [--disk-levels 13]
-        [--cluster-kills 6] [--worker-kills 5] [--cluster-servers 2]
-        [--calibrate-kills 8] [--calibrate-repeats 1] [--hostile-repeats 1]
+        [--cluster-kills 12] [--worker-kills 10] [--cluster-servers 3]
+        [--calibrate-kills 16] [--calibrate-repeats 2] [--hostile-repeats 2]
         [--seed 1] [--json PATH]
 
 Every case ends in one outcome: ok (what is due), refusal (exit 2, exactly one `error:` line,
@@ -298,21 +298,21 @@ def main() -> int:
     parser.add_argument(
         "--cluster-kills",
         type=int,
-        default=6,
+        default=12,
         help="experiments whose cluster driver is SIGKILLed 1-2 times",
     )
-    parser.add_argument("--worker-kills", type=int, default=5)
+    parser.add_argument("--worker-kills", type=int, default=10)
     parser.add_argument(
         "--cluster-servers",
         type=int,
-        default=2,
+        default=3,
         help="repeats of the web-server and external-scheduler cases",
     )
-    parser.add_argument("--calibrate-kills", type=int, default=8)
+    parser.add_argument("--calibrate-kills", type=int, default=16)
     parser.add_argument(
-        "--calibrate-repeats", type=int, default=1, help="repeats of each refusal case of calibrate"
+        "--calibrate-repeats", type=int, default=2, help="repeats of each refusal case of calibrate"
     )
-    parser.add_argument("--hostile-repeats", type=int, default=1)
+    parser.add_argument("--hostile-repeats", type=int, default=2)
     parser.add_argument("--seed", type=int, default=1)
     parser.add_argument("--json", type=Path, help="write the counts there")
     parser.add_argument("--keep", action="store_true", help="keep the work directory")
