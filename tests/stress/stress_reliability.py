@@ -4,9 +4,9 @@ Not part of `make test` (pytest collects only test_*.py): run it by hand, about 
 2 cores with the default counts (`--quick`: each case once, a few minutes):
 
     python tests/stress/stress_reliability.py [--quick] [--groups kills races ...]
-        [--kills 25] [--races 10] [--signals 10] [--disk-levels 13]
-        [--cluster-kills 12] [--worker-kills 10] [--cluster-servers 3]
-        [--calibrate-kills 16] [--calibrate-repeats 2] [--hostile-repeats 2]
+        [--kills 40] [--races 10] [--signals 20] [--disk-levels 13]
+        [--cluster-kills 20] [--worker-kills 14] [--cluster-servers 4]
+        [--calibrate-kills 24] [--calibrate-repeats 2] [--hostile-repeats 2]
         [--seed 1] [--json PATH]
 
 Every case ends in one outcome: ok (what is due), refusal (exit 2, exactly one `error:` line,
@@ -291,24 +291,24 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--groups", nargs="+", choices=GROUPS, default=list(GROUPS))
     parser.add_argument("--quick", action="store_true", help="each case once")
-    parser.add_argument("--kills", type=int, default=25)
+    parser.add_argument("--kills", type=int, default=40)
     parser.add_argument("--races", type=int, default=10)
-    parser.add_argument("--signals", type=int, default=10)
+    parser.add_argument("--signals", type=int, default=20)
     parser.add_argument("--disk-levels", type=int, default=13)
     parser.add_argument(
         "--cluster-kills",
         type=int,
-        default=12,
+        default=20,
         help="experiments whose cluster driver is SIGKILLed 1-2 times",
     )
-    parser.add_argument("--worker-kills", type=int, default=10)
+    parser.add_argument("--worker-kills", type=int, default=14)
     parser.add_argument(
         "--cluster-servers",
         type=int,
-        default=3,
+        default=4,
         help="repeats of the web-server and external-scheduler cases",
     )
-    parser.add_argument("--calibrate-kills", type=int, default=16)
+    parser.add_argument("--calibrate-kills", type=int, default=24)
     parser.add_argument(
         "--calibrate-repeats", type=int, default=2, help="repeats of each refusal case of calibrate"
     )
@@ -331,7 +331,11 @@ def main() -> int:
         ref = work / "reference"
         ran = evolve(ref)
         assert ran.rc == 0, ran.err
-        seconds = ran.seconds
+        # the moments of kills and signals from a second run: the first one also fills
+        # Taichi's kernel cache, and took about twice as long here
+        again = evolve(work / "reference-again")
+        assert again.rc == 0 and same_as(work / "reference-again", ref), again.err
+        seconds = again.seconds
         print(f"reference: {GENERATIONS} generations in {seconds:.1f} s ({' '.join(FLAGS)})",
               flush=True)  # fmt: skip
         for group in args.groups:
