@@ -157,7 +157,7 @@ def driver_kills(n: int, ref: Path, work: Path, rng: random.Random, seconds: dic
             resume = ("--resume",) if (out / "experiment.json").exists() else ()
             tag = new_tag("ckill")
             proc = start(evolve_argv(out, *flags(mode, ext), *resume), tag)
-            delay = rng.uniform(0.1, 0.9) * seconds[mode]
+            delay = rng.uniform(0.05, 0.7) * seconds[mode]  # 0.9: 6 of 33 came after the end
             time.sleep(delay)
             alive = proc.poll() is None
             proc.kill()

@@ -155,13 +155,20 @@ def signals(n: int, ref: Path, work: Path, rng: random.Random, seconds: float) -
     for i in range(n):
         out = work / f"signal{i}"
         sig = rng.choice([signal.SIGTERM, signal.SIGINT])
+        # a moment of start-up, or the one a random number of generations is saved (all of
+        # them: the summary); a fraction of one timed run landed after the end in 13 of 20
+        # cases, since a run's length varies with the load on the cores
+        target = rng.randint(0, GENERATIONS)
         t0 = time.monotonic()
         proc = start(evolve_argv(out))
-        time.sleep(rng.uniform(0.05, 1.0) * seconds)
+        if target == 0:
+            time.sleep(rng.uniform(0.05, 0.3) * seconds)
+        while target and held(out) < target and proc.poll() is None:
+            time.sleep(0.01)
         proc.send_signal(sig)
         ran = finish(proc, evolve_argv(out), t0, 120)
         said = ran.said()
-        case = f"{sig.name} {i}"
+        case = f"{sig.name} {i}, " + (f"after {target} generations" if target else "start-up")
         if ran.hung:
             t.add(case, "hang", "no exit after the signal")
             continue
@@ -331,11 +338,7 @@ def main() -> int:
         ref = work / "reference"
         ran = evolve(ref)
         assert ran.rc == 0, ran.err
-        # the moments of kills and signals from a second run: the first one also fills
-        # Taichi's kernel cache, and took about twice as long here
-        again = evolve(work / "reference-again")
-        assert again.rc == 0 and same_as(work / "reference-again", ref), again.err
-        seconds = again.seconds
+        seconds = ran.seconds
         print(f"reference: {GENERATIONS} generations in {seconds:.1f} s ({' '.join(FLAGS)})",
               flush=True)  # fmt: skip
         for group in args.groups:
