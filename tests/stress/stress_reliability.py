@@ -5,7 +5,7 @@ Not part of `make test` (pytest collects only test_*.py): run it by hand, about 
 
     python tests/stress/stress_reliability.py [--quick] [--groups kills races ...]
         [--kills 40] [--races 10] [--signals 20] [--disk-levels 13]
-        [--cluster-kills 20] [--worker-kills 14] [--cluster-servers 4]
+        [--cluster-kills 24] [--worker-kills 16] [--cluster-servers 4]
         [--calibrate-kills 24] [--calibrate-repeats 2] [--hostile-repeats 2]
         [--seed 1] [--json PATH]
 
@@ -156,8 +156,7 @@ def signals(n: int, ref: Path, work: Path, rng: random.Random, seconds: float) -
         out = work / f"signal{i}"
         sig = rng.choice([signal.SIGTERM, signal.SIGINT])
         # a moment of start-up, or the one a random number of generations is saved (all of
-        # them: the summary); a fraction of one timed run landed after the end in 13 of 20
-        # cases, since a run's length varies with the load on the cores
+        # them: the summary), whatever the load on the cores makes of a run's length
         target = rng.randint(0, GENERATIONS)
         t0 = time.monotonic()
         proc = start(evolve_argv(out))
@@ -165,12 +164,16 @@ def signals(n: int, ref: Path, work: Path, rng: random.Random, seconds: float) -
             time.sleep(rng.uniform(0.05, 0.3) * seconds)
         while target and held(out) < target and proc.poll() is None:
             time.sleep(0.01)
+        alive = proc.poll() is None
         proc.send_signal(sig)
         ran = finish(proc, evolve_argv(out), t0, 120)
         said = ran.said()
         case = f"{sig.name} {i}, " + (f"after {target} generations" if target else "start-up")
         if ran.hung:
             t.add(case, "hang", "no exit after the signal")
+            continue
+        if ran.rc == 0 and alive and held(out) < GENERATIONS:
+            t.add(case, "other", f"ran on to the end after {sig.name} (ignored?)")
             continue
         if ran.rc == 0:
             t.notes["finished before the signal"] += 1
@@ -305,10 +308,10 @@ def main() -> int:
     parser.add_argument(
         "--cluster-kills",
         type=int,
-        default=20,
+        default=24,
         help="experiments whose cluster driver is SIGKILLed 1-2 times",
     )
-    parser.add_argument("--worker-kills", type=int, default=14)
+    parser.add_argument("--worker-kills", type=int, default=16)
     parser.add_argument(
         "--cluster-servers",
         type=int,
@@ -324,6 +327,12 @@ def main() -> int:
     parser.add_argument("--json", type=Path, help="write the counts there")
     parser.add_argument("--keep", action="store_true", help="keep the work directory")
     args = parser.parse_args()
+    # Started in the background (nohup ... &), this process has SIGINT ignored, and so would
+    # every command it starts: the package keeps a signal ignored at start ignored, so the
+    # signals group would find its SIGINTs ignored (13 of 20 such runs "finished before the
+    # signal"). A user's Ctrl-C reaches a command run in a terminal: so here too.
+    if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
+        signal.signal(signal.SIGINT, signal.default_int_handler)
     if args.quick:
         for name in ("kills", "races", "signals", "disk_levels", "cluster_kills",
                      "worker_kills", "cluster_servers", "calibrate_kills",
