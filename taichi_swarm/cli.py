@@ -406,6 +406,15 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
     from .study.calibrate import Evaluations, log_key
 
     Evaluations(Path(args.out) / "calibration.h5", list(cc.fit), log_key(cc, args.study))
+    from .study.lock import experiment_lock
+
+    # one writer per --out: two calibrations there would append to one log and overwrite each
+    # other's results; the second is refused before Taichi starts
+    with experiment_lock(args.out, "calibrate"):
+        return _calibrate(args, cc)
+
+
+def _calibrate(args: argparse.Namespace, cc) -> int:
     from .study.calibrate import calibrate
 
     info = _init(args)

@@ -182,6 +182,24 @@ def test_a_foreign_file_as_the_log_is_one_line(tmp_path):
         cal.Evaluations(out / "calibration.h5", ["wheel_efficiency"], KEY)
 
 
+def test_a_second_calibration_on_one_out_is_refused_at_once(tmp_path):
+    """calibrate took no lock: two on one --out appended to one log and overwrote each other's
+    results. The second is refused with one line naming the first, and writes nothing."""
+    from helpers import cli
+
+    from taichi_swarm.study.lock import experiment_lock
+
+    out = tmp_path / "cal"
+    with experiment_lock(out, "calibrate"):  # the first calibration, as it runs
+        before = sorted(p.name for p in out.iterdir())
+        proc = cli("calibrate", str(FIXTURE), "--out", str(out), "--quiet")
+        assert proc.returncode == 2 and "Traceback" not in proc.stderr, proc.stderr
+        [line] = proc.stderr.strip().splitlines()
+        assert line.startswith(f"error: {out}: in use by pid ") and "calibrate" in line, line
+        assert sorted(p.name for p in out.iterdir()) == before == ["experiment.lock"]
+    assert not out.exists()  # the lock made the folder and nothing else came of it
+
+
 @pytest.mark.parametrize(("dataset", "value"), [("loss_worst", np.nan), ("x", np.inf)])
 def test_a_log_holding_values_that_are_not_finite_is_one_line(tmp_path, dataset, value):
     """A NaN loss in the log (a damaged or edited file) was replayed: calibrate exited 0 with
