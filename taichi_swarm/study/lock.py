@@ -2,9 +2,9 @@
 
 Every command that writes into an experiment directory (evolve, its resume and overwrite,
 summary, the re-tests and the report when they write there; calibrate in its --out) holds
-`runs/x/experiment.lock` for
-as long as it runs: an exclusive `flock` on that file, which the kernel releases when the
-process ends, however it ends, and the owner's pid, host, start time and command written in it.
+`runs/x/experiment.lock` for as long as it runs: an exclusive `flock` on that file, which the
+kernel releases when the process ends, however it ends, and the owner's pid, host, start time
+and command written in it.
 A second writer refuses at once, naming the first:
 
     error: runs/x: in use by pid 4242 on this host since 2025-01-01T10:00:00+00:00
