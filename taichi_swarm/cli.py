@@ -195,7 +195,7 @@ def cmd_evolve(args: argparse.Namespace) -> int:
     if spec is None:  # a cluster checks each work unit's batch, on its workers
         # memory (the simulators' and MAP-Elites' archives), before Taichi starts and before
         # any file is written
-        check_fits(exp.simulators(), extra=exp.optimiser_arrays(len(exp.arenas) * exp.runs))
+        check_fits(exp.simulators(), extra=exp.optimiser_arrays(exp.total_runs))
     from .study.lock import experiment_lock
 
     with experiment_lock(out, "evolve"):  # a second writer is refused before Taichi starts
@@ -214,7 +214,7 @@ def _evolve(args: argparse.Namespace, exp, out: Path, spec=None) -> int:
         info = backend.backend_info()
         where = f"backend {info['arch']} ({info['device']})"
     else:
-        where = f"arch {exp.arch} on {spec.describe(len(exp.arenas) * exp.runs)}"
+        where = f"arch {exp.arch} on {spec.describe(exp.total_runs)}"
     print(f"experiment {exp.name!r}: arenas {list(exp.arenas)}, {exp.runs} runs, "
           f"{exp.generations} generations x {exp.population} candidates x "
           f"{exp.repetitions} repetitions of {exp.sim_config(exp.arenas[0]).duration:g} s; "

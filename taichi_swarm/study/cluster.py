@@ -508,7 +508,7 @@ def evolve(exp: ExperimentConfig, out_dir: str | Path, spec: ClusterSpec, resume
 
     # the workers run elsewhere (another folder, another host): they get the absolute path
     out_dir = Path(os.path.abspath(out_dir))
-    most = len(exp.arenas) * exp.runs  # work units: at most one run each
+    most = exp.total_runs  # work units: at most one run each
     with lock.experiment_lock(out_dir, "evolve"), Units(spec, exp.arch, exp.fast_math,
                                                          most) as units:  # fmt: skip
         units_ = split(exp, units.workers)
@@ -530,7 +530,7 @@ def evolve(exp: ExperimentConfig, out_dir: str | Path, spec: ClusterSpec, resume
             if bar is None:
                 return
             held = sum(_held(out_dir, exp, u) * (u[2] - u[1]) for u in units_)
-            n = held / (len(exp.arenas) * exp.runs)
+            n = held / exp.total_runs
             bar.update(n - done_before[0])
             done_before[0] = n
             finished = sum(f.status == "finished" for f in futures)

@@ -149,7 +149,7 @@ def run_evolution(
     if resume and overwrite:
         raise FieldError("resume", "`resume` and `overwrite` exclude each other; choose one")
     # field grids and arrays, MAP-Elites' archives, before any file is written
-    check_fits(exp.simulators(), extra=exp.optimiser_arrays(len(exp.arenas) * exp.runs))
+    check_fits(exp.simulators(), extra=exp.optimiser_arrays(exp.total_runs))
     with experiment_lock(out_dir, "evolve"):  # one writer: what follows reads and writes it
         _run_evolution(exp, out_dir, resume, overwrite, show_progress)
     return out_dir

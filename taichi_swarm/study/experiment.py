@@ -158,6 +158,11 @@ class ExperimentConfig:
                  f"{self.n_genes} genes", "use fewer cells")]  # fmt: skip
 
     @property
+    def total_runs(self) -> int:
+        """Runs over every arena (`runs` per arena): the experiment's run files."""
+        return len(self.arenas) * self.runs
+
+    @property
     def optimiser_name(self) -> str:
         """ "de", "cmaes" or "map_elites"."""
         if self.optimiser is None:
