@@ -308,7 +308,8 @@ def controller(x, w1, w2, wo, paper: ti.template()):
         for k in ti.static(range(N_HIDDEN)):
             h2[k] = softplus(h2[k])
         o = wo @ h2
-        a = ti.math.vec2((ti.tanh(o[0]) + 1.0) * 0.5, (ti.tanh(o[1]) + 1.0) * 0.5)
+        o *= 2.0  # (tanh(o) + 1) / 2 is sigmoid(2 o) exactly, without a libm call (as the lanes)
+        a = ti.math.vec2(sigmoid(o[0]), sigmoid(o[1]))
     else:
         o = wo @ h
         a = ti.math.vec2(sigmoid(o[0]), sigmoid(o[1]))
