@@ -8,7 +8,7 @@ RUNS_DIR ?= runs/$(EXPERIMENT)
 ARCH ?= cpu
 
 .PHONY: venv test golden lint format bench bench-gpu evolve summary crossval scalability behaviour report clean \
-	calibrate reproduce homo hetero map-elites crazythymio transfer ratios robustness
+	calibrate reproduce homo hetero map-elites hebbian crazythymio transfer ratios robustness
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -26,12 +26,12 @@ golden: $(STAMP)
 	$(BIN)/python tests/golden/make_golden.py
 
 lint: $(STAMP)
-	$(BIN)/ruff check taichi_swarm tests
-	$(BIN)/ruff format --check taichi_swarm tests
+	$(BIN)/ruff check taichi_swarm tests examples
+	$(BIN)/ruff format --check taichi_swarm tests examples
 
 format: $(STAMP)
-	$(BIN)/ruff check --fix taichi_swarm tests
-	$(BIN)/ruff format taichi_swarm tests
+	$(BIN)/ruff check --fix taichi_swarm tests examples
+	$(BIN)/ruff format taichi_swarm tests examples
 
 # make bench: the paper's evaluation table, the cost growth over S and N, peak memory and the
 # cost of fast-math off (alternating fresh processes) (~6 min on 2 cores); JSON into $(BENCH_DIR). BENCH_ARGS adds flags (taichi-swarm bench --help).
@@ -77,8 +77,9 @@ report: $(STAMP)
 # make homo / hetero / map-elites: the follow-ups (runs/homo.toml: the PPSN 2024 homogeneous
 # baseline, CMA-ES, 10 runs x 100 generations x 30 candidates x median of 3 spawns of 600 s, 20
 # robots; runs/hetero.toml: the same in groups [10, 10]; runs/map_elites.toml: MAP-Elites on the
-# heterogeneous problem); a rerun resumes, then the report.
-homo hetero map-elites: $(STAMP)
+# heterogeneous problem; runs/hebbian.toml: the Hebbian controller on the homo problem); a rerun
+# resumes, then the report.
+homo hetero map-elites hebbian: $(STAMP)
 	name=$(subst -,_,$@); \
 	if [ -f runs/$$name/experiment.json ]; then resume=--resume; else resume=; fi; \
 	$(BIN)/taichi-swarm evolve --config runs/$$name.toml --arch $(ARCH) $$resume && \

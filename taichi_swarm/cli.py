@@ -70,7 +70,7 @@ def _init(args: argparse.Namespace, exp=None) -> dict:
     return backend.init(arch, cpu_threads=args.cpu_threads, fast_math=_fast_math(args, exp))
 
 
-BENCH_SUITES = ("main", "growth", "memory", "agreement", "fastmath", "all")
+BENCH_SUITES = ("main", "growth", "memory", "agreement", "fastmath", "controllers", "versus", "all")
 
 
 def cmd_bench(args: argparse.Namespace) -> int:
@@ -163,6 +163,22 @@ def cmd_bench(args: argparse.Namespace) -> int:
                 "ratio": res.ratio,
                 "cpu_ratio": res.cpu_ratio,
             }
+    if "controllers" in suites:
+        from .bench.controllers import format_controllers, run_controllers
+
+        rows = run_controllers(args.controller_swarms, duration=args.duration)
+        print(format_controllers(rows), flush=True)
+        payload["controllers"] = [dataclasses.asdict(r) for r in rows]
+    if "versus" in suites and not args.baseline:
+        print("versus: skipped (give --baseline DIR, another checkout to compare with)")
+    elif "versus" in suites:
+        from .bench.versus import format_versus, run_versus
+
+        rows = run_versus(args.baseline, rounds=args.versus_rounds, duration=args.duration)
+        print(format_versus(rows, args.baseline), flush=True)
+        payload["versus"] = {"baseline": str(args.baseline),
+                             "rows": [dataclasses.asdict(r) | {"ratio": r.ratio}
+                                      for r in rows]}  # fmt: skip
     if "agreement" in suites:
         if arch == "cpu":
             print("agreement: skipped (it compares --arch with cpu; give a GPU --arch)")
@@ -497,8 +513,9 @@ def build_parser() -> argparse.ArgumentParser:
     _add_arch(p)
     p.add_argument("--suite", nargs="+", choices=BENCH_SUITES, default=["main"], help=(
         "main: the paper's evaluation table (default); growth: cost over S and N; memory: peak "
-        "memory; agreement: --arch against cpu; fastmath: the cost of fast-math off; all: "
-        "every one"))  # fmt: skip
+        "memory; agreement: --arch against cpu; fastmath: the cost of fast-math off; "
+        "controllers: each controller's compile time and cost; versus: against --baseline's "
+        "checkout; all: every one"))  # fmt: skip
     p.add_argument("--swarms", type=int, nargs="+", help="batch sizes S (default: the table)")
     p.add_argument("--robots", type=int, nargs="+", help="swarm sizes N")
     p.add_argument(
@@ -531,6 +548,16 @@ def build_parser() -> argparse.ArgumentParser:
                    help="timings each way (default 3)")  # fmt: skip
     g.add_argument("--fastmath-swarms", type=int, default=1500, metavar="S",
                    help="swarms of 14 robots for --duration (default 1500)")  # fmt: skip
+    g = p.add_argument_group("controllers", "compile time and cost of each built-in "
+                             "controller on the homo problem (--suite controllers)")  # fmt: skip
+    g.add_argument("--controller-swarms", type=int, default=500, metavar="S",
+                   help="swarms of 20 robots for --duration (default 500)")  # fmt: skip
+    g = p.add_argument_group("versus", "this checkout against another, alternating fresh "
+                             "processes (--suite versus)")  # fmt: skip
+    g.add_argument("--baseline", metavar="DIR", help="the other checkout (e.g. a git worktree "
+                   "of an earlier commit)")  # fmt: skip
+    g.add_argument("--versus-rounds", type=int, default=2, metavar="K",
+                   help="timings each way (default 2)")  # fmt: skip
     p.add_argument("--out", default=None, help="write every suite's rows as JSON here")
     _add_config(p, "bench")
     p.set_defaults(func=cmd_bench)

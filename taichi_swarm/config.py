@@ -33,7 +33,15 @@ AUTO_SPAWN_RULE = {"circle": "ring", "linear": "ring", "bimodal": "ring", "map":
                    "linear_falling": "line_x", "linear_sym": "line_x"}  # fmt: skip
 SPAWN_BOX_RULES = ("scaled", "arena_tenth")  # side spawn_box sqrt(N / 14), or L / 10
 FIELD_MOTIONS = ("none", "line", "circle")
-CONTROLLERS = ("original", "paper")
+# Built-in controllers (docs/controllers.md): the study's reservoir networks "original" and
+# "paper", a multilayer perceptron "mlp" and the Hebbian network "hebbian" (SPEC-followups E);
+# any other value names a plug-in class, "package.module:Class" (`ControllerLayout.of`).
+CONTROLLERS = ("original", "paper", "mlp", "hebbian")
+RESERVOIRS = ("original", "paper")
+MLP_ACTIVATIONS = ("tanh", "softplus", "relu", "sigmoid")
+MLP_MAX_WIDTH = 32  # units per hidden layer: the weights live in thread-local arrays
+MLP_MAX_LAYERS = 4  # hidden layers (compile time grows with the unrolled products)
+HEBBIAN_SYNAPSES = 9 * 9 + 9 * 9 + 2 * 9  # 9 -> 9 -> 9 -> 2, no biases
 NEIGHBOUR_SEARCHES = ("auto", "all_pairs", "grid")
 ORDER_NEIGHBOURS = ("all", "perceived")
 # Behaviour measures' cohesion and separation (SPEC-followups D.4, D.5): "corrected" is the
@@ -249,6 +257,152 @@ class RobotFailures:
 
 
 @dataclass(frozen=True)
+class GeneBlock:
+    """A named block of a controller's genome: `shape` genes in row-major order, and the range
+    [low, high] its genes are meant to stay in (None: whatever the optimiser's bounds say)."""
+
+    name: str
+    shape: tuple[int, ...]
+    low: float | None = None
+    high: float | None = None
+
+    @property
+    def size(self) -> int:
+        return math.prod(self.shape)
+
+
+@dataclass(frozen=True)
+class ControllerLayout:
+    """What one controller (one group's) takes from outside (docs/controllers.md): its genome
+    as named blocks, in gene order, and its fixed (not evolved) array of `fixed_shape` float32:
+    the reservoir of "original" / "paper", drawn once per run (fixed_per = "run",
+    `sim.seeds.reservoir`); the Hebbian network's starting weights, drawn per candidate
+    ("candidate", `sim.seeds.start_weights`, N(0, fixed_sd^2)); none for "mlp" (shape (0,),
+    fixed_per None). A plug-in's fixed array is drawn by the same rules."""
+
+    blocks: tuple[GeneBlock, ...]
+    fixed_shape: tuple[int, ...] = (0,)
+    fixed_per: str | None = None
+    fixed_sd: float = 1.0  # fixed_per = "candidate": the array is N(0, fixed_sd^2)
+
+    @property
+    def n_genes(self) -> int:
+        return sum(b.size for b in self.blocks)
+
+    @property
+    def fixed_size(self) -> int:
+        return math.prod(self.fixed_shape)
+
+    def describe(self) -> str:
+        """The blocks in words: "w_out (2, 9)" or "A (180) + B (180) + ..."."""
+        return " + ".join(f"{b.name} {b.shape}" for b in self.blocks)
+
+
+def plugin_class(spec: str, field: str = "controller"):
+    """The class a plug-in string "package.module:Class" names, imported as the driver and
+    every cluster worker import it (the module must be importable where it runs); a
+    FieldError naming `field` when it is not such a string, fails to import or lacks the class."""
+    import importlib
+
+    if not isinstance(spec, str) or spec.count(":") != 1 or not all(spec.split(":")):
+        fail(field, "a built-in name or a plug-in 'package.module:Class'", spec)
+    module, name = spec.split(":")
+    try:
+        mod = importlib.import_module(module)
+    except Exception as exc:  # any error of the user's module is its one line here
+        raise FieldError(field, f"plug-in module {module!r} failed to import "
+                         f"({type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''})"
+                         ) from None  # fmt: skip
+    cls = getattr(mod, name, None)
+    if cls is None:
+        raise FieldError(field, f"plug-in module {module!r} has no {name!r}")
+    return cls
+
+
+def _options(cfg_options: tuple, known: dict[str, Any], where: str) -> dict[str, Any]:
+    """A built-in controller's options: its defaults updated by controller_options, whose keys
+    must be among `known`."""
+    given = dict(cfg_options)
+    unknown = sorted(set(given) - set(known))
+    if unknown:
+        accepted = ", ".join(sorted(known)) or "none"
+        raise FieldError(
+            f"controller_options.{unknown[0]}",
+            f"unknown key for controller = {where!r}; accepted: {accepted}",
+        )
+    return {**known, **given}
+
+
+def controller_layout(controller: str, options: tuple = (), n_inputs: int = 9) -> ControllerLayout:
+    """The layout of a controller by its name (`CONTROLLERS`) or plug-in string, with its
+    controller_options as (key, value) pairs; FieldErrors name the bad option."""
+    if controller in RESERVOIRS:
+        _options(options, {}, controller)
+        one = (N_HIDDEN, N_INPUTS) if controller == "original" else (2, N_HIDDEN, N_INPUTS)
+        return ControllerLayout((GeneBlock("w_out", (N_OUTPUTS, N_HIDDEN)),), one, "run")
+    if controller == "mlp":
+        o = mlp_options(options)
+        blocks, width = [], n_inputs
+        for k, out in enumerate((*o["hidden"], N_OUTPUTS)):
+            blocks.append(GeneBlock(f"w{k}", (out, width)))
+            if o["bias"]:
+                blocks.append(GeneBlock(f"b{k}", (out,)))
+            width = out
+        return ControllerLayout(tuple(blocks))
+    if controller == "hebbian":
+        o = hebbian_options(options)
+        rule = tuple(GeneBlock(n, (HEBBIAN_SYNAPSES,)) for n in "ABCD")
+        return ControllerLayout(rule, (HEBBIAN_SYNAPSES,), "candidate", o["init_sigma"])
+    cls = plugin_class(controller)
+    layout = getattr(cls, "layout", None)
+    if not isinstance(cls, type) or not callable(layout):
+        fail("controller", "a plug-in class with a `layout(options)` classmethod "
+             "(taichi_swarm.sim.controllers.Controller)", controller)  # fmt: skip
+    out = layout(dict(options))
+    if not isinstance(out, ControllerLayout):
+        fail("controller", f"{controller}.layout(options) to return a ControllerLayout", out)
+    return out
+
+
+def mlp_options(options: tuple) -> dict[str, Any]:
+    """The "mlp" controller's settings: hidden (units per hidden layer, a list of 0 to
+    MLP_MAX_LAYERS sizes in 1 .. MLP_MAX_WIDTH), activation (MLP_ACTIVATIONS, every hidden
+    layer) and bias; outputs a = sigmoid(W h + b), as the reservoirs."""
+    o = _options(options, {"hidden": (N_HIDDEN,), "activation": "tanh", "bias": True}, "mlp")
+    h = o["hidden"]
+    if (not isinstance(h, tuple | list) or len(h) > MLP_MAX_LAYERS
+            or not all(is_int(k) and 1 <= k <= MLP_MAX_WIDTH for k in h)):  # fmt: skip
+        fail("controller_options.hidden", f"a list of at most {MLP_MAX_LAYERS} layer sizes, "
+             f"each 1 to {MLP_MAX_WIDTH} (MLP_MAX_WIDTH)", h)  # fmt: skip
+    o["hidden"] = tuple(int(k) for k in h)
+    check_choice("controller_options.activation", o["activation"], MLP_ACTIVATIONS)
+    check_bool("controller_options.bias", o["bias"])
+    return o
+
+
+def hebbian_options(options: tuple) -> dict[str, Any]:
+    """The "hebbian" controller's settings (SPEC-followups E): eta, the learning rate (0.1),
+    init_sigma, the sd of the starting weights (0.1), and the command's scales speed (0.1 m/s
+    per unit of o0, which may be negative) and turn (0.6283 rad/s per unit of o1)."""
+    o = _options(options, {"eta": 0.1, "init_sigma": 0.1, "speed": 0.1, "turn": 0.6283},
+                 "hebbian")  # fmt: skip
+    for name in ("eta", "init_sigma", "speed", "turn"):
+        if is_int(o[name]):
+            o[name] = float(o[name])
+        check_non_negative(f"controller_options.{name}", o[name])
+    return o
+
+
+def frozen_options(value: Any) -> tuple:
+    """controller_options as sorted (key, value) pairs, lists as tuples (hashable, comparable)."""
+    if isinstance(value, tuple) and all(isinstance(p, tuple) and len(p) == 2 for p in value):
+        value = dict(value)
+    if not isinstance(value, dict) or not all(isinstance(k, str) for k in value):
+        fail("controller_options", "a table of the controller's settings", value)
+    return tuple(sorted((k, tuple(v) if isinstance(v, list) else v) for k, v in value.items()))
+
+
+@dataclass(frozen=True)
 class SimConfig:
     """The model of SPEC.md sections 1-4. Lengths in m, times in s, angles in rad.
 
@@ -298,7 +452,10 @@ class SimConfig:
     noise: SensorNoise | None = None  # [sim.noise]: sensor noise of the real robots; None: exact
     failures: RobotFailures | None = None  # [sim.failures]: robot failures; None: none fail
     # Controller (SPEC section 4)
-    controller: str = "original"  # one of CONTROLLERS
+    controller: str = "original"  # one of CONTROLLERS, or a plug-in "package.module:Class"
+    # [sim.controller_options]: the controller's own settings (`mlp_options`,
+    # `hebbian_options`, a plug-in's `layout`); none for the reservoirs
+    controller_options: tuple = ()
     # Heterogeneous swarms (SPEC-followups section A): robots 0 .. groups[0] - 1 form group 0,
     # and so on; each group has its own W_out (the genome concatenates them) and reservoir.
     # None: one controller for every robot. Sizes may be 0 (a re-test's group mix) but must
@@ -347,6 +504,7 @@ class SimConfig:
         for name in ("groups", "adaptive_probabilities", "adaptive_thresholds"):
             if isinstance(getattr(self, name), list):
                 object.__setattr__(self, name, tuple(getattr(self, name)))
+        object.__setattr__(self, "controller_options", frozen_options(self.controller_options))
         if isinstance(self.noise, dict):
             object.__setattr__(self, "noise", SensorNoise.from_dict(self.noise))
         if isinstance(self.failures, dict):
@@ -399,7 +557,14 @@ class SimConfig:
         if not is_number(self.field_heading):
             fail("field_heading", "a finite number (rad)", self.field_heading)
         check_positive("field_orbit", self.field_orbit)
-        check_choice("controller", self.controller, CONTROLLERS)
+        if not isinstance(self.controller, str) or (
+            self.controller not in CONTROLLERS and ":" not in self.controller
+        ):
+            fail("controller", f"one of {', '.join(CONTROLLERS)} or a plug-in "
+                 "'package.module:Class'", self.controller)  # fmt: skip
+        object.__setattr__(
+            self, "_layout", controller_layout(self.controller, self.controller_options)
+        )
         if self.groups is not None:
             g = self.groups
             if not isinstance(g, tuple) or len(g) < 2 or not all(is_int(k) and k >= 0 for k in g):
@@ -563,14 +728,22 @@ class SimConfig:
         return 1 if self.groups is None else len(self.groups)
 
     @property
+    def layout(self) -> ControllerLayout:
+        """One controller's genome blocks and fixed array (`controller_layout`)."""
+        return self._layout
+
+    @property
     def genome_size(self) -> int:
-        """Genes per candidate: one W_out (GENOME_SIZE = 18) per controller."""
-        return GENOME_SIZE * self.n_controllers
+        """Genes per candidate: the layout's genes (W_out's 18 for the reservoirs) per
+        controller, group 0's first."""
+        return self.layout.n_genes * self.n_controllers
 
     @property
     def reservoir_shape(self) -> tuple[int, ...]:
-        """(9, 9) for "original", (2, 9, 9) for "paper"; with groups (G,) + that, one per group."""
-        one = (N_HIDDEN, N_INPUTS) if self.controller == "original" else (2, N_HIDDEN, N_INPUTS)
+        """The fixed array of a candidate: the layout's (9, 9) for "original", (2, 9, 9) for
+        "paper", (180,) starting weights for "hebbian", (0,) for "mlp"; with groups (G,) +
+        that, one per group."""
+        one = self.layout.fixed_shape
         return one if self.groups is None else (len(self.groups), *one)
 
     @property
@@ -600,6 +773,11 @@ class SimConfig:
         for name in ("groups", "adaptive_probabilities", "adaptive_thresholds"):
             if getattr(self, name) is not None:
                 out[name] = list(getattr(self, name))
+        if self.controller_options:  # absent when empty: older run files' configs compare equal
+            out["controller_options"] = {k: list(v) if isinstance(v, tuple) else v
+                                         for k, v in self.controller_options}  # fmt: skip
+        else:
+            out.pop("controller_options", None)
         out["bimodal_centres"] = [list(c) for c in self.bimodal_centres]
         out["bimodal_peaks"] = list(self.bimodal_peaks)
         return out
@@ -704,5 +882,7 @@ __all__ = [
     "SensorNoise", "RobotFailures", "NOISE_PROFILES", "DROPOUT", "FAILURE_MODES",
     "file_kind", "check_file", "shown", "shown_names", "check_duration", "MAX_DURATION",
     "MAX_SUBSTEPS",
-    "MAX_GROUPS", "GROUP_POLICIES", "ADAPTIVE_THRESHOLDS", "ADAPTIVE_TABLES", "MAX_BANDS",
+    "MAX_GROUPS", "GROUP_POLICIES", "GeneBlock", "ControllerLayout", "controller_layout",
+    "plugin_class", "RESERVOIRS", "MLP_ACTIVATIONS", "HEBBIAN_SYNAPSES", "ADAPTIVE_THRESHOLDS",
+    "ADAPTIVE_TABLES", "MAX_BANDS",
 ]  # fmt: skip

@@ -24,7 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from .. import backend
-from ..config import GENOME_SIZE, STUDY_DURATION, SimConfig
+from ..config import STUDY_DURATION, SimConfig
 from ..sim import landscapes, reference
 from ..sim.seeds import spawn
 from ..sim.simulator import Simulator
@@ -54,7 +54,7 @@ def _workload(cfg: SimConfig, S: int, seed: int = 0):
     """Random genomes (S, 18) U(-2, 2), reservoirs (S, 9, 9) U(-1, 1) and spawns (S, N, 2),
     (S, N) from seeds 1000 * seed + 0 .. S - 1: the same for Taichi and the reference."""
     rng = np.random.default_rng(seed)
-    genomes = rng.uniform(-2, 2, (S, GENOME_SIZE))
+    genomes = rng.uniform(-2, 2, (S, cfg.genome_size))
     w = rng.uniform(-1, 1, (S, *cfg.reservoir_shape))
     pos, head = spawn(cfg, np.arange(S) + 1000 * seed)
     return genomes, w, pos, head

@@ -14,9 +14,8 @@ from typing import Any, NamedTuple
 import numpy as np
 import taichi as ti
 
-from ..config import MAX_BANDS, N_HIDDEN, N_INPUTS, SimConfig
+from ..config import MAX_BANDS, N_INPUTS, SimConfig
 from . import noise
-from .fastmath import sigmoid, softplus
 
 PI = math.pi
 TWO_PI = 2.0 * math.pi
@@ -83,12 +82,15 @@ def band_table(cfg: SimConfig) -> tuple[np.ndarray, np.ndarray]:
     return t, p
 
 
-def make_params(cfg: SimConfig):
+def make_params(cfg: SimConfig, substeps: int | None = None):
+    """The Params of cfg; substeps overrides its substeps (0: sense and act, never move, as
+    `Simulator.observe` does)."""
     sig = cfg.noise.sigmas if cfg.noise is not None else (0.0, 0.0, 0.0)
     band_t, band_p = band_table(cfg)
     num, den = cfg.adaptive_ratio
     return Params(
-        n=cfg.n_robots, substeps=cfg.substeps, iterations=cfg.collision_iterations,
+        n=cfg.n_robots, substeps=cfg.substeps if substeps is None else substeps,
+        iterations=cfg.collision_iterations,
         L=cfg.arena_size, r=cfg.robot_radius, dt=cfg.dt, max_speed=cfg.max_speed,
         max_turn=cfg.max_turn_rate, offset=cfg.speed_offset, wheel_base=cfg.wheel_base,
         max_wheel=cfg.max_wheel_speed, sensor_range=cfg.sensor_range,
@@ -112,16 +114,17 @@ def make_params(cfg: SimConfig):
 @dataclass(frozen=True)
 class SwarmArrays:
     """The device arrays of S swarms that a rollout reads and advances: positions (S, N) vec2
-    [m], headings (S, N) [rad], W_out (S, 2 G, 9), reservoir (S, 2 G, 9, 9) (layer 1 unused by
-    "original"), field grid (n, n) [j, i]; grid2 the switched field's grid (n, n), or a
-    placeholder (1, 1) without a switch. G = cfg.n_controllers: controller c's rows are 2 c,
-    2 c + 1 of both (so a homogeneous swarm's arrays are those of G = 1); ctrl (S, N) i32 is
-    each robot's controller (its group, or the adaptive choice in use), (1, 1) when G = 1."""
+    [m], headings (S, N) [rad], the controllers' params (S, G, P), per-robot state (S, N, K)
+    and external buffer (S, N, D) f32 (`controllers.base`; placeholders (1, 1, 1) where the
+    controller has none), field grid (n, n) [j, i]; grid2 the switched field's grid (n, n), or
+    a placeholder (1, 1) without a switch. G = cfg.n_controllers; ctrl (S, N) i32 is each
+    robot's controller (its group, or the adaptive choice in use), (1, 1) when G = 1."""
 
     pos: Any
     head: Any
-    wout: Any
-    wres: Any
+    params: Any
+    state: Any
+    io: Any
     grid: Any
     grid2: Any = None
     ctrl: Any = None
@@ -164,7 +167,7 @@ class Launch:
 class Flags:
     """Compile-time switches of a rollout kernel (each combination compiles once)."""
 
-    paper: bool  # controller = "paper"
+    controller: Any  # the `controllers.Controller` instance (a template: one kernel each)
     walls: bool
     traces: bool
     record: bool
@@ -207,8 +210,7 @@ CELL_START, CELL_ITEMS, ROBOT_CELL, NEAR, REF = range(5)  # positions in a GridS
 
 vec2 = ti.math.vec2
 vec9 = ti.types.vector(N_INPUTS, ti.f32)
-mat9 = ti.types.matrix(N_HIDDEN, N_INPUTS, ti.f32)
-mat29 = ti.types.matrix(2, N_HIDDEN, ti.f32)
+col9 = ti.types.matrix(N_INPUTS, 1, ti.f32)  # one robot's inputs as `Controller.act` reads them
 Vec2Array2D = ti.types.ndarray(dtype=vec2, ndim=2)
 Vec2Array3D = ti.types.ndarray(dtype=vec2, ndim=3)
 F32Array1D = ti.types.ndarray(dtype=ti.f32, ndim=1)
@@ -297,32 +299,13 @@ def field_at(grid: ti.template(), x, y, p: ti.template()):
 
 
 @ti.func
-def controller(x, w1, w2, wo, paper: ti.template()):
-    """Inputs (9,) -> a in (0, 1)^2 (SPEC section 4)."""
-    h = w1 @ x
-    for k in ti.static(range(N_HIDDEN)):
-        h[k] = softplus(h[k])
-    a = ti.math.vec2(0.0, 0.0)
-    if ti.static(paper):
-        h2 = w2 @ h
-        for k in ti.static(range(N_HIDDEN)):
-            h2[k] = softplus(h2[k])
-        o = wo @ h2
-        o *= 2.0  # (tanh(o) + 1) / 2 is sigmoid(2 o) exactly, without a libm call (as the lanes)
-        a = ti.math.vec2(sigmoid(o[0]), sigmoid(o[1]))
-    else:
-        o = wo @ h
-        a = ti.math.vec2(sigmoid(o[0]), sigmoid(o[1]))
-    return a
-
-
-@ti.func
-def body_velocity(a, p: ti.template()):
-    """a -> (v_b m/s, omega_b rad/s) through the clipped wheel speeds (SPEC section 2), of which
-    the ground realises the fraction `efficiency`; the body turns on `body_wheel_base`. (At the
-    defaults, 1 and wheel_base, both are exact no-ops: the kinematic model bit for bit.)"""
-    v = p.max_speed * a[0]
-    w = p.max_turn * (2.0 * a[1] - 1.0)
+def drive(cmd, p: ti.template()):
+    """A controller's command (v m/s, omega rad/s) -> the body's (v_b m/s, omega_b rad/s)
+    through the clipped wheel speeds (docs/model.md "Robot"), of which the ground realises the
+    fraction `efficiency`; the body turns on `body_wheel_base`. The same for every controller.
+    (At the defaults, 1 and wheel_base, both are exact no-ops: the kinematic model bit for bit.)"""
+    v = cmd[0]
+    w = cmd[1]
     w_k = w * p.turn_gain  # the real robots' drive: s (v + offset -+ k w b / 2); 1, 1 exact
     vl = ti.math.clamp(p.drive_scale * (v + p.offset - w_k * p.wheel_base * 0.5), -p.max_wheel,
                        p.max_wheel)  # fmt: skip
@@ -331,33 +314,6 @@ def body_velocity(a, p: ti.template()):
     vl *= p.efficiency
     vr *= p.efficiency
     return ti.math.vec2((vl + vr) * 0.5, (vr - vl) / p.body_wheel_base)
-
-
-@ti.func
-def load_weights(s, wres: ti.template(), wout: ti.template()):
-    w1 = mat9(0.0)
-    w2 = mat9(0.0)
-    wo = mat29(0.0)
-    for k, m in ti.static(ti.ndrange(N_HIDDEN, N_INPUTS)):
-        w1[k, m] = wres[s, 0, k, m]
-        w2[k, m] = wres[s, 1, k, m]
-    for o, k in ti.static(ti.ndrange(2, N_HIDDEN)):
-        wo[o, k] = wout[s, o, k]
-    return w1, w2, wo
-
-
-@ti.func
-def load_controller(s, c, wres: ti.template(), wout: ti.template()):
-    """Controller c's weights (w1, w2, wo) of swarm s, from rows 2 c, 2 c + 1."""
-    w1 = mat9(0.0)
-    w2 = mat9(0.0)
-    wo = mat29(0.0)
-    for k, m in ti.static(ti.ndrange(N_HIDDEN, N_INPUTS)):
-        w1[k, m] = wres[s, 2 * c, k, m]
-        w2[k, m] = wres[s, 2 * c + 1, k, m]
-    for o, k in ti.static(ti.ndrange(2, N_HIDDEN)):
-        wo[o, k] = wout[s, 2 * c + o, k]
-    return w1, w2, wo
 
 
 @ti.func

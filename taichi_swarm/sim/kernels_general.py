@@ -7,8 +7,8 @@ kernel launch and every write goes to the task's own swarms (no atomics, results
 the thread count). No `from __future__ import annotations` here: Taichi reads the annotations.
 
 All arrays are Taichi ndarrays, batch dimension first: positions (S, N) of vec2 [m], headings
-(S, N) [rad], W_out (S, 2 G, 9), reservoir (S, 2 G, 9, 9) (layer 1 unused by "original"; G
-controllers, `kernels_common.SwarmArrays`), field grid (n, n) [j, i]. Model constants arrive in
+(S, N) [rad], the controllers' arrays (`kernels_common.SwarmArrays`; the controller itself is a
+template argument, `controllers.base`), field grid (n, n) [j, i]. Model constants arrive in
 a `kernels_common.Params` struct. With `use_grid`,
 sensing and the collision passes find partners through `neighbours` (a uniform grid) instead of
 all pairs, with the same results.
@@ -33,7 +33,6 @@ from .kernels_common import (
     F32Array1D,
     F32Array2D,
     F32Array3D,
-    F32Array4D,
     Flags,
     GridScratch,
     I32Array2D,
@@ -45,17 +44,14 @@ from .kernels_common import (
     Vec2Array2D,
     Vec2Array3D,
     adaptive_choice,
-    body_velocity,
-    controller,
+    col9,
+    drive,
     field_at,
     field_state,
     field_view,
-    load_controller,
-    load_weights,
     noisy_reading,
     redraws,
     task_swarms,
-    vec9,
     wrap,
 )
 
@@ -350,11 +346,11 @@ def measure_swarm(s, pos: ti.template(), head: ti.template(), origin: ti.templat
 
 @ti.func
 def rollout_swarm(
-    s, pos: ti.template(), head: ti.template(), wout: ti.template(), wres: ti.template(),
+    s, pos: ti.template(), head: ti.template(), arr: ti.template(),
     grid: ti.template(), cmd: ti.template(), disp: ti.template(), fit: ti.template(),
     mean_field: ti.template(), order: ti.template(), collisions: ti.template(),
     rec_pos: ti.template(), rec_head: ti.template(), p: ti.template(), n_periods, t0,
-    record_every, paper: ti.template(), walls: ti.template(), traces: ti.template(),
+    record_every, ctl: ti.template(), walls: ti.template(), traces: ti.template(),
     record: ti.template(), use_grid: ti.template(), cells: ti.template(),
     heading_noise: ti.template(), keys: ti.template(), clock, contact: ti.template(),
     grid2: ti.template(), shift: ti.template(), switch: ti.template(), motion: ti.template(),
@@ -364,8 +360,8 @@ def rollout_swarm(
     ctrl: ti.template(), n_ctrl: ti.template(), adaptive: ti.template(),
 ):  # fmt: skip
     """One swarm through n_periods periods (the body of `rollout`)."""
-    w1, w2, wo = load_weights(s, wres, wout)
-    loaded = 0  # the controller in w1, w2, wo
+    w = ctl.load(s, 0, arr)  # the controllers' weights, thread-local for the whole launch
+    ws = [ctl.load(s, c, arr) for c in ti.static(range(n_ctrl if n_ctrl > 1 else 0))]
     if ti.static(use_grid):
         neighbours.invalidate(s, cells[REF])  # positions may have been set since the last launch
     m_acc = ti.Vector.zero(ti.f32, msr.SUMS)
@@ -390,9 +386,9 @@ def rollout_swarm(
                       ti.static(field_view(grid, grid2, sx, sy, second, switch, motion)), p,
                       traces, use_grid, cells, sensor_noise, failures, keys, fail_period,
                       period)  # fmt: skip
-            x = vec9(0.0)
+            x = col9(0.0)  # the inputs as column 0 of a (9, 1) matrix (`Controller.act`)
             for m in ti.static(range(N_INPUTS)):
-                x[m] = o[m]
+                x[m, 0] = o[m]
             if ti.static(n_ctrl > 1):
                 c = ctrl[s, i]
                 if ti.static(adaptive):
@@ -400,10 +396,13 @@ def rollout_swarm(
                     if redraw:
                         c = adaptive_choice(o[9], noise.stream(keys[s, 0], keys[s, 1], i), idx, p)
                         ctrl[s, i] = c
-                if c != loaded:  # robots run in index order: groups reload G - 1 times a period
-                    w1, w2, wo = load_controller(s, c, wres, wout)
-                    loaded = c
-            cmd[s, i] = body_velocity(controller(x, w1, w2, wo, paper), p)
+                command = ti.math.vec2(0.0, 0.0)
+                for cc in ti.static(range(n_ctrl)):
+                    if c == cc:
+                        command = ctl.act(ws[cc], x, 0, s, i, arr, p)
+                cmd[s, i] = drive(command, p)
+            else:
+                cmd[s, i] = drive(ctl.act(w, x, 0, s, i, arr, p), p)
             if ti.static(measures):
                 rfield[s, i] += o[9]
             if ti.static(failures != FAIL_OFF):
@@ -456,8 +455,9 @@ def rollout_swarm(
 def rollout(
     pos: Vec2Array2D,
     head: F32Array2D,
-    wout: F32Array3D,
-    wres: F32Array4D,
+    cparams: F32Array3D,
+    cstate: F32Array3D,
+    cio: F32Array3D,
     grid: F32Array2D,
     cmd: Vec2Array2D,
     disp: Vec2Array2D,
@@ -472,7 +472,7 @@ def rollout(
     t0: ti.i32,
     record_every: ti.i32,
     tasks: ti.i32,
-    paper: ti.template(),
+    ctl: ti.template(),
     walls: ti.template(),
     traces: ti.template(),
     record: ti.template(),
@@ -519,86 +519,23 @@ def rollout(
     with the scratch mscratch (`kernels_common.Launch`); any shape when off. sensor_noise: the
     readings pass through `kernels_common.noisy_reading`; failures (a FAIL_* mode):
     fail_period (S, N) i32 is each robot's first failed period since the reset.
-    n_ctrl > 1 (groups): robot i runs controller ctrl[s, i] (W_out rows 2 c, 2 c + 1, reservoir
-    rows likewise); adaptive: robots re-draw ctrl[s, i] from their field reading at the re-draw
-    periods (`kernels_common.adaptive_choice`), keyed like heading noise.
+    ctl: the controller (`controllers.base`), its arrays cparams (S, G, P), cstate (S, N, K),
+    cio (S, N, D). n_ctrl > 1 (groups): robot i runs controller ctrl[s, i]; adaptive: robots
+    re-draw ctrl[s, i] from their field reading at the re-draw periods
+    (`kernels_common.adaptive_choice`), keyed like heading noise.
     """
     n_swarms = pos.shape[0]
     ti.loop_config(block_dim=32)
     for task in range(tasks):
         first, last = task_swarms(task, n_swarms, tasks)
         for s in range(first, last):
-            rollout_swarm(s, pos, head, wout, wres, grid, cmd, disp, fit, mean_field, order,
-                          collisions, rec_pos, rec_head, p, n_periods, t0, record_every,
-                          paper, walls, traces, record, use_grid,
+            rollout_swarm(s, pos, head, (cparams, cstate, cio), grid, cmd, disp, fit,
+                          mean_field, order, collisions, rec_pos, rec_head, p, n_periods, t0,
+                          record_every, ctl, walls, traces, record, use_grid,
                           (cell_start, cell_items, robot_cell, near, ref), heading_noise, keys,
                           clock, contact, grid2, shift, switch, motion, measures, msum,
                           mtrace, rfield, origin, mscratch, sensor_noise, failures,
                           fail_period, ctrl, n_ctrl, adaptive)  # fmt: skip
-
-
-@ti.kernel
-def observe(
-    pos: Vec2Array2D,
-    head: F32Array2D,
-    wout: F32Array3D,
-    wres: F32Array4D,
-    grid: F32Array2D,
-    obs: F32Array3D,
-    act: F32Array3D,
-    p: Params,
-    tasks: ti.i32,
-    paper: ti.template(),
-    cell_start: I32Array2D,
-    cell_items: I32Array2D,
-    robot_cell: I32Array2D,
-    use_grid: ti.template(),
-    grid2: F32Array2D,
-    shift: F32Array2D,
-    clock: ti.i32,
-    switch: ti.template(),
-    motion: ti.template(),
-    ctrl: I32Array2D,
-    n_ctrl: ti.template(),
-    adaptive: ti.template(),
-    keys: U32Array2D,
-):
-    """obs (S, N, 9): inputs s of the current state; act (S, N, 2): the controller's a.
-
-    use_grid and the scratch arrays as in `rollout`; the observations are the same either way.
-    A changing field as in `rollout`, at period `clock` since the reset (shift (1, 2)). Groups
-    as in `rollout`; adaptive: the controller that period `clock` would use (a re-draw there is
-    made, not stored).
-    """
-    ti.loop_config(block_dim=32)
-    for task in range(tasks):
-        first, last = task_swarms(task, pos.shape[0], tasks)
-        for s in range(first, last):
-            if ti.static(use_grid):
-                h = neighbours.cell_side(sense_radius(p))
-                neighbours.build(s, pos, p.n, h, cell_start, cell_items, robot_cell)
-            w1, w2, wo = load_weights(s, wres, wout)
-            sx, sy, second = field_state(shift, 0, clock, p, switch, motion)
-            for i in range(p.n):
-                o = sense(s, i, pos, head,
-                          ti.static(field_view(grid, grid2, sx, sy, second, switch, motion)), p,
-                          False, use_grid, (cell_start, cell_items), False, FAIL_OFF, cell_start,
-                          cell_start, 0)  # fmt: skip
-                x = vec9(0.0)
-                for m in ti.static(range(N_INPUTS)):
-                    x[m] = o[m]
-                    obs[s, i, m] = o[m]
-                if ti.static(n_ctrl > 1):
-                    c = ctrl[s, i]
-                    if ti.static(adaptive):
-                        redraw, idx = redraws(clock, p)
-                        if redraw:
-                            c = adaptive_choice(o[9], noise.stream(keys[s, 0], keys[s, 1], i),
-                                                idx, p)  # fmt: skip
-                    w1, w2, wo = load_controller(s, c, wres, wout)
-                a = controller(x, w1, w2, wo, paper)
-                act[s, i, 0] = a[0]
-                act[s, i, 1] = a[1]
 
 
 def run(
@@ -608,9 +545,10 @@ def run(
     disp (S, N) vec2, the grid scratch (cell_start, cell_items, robot_cell, near, ref), the
     model constants, the launch (its periods and outputs) and the compile-time flags."""
     rollout(
-        arrays.pos, arrays.head, arrays.wout, arrays.wres, arrays.grid, cmd, disp, launch.fit,
-        launch.mean_field, launch.order, launch.collisions, launch.rec_pos, launch.rec_head, p,
-        launch.n_periods, launch.t0, launch.record_every, launch.tasks, flags.paper, flags.walls,
+        arrays.pos, arrays.head, arrays.params, arrays.state, arrays.io, arrays.grid, cmd, disp,
+        launch.fit, launch.mean_field, launch.order, launch.collisions, launch.rec_pos,
+        launch.rec_head, p, launch.n_periods, launch.t0, launch.record_every, launch.tasks,
+        flags.controller, flags.walls,
         flags.traces, flags.record, *scratch, flags.use_grid, flags.heading_noise,
         launch.noise_keys, launch.clock, flags.contact_friction, arrays.grid2, launch.field_shift,
         flags.field_switch, flags.field_motion, flags.measures, launch.measure_sums,

@@ -17,10 +17,10 @@ No `from __future__ import annotations` here: Taichi reads the annotations.
 
 import taichi as ti
 
-from ..config import N_HIDDEN, N_INPUTS
+from ..config import N_INPUTS
 from . import measures as msr
 from . import noise
-from .fastmath import sigmoid, sincos, softplus
+from .fastmath import sincos
 from .kernels_common import (
     COINCIDENT,
     FAIL_BLIND,
@@ -31,7 +31,6 @@ from .kernels_common import (
     F32Array1D,
     F32Array2D,
     F32Array3D,
-    F32Array4D,
     Flags,
     I32Array2D,
     Launch,
@@ -41,12 +40,10 @@ from .kernels_common import (
     Vec2Array2D,
     Vec2Array3D,
     adaptive_choice,
-    body_velocity,
+    drive,
     field_at,
     field_state,
     field_view,
-    load_controller,
-    load_weights,
     noisy_reading_of,
     redraws,
     task_swarms,
@@ -178,47 +175,53 @@ def sense_lanes(px, py, th, c, sn, grid: ti.template(), p: ti.template(), nc: ti
 
 
 @ti.func
-def act_lanes(xs, w1, w2, wo, p: ti.template(), nc: ti.template(), paper: ti.template()):
-    """Controller (SPEC section 4) and wheel model (section 2) per lane -> (v_b, omega_b)."""
+def act_lanes(xs, w: ti.template(), ctl: ti.template(), arr: ti.template(), s, p: ti.template(),
+              nc: ti.template()):  # fmt: skip
+    """The controller `ctl` (weights w, `controllers.base`) and the drive model per lane ->
+    (v_b, omega_b) (nc,) each. A per-robot controller runs over the real robots only."""
     vb = ti.Vector([0.0] * nc)
     wb = ti.Vector([0.0] * nc)
-    for i in range(nc):
-        h = ti.Vector([0.0] * N_HIDDEN)
-        for k in ti.static(range(N_HIDDEN)):
-            acc = 0.0
-            for m in ti.static(range(N_INPUTS)):
-                acc += w1[k, m] * xs[m, i]
-            h[k] = softplus(acc)
-        if ti.static(paper):
-            h2 = w2 @ h
-            for k in ti.static(range(N_HIDDEN)):
-                h[k] = softplus(h2[k])
-        o = wo @ h
-        if ti.static(paper):
-            o *= 2.0  # (tanh(o) + 1) / 2 is sigmoid(2 o) exactly, without a libm call
-        vw = body_velocity(ti.math.vec2(sigmoid(o[0]), sigmoid(o[1])), p)
-        vb[i] = vw[0]
-        wb[i] = vw[1]
+    if ti.static(ctl.per_robot):
+        for i in range(p.n):
+            vw = drive(ctl.act(w, xs, i, s, i, arr, p), p)
+            vb[i] = vw[0]
+            wb[i] = vw[1]
+    else:
+        for i in range(nc):
+            vw = drive(ctl.act(w, xs, i, s, i, arr, p), p)
+            vb[i] = vw[0]
+            wb[i] = vw[1]
     return vb, wb
 
 
 @ti.func
-def act_lanes_groups(xs, cl, ws: ti.template(), p: ti.template(), nc: ti.template(),
-                     paper: ti.template(), n_ctrl: ti.template()):  # fmt: skip
-    """`act_lanes` where lane i runs controller cl[i] of ws (a list of (w1, w2, wo)): each
-    controller that some robot runs is computed for every lane (the very code of `act_lanes`,
-    so equal weights give the homogeneous result bit for bit), then selected per lane."""
+def act_lanes_groups(xs, cl, ws: ti.template(), ctl: ti.template(), arr: ti.template(), s,
+                     p: ti.template(), nc: ti.template(), n_ctrl: ti.template()):  # fmt: skip
+    """`act_lanes` where lane i runs controller cl[i] (weights ws[c]). A lane-wise controller:
+    each controller that some robot runs is computed for every lane (the very code of
+    `act_lanes`, so equal weights give the homogeneous result bit for bit), then selected per
+    lane; a per-robot one (its state changes as it acts) runs each robot's own only."""
     vb = ti.Vector([0.0] * nc)
     wb = ti.Vector([0.0] * nc)
-    for c in ti.static(range(n_ctrl)):
-        used = 0
+    if ti.static(ctl.per_robot):
         for i in range(p.n):
-            used |= ti.select(cl[i] == c, 1, 0)
-        if used:  # an empty group, or an adaptive choice nobody made, costs nothing
-            vc, wc = act_lanes(xs, ws[c][0], ws[c][1], ws[c][2], p, nc, paper)
-            for i in range(nc):
-                vb[i] = ti.select(cl[i] == c, vc[i], vb[i])
-                wb[i] = ti.select(cl[i] == c, wc[i], wb[i])
+            cmd = ti.math.vec2(0.0, 0.0)
+            for c in ti.static(range(n_ctrl)):
+                if cl[i] == c:
+                    cmd = ctl.act(ws[c], xs, i, s, i, arr, p)
+            vw = drive(cmd, p)
+            vb[i] = vw[0]
+            wb[i] = vw[1]
+    else:
+        for c in ti.static(range(n_ctrl)):
+            used = 0
+            for i in range(p.n):
+                used |= ti.select(cl[i] == c, 1, 0)
+            if used:  # an empty group, or an adaptive choice nobody made, costs nothing
+                vc, wc = act_lanes(xs, ws[c], ctl, arr, s, p, nc)
+                for i in range(nc):
+                    vb[i] = ti.select(cl[i] == c, vc[i], vb[i])
+                    wb[i] = ti.select(cl[i] == c, wc[i], wb[i])
     return vb, wb
 
 
@@ -385,10 +388,10 @@ def measure_lanes(px, py, c, sn, x0, y0, p: ti.template(), nc: ti.template()):
 
 @ti.func
 def rollout_swarm_small(
-    s, pos: ti.template(), head: ti.template(), wout: ti.template(), wres: ti.template(),
+    s, pos: ti.template(), head: ti.template(), arr: ti.template(),
     grid: ti.template(), fit: ti.template(), mean_field: ti.template(), order: ti.template(),
     collisions: ti.template(), rec_pos: ti.template(), rec_head: ti.template(),
-    p: ti.template(), n_periods, t0, record_every, nc: ti.template(), paper: ti.template(),
+    p: ti.template(), n_periods, t0, record_every, nc: ti.template(), ctl: ti.template(),
     walls: ti.template(), traces: ti.template(), record: ti.template(),
     heading_noise: ti.template(), keys: ti.template(), clock, contact: ti.template(),
     grid2: ti.template(), shift: ti.template(), switch: ti.template(), motion: ti.template(),
@@ -397,8 +400,8 @@ def rollout_swarm_small(
     sensor_noise: ti.template(), failures: ti.template(), fail_period: ti.template(),
     ctrl: ti.template(), n_ctrl: ti.template(), adaptive: ti.template(),
 ):  # fmt: skip
-    w1, w2, wo = load_weights(s, wres, wout)
-    ws = [load_controller(s, c, wres, wout) for c in ti.static(range(n_ctrl if n_ctrl > 1 else 0))]
+    w = ctl.load(s, 0, arr)  # the controllers' weights, thread-local for the whole launch
+    ws = [ctl.load(s, c, arr) for c in ti.static(range(n_ctrl if n_ctrl > 1 else 0))]
     cl = ti.Vector([0] * nc)  # each robot's controller (group or adaptive choice)
     if ti.static(n_ctrl > 1):
         for i in range(p.n):
@@ -457,9 +460,9 @@ def rollout_swarm_small(
         vb = ti.Vector([0.0] * nc)
         wb = ti.Vector([0.0] * nc)
         if ti.static(n_ctrl == 1):
-            vb, wb = act_lanes(xs, w1, w2, wo, p, nc, paper)
+            vb, wb = act_lanes(xs, w, ctl, arr, s, p, nc)
         else:
-            vb, wb = act_lanes_groups(xs, cl, ws, p, nc, paper, n_ctrl)
+            vb, wb = act_lanes_groups(xs, cl, ws, ctl, arr, s, p, nc, n_ctrl)
         if ti.static(failures == FAIL_STOP):
             for i in range(nc):  # motors dead: it stands, an obstacle still seen
                 vb[i] = ti.select(failed[i] != 0, 0.0, vb[i])
@@ -551,8 +554,9 @@ def rollout_swarm_small(
 def rollout_small(
     pos: Vec2Array2D,
     head: F32Array2D,
-    wout: F32Array3D,
-    wres: F32Array4D,
+    cparams: F32Array3D,
+    cstate: F32Array3D,
+    cio: F32Array3D,
     grid: F32Array2D,
     fit: F32Array1D,
     mean_field: F32Array2D,
@@ -566,7 +570,7 @@ def rollout_small(
     record_every: ti.i32,
     tasks: ti.i32,
     nc: ti.template(),
-    paper: ti.template(),
+    ctl: ti.template(),
     walls: ti.template(),
     traces: ti.template(),
     record: ti.template(),
@@ -596,9 +600,9 @@ def rollout_small(
     for task in range(tasks):
         first, last = task_swarms(task, pos.shape[0], tasks)
         for s in range(first, last):
-            rollout_swarm_small(s, pos, head, wout, wres, grid, fit, mean_field, order,
-                                collisions, rec_pos, rec_head, p, n_periods, t0, record_every,
-                                nc, paper, walls, traces, record, heading_noise, keys,
+            rollout_swarm_small(s, pos, head, (cparams, cstate, cio), grid, fit, mean_field,
+                                order, collisions, rec_pos, rec_head, p, n_periods, t0,
+                                record_every, nc, ctl, walls, traces, record, heading_noise, keys,
                                 clock, contact, grid2, shift, switch, motion, measures,
                                 msum, mtrace, rfield, origin, sensor_noise, failures,
                                 fail_period, ctrl, n_ctrl, adaptive)  # fmt: skip
@@ -607,9 +611,10 @@ def rollout_small(
 def run(arrays: SwarmArrays, lane_width: int, p, launch: Launch, flags: Flags) -> None:
     """`rollout_small` with its arguments grouped (as `kernels_general.run`)."""
     rollout_small(
-        arrays.pos, arrays.head, arrays.wout, arrays.wres, arrays.grid, launch.fit,
+        arrays.pos, arrays.head, arrays.params, arrays.state, arrays.io, arrays.grid, launch.fit,
         launch.mean_field, launch.order, launch.collisions, launch.rec_pos, launch.rec_head, p,
-        launch.n_periods, launch.t0, launch.record_every, launch.tasks, lane_width, flags.paper,
+        launch.n_periods, launch.t0, launch.record_every, launch.tasks, lane_width,
+        flags.controller,
         flags.walls, flags.traces, flags.record, flags.heading_noise, launch.noise_keys,
         launch.clock, flags.contact_friction, arrays.grid2, launch.field_shift, flags.field_switch,
         flags.field_motion, flags.measures, launch.measure_sums, launch.measure_traces,

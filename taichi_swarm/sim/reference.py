@@ -3,7 +3,8 @@
 Written from SPEC.md alone, independently of the Taichi kernels:
 section 1 (world: field sampling, walls), section 2 (robot: wheels, midpoint substep, Jacobi
 collision passes), section 3 (one period: sense, record, act, move; fitness and traces),
-section 4 (the "original" and "paper" controllers), section 5 (repetitions, minimum over R) and
+section 4 (the controllers: each one's NumPy `reference`, `sim.controllers`, since a
+controller is written once per language), section 5 (repetitions, minimum over R) and
 section 6 (spawn from seeds, exactly); SPEC-followups section A (heterogeneous swarms and the
 adaptive controller). Every number comes from `SimConfig`.
 
@@ -17,9 +18,10 @@ import math
 
 import numpy as np
 
-from ..config import GENOME_SIZE, N_HIDDEN, N_OUTPUTS, SimConfig
+from ..config import SimConfig
 from . import measures as msr
 from . import noise
+from .controllers import controller_for, unit_command_np
 from .landscapes import field_grid, switch_grid
 
 TWO_PI = 2.0 * np.pi
@@ -206,26 +208,6 @@ def observe(cfg: SimConfig, grid: np.ndarray, positions: np.ndarray, headings: n
     return obs, neighbours, g
 
 
-def _softplus(x):
-    return np.logaddexp(0.0, x)  # log(1 + e^x) without overflow
-
-
-def _sigmoid(x):
-    return np.exp(-np.logaddexp(0.0, -x))  # 1 / (1 + e^-x) without overflow
-
-
-def _one_controller(cfg: SimConfig, obs, genomes, w) -> np.ndarray:
-    """One controller per swarm: obs (S, N, 9), genomes (S, 18), w (S, 9, 9) / (S, 2, 9, 9)."""
-    S = obs.shape[0]
-    w_out_t = np.asarray(genomes, dtype=np.float64).reshape(S, N_OUTPUTS, N_HIDDEN).swapaxes(1, 2)
-    if cfg.controller == "original":  # h = softplus(W_h s), a = sigmoid(W_out h); s as rows
-        h = _softplus(obs @ w.swapaxes(-1, -2))
-        return _sigmoid(h @ w_out_t)
-    h1 = _softplus(obs @ w[:, 0].swapaxes(-1, -2))
-    h2 = _softplus(h1 @ w[:, 1].swapaxes(-1, -2))
-    return (np.tanh(h2 @ w_out_t) + 1.0) / 2.0
-
-
 def groups_of(cfg: SimConfig) -> np.ndarray:
     """SPEC-followups section A: (N,) int, robot i's group by index (0 when homogeneous)."""
     if cfg.groups is None:
@@ -233,24 +215,51 @@ def groups_of(cfg: SimConfig) -> np.ndarray:
     return np.concatenate([np.full(size, k, dtype=np.int64) for k, size in enumerate(cfg.groups)])
 
 
-def controller(cfg: SimConfig, obs: np.ndarray, genomes, w_hidden, ctrl=None) -> np.ndarray:
-    """SPEC section 4: obs (S, N, 9), genomes (S, cfg.genome_size), w_hidden (S,) +
-    cfg.reservoir_shape (an unbatched reservoir is broadcast) -> a (S, N, 2) in [0, 1].
-
-    With groups, robot i runs controller ctrl[s, i] (S, N) (default its group): genes
-    18 c .. 18 c + 17 and reservoir [c] (SPEC-followups section A)."""
-    S = obs.shape[0]
+def controller_params(cfg: SimConfig, genomes, w_hidden, S: int) -> np.ndarray:
+    """genomes (S, cfg.genome_size) and the fixed arrays (S,) + cfg.reservoir_shape (an
+    unbatched one is broadcast) -> each swarm's and group's parameters (S, G, n_params) float64,
+    laid out as the kernels' (`controllers.Controller.pack`)."""
+    G = cfg.n_controllers
+    g = np.asarray(genomes, dtype=np.float64).reshape(S, G, -1)
     w = np.broadcast_to(np.asarray(w_hidden, dtype=np.float64), (S, *cfg.reservoir_shape))
-    genomes = np.asarray(genomes, dtype=np.float64).reshape(S, cfg.genome_size)
+    return np.concatenate([g, w.reshape(S, G, -1)], axis=-1)
+
+
+def initial_state(cfg: SimConfig, params: np.ndarray):
+    """Each robot's controller state at a reset (S, N, K) float64, or None (docs/controllers.md)."""
+    S = params.shape[0]
+    ctrl = np.broadcast_to(groups_of(cfg), (S, cfg.n_robots))
+    st = controller_for(cfg).initial_state(params, ctrl)
+    return None if st is None else st.astype(np.float64)
+
+
+def commands(cfg: SimConfig, obs: np.ndarray, params: np.ndarray, state=None, ctrl=None):
+    """The controllers' period (docs/controllers.md): obs (S, N, 9), params (S, G, n_params)
+    (`controller_params`), state (S, N, K) or None -> (commands (S, N, 2) (v m/s, omega rad/s),
+    the state after the period). With groups, robot i runs controller ctrl[s, i] (S, N)
+    (default its group; SPEC-followups section A). Each controller's NumPy oracle is its
+    `reference` (`controllers`)."""
+    ctl = controller_for(cfg)
     if cfg.groups is None:
-        return _one_controller(cfg, obs, genomes, w)
+        return ctl.reference(params[:, 0], state, obs, cfg)
     ctrl = np.broadcast_to(groups_of(cfg), obs.shape[:2]) if ctrl is None else ctrl
-    a = np.zeros((*obs.shape[:2], N_OUTPUTS))
+    cmd = np.zeros((*obs.shape[:2], 2))
+    new = None if state is None else np.array(state)
     for c in range(cfg.n_controllers):
-        a_c = _one_controller(cfg, obs, genomes[:, GENOME_SIZE * c : GENOME_SIZE * (c + 1)],
-                              w[:, c])  # fmt: skip
-        a = np.where((ctrl == c)[..., None], a_c, a)
-    return a
+        cmd_c, st_c = ctl.reference(params[:, c], state, obs, cfg)
+        mine = (ctrl == c)[..., None]
+        cmd = np.where(mine, cmd_c, cmd)
+        if new is not None:
+            new = np.where(mine, st_c, new)
+    return cmd, new
+
+
+def controller(cfg: SimConfig, obs: np.ndarray, genomes, w_hidden, ctrl=None) -> np.ndarray:
+    """The commands (S, N, 2) (v m/s, omega rad/s) of a stateless controller: obs (S, N, 9),
+    genomes (S, cfg.genome_size), w_hidden (S,) + cfg.reservoir_shape or unbatched; groups as
+    in `commands`. (A stateful controller's state starts afresh: use `commands`.)"""
+    params = controller_params(cfg, genomes, w_hidden, obs.shape[0])
+    return commands(cfg, obs, params, initial_state(cfg, params), ctrl)[0]
 
 
 def adaptive_redraws(cfg: SimConfig, t: int) -> tuple[bool, int]:
@@ -274,16 +283,22 @@ def adaptive_choice(cfg: SimConfig, g: np.ndarray, keys: np.ndarray, idx: int) -
     return np.where(u < P[band], 0, 1)
 
 
-def body_velocity(cfg: SimConfig, a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """SPEC section 2: a (S, N, 2) -> v_b (S, N) m/s, omega_b (S, N) rad/s, via clipped wheels."""
-    v = cfg.max_speed * a[..., 0]
-    omega = cfg.max_turn_rate * (2.0 * a[..., 1] - 1.0)
+def drive(cfg: SimConfig, cmd: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """docs/model.md "Robot": commands (S, N, 2) (v m/s, omega rad/s) -> v_b (S, N) m/s,
+    omega_b (S, N) rad/s, via clipped wheels; the same for every controller."""
+    v, omega = cmd[..., 0], cmd[..., 1]
     half = cfg.turn_gain * omega * cfg.wheel_base / 2
     s = cfg.drive_scale  # the real robots' drive: s (v + offset -+ k omega b / 2)
     v_l = np.clip(s * (v + cfg.speed_offset - half), -cfg.max_wheel_speed, cfg.max_wheel_speed)
     v_r = np.clip(s * (v + cfg.speed_offset + half), -cfg.max_wheel_speed, cfg.max_wheel_speed)
     v_l, v_r = cfg.wheel_efficiency * v_l, cfg.wheel_efficiency * v_r  # what the ground realises
     return (v_l + v_r) / 2, (v_r - v_l) / cfg.turning_wheel_base
+
+
+def body_velocity(cfg: SimConfig, a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The study's mapping of a (S, N, 2) in [0, 1] to the command (`controllers.unit_command_np`),
+    then `drive`: v_b (S, N) m/s, omega_b (S, N) rad/s."""
+    return drive(cfg, unit_command_np(cfg, a))
 
 
 def resolve_collisions(cfg: SimConfig, positions: np.ndarray, passes: int | None = None):
@@ -428,7 +443,7 @@ def state_measures(cfg: SimConfig, positions, headings, origin) -> dict[str, np.
 
 def rollout(
     cfg: SimConfig, grid, positions, headings, genomes, w_hidden, steps=None, record=False,
-    record_every=1, noise_seeds=None, clock=0, grid2=None, measures=False,
+    record_every=1, noise_seeds=None, clock=0, grid2=None, measures=False, controller_state=None,
 ) -> dict:  # fmt: skip
     """SPEC section 3: `steps` periods (None: cfg.n_periods) from s_0 = (positions (S, N, 2),
     headings (S, N)). Each period senses and records s_k, acts, then runs cfg.substeps substeps.
@@ -440,7 +455,8 @@ def rollout(
     `map_offset(cfg, m control_period)`; fitness and traces read the field they sense. Groups
     (SPEC-followups section A): genomes (S, cfg.genome_size), w_hidden (S,) +
     cfg.reservoir_shape; each robot runs its group's controller or, with group_policy =
-    "adaptive", the one drawn at its latest re-draw.
+    "adaptive", the one drawn at its latest re-draw. controller_state (S, N, K): each robot's
+    controller state at s_0 (None: as at a reset, `initial_state`).
 
     Returns "fitness" (S,) = mean_k f_k; "mean_field" (f_k), "order", "collisions" (S, steps);
     "final_positions" (S, N, 2), "final_headings" (S, N) = s_T; with record also "positions"
@@ -477,6 +493,8 @@ def rollout(
     if cfg.switch_landscape is not None and grid2 is None:
         grid2 = switch_grid(cfg)
     origin = p.copy()
+    params = controller_params(cfg, genomes, w_hidden, S)
+    cstate = initial_state(cfg, params) if controller_state is None else controller_state
     traces = {name: np.zeros((S, steps)) for name in msr.SWARM}
     field = np.zeros((S, N))
     for k in range(steps):
@@ -497,7 +515,8 @@ def rollout(
             if redraw:
                 ctrl = adaptive_choice(cfg, g, keys, idx)
         used[:, k] = ctrl
-        v_b, w_b = body_velocity(cfg, controller(cfg, obs, genomes, w_hidden, ctrl))
+        cmd, cstate = commands(cfg, obs, params, cstate, ctrl)
+        v_b, w_b = drive(cfg, cmd)
         still = None
         if failed is not None and cfg.failures.mode == "stop":  # motors dead
             still = failed
@@ -506,6 +525,8 @@ def rollout(
             p, theta = substep(cfg, p, theta, v_b, w_b, keys, m * cfg.substeps + sub, still)
     out = {"fitness": f.mean(axis=1), "mean_field": f, "order": order, "collisions": collisions,
            "final_positions": p, "final_headings": theta}  # fmt: skip
+    if cstate is not None:
+        out["controller_state"] = cstate
     if record:
         out["positions"], out["headings"] = rec_p, rec_h
     if measures:
@@ -547,7 +568,8 @@ def evaluate(cfg: SimConfig, genomes, w_hidden, seeds, reduce: str | None = "min
 
 
 __all__ = [
-    "wrap", "spawn", "sample_field", "map_offset", "observe", "controller", "body_velocity",
-    "noisy_readings", "resolve_collisions", "substep", "metrics", "state_measures", "rollout",
-    "evaluate", "groups_of", "adaptive_redraws", "adaptive_choice",
+    "wrap", "spawn", "sample_field", "map_offset", "observe", "controller", "drive",
+    "body_velocity", "noisy_readings", "resolve_collisions", "substep", "metrics",
+    "state_measures", "rollout", "evaluate", "groups_of", "adaptive_redraws", "adaptive_choice",
+    "commands", "controller_params", "initial_state",
 ]  # fmt: skip

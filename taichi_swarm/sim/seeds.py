@@ -18,6 +18,7 @@ PURPOSES = {"evolution": 0, "crossval": 1, "scalability": 2, "behaviour": 3, "re
             "robustness": 6, "ratios": 7, "adaptive": 8}  # fmt: skip
 RESERVOIR_PURPOSE = 9
 OPTIMISER_PURPOSE = 10  # the generator of run k's optimiser, shared by run k of every arena
+START_WEIGHTS_PURPOSE = 11  # a candidate's fixed array (the Hebbian starting weights)
 
 
 def spawn_seed(
@@ -57,6 +58,42 @@ def reservoir(cfg: SimConfig, experiment_seed: int, run: int) -> np.ndarray:
         rng = np.random.default_rng(np.random.SeedSequence(int(experiment_seed), spawn_key=key))
         draws.append(rng.uniform(-s, s, size=one))
     return draws[0] if cfg.groups is None else np.stack(draws)
+
+
+def start_weights(cfg: SimConfig, experiment_seed: int, run: int, generation: int,
+                  candidate: int) -> np.ndarray:  # fmt: skip
+    """The fixed array of one candidate, for a controller whose layout draws it per candidate
+    (fixed_per = "candidate": the Hebbian starting weights): N(0, fixed_sd^2) of shape
+    cfg.reservoir_shape, float64, from the key (11, run, generation, candidate) (group g > 0:
+    (11, run, generation, candidate, g)). Every repetition of the candidate, and every re-test
+    of it, starts from these (the key is stored with each best controller)."""
+    lay = cfg.layout
+    draws = []
+    for group in range(cfg.n_controllers):
+        key = (START_WEIGHTS_PURPOSE, run, generation, candidate) + ((group,) if group else ())
+        rng = np.random.default_rng(np.random.SeedSequence(int(experiment_seed), spawn_key=key))
+        draws.append(rng.normal(0.0, lay.fixed_sd, size=lay.fixed_shape))
+    return draws[0] if cfg.groups is None else np.stack(draws)
+
+
+def run_fixed(cfg: SimConfig, experiment_seed: int, run: int) -> np.ndarray:
+    """A run's fixed array as its log stores it: the reservoir (fixed_per = "run"), or an
+    empty (0,) array where each candidate draws its own (`start_weights`) or there is none."""
+    if cfg.layout.fixed_per == "run":
+        return reservoir(cfg, experiment_seed, run)
+    return np.zeros((0,))
+
+
+def candidate_fixed(cfg: SimConfig, experiment_seed: int, run: int, generation: int,
+                    population: int, run_array: np.ndarray) -> np.ndarray:  # fmt: skip
+    """(population,) + cfg.reservoir_shape: each candidate's fixed array in one generation of
+    run k: the run's (`run_fixed`) repeated, or each one's `start_weights`."""
+    if cfg.layout.fixed_per == "candidate":
+        return np.stack([start_weights(cfg, experiment_seed, run, generation, c)
+                         for c in range(population)])  # fmt: skip
+    return np.broadcast_to(
+        run_array.reshape(cfg.reservoir_shape), (population, *cfg.reservoir_shape)
+    )
 
 
 def de_generator(experiment_seed: int, run: int) -> np.random.Generator:

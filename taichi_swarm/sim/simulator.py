@@ -15,8 +15,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from .. import backend
-from ..config import N_HIDDEN, N_INPUTS, SimConfig, check_int, fail, is_int
+from ..config import N_INPUTS, SimConfig, check_int, fail, is_int
 from . import (
+    controllers,
     kernels_common,
     kernels_general,
     kernels_lanes,
@@ -123,7 +124,7 @@ class Simulator:
         N = cfg.n_robots
         limits.check_fits([(cfg, S)])  # the field grid and arrays, before allocating any
         self.grid = landscapes.field_grid(cfg)
-        self._params = kernels_common.make_params(cfg)
+        self._constants = kernels_common.make_params(cfg)
         if kernel not in KERNELS:
             raise ValueError(f"kernel: expected one of {', '.join(KERNELS)}, got {kernel!r}")
         if kernel == "lanes" and N > kernels_lanes.MAX_SMALL:
@@ -142,9 +143,14 @@ class Simulator:
         self._tasks = kernels_common.TASKS if backend.arch() in ("x64", "arm64") else S
         self._pos = ti.ndarray(ti.math.vec2, (S, N))
         self._head = ti.ndarray(ti.f32, (S, N))
-        G = cfg.n_controllers  # controller c in rows 2 c, 2 c + 1 (kernels_common.SwarmArrays)
-        self._wout = ti.ndarray(ti.f32, (S, 2 * G, N_HIDDEN))
-        self._wres = ti.ndarray(ti.f32, (S, 2 * G, N_HIDDEN, N_INPUTS))
+        G = cfg.n_controllers
+        # The controller (controllers.base): each swarm's and group's params, each robot's
+        # state, and the buffer of step's commands and observe's readings (made on first use).
+        self.controller = ctl = controllers.controller_for(cfg)
+        self._params = ti.ndarray(ti.f32, (S, G, max(ctl.n_params, 1)))
+        self._params_host: np.ndarray | None = None  # what set_controllers loaded, float32
+        self._state = ti.ndarray(ti.f32, (S, N, ctl.n_state) if ctl.n_state else (1, 1, 1))
+        self._io = self._io_none = ti.ndarray(ti.f32, (1, 1, 1))
         # Each robot's controller: its group ("index"; the adaptive choice overwrites it).
         self._ctrl = ti.ndarray(ti.i32, (S, N) if G > 1 else (1, 1))
         self._ctrl.from_numpy(np.broadcast_to(group_of(cfg), (S, N)).astype(np.int32)
@@ -181,9 +187,6 @@ class Simulator:
             near=ti.ndarray(ti.i32, (S, N, neighbours.MAX_NEAR + 1) if g else (1, 1, 1)),
             ref=ti.ndarray(ti.math.vec2, (S, N) if g else (1, 1)),
         )
-        self._arrays = kernels_common.SwarmArrays(self._pos, self._head, self._wout,
-                                                  self._wres, self._grid, self._grid2,
-                                                  self._ctrl)  # fmt: skip
         self._buffers: dict = {}  # trace and record buffers, made on first use
         self._origin: np.ndarray | None = None  # p_i(0) of the measures: set_state's positions
         self._measures_off = {  # the measures' kernel arguments when they are off (placeholders)
@@ -203,12 +206,16 @@ class Simulator:
             raise ValueError(f"seeds: expected shape ({self.n_swarms},), got {arr.shape}")
         self.set_state(*seeds.spawn(self.cfg, arr), noise_seeds=arr)
 
-    def set_state(self, positions, headings, noise_seeds=None) -> None:
+    def set_state(self, positions, headings, noise_seeds=None, controller_state=None) -> None:
         """positions (S, N, 2) m, headings (S, N) rad (wrapped; overlaps left as they are).
 
         noise_seeds (S,) integers, if given, key the model's noise stream (`reset` passes the
-        spawn seeds), restart its clock and draw the robots' failure times (cfg.failures);
-        otherwise the stream goes on where it was."""
+        spawn seeds), restart its clock, draw the robots' failure times (cfg.failures) and
+        start each robot's controller state afresh; otherwise the stream goes on where it was.
+        controller_state (S, N, K) float32, if given, is each robot's controller state (the
+        Hebbian plastic weights: `get_state(controller_state=True)`'s third array)."""
+        if controller_state is not None:  # validated before anything changes
+            self._check_controller_state(controller_state)
         if noise_seeds is not None:
             keys = seeds.check_seeds(noise_seeds, ndim=1)
             if keys.shape != (self.n_swarms,):
@@ -226,6 +233,7 @@ class Simulator:
         if noise_seeds is not None:
             self._noise_keys.from_numpy(noise.split_seed(keys))
             self._clock = 0
+            self._reset_controller_state()
             if self.cfg.failures is not None:
                 self._fail_period.from_numpy(
                     noise.failure_periods(
@@ -233,26 +241,60 @@ class Simulator:
                     )
                 )
         self._has_state = True
+        if controller_state is not None:
+            self.set_controller_state(controller_state)
 
-    def get_state(self) -> tuple[np.ndarray, np.ndarray]:
-        """Current positions (S, N, 2) m and headings (S, N) rad, float32 copies."""
+    def get_state(self, controller_state: bool = False) -> tuple:
+        """Current positions (S, N, 2) m and headings (S, N) rad, float32 copies; with
+        controller_state, also each robot's controller state (S, N, K) float32 (None for a
+        controller without state), which `set_state` takes back."""
         self._require(state=True)
-        return self._pos.to_numpy(), self._head.to_numpy()
+        out = (self._pos.to_numpy(), self._head.to_numpy())
+        return (*out, self.controller_state()) if controller_state else out
 
     def set_controllers(self, genomes, w_hidden) -> None:
-        """genomes (S, cfg.genome_size): one W_out (18 genes, SPEC section 4) per group, group
-        0's first; reservoir cfg.reservoir_shape or (S,) + it (with groups (G, ...): one each)."""
+        """genomes (S, cfg.genome_size): one controller's genes (cfg.layout; W_out's 18 for the
+        reservoirs) per group, group 0's first; w_hidden, the fixed array: cfg.reservoir_shape
+        or (S,) + it (the reservoir, the Hebbian starting weights; with groups (G, ...): one
+        each). Each robot's controller state (cfg.layout) starts afresh from them."""
         S, G = self.n_swarms, self.cfg.n_controllers
         g = check_array("genomes", genomes, (S, self.cfg.genome_size))
         w = reservoir_batch(self.cfg, w_hidden, S)  # validate both before touching the device
-        layers = np.zeros((S, G, 2, N_HIDDEN, N_INPUTS), np.float32)
-        if self.cfg.controller == "original":
-            layers[:, :, 0] = w.reshape(S, G, N_HIDDEN, N_INPUTS)
-        else:
-            layers[:] = w.reshape(S, G, 2, N_HIDDEN, N_INPUTS)
-        self._wout.from_numpy(g.reshape(S, 2 * G, N_HIDDEN).astype(np.float32))
-        self._wres.from_numpy(layers.reshape(S, 2 * G, N_HIDDEN, N_INPUTS))
+        params = self.controller.pack(g.reshape(S, G, -1), w.reshape(S, G, -1))
+        if params.shape[-1] == 0:  # a controller without parameters: the (S, G, 1) placeholder
+            params = np.zeros((S, G, 1), np.float32)
+        self._params.from_numpy(params)
+        self._params_host = params
         self._has_controllers = True
+        self._reset_controller_state()
+
+    def _reset_controller_state(self) -> None:
+        """Each robot's controller state as at a reset (`Controller.initial_state`)."""
+        if self.controller.n_state and self._params_host is not None:
+            S, N = self.n_swarms, self.cfg.n_robots
+            ctrl = np.broadcast_to(group_of(self.cfg), (S, N))
+            self._state.from_numpy(self.controller.initial_state(self._params_host, ctrl))
+
+    def controller_state(self) -> np.ndarray | None:
+        """Each robot's controller state (S, N, K) float32 (the Hebbian plastic weights, K =
+        180), or None for a controller without state."""
+        if not self.controller.n_state:
+            return None
+        self._require(controllers=True)
+        return self._state.to_numpy()
+
+    def set_controller_state(self, state) -> None:
+        """Set each robot's controller state (S, N, K), e.g. one saved by `controller_state`
+        together with `get_state` (a run resumed in the middle)."""
+        self._require(controllers=True)
+        self._state.from_numpy(self._check_controller_state(state))
+
+    def _check_controller_state(self, state) -> np.ndarray:
+        if not self.controller.n_state:
+            raise ValueError(f"controller_state: controller = {self.cfg.controller!r} has no "
+                             "state")  # fmt: skip
+        shape = (self.n_swarms, self.cfg.n_robots, self.controller.n_state)
+        return check_array("controller_state", state, shape).astype(np.float32)
 
     def controller_index(self) -> np.ndarray:
         """(S, N) int32: the controller each robot runs: its group, or with group_policy =
@@ -269,25 +311,34 @@ class Simulator:
         if controllers and not self._has_controllers:
             raise RuntimeError("Simulator: no controllers yet; call set_controllers first")
 
-    # Sensing ----------------------------------------------------------------------------
-    def _sense(self) -> tuple[np.ndarray, np.ndarray]:
+    # Sensing and external actions -------------------------------------------------------
+    def _io_buffer(self, width: int):
         import taichi as ti
 
         S, N = self.n_swarms, self.cfg.n_robots
-        obs = self._buffer("obs", ti.f32, (S, N, N_INPUTS))
-        act = self._buffer("act", ti.f32, (S, N, 2))
-        self._fill_shift(1)
-        kernels_general.observe(
-            self._pos, self._head, self._wout, self._wres, self._grid, obs, act,
-            self._params, self._tasks, self.cfg.controller == "paper", *self._cells[:3],
-            self.cfg.uses_grid, self._grid2, self._shift, self._clock, self.grid2 is not None,
-            self._moving, self._ctrl, self.cfg.n_controllers,
-            self.cfg.group_policy == "adaptive", self._noise_keys,
-        )  # fmt: skip
-        return obs.to_numpy(), act.to_numpy()
+        return self._buffer(f"io{width}", ti.f32, (S, N, width))
+
+    def _sense(self, learn: bool = False) -> tuple[np.ndarray, np.ndarray]:
+        """Inputs (S, N, 9) and commands (S, N, 2) of the current state, from the kernel that
+        `run` uses: one period with the controller wrapped in a `controllers.Probe`, with no
+        substep (nothing moves); its state (unless `learn`) and any adaptive re-draw put back."""
+        probe = controllers.probe(self.controller)
+        io = self._io_buffer(probe.io_width)
+        keep_state = self._state.to_numpy() if self.controller.n_state and not learn else None
+        keep_ctrl = self._ctrl.to_numpy() if self.cfg.group_policy == "adaptive" else None
+        self._launch(*self._trace_placeholders(), 1, 0, 1, False, False, False,
+                     self._measures_off, controller=probe, io=io,
+                     constants=kernels_common.make_params(self.cfg, substeps=0))  # fmt: skip
+        if keep_state is not None:
+            self._state.from_numpy(keep_state)
+        if keep_ctrl is not None:
+            self._ctrl.from_numpy(keep_ctrl)
+        out = io.to_numpy()
+        return out[..., :N_INPUTS], out[..., N_INPUTS:]
 
     def observe(self) -> np.ndarray:
-        """(S, N, 9): each robot's inputs s for the current state (SPEC section 3)."""
+        """(S, N, 9) float32: each robot's inputs for the current state (docs/model.md
+        "Sensing"), as the controller reads them in the next period (sensor noise included)."""
         self._require(state=True)
         if not self._has_controllers:  # inputs do not depend on the controller
             self.set_controllers(np.zeros((self.n_swarms, self.cfg.genome_size)),
@@ -295,10 +346,39 @@ class Simulator:
             self._has_controllers = False
         return self._sense()[0]
 
-    def actions(self) -> np.ndarray:
-        """(S, N, 2): the controller outputs a for the current state."""
+    def actions(self, learn: bool = False) -> np.ndarray:
+        """(S, N, 2) float32: the commands (v m/s, omega rad/s) that the controllers give for
+        the current state, before the drive model. A stateful controller (the Hebbian one)
+        keeps its state unchanged by this query unless `learn`: then it makes the period's
+        update, so that `step(sim.actions(learn=True))` is a period of `run`, bit for bit."""
         self._require(state=True, controllers=True)
-        return self._sense()[1]
+        return self._sense(learn)[1]
+
+    def step(self, actions, traces: bool = False, record: bool = False,
+             measures: bool = False) -> RunOutput:  # fmt: skip
+        """One control period driven from outside: actions (S, N, 2) are each robot's command
+        (v m/s, omega rad/s), which the drive model (wheel clip, the preset's mechanisms)
+        turns into motion as it does a controller's; failures, noise and collisions as in
+        `run`. Returns the period's RunOutput (fitness: its f_k; traces, recording and measures
+        as `run(1, ...)`); the clock advances by one period. Runs on the kernel that `run` uses
+        for this swarm size, so `step(actions())` repeated reproduces `run`'s positions,
+        headings and traces bit for bit (not its fitness's last bits: `run` sums f_k in
+        float32 per chunk)."""
+        self._require(state=True)
+        S, N = self.n_swarms, self.cfg.n_robots
+        a = check_array("actions", actions, (S, N, 2))
+        ext = controllers.external()
+        io = self._io_buffer(ext.io_width)
+        io.from_numpy(a.astype(np.float32))
+        return self.run(1, traces, record, 1, measures, _controller=(ext, io))
+
+    def _trace_placeholders(self):
+        import taichi as ti
+
+        one = self._buffer("none2", ti.f32, (1, 1))
+        return (one, one, self._buffer("none2i", ti.i32, (1, 1)),
+                self._buffer("none3v", ti.math.vec2, (1, 1, 1)),
+                self._buffer("none3", ti.f32, (1, 1, 1)))  # fmt: skip
 
     # Rollouts ---------------------------------------------------------------------------
     def _buffer(self, name: str, dtype, shape: tuple):
@@ -359,25 +439,29 @@ class Simulator:
         return out
 
     def _launch(self, mf, order, coll, rpos, rhead, n, t0, record_every, traces, record,
-                measure, mbufs):  # fmt: skip
-        """One chunk of n periods on the kernel for this swarm size (see module docstring)."""
+                measure, mbufs, controller=None, io=None, constants=None):  # fmt: skip
+        """One chunk of n periods on the kernel for this swarm size (see module docstring);
+        controller, io and constants replace the configuration's (`observe`, `step`)."""
         self._fill_shift(n)
         launch = kernels_common.Launch(self._fit, mf, order, coll, rpos, rhead, n, t0,
                                        record_every, self._tasks, self._noise_keys,
                                        self._clock, self._shift,
                                        fail_period=self._fail_period, **mbufs)  # fmt: skip
         cfg = self.cfg
-        flags = kernels_common.Flags(cfg.controller == "paper", cfg.walls, traces, record,
+        flags = kernels_common.Flags(controller or self.controller, cfg.walls, traces, record,
                                      cfg.uses_grid, cfg.heading_noise > 0,
                                      cfg.contact_friction > 0, self.grid2 is not None,
                                      self._moving, measure, cfg.noise is not None,
                                      kernels_common.failure_flag(cfg), cfg.n_controllers,
                                      cfg.group_policy == "adaptive")  # fmt: skip
+        arrays = kernels_common.SwarmArrays(self._pos, self._head, self._params, self._state,
+                                            self._io_none if io is None else io, self._grid,
+                                            self._grid2, self._ctrl)  # fmt: skip
+        p = self._constants if constants is None else constants
         if self.lanes:
-            kernels_lanes.run(self._arrays, self.lanes, self._params, launch, flags)
+            kernels_lanes.run(arrays, self.lanes, p, launch, flags)
         else:
-            kernels_general.run(self._arrays, self._cmd, self._disp, self._cells, self._params,
-                                launch, flags)  # fmt: skip
+            kernels_general.run(arrays, self._cmd, self._disp, self._cells, p, launch, flags)
 
     def run_chunks(
         self, steps: int | None = None, traces: bool = False, record: bool = False,
@@ -393,7 +477,7 @@ class Simulator:
         return self._chunks(T, bool(traces or record), bool(record), int(record_every), measures)
 
     def _chunks(self, T: int, traces: bool, record: bool, record_every: int,
-                measure: bool = False) -> Iterator[Chunk]:  # fmt: skip
+                measure: bool = False, override=None) -> Iterator[Chunk]:  # fmt: skip
         import taichi as ti
 
         S, N = self.n_swarms, self.cfg.n_robots
@@ -407,8 +491,9 @@ class Simulator:
         mbufs = self._measure_buffers(measure, traces, C)
         for t0 in range(0, T, C):
             n = min(C, T - t0)
+            ctl, io = override or (None, None)
             self._launch(mf, order, coll, rpos, rhead, n, t0, record_every, traces, record,
-                         measure, mbufs)  # fmt: skip
+                         measure, mbufs, ctl, io)  # fmt: skip
             self._clock += n
             chunk = Chunk(t0=t0, n=n, fitness_sum=self._fit.to_numpy().astype(np.float64))
             if traces:
@@ -432,7 +517,7 @@ class Simulator:
 
     def run(
         self, steps: int | None = None, traces: bool = False, record: bool = False,
-        record_every: int = 1, measures: bool = False,
+        record_every: int = 1, measures: bool = False, _controller=None,
     ) -> RunOutput:  # fmt: skip
         """T periods from the current state (None: the whole duration); SPEC sections 3, 10.
 
@@ -440,7 +525,13 @@ class Simulator:
         behaviour measures (`sim.measures`), time averages over this call's periods, with
         movement measured from the positions of the last reset / set_state.
         """
-        chunks = self.run_chunks(steps, traces, record, record_every, measures)
+        if _controller is None:
+            chunks = self.run_chunks(steps, traces, record, record_every, measures)
+        else:  # `step`: one period of an external controller (no params needed)
+            if not isinstance(measures, bool):
+                fail("measures", "true or false", measures)
+            chunks = self._chunks(1, bool(traces or record), bool(record), 1, measures,
+                                  _controller)  # fmt: skip
         T = self._periods(steps, record_every)
         S, N = self.n_swarms, self.cfg.n_robots
         out = RunOutput(fitness=np.zeros(S))

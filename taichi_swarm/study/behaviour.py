@@ -24,7 +24,7 @@ from ..sim.measures import SWARM as MEASURE_TRACES
 from ..sim.seeds import arena_millimetres, retest_seeds
 from . import fsio, interrupts
 from .experiment import RetestConfig
-from .h5io import atomic_file, now, provenance, scale, write_array
+from .h5io import atomic_file, fixed_dims, now, provenance, scale, write_array
 from .retests import SCHEMA_VERSION
 from .rundir import (
     best_controllers,
@@ -108,8 +108,7 @@ def _record(g: h5py.Group, cfg, ctl, seeds: np.ndarray, measures: bool = False,
         scale(g, name, size)
     write_array(g, "seeds", seeds, ("repetition",))
     write_array(g, "genome", ctl.genome, ("gene",))
-    rdims = ("hidden", "input") if ctl.reservoir.ndim == 2 else ("layer", "hidden", "input")
-    write_array(g, "reservoir", ctl.reservoir, rdims)
+    write_array(g, "reservoir", ctl.reservoir, fixed_dims(ctl.reservoir.shape))
     chunk_t = min(T, 500)
     ds = {
         "positions": g.create_dataset("positions", (R, T, N, 2), "f4", chunks=(1, chunk_t, N, 2),

@@ -22,9 +22,10 @@ import numpy as np
 
 from .. import backend
 from ..config import FieldError, SimConfig
+from ..sim.controllers import plugin_record
 from ..sim.evaluate import evaluate
 from ..sim.limits import check_fits
-from ..sim.seeds import PURPOSES, de_generator, reservoir, spawn_seeds
+from ..sim.seeds import PURPOSES, candidate_fixed, de_generator, run_fixed, spawn_seeds
 from . import fsio, h5io, interrupts, runlog
 from .experiment import ExperimentConfig
 from .fsio import PathError
@@ -206,7 +207,7 @@ def _run_evolution(
     for arena in exp.arenas if unit is None else [unit[0]]:
         cfg = exp.sim_config(arena)
         ks = tuple(range(exp.runs) if unit is None else unit[1])
-        res = np.stack([reservoir(cfg, exp.seed, k) for k in ks])
+        res = np.stack([run_fixed(cfg, exp.seed, k) for k in ks])
         paths = [run_paths(out_dir, exp, arena)[k] for k in ks]
         opt = optimisers.make(exp.optimiser_name, exp.opt, len(ks), exp.n_genes)
         arenas.append(ArenaRuns(arena, cfg, paths, res, opt, runs=ks))
@@ -252,6 +253,9 @@ def _run_evolution(
     if prepare:
         return
     provenance = h5io.provenance(info)  # this segment's: resumes record their own
+    plugins = plugin_record(exp.sim_config(exp.arenas[0]))  # module, class, source hash
+    if plugins:
+        provenance["plugins_json"] = json.dumps(plugins, sort_keys=True)
     opt_attr = arenas[0].opt.config_attr
     opt_json = (json.dumps(exp.de.to_dict()) if exp.optimiser is None
                 else optimisers.config_json(exp.optimiser_name, exp.optimiser))  # fmt: skip
@@ -313,8 +317,9 @@ def _generation(exp: ExperimentConfig, a: ArenaRuns, g: int, guard=None) -> None
     K = len(a.runs)
     seeds = spawn_seeds(exp.seed, PURPOSES["evolution"], a.runs, g, P, R)
     t = time.perf_counter()
-    args = (a.config, cands.reshape(-1, n), np.repeat(a.reservoirs, P, axis=0),
-            seeds.reshape(-1, R))  # fmt: skip
+    fixed = np.concatenate([candidate_fixed(a.config, exp.seed, k, g, P, a.reservoirs[i])
+                            for i, k in enumerate(a.runs)])  # fmt: skip
+    args = (a.config, cands.reshape(-1, n), fixed, seeds.reshape(-1, R))
     descriptors = None
     if opt.needs_descriptors:  # MAP-Elites: the behaviour measures of every repetition too
         names = tuple(exp.optimiser.descriptors)

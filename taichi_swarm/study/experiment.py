@@ -123,11 +123,14 @@ class ExperimentConfig:
             for name, t in cfg.unreached_times().items():
                 fail(f"sim.{name}", "a time before the end of an evaluation (duration = "
                      f"{cfg.duration:g} s), else it never happens", t)  # fmt: skip
-        genes = self.sim_config(arenas[0]).genome_size  # 18 per controller ([sim] groups)
+        cfg = self.sim_config(arenas[0])
+        genes = cfg.genome_size  # the layout's genes per controller ([sim] groups)
         if self.optimiser is None and self.de.n_genes != genes:
-            if self.de.n_genes % GENOME_SIZE:  # not the genome of any number of groups
-                fail("de.n_genes", f"the model's genome size, {genes} ([sim] groups)",
-                     self.de.n_genes)  # fmt: skip
+            per = cfg.layout.n_genes
+            if self.de.n_genes != GENOME_SIZE and (per == 0 or self.de.n_genes % per):
+                # neither the default nor the genome of any number of groups
+                fail("de.n_genes", f"the model's genome size, {genes} ([sim] groups, "
+                     f"[sim] controller)", self.de.n_genes)  # fmt: skip
             object.__setattr__(self, "de", dataclasses.replace(self.de, n_genes=genes))
 
     def sim_config(self, arena: float) -> SimConfig:

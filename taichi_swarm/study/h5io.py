@@ -165,6 +165,20 @@ def _quiet_h5py(hook):
     return quiet
 
 
+def fixed_dims(shape: tuple[int, ...], grouped: bool = False) -> tuple[str, ...]:
+    """The dimension names of a controller's fixed array (`ControllerLayout.fixed_shape`; with
+    `grouped`, a leading group axis): a reservoir's (hidden, input) or (layer, hidden, input),
+    the Hebbian starting weights' (weight,), an empty array's (fixed,)."""
+    body = tuple(shape[1:] if grouped else shape)
+    if body[-2:] == (9, 9):
+        tail = ("hidden", "input") if len(body) == 2 else ("layer", "hidden", "input")
+    elif len(body) == 1:
+        tail = ("weight",) if body[0] else ("fixed",)
+    else:
+        tail = tuple(f"axis{k}" for k in range(len(body)))
+    return (("group",) if grouped else ()) + tail
+
+
 def write_array(group: h5py.Group, name: str, data, dims: tuple[str, ...], **kw) -> h5py.Dataset:
     """A dataset with its axes attached to the dimension scales `dims` (created on demand as
     0..n-1 unless the group already has them)."""

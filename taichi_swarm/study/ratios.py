@@ -31,7 +31,7 @@ from ..sim.seeds import arena_millimetres, retest_seeds
 from . import interrupts
 from .experiment import ExperimentConfig, check_scope, table_values
 from .fsio import check_regular
-from .h5io import atomic_file, now, provenance, write_array
+from .h5io import atomic_file, fixed_dims, now, provenance, write_array
 from .rundir import (
     Controller,
     best_controllers,
@@ -207,8 +207,9 @@ def write(path: Path, result: dict, exp: ExperimentConfig, best: dict[float, Con
         ctl = [best[a] for a in result["controller_arena"]]
         write_array(f, "genome", np.stack([c.genome for c in ctl]), ("controller_arena", "gene"))
         res = np.stack([c.reservoir for c in ctl])  # (controller_arena, group, hidden, input)
-        rdims = ("group", "hidden", "input")[-(res.ndim - 1) :]
-        write_array(f, "reservoir", res, ("controller_arena", *rdims))
+        write_array(
+            f, "reservoir", res, ("controller_arena", *fixed_dims(res.shape[1:], grouped=True))
+        )
         write_array(f, "run", np.array([c.run for c in ctl]), ("controller_arena",))
 
 

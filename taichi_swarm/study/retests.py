@@ -21,7 +21,7 @@ from ..sim.limits import check_fits
 from ..sim.seeds import arena_millimetres, retest_seeds
 from . import interrupts
 from .experiment import ExperimentConfig, RetestConfig
-from .h5io import atomic_file, now, provenance, write_array
+from .h5io import atomic_file, fixed_dims, now, provenance, write_array
 from .rundir import (
     Controller,
     best_controllers,
@@ -209,8 +209,7 @@ def write(path: Path, kind: str, result: dict, exp: ExperimentConfig,
         ctl = [best[a] for a in result["controller_arena"]]
         write_array(f, "genome", np.stack([c.genome for c in ctl]), ("controller_arena", "gene"))
         res = np.stack([c.reservoir for c in ctl])
-        rdims = ("hidden", "input") if res.ndim == 3 else ("layer", "hidden", "input")
-        write_array(f, "reservoir", res, ("controller_arena", *rdims))
+        write_array(f, "reservoir", res, ("controller_arena", *fixed_dims(res.shape[1:])))
         write_array(f, "run", np.array([c.run for c in ctl]), ("controller_arena",))
         write_array(f, "evolution_fitness", np.array([c.fitness for c in ctl]),
                     ("controller_arena",))  # fmt: skip

@@ -180,7 +180,7 @@ def not_this_run(data: dict, exp: ExperimentConfig, arena: float, k: int,
     experiment seed) or sizes; [] for that run. The one check of that fact: `evolve --resume`
     refuses such a file, and summary and the re-tests skip it (a file copied or symlinked in
     from another experiment)."""
-    from ..sim.seeds import reservoir as draw_reservoir
+    from ..sim.seeds import run_fixed
 
     attrs, wrong = data["attrs"], []
     if attrs.get("run") != k:
@@ -194,7 +194,7 @@ def not_this_run(data: dict, exp: ExperimentConfig, arena: float, k: int,
         same_model = False
     if not same_model:
         wrong.append("its model (sim_config_json) is another")
-    want = draw_reservoir(cfg, exp.seed, k) if reservoir is None else reservoir
+    want = run_fixed(cfg, exp.seed, k) if reservoir is None else reservoir
     if not np.array_equal(data["reservoir"], want):
         wrong.append("its reservoir is another")
     sizes = (data["candidates"].shape[1:], data["candidate_fitness"].shape[2:])
@@ -278,13 +278,40 @@ def changed_sources(runs_dir: str | Path, stored: dict[str, str] | None, what: s
 
 @dataclass
 class Controller:
-    """An arena's best controller: genome (18,), reservoir, and where it came from."""
+    """An arena's best controller: genome (cfg.genome_size,), its fixed array (the run's
+    reservoir, or the candidate's own starting weights), and where it came from."""
 
     arena: float
     run: int
     fitness: float  # its final best-so-far fitness during evolution
     genome: np.ndarray
     reservoir: np.ndarray
+    # (run, generation, candidate) whose key drew the fixed array (`seeds.start_weights`),
+    # for a controller that draws it per candidate (the Hebbian one); None otherwise
+    start_key: tuple[int, int, int] | None = None
+
+
+def best_fixed(exp: ExperimentConfig, arena: float, k: int, data: dict,
+               row: int = -1) -> tuple[np.ndarray, tuple[int, int, int] | None]:  # fmt: skip
+    """The fixed array that run k's best-so-far genome at log row `row` was evaluated with, and
+    its start key: the run's reservoir (key None), or, for a controller that draws one per
+    candidate, the starting weights of the candidate's key (run, generation, candidate)."""
+    cfg = exp.sim_config(arena)
+    if cfg.layout.fixed_per != "candidate":
+        return data["reservoir"], None
+    from ..sim.seeds import start_weights
+
+    key = (k, *best_origin(data, data["best_genome"][row]))
+    return start_weights(cfg, exp.seed, *key), key
+
+
+def best_origin(data: dict, genome: np.ndarray) -> tuple[int, int]:
+    """(generation, candidate) of the first logged candidate equal to `genome` (a best-so-far
+    genome is one that was evaluated), from a run file's `candidates` (gen, P, genes)."""
+    hits = np.argwhere(np.all(data["candidates"] == genome, axis=-1))
+    if not len(hits):
+        raise ValueError("run file: its best genome is none of its logged candidates")
+    return int(hits[0][0]), int(hits[0][1])
 
 
 def best_controllers(runs_dir: str | Path) -> tuple[ExperimentConfig, dict[float, Controller]]:
@@ -301,8 +328,9 @@ def best_controllers(runs_dir: str | Path) -> tuple[ExperimentConfig, dict[float
                           stacklevel=2)  # fmt: skip
             continue
         k, d = max(runs, key=lambda kd: kd[1]["best_fitness"][-1])
+        fixed, key = best_fixed(exp, arena, k, d)
         best[arena] = Controller(arena, k, float(d["best_fitness"][-1]), d["best_genome"][-1],
-                                 d["reservoir"])  # fmt: skip
+                                 fixed, key)  # fmt: skip
     if not best:
         raise ValueError(f"{runs_dir}: no complete evolution run to re-test")
     return exp, best

@@ -50,7 +50,7 @@ import h5py
 import numpy as np
 
 from .fsio import PathError, check_regular
-from .h5io import atomic_file, attach, now, scale, write_array
+from .h5io import atomic_file, attach, fixed_dims, now, scale, write_array
 
 SCHEMA_VERSION = 1
 KIND = "evolution_run"
@@ -160,8 +160,8 @@ def create(
             )
             attach(ds, evo, ("generation",))
         _set_segments(f, [] if segment is None else [_segment(0, segment)])
-        dims = ("hidden", "input") if reservoir.ndim == 2 else ("layer", "hidden", "input")
-        write_array(f.create_group("controller"), "reservoir", reservoir, dims)
+        write_array(f.create_group("controller"), "reservoir", reservoir,
+                    fixed_dims(reservoir.shape))  # fmt: skip
         f.create_group("checkpoint").attrs.update(generation=0, rng_state="")
 
 

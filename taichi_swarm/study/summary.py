@@ -17,7 +17,14 @@ from .. import backend
 from ..sim.evaluate import evaluate
 from ..sim.seeds import PURPOSES, spawn_seed
 from . import interrupts
-from .rundir import complete_runs, load_experiment, record_written, write_json_atomic, writer_lock
+from .rundir import (
+    best_fixed,
+    complete_runs,
+    load_experiment,
+    record_written,
+    write_json_atomic,  # fmt: skip
+    writer_lock,
+)
 from .stats import mann_whitney
 
 
@@ -45,7 +52,8 @@ def _summarize(out_dir: Path, write: bool) -> dict[str, Any]:
         final = np.array([d["best_fitness"][-1] for _, d in runs])
         genomes = np.concatenate([[d["best_genome"][-1] for _, d in runs],
                                   [d["best_genome"][0] for _, d in runs]])  # fmt: skip
-        res = np.concatenate([[d["reservoir"] for _, d in runs]] * 2)
+        res = np.stack([best_fixed(exp, arena, k, d, row)[0] for row in (-1, 0)
+                        for k, d in runs])  # fmt: skip
         seeds = np.array([[spawn_seed(exp.seed, PURPOSES["retest"], k, 0, 0, r) for r in range(R)]
                           for k, _ in runs] * 2, dtype=np.uint64)  # fmt: skip
         retest = evaluate(exp.sim_config(arena), genomes, res, seeds, reduce=None).mean(axis=1)

@@ -91,7 +91,8 @@ def test_device_bytes_count_the_record_buffers():
     cfg = ts.SimConfig(n_robots=N, duration=1.0)
     sim = Simulator(cfg, S)
     base = memory.device_bytes(sim)
-    state = S * N * (8 + 4 + 8 + 8) + S * (2 * 9 + 2 * 81 + 1) * 4 + cfg.n_cells**2 * 4
+    params = S * (cfg.genome_size + cfg.layout.fixed_size) * 4  # W_out and the reservoir
+    state = S * N * (8 + 4 + 8 + 8) + params + cfg.n_cells**2 * 4
     assert base >= state
     sim.reset(np.arange(S))
     sim.set_controllers(np.zeros((S, 18)), np.zeros((9, 9)))

@@ -60,7 +60,8 @@ def test_zero_genome_gives_half_whatever_the_inputs(controller):
     w = rng.uniform(-2, 2, (S, *cfg.reservoir_shape))
     sim = make(cfg, pos, head, np.zeros((S, 18)), w)
     assert np.ptp(sim.observe()) > 1.0  # the inputs do vary
-    np.testing.assert_array_equal(sim.actions(), 0.5)
+    v = np.float32(cfg.max_speed) * np.float32(0.5)  # a = 0.5: half speed, no turn
+    np.testing.assert_array_equal(sim.actions(), np.broadcast_to([v, 0.0], (S, 14, 2)))
 
 
 def test_large_genes_saturate_exactly():
@@ -69,7 +70,9 @@ def test_large_genes_saturate_exactly():
     genomes = np.array([saturating(a0, a1) for a0, a1 in [(0, 0), (0, 1), (1, 0), (1, 1)]])
     sim = make(cfg, pos, np.zeros((4, 3)), genomes)
     a = sim.actions()
-    expected = np.array([[0, 0], [0, 1], [1, 0], [1, 1]], dtype=np.float32)
+    a01 = np.array([[0, 0], [0, 1], [1, 0], [1, 1]], dtype=np.float32)  # the outputs a
+    v, w = np.float32(cfg.max_speed), np.float32(cfg.max_turn_rate)
+    expected = np.stack([v * a01[:, 0], w * (2 * a01[:, 1] - 1)], -1)  # the commands
     np.testing.assert_array_equal(a, np.broadcast_to(expected[:, None, :], (4, 3, 2)))
 
 

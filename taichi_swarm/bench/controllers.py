@@ -1,0 +1,113 @@
+"""`taichi-swarm bench --suite controllers`: each built-in controller's compile time and cost
+per evaluation, side by side in one process (docs/controllers.md).
+
+Every controller runs the same workload, the follow-ups' homogeneous problem (runs/homo.toml's
+model: 20 robots, 30 m, the calibrated drive) for `duration` seconds per swarm, S swarms in one
+launch: the reservoir ("original", the study's), "paper", an "mlp" of one hidden layer of 9 and
+the Hebbian network. Compile time is measured in a fresh process with Taichi's offline cache
+off (so that it is a compile, not a cache read): the first 1-period call's wall time less a
+warm call's. Rates are 600 s evaluations per second, timed in this process.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..config import SimConfig
+from ..sim.simulator import Simulator
+from .speed import fastest_run
+
+MODEL = {"wheel_efficiency": 0.6, "body_wheel_base": 0.095, "contact_friction": 0.8,
+         "n_robots": 20, "arena_size": 30.0, "walls": False,
+         "spawn_box_rule": "arena_tenth"}  # fmt: skip
+CONTROLLERS = {
+    "original": {},
+    "paper": {"controller": "paper"},
+    "mlp": {"controller": "mlp", "controller_options": {"hidden": [9]}},
+    "hebbian": {"controller": "hebbian"},
+}
+
+
+@dataclass
+class ControllerRow:
+    controller: str
+    genes: int
+    n_swarms: int
+    n_robots: int
+    kernel: str
+    first_call_seconds: float  # the first (compiling) call of a 1-period run, fresh process
+    warm_call_seconds: float  # the same call once compiled
+    compile_seconds: float  # the difference: the rollout kernel's compile (and first launch)
+    seconds: float  # the fastest full-duration run of all swarms
+    evals_per_s: float  # 600 s evaluations per second
+    relative_cost: float = 1.0  # cost per evaluation / the reservoir's ("original") in this run
+
+
+COMPILE = """
+import json, sys, time
+import numpy as np
+import taichi_swarm as ts
+from taichi_swarm.bench.controllers import simulator
+ts.init("cpu", offline_cache=False)
+sim = simulator(sys.argv[1], 4, 600.0)
+pos, head = sim.get_state()
+t = time.perf_counter(); sim.run(steps=1); first = time.perf_counter() - t
+sim.set_state(pos, head)
+t = time.perf_counter(); sim.run(steps=1); warm = time.perf_counter() - t
+print("COMPILE:" + json.dumps([first, warm]), flush=True)
+"""
+
+
+def simulator(name: str, n_swarms: int, duration: float) -> Simulator:
+    """A Simulator of controller `name` on the workload, reset and with random controllers."""
+    cfg = SimConfig(**MODEL, **CONTROLLERS[name], duration=duration)
+    rng = np.random.default_rng(1)
+    sim = Simulator(cfg, n_swarms)
+    sim.reset(np.arange(n_swarms) + 1000)
+    sim.set_controllers(rng.uniform(-1, 1, (n_swarms, cfg.genome_size)),
+                        rng.uniform(-1, 1, (n_swarms, *cfg.reservoir_shape)))  # fmt: skip
+    return sim
+
+
+def compile_times(name: str) -> tuple[float, float]:
+    """(first call s, warm call s) of a 1-period run in a fresh process without the cache."""
+    out = subprocess.run([sys.executable, "-c", COMPILE, name], capture_output=True, text=True,
+                         check=True).stdout  # fmt: skip
+    line = next(x for x in out.splitlines() if x.startswith("COMPILE:"))
+    first, warm = json.loads(line[len("COMPILE:") :])
+    return first, warm
+
+
+def run_controllers(n_swarms: int = 500, duration: float = 600.0,
+                    names=tuple(CONTROLLERS)) -> list[ControllerRow]:  # fmt: skip
+    """One row per controller (see the module docstring)."""
+    rows = []
+    for name in names:
+        first, warm = compile_times(name)
+        sim = simulator(name, n_swarms, duration)
+        cfg = sim.cfg
+        pos, head = sim.get_state()
+        sim.run(steps=1)  # compiled here too (or read from the cache), untimed
+        secs, _ = fastest_run(sim, pos, head)
+        rows.append(ControllerRow(name, cfg.genome_size, n_swarms, cfg.n_robots, sim.kernel,
+                                  first, warm, first - warm, secs,
+                                  n_swarms * (duration / 600.0) / secs))  # fmt: skip
+    base = next((r for r in rows if r.controller == "original"), rows[0])
+    for r in rows:
+        r.relative_cost = base.evals_per_s / r.evals_per_s
+    return rows
+
+
+def format_controllers(rows: list[ControllerRow]) -> str:
+    lines = ["| controller | genes | kernel | compile (s) | evals/s (S = "
+             f"{rows[0].n_swarms}, N = {rows[0].n_robots}) | cost / reservoir's |",
+             "|---|---|---|---|---|---|"]  # fmt: skip
+    for r in rows:
+        lines.append(f"| {r.controller} | {r.genes} | {r.kernel} | {r.compile_seconds:.1f} | "
+                     f"{r.evals_per_s:.1f} | {r.relative_cost:.2f}× |")  # fmt: skip
+    return "\n".join(lines)

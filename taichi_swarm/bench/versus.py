@@ -1,0 +1,111 @@
+"""`taichi-swarm bench --suite versus --baseline DIR`: this checkout's kernels against another
+checkout's (an earlier commit kept runnable, e.g. `git worktree add ../old <commit>`), side by
+side in one run.
+
+Each timing runs in a fresh process (`python -c`, the checkout first on `sys.path`) that times
+every case: S swarms of N robots for `duration` seconds from the same spawns and random
+controllers, the fastest of repeated runs after a warm-up that compiles. The processes of the
+two checkouts alternate, `rounds` of each, the order swapping from round to round so that a
+drift of the machine's speed falls on both. Only the API both sides have is used
+(`Simulator.reset`, `set_controllers`, `run`), so any commit since the batched simulator can be
+the baseline. Reported per case: the median rate each way and their ratio (this / baseline).
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+CHILD = r"""
+import json, sys, time
+sys.path.insert(0, sys.argv[1])
+import numpy as np
+import taichi_swarm as ts
+ts.init("cpu", fast_math=False)
+out = []
+for case in json.loads(sys.argv[2]):
+    cfg = ts.SimConfig(**case["model"], n_robots=case["n"], duration=case["duration"])
+    S = case["s"]
+    rng = np.random.default_rng(0)
+    sim = ts.Simulator(cfg, S)
+    sim.reset(np.arange(S) + 1000)
+    sim.set_controllers(rng.uniform(-2, 2, (S, cfg.genome_size)),
+                        rng.uniform(-1, 1, (S, *cfg.reservoir_shape)))
+    pos, head = sim.get_state()
+    sim.run(steps=1)
+    best, total = float("inf"), 0.0
+    while total < case["min_seconds"] or best == float("inf"):
+        sim.set_state(pos, head)
+        t = time.perf_counter()
+        sim.run()
+        secs = time.perf_counter() - t
+        best, total = min(best, secs), total + secs
+    out.append(S * case["duration"] / 600.0 / best)
+print("RATES:" + json.dumps(out), flush=True)
+"""
+
+CALIBRATED = {"wheel_efficiency": 0.6, "body_wheel_base": 0.095, "contact_friction": 0.8}
+CASES = (  # (label, S, N, model)
+    ("kinematic", 1, 14, {}), ("kinematic", 50, 14, {}), ("kinematic", 500, 14, {}),
+    ("kinematic", 1500, 14, {}), ("kinematic", 500, 5, {}), ("kinematic", 500, 50, {}),
+    ("paper preset", 1500, 14, CALIBRATED),
+    ("paper controller", 500, 14, {"controller": "paper"}),
+    ("homo preset", 500, 20, {**CALIBRATED, "arena_size": 30.0, "walls": False,
+                              "spawn_box_rule": "arena_tenth"}),
+)  # fmt: skip
+
+
+@dataclass
+class VersusRow:
+    label: str
+    n_swarms: int
+    n_robots: int
+    this: list[float] = field(default_factory=list)  # evals/s per timing, this checkout
+    baseline: list[float] = field(default_factory=list)
+
+    @property
+    def ratio(self) -> float:
+        return float(np.median(self.this) / np.median(self.baseline))
+
+
+def _rates(checkout: Path, cases: list[dict]) -> list[float]:
+    out = subprocess.run([sys.executable, "-c", CHILD, str(checkout), json.dumps(cases)],
+                         capture_output=True, text=True)  # fmt: skip
+    if out.returncode:
+        tail = (out.stderr.strip().splitlines() or ["?"])[-1]
+        raise RuntimeError(f"baseline: the timing process of {checkout} failed ({tail})")
+    line = next(x for x in out.stdout.splitlines() if x.startswith("RATES:"))
+    return json.loads(line[len("RATES:") :])
+
+
+def run_versus(baseline: str | Path, rounds: int = 2, duration: float = 600.0,
+               min_seconds: float = 1.0, progress=print) -> list[VersusRow]:  # fmt: skip
+    """Every case of CASES on this checkout and on `baseline`, alternating (module docstring)."""
+    here = Path(__file__).resolve().parents[2]
+    base = Path(baseline).resolve()
+    if not (base / "taichi_swarm" / "__init__.py").is_file():
+        raise ValueError(f"baseline: {str(base)!r} is not a taichi_swarm checkout")
+    cases = [{"s": s, "n": n, "model": m, "duration": duration, "min_seconds": min_seconds}
+             for _, s, n, m in CASES]  # fmt: skip
+    rows = [VersusRow(label, s, n) for label, s, n, _ in CASES]
+    for r in range(rounds):
+        for which in ("this", "baseline") if r % 2 == 0 else ("baseline", "this"):
+            rates = _rates(here if which == "this" else base, cases)
+            for row, rate in zip(rows, rates, strict=True):
+                getattr(row, which).append(rate)
+            progress(f"versus round {r + 1} {which}: done")
+    return rows
+
+
+def format_versus(rows: list[VersusRow], baseline: str) -> str:
+    lines = [f"| model | S | N | this (evals/s) | baseline {baseline} (evals/s) | ratio |",
+             "|---|---|---|---|---|---|"]  # fmt: skip
+    for r in rows:
+        lines.append(f"| {r.label} | {r.n_swarms} | {r.n_robots} | {np.median(r.this):.1f} | "
+                     f"{np.median(r.baseline):.1f} | {r.ratio:.2f} |")  # fmt: skip
+    return "\n".join(lines)
