@@ -33,13 +33,18 @@ format: $(STAMP)
 	$(BIN)/ruff check --fix taichi_swarm tests examples
 	$(BIN)/ruff format taichi_swarm tests examples
 
-# make bench: the paper's evaluation table, the cost growth over S and N, peak memory and the
-# cost of fast-math off (alternating fresh processes) (~6 min on 2 cores); JSON into $(BENCH_DIR). BENCH_ARGS adds flags (taichi-swarm bench --help).
+# make bench: the paper's evaluation table, the cost growth over S and N, peak memory, the
+# cost of fast-math off (alternating fresh processes) and each controller's compile time and
+# cost (~8 min on 2 cores); JSON into $(BENCH_DIR). BASELINE=DIR (another checkout, e.g. a git
+# worktree of an earlier commit) adds its kernels timed against these, alternating processes.
+# BENCH_ARGS adds flags (taichi-swarm bench --help).
 BENCH_DIR ?= runs/bench
 BENCH_ARGS ?=
+BASELINE ?=
 bench: $(STAMP)
 	mkdir -p $(BENCH_DIR)
-	$(BIN)/taichi-swarm bench --arch $(ARCH) --suite main growth memory fastmath --preset runs/paper.toml \
+	$(BIN)/taichi-swarm bench --arch $(ARCH) --suite main growth memory fastmath controllers \
+		$(if $(BASELINE),versus --baseline $(BASELINE)) --preset runs/paper.toml \
 		--out $(BENCH_DIR)/bench-$(ARCH).json $(BENCH_ARGS)
 
 # make bench-gpu: the same suites on a GPU, with the growth over S up to 15000 swarms, then the

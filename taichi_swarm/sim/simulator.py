@@ -15,7 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .. import backend
-from ..config import N_INPUTS, SimConfig, check_int, fail, is_int
+from ..config import CONTROLLERS, N_INPUTS, FieldError, SimConfig, check_int, fail, is_int
 from . import (
     controllers,
     kernels_common,
@@ -458,10 +458,18 @@ class Simulator:
                                             self._io_none if io is None else io, self._grid,
                                             self._grid2, self._ctrl)  # fmt: skip
         p = self._constants if constants is None else constants
-        if self.lanes:
-            kernels_lanes.run(arrays, self.lanes, p, launch, flags)
-        else:
-            kernels_general.run(arrays, self._cmd, self._disp, self._cells, p, launch, flags)
+        try:
+            if self.lanes:
+                kernels_lanes.run(arrays, self.lanes, p, launch, flags)
+            else:
+                kernels_general.run(arrays, self._cmd, self._disp, self._cells, p, launch, flags)
+        except Exception as exc:  # a plug-in's Taichi code that does not compile: one line
+            if cfg.controller in CONTROLLERS or not type(exc).__module__.startswith("taichi"):
+                raise
+            lines = [x.strip() for x in str(exc).splitlines() if x.strip()]
+            raise FieldError("controller", f"plug-in {cfg.controller!r} failed to compile "
+                             f"({type(exc).__name__}: {lines[-1] if lines else ''})"
+                             ) from None  # fmt: skip
 
     def run_chunks(
         self, steps: int | None = None, traces: bool = False, record: bool = False,

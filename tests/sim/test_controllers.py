@@ -204,3 +204,16 @@ def test_the_docs_show_the_example_as_it_is():
     source = (EXAMPLES / "my_controllers.py").read_text()
     code = source[source.index("import numpy as np") :]
     assert f"```python\n{code}```" in text
+
+
+def test_a_plugin_that_does_not_compile_is_one_line(monkeypatch):
+    monkeypatch.syspath_prepend(str(Path(__file__).resolve().parents[1] / "fixtures" / "plugins"))
+    cfg = config.SimConfig.from_dict({"controller": "broken_controllers:Broken", "n_robots": 4},
+                                     where="test")  # fmt: skip
+    sim = ts.Simulator(cfg, 1)
+    sim.reset([1])
+    sim.set_controllers(np.zeros((1, 2)), np.zeros((0,)))
+    with pytest.raises(config.FieldError, match="controller: plug-in 'broken_controllers:Broken' "
+                       "failed to compile") as err:  # fmt: skip
+        sim.run(steps=1)
+    assert "\n" not in str(err.value) and "no_such_name" in str(err.value)
