@@ -157,8 +157,9 @@ def test_a_signal_at_start_up_or_later(tmp_path, sig, delay):
     lines = [ln for ln in err.splitlines() if not ln.startswith("[Taichi]")]
     frames = [ln for ln in err.splitlines() if ln.strip().startswith("File ")]
     if err.startswith("Fatal Python error: init_") or (
-        frames and all("<frozen runpy>" in ln for ln in frames)
-    ):  # the signal landed while the interpreter itself started: none of our code had run yet
+        frames and all("<frozen " in ln for ln in frames)
+    ):  # the signal landed while the interpreter itself started (runpy, or importlib compiling
+        # the module's source on a clean clone without .pyc): none of our code had run yet
         assert not out.exists()
         return
     assert "Traceback" not in err and "Error" not in err, err
