@@ -67,28 +67,25 @@ class Hebbian(Controller):
         u0 = ti.Vector([0.0] * N_INPUTS)  # a copy: the learning rule reads it again
         for m in ti.static(range(N_INPUTS)):
             u0[m] = xs[m, j]
-        u1 = ti.Vector([0.0] * N_HIDDEN)
-        for k in ti.static(range(N_HIDDEN)):
-            acc = 0.0
-            for m in ti.static(range(N_INPUTS)):
-                acc += st[s, i, k * N_INPUTS + m] * u0[m]
-            u1[k] = tanh(acc)
-        u2 = ti.Vector([0.0] * N_HIDDEN)
-        for k in ti.static(range(N_HIDDEN)):
-            acc = 0.0
-            for m in ti.static(range(N_HIDDEN)):
-                acc += st[s, i, LAYERS[1][0] + k * N_HIDDEN + m] * u1[m]
-            u2[k] = tanh(acc)
-        o = ti.Vector([0.0] * N_OUTPUTS)
-        for k in ti.static(range(N_OUTPUTS)):
-            acc = 0.0
-            for m in ti.static(range(N_HIDDEN)):
-                acc += st[s, i, LAYERS[2][0] + k * N_HIDDEN + m] * u2[m]
-            o[k] = tanh(acc)
+        u1 = self._forward(st, s, i, LAYERS[0][0], u0, N_INPUTS, N_HIDDEN)
+        u2 = self._forward(st, s, i, LAYERS[1][0], u1, N_HIDDEN, N_HIDDEN)
+        o = self._forward(st, s, i, LAYERS[2][0], u2, N_HIDDEN, N_OUTPUTS)
         self._learn(prm, st, s, i, c, LAYERS[0][0], u0, u1, N_INPUTS, N_HIDDEN)
         self._learn(prm, st, s, i, c, LAYERS[1][0], u1, u2, N_HIDDEN, N_HIDDEN)
         self._learn(prm, st, s, i, c, LAYERS[2][0], u2, o, N_HIDDEN, N_OUTPUTS)
         return ti.math.vec2(self.speed * o[0], self.turn * o[1])
+
+    @ti.func
+    def _forward(self, st: ti.template(), s, i, first: ti.template(), pre, n_pre: ti.template(),
+                 n_post: ti.template()):  # fmt: skip
+        """One layer: tanh(W pre), W robot i's own weights from synapse `first` (post-major)."""
+        post = ti.Vector([0.0] * n_post)
+        for k in ti.static(range(n_post)):
+            acc = 0.0
+            for m in ti.static(range(n_pre)):
+                acc += st[s, i, first + k * n_pre + m] * pre[m]
+            post[k] = tanh(acc)
+        return post
 
     @ti.func
     def _learn(self, prm: ti.template(), st: ti.template(), s, i, c, first: ti.template(),
