@@ -47,6 +47,11 @@ ORDER_NEIGHBOURS = ("all", "perceived")
 # Behaviour measures' cohesion and separation (SPEC-followups D.4, D.5): "corrected" is the
 # MAP-Elites code's (4b, 5b), "original" the GECCO 2022-2024 code's (4a, 5a).
 MEASURE_DEFINITIONS = ("corrected", "original")
+# The swarm measures sampled every period (SPEC-followups D.2-D.6; `sim.measures` defines them).
+SWARM_MEASURES = ("alignment", "cohesion", "separation", "n_groups", "movement")
+# A task's built-in terms (`sim.tasks`, docs/controllers.md "Adding a task"): the study's field
+# value, the per-robot "dispersion", and each swarm measure; a plug-in is "package.module:fn".
+TASK_TERMS = ("field", "dispersion") + SWARM_MEASURES
 # Sensor noise sigmas (distance m, heading rad, field 0-255) of SPEC-followups section B: the
 # follow-up's Sensors.py ("simulation", which swaps the first two) and its logs ("measured").
 NOISE_PROFILES = {
@@ -402,6 +407,40 @@ def frozen_options(value: Any) -> tuple:
     return tuple(sorted((k, tuple(v) if isinstance(v, list) else v) for k, v in value.items()))
 
 
+def check_task(value: Any) -> tuple:
+    """SimConfig.task as sorted (name, weight) pairs from one term's name or a {name: weight}
+    table (TOML [sim.task]); names from TASK_TERMS or a plug-in "package.module:function" (a
+    `@ti.func`, imported here so that a bad one is one line at the config); () is the default,
+    the field alone with weight 1."""
+    if isinstance(value, str):
+        value = {value: 1.0}
+    if isinstance(value, tuple) and all(isinstance(x, tuple) and len(x) == 2 for x in value):
+        value = dict(value)
+    accepted = (f"a term's name or a table {{name = weight}} of names from "
+                f"{', '.join(TASK_TERMS)} or plug-ins 'package.module:function'")  # fmt: skip
+    if not isinstance(value, dict) or not value:
+        fail("task", accepted, value)
+    out = []
+    for name, weight in value.items():
+        if not isinstance(name, str) or (name not in TASK_TERMS and ":" not in name):
+            fail("task", accepted, name)
+        if not is_number(weight):
+            fail(f"task.{name}", "a finite number (the term's weight)", weight)
+        if name not in TASK_TERMS and not getattr(
+            plugin_class(name, field="task"), "_is_taichi_function", False
+        ):
+            fail("task", "a plug-in Taichi function (@ti.func) of one RobotView returning a "
+                 "float", name)  # fmt: skip
+        out.append((name, float(weight)))
+    out = tuple(sorted(out))
+    return () if out == (("field", 1.0),) else out
+
+
+def describe_task(task: tuple) -> str:
+    """SimConfig.task in words: "field" (the default) or "0.5 field + -0.1 dispersion"."""
+    return " + ".join(f"{w:g} {name}" for name, w in task) if task else "field"
+
+
 @dataclass(frozen=True)
 class SimConfig:
     """The model of SPEC.md sections 1-4. Lengths in m, times in s, angles in rad.
@@ -456,6 +495,9 @@ class SimConfig:
     # [sim.controller_options]: the controller's own settings (`mlp_options`,
     # `hebbian_options`, a plug-in's `layout`); none for the reservoirs
     controller_options: tuple = ()
+    # The fitness (`sim.tasks`, docs/controllers.md "Adding a task"): one term's name, or
+    # [sim.task] {name = weight}; stored as sorted (name, weight) pairs, () the field alone
+    task: tuple = ()
     # Heterogeneous swarms (SPEC-followups section A): robots 0 .. groups[0] - 1 form group 0,
     # and so on; each group has its own W_out (the genome concatenates them) and reservoir.
     # None: one controller for every robot. Sizes may be 0 (a re-test's group mix) but must
@@ -505,6 +547,8 @@ class SimConfig:
             if isinstance(getattr(self, name), list):
                 object.__setattr__(self, name, tuple(getattr(self, name)))
         object.__setattr__(self, "controller_options", frozen_options(self.controller_options))
+        if self.task != ():
+            object.__setattr__(self, "task", check_task(self.task))
         if isinstance(self.noise, dict):
             object.__setattr__(self, "noise", SensorNoise.from_dict(self.noise))
         if isinstance(self.failures, dict):
@@ -778,6 +822,10 @@ class SimConfig:
                                          for k, v in self.controller_options}  # fmt: skip
         else:
             out.pop("controller_options", None)
+        if self.task:  # absent when the field alone: older run files' configs compare equal
+            out["task"] = dict(self.task)
+        else:
+            out.pop("task", None)
         out["bimodal_centres"] = [list(c) for c in self.bimodal_centres]
         out["bimodal_peaks"] = list(self.bimodal_peaks)
         return out
@@ -876,7 +924,7 @@ _SAID_EMPTY: set[str] = set()
 __all__ = [
     "SimConfig", "check_keys", "load_toml", "LANDSCAPES", "CONTROLLERS", "NEIGHBOUR_SEARCHES",
     "ORDER_NEIGHBOURS", "SPAWN_RULES", "AUTO_SPAWN_RULE", "SPAWN_BOX_RULES", "FIELD_MOTIONS",
-    "MEASURE_DEFINITIONS",
+    "MEASURE_DEFINITIONS", "SWARM_MEASURES", "TASK_TERMS", "check_task", "describe_task",
     "GENOME_SIZE", "STUDY_DURATION", "FieldError", "fail", "is_int", "is_number", "check_int",
     "check_positive", "check_non_negative", "check_bool", "check_choice", "MAX_ROBOTS",
     "SensorNoise", "RobotFailures", "NOISE_PROFILES", "DROPOUT", "FAILURE_MODES",

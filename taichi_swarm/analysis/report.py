@@ -17,6 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..config import describe_task
 from ..study import adaptive, fsio, interrupts, ratios, retests, robustness
 from ..study.behaviour import format_behaviour, read_sources, read_summary
 from ..study.rundir import (
@@ -278,8 +279,12 @@ def report_markdown(
         f"{exp.aggregate} over {exp.repetitions} spawns of {cfg.duration:g} s with N = "
         f"{cfg.n_robots} robots; seed {exp.seed}. Data: `{runs_dir}`.",
         "",
+        f"Controller `{cfg.controller}`; fitness (the task, mean over the periods of "
+        f"f_k): `{describe_task(cfg.task)}`.",
+        "",
     ]
-    if exp.optimiser_name == "de" and cfg.n_robots == 14 and cfg.groups is None:
+    if (exp.optimiser_name == "de" and cfg.n_robots == 14 and cfg.groups is None
+            and not cfg.task):  # fmt: skip
         lines += [
             "## This experiment and the study",
             "",

@@ -4,9 +4,11 @@ per evaluation, side by side in one process (docs/controllers.md).
 Every controller runs the same workload, the follow-ups' homogeneous problem (runs/homo.toml's
 model: 20 robots, 30 m, the calibrated drive) for `duration` seconds per swarm, S swarms in one
 launch: the reservoir ("original", the study's), "paper", an "mlp" of one hidden layer of 9 and
-the Hebbian network. Compile time is measured in a fresh process with Taichi's offline cache
-off (so that it is a compile, not a cache read): the first 1-period call's wall time less a
-warm call's. Rates are 600 s evaluations per second, timed in this process.
+the Hebbian network; and the reservoir with two tasks other than the field alone (the cost of
+a task's terms, docs/controllers.md "Adding a task"). Compile time is measured in a fresh
+process with Taichi's offline cache off (so that it is a compile, not a cache read): the first
+1-period call's wall time less a warm call's; the rate (600 s evaluations per second) is timed in
+the same process, so each row compiles once.
 """
 
 from __future__ import annotations
@@ -20,7 +22,6 @@ import numpy as np
 
 from ..config import SimConfig
 from ..sim.simulator import Simulator
-from .speed import fastest_run
 
 MODEL = {"wheel_efficiency": 0.6, "body_wheel_base": 0.095, "contact_friction": 0.8,
          "n_robots": 20, "arena_size": 30.0, "walls": False,
@@ -30,6 +31,10 @@ CONTROLLERS = {
     "paper": {"controller": "paper"},
     "mlp": {"controller": "mlp", "controller_options": {"hidden": [9]}},
     "hebbian": {"controller": "hebbian"},
+    # the reservoir with tasks other than the field alone (`sim.tasks`): a per-robot term, and
+    # a measure term (the kernel then computes the swarm measures every period)
+    "original, field + dispersion": {"task": {"field": 1.0, "dispersion": -0.1}},
+    "original, field + cohesion": {"task": {"field": 1.0, "cohesion": 0.5}},
 }
 
 
@@ -53,13 +58,18 @@ import json, sys, time
 import numpy as np
 import taichi_swarm as ts
 from taichi_swarm.bench.controllers import simulator
+from taichi_swarm.bench.speed import fastest_run
 ts.init("cpu", offline_cache=False)
-sim = simulator(sys.argv[1], 4, 600.0)
+name, n_swarms, duration = sys.argv[1], int(sys.argv[2]), float(sys.argv[3])
+sim = simulator(name, 4, 600.0)
 pos, head = sim.get_state()
 t = time.perf_counter(); sim.run(steps=1); first = time.perf_counter() - t
 sim.set_state(pos, head)
 t = time.perf_counter(); sim.run(steps=1); warm = time.perf_counter() - t
-print("COMPILE:" + json.dumps([first, warm]), flush=True)
+sim = simulator(name, n_swarms, duration)  # the same kernel, compiled above
+pos, head = sim.get_state()
+secs, _ = fastest_run(sim, pos, head)
+print("ROW:" + json.dumps([first, warm, secs, sim.kernel]), flush=True)
 """
 
 
@@ -74,13 +84,15 @@ def simulator(name: str, n_swarms: int, duration: float) -> Simulator:
     return sim
 
 
-def compile_times(name: str) -> tuple[float, float]:
-    """(first call s, warm call s) of a 1-period run in a fresh process without the cache."""
-    out = subprocess.run([sys.executable, "-c", COMPILE, name], capture_output=True, text=True,
-                         check=True).stdout  # fmt: skip
-    line = next(x for x in out.splitlines() if x.startswith("COMPILE:"))
-    first, warm = json.loads(line[len("COMPILE:") :])
-    return first, warm
+def measure(name: str, n_swarms: int, duration: float) -> tuple[float, float, float, str]:
+    """In a fresh process without the offline cache: (the first 1-period call's seconds, a
+    warm call's, the fastest full-duration run's of n_swarms swarms, the kernel), so that each
+    controller compiles once."""
+    out = subprocess.run([sys.executable, "-c", COMPILE, name, str(n_swarms), str(duration)],
+                         capture_output=True, text=True, check=True).stdout  # fmt: skip
+    line = next(x for x in out.splitlines() if x.startswith("ROW:"))
+    first, warm, secs, kernel = json.loads(line[len("ROW:") :])
+    return first, warm, secs, kernel
 
 
 def run_controllers(n_swarms: int = 500, duration: float = 600.0,
@@ -88,13 +100,9 @@ def run_controllers(n_swarms: int = 500, duration: float = 600.0,
     """One row per controller (see the module docstring)."""
     rows = []
     for name in names:
-        first, warm = compile_times(name)
-        sim = simulator(name, n_swarms, duration)
-        cfg = sim.cfg
-        pos, head = sim.get_state()
-        sim.run(steps=1)  # compiled here too (or read from the cache), untimed
-        secs, _ = fastest_run(sim, pos, head)
-        rows.append(ControllerRow(name, cfg.genome_size, n_swarms, cfg.n_robots, sim.kernel,
+        first, warm, secs, kernel = measure(name, n_swarms, duration)
+        cfg = SimConfig(**MODEL, **CONTROLLERS[name], duration=duration)
+        rows.append(ControllerRow(name, cfg.genome_size, n_swarms, cfg.n_robots, kernel,
                                   first, warm, first - warm, secs,
                                   n_swarms * (duration / 600.0) / secs))  # fmt: skip
     base = next((r for r in rows if r.controller == "original"), rows[0])

@@ -15,6 +15,7 @@ import numpy as np
 import taichi as ti
 
 from ..config import MAX_BANDS, N_INPUTS, SimConfig
+from . import measures as msr
 from . import noise
 
 PI = math.pi
@@ -168,6 +169,7 @@ class Flags:
     """Compile-time switches of a rollout kernel (each combination compiles once)."""
 
     controller: Any  # the `controllers.Controller` instance (a template: one kernel each)
+    task: Any  # the `tasks.Task` instance (the fitness's terms; a template too)
     walls: bool
     traces: bool
     record: bool
@@ -296,6 +298,49 @@ def field_at(grid: ti.template(), x, y, p: ti.template()):
             j = ti.min(ti.cast(ti.floor(y / p.cell), ti.i32), p.n_cells - 1)
             g = grid[j, i]
     return g
+
+
+@ti.func
+def period_fitness(g_sum, r_sum, n_work, mv, p: ti.template(), failures: ti.template(),
+                   objective: ti.template()):  # fmt: skip
+    """f_k of one period (`tasks`), for both kernels: from the sums over the robots that count
+    of G (g_sum) and of the task's per-robot terms (r_sum), n_work the robots counted (with
+    failures), mv the swarm measures (vec5, computed when the task has measure terms). The
+    field alone is the study's expression, untouched (the golden hashes)."""
+    f_k = 0.0
+    if ti.static(objective.field_only):
+        if ti.static(failures != FAIL_OFF):  # the mean over the robots that count
+            f_k = g_sum / (ti.max(n_work, 1) * p.field_max)
+        else:
+            f_k = g_sum / (p.n * p.field_max)
+    else:
+        n_count = ti.cast(p.n, ti.f32)
+        if ti.static(failures != FAIL_OFF):
+            n_count = ti.cast(ti.max(n_work, 1), ti.f32)
+        f_k = objective.period(g_sum / (n_count * p.field_max), r_sum / n_count, mv)
+    return f_k
+
+
+@ti.func
+def record_period(s, k, f_k, phi_sum, n_close, mv, m_acc, mean_field: ti.template(),
+                  order: ti.template(), collisions: ti.template(), mtrace: ti.template(),
+                  p: ti.template(), traces: ti.template(), measures: ti.template()):  # fmt: skip
+    """Period k's record, for both kernels: with traces, row k of mean_field (f_k), order (the
+    mean of phi_sum) and collisions (n_close pairs), and of the measures' traces mtrace; with
+    measures, their launch sums m_acc (the five sums, then n_groups and movement at this
+    period), returned."""
+    if ti.static(traces):
+        mean_field[s, k] = f_k
+        order[s, k] = phi_sum / p.n
+        collisions[s, k] = ti.cast(n_close, ti.i32)
+    if ti.static(measures):
+        for q in ti.static(range(msr.N_SWARM)):
+            m_acc[q] += mv[q]
+            if ti.static(traces):
+                mtrace[s, q, k] = mv[q]
+        m_acc[msr.N_SWARM] = mv[3]
+        m_acc[msr.N_SWARM + 1] = mv[4]
+    return m_acc
 
 
 @ti.func

@@ -50,10 +50,13 @@ from .kernels_common import (
     field_state,
     field_view,
     noisy_reading,
+    period_fitness,
+    record_period,
     redraws,
     task_swarms,
     wrap,
 )
+from .tasks import RobotView, vec9
 
 
 @ti.func
@@ -350,7 +353,8 @@ def rollout_swarm(
     grid: ti.template(), cmd: ti.template(), disp: ti.template(), fit: ti.template(),
     mean_field: ti.template(), order: ti.template(), collisions: ti.template(),
     rec_pos: ti.template(), rec_head: ti.template(), p: ti.template(), n_periods, t0,
-    record_every, ctl: ti.template(), walls: ti.template(), traces: ti.template(),
+    record_every, ctl: ti.template(), objective: ti.template(), walls: ti.template(),
+    traces: ti.template(),
     record: ti.template(), use_grid: ti.template(), cells: ti.template(),
     heading_noise: ti.template(), keys: ti.template(), clock, contact: ti.template(),
     grid2: ti.template(), shift: ti.template(), switch: ti.template(), motion: ti.template(),
@@ -381,6 +385,12 @@ def rollout_swarm(
         sx, sy, second = field_state(shift, k, clock + k, p, switch, motion)
         period = clock + k
         n_work = 0
+        r_sum = 0.0  # the task's per-robot terms (`tasks`), summed as g_sum
+        centroid = ti.math.vec2(0.0, 0.0)
+        if ti.static(objective.has_robot):
+            for i in range(p.n):
+                centroid += pos[s, i]
+            centroid /= p.n
         for i in range(p.n):
             o = sense(s, i, pos, head,
                       ti.static(field_view(grid, grid2, sx, sy, second, switch, motion)), p,
@@ -405,6 +415,14 @@ def rollout_swarm(
                 cmd[s, i] = drive(ctl.act(w, x, 0, s, i, arr, p), p)
             if ti.static(measures):
                 rfield[s, i] += o[9]
+            rt = 0.0
+            if ti.static(objective.has_robot):
+                inputs = vec9(0.0)
+                for m in ti.static(range(N_INPUTS)):
+                    inputs[m] = o[m]
+                rt = objective.robot(RobotView(
+                    pos=pos[s, i], heading=head[s, i], field=o[9] / p.field_max, inputs=inputs,
+                    start=origin[s, i], centroid=centroid, n=p.n, arena=p.L))  # fmt: skip
             if ti.static(failures != FAIL_OFF):
                 failed = fail_period[s, i] <= period
                 if ti.static(failures == FAIL_STOP):
@@ -412,29 +430,20 @@ def rollout_swarm(
                         cmd[s, i] = ti.math.vec2(0.0, 0.0)  # motors dead
                 if p.count_failed != 0 or not failed:
                     g_sum += o[9]
+                    r_sum += rt
                     n_work += 1
             else:
                 g_sum += o[9]
+                r_sum += rt
             phi_sum += o[10]
             n_coll += o[11]
-        f_k = 0.0
-        if ti.static(failures != FAIL_OFF):  # the mean over the robots that count
-            f_k = g_sum / (ti.max(n_work, 1) * p.field_max)
-        else:
-            f_k = g_sum / (p.n * p.field_max)
-        f_sum += f_k
-        if ti.static(traces):
-            mean_field[s, k] = f_k
-            order[s, k] = phi_sum / p.n
-            collisions[s, k] = ti.cast(n_coll, ti.i32)
+        mv = ti.Vector.zero(ti.f32, msr.N_SWARM)
         if ti.static(measures):
             mv = measure_swarm(s, pos, head, origin, disp, mscratch, p, use_grid, cells)
-            for q in ti.static(range(msr.N_SWARM)):
-                m_acc[q] += mv[q]
-                if ti.static(traces):
-                    mtrace[s, q, k] = mv[q]
-            m_acc[msr.N_SWARM] = mv[3]
-            m_acc[msr.N_SWARM + 1] = mv[4]
+        f_k = period_fitness(g_sum, r_sum, n_work, mv, p, failures, objective)
+        f_sum += f_k
+        m_acc = record_period(s, k, f_k, phi_sum, n_coll, mv, m_acc, mean_field, order,
+                              collisions, mtrace, p, traces, measures)  # fmt: skip
         if ti.static(record):
             if (t0 + k) % record_every == 0:
                 r = k // record_every
@@ -473,6 +482,7 @@ def rollout(
     record_every: ti.i32,
     tasks: ti.i32,
     ctl: ti.template(),
+    objective: ti.template(),
     walls: ti.template(),
     traces: ti.template(),
     record: ti.template(),
@@ -519,7 +529,8 @@ def rollout(
     with the scratch mscratch (`kernels_common.Launch`); any shape when off. sensor_noise: the
     readings pass through `kernels_common.noisy_reading`; failures (a FAIL_* mode):
     fail_period (S, N) i32 is each robot's first failed period since the reset.
-    ctl: the controller (`controllers.base`), its arrays cparams (S, G, P), cstate (S, N, K),
+    objective: the task (`tasks.Task`), the fitness's terms. ctl: the controller
+    (`controllers.base`), its arrays cparams (S, G, P), cstate (S, N, K),
     cio (S, N, D). n_ctrl > 1 (groups): robot i runs controller ctrl[s, i]; adaptive: robots
     re-draw ctrl[s, i] from their field reading at the re-draw periods
     (`kernels_common.adaptive_choice`), keyed like heading noise.
@@ -531,7 +542,7 @@ def rollout(
         for s in range(first, last):
             rollout_swarm(s, pos, head, (cparams, cstate, cio), grid, cmd, disp, fit,
                           mean_field, order, collisions, rec_pos, rec_head, p, n_periods, t0,
-                          record_every, ctl, walls, traces, record, use_grid,
+                          record_every, ctl, objective, walls, traces, record, use_grid,
                           (cell_start, cell_items, robot_cell, near, ref), heading_noise, keys,
                           clock, contact, grid2, shift, switch, motion, measures, msum,
                           mtrace, rfield, origin, mscratch, sensor_noise, failures,
@@ -548,7 +559,7 @@ def run(
         arrays.pos, arrays.head, arrays.params, arrays.state, arrays.io, arrays.grid, cmd, disp,
         launch.fit, launch.mean_field, launch.order, launch.collisions, launch.rec_pos,
         launch.rec_head, p, launch.n_periods, launch.t0, launch.record_every, launch.tasks,
-        flags.controller, flags.walls,
+        flags.controller, flags.task, flags.walls,
         flags.traces, flags.record, *scratch, flags.use_grid, flags.heading_noise,
         launch.noise_keys, launch.clock, flags.contact_friction, arrays.grid2, launch.field_shift,
         flags.field_switch, flags.field_motion, flags.measures, launch.measure_sums,

@@ -45,12 +45,15 @@ from .kernels_common import (
     field_state,
     field_view,
     noisy_reading_of,
+    period_fitness,
+    record_period,
     redraws,
     task_swarms,
     wrap,
 )  # fmt: skip
 from .neighbours import quadrant_local
 from .noise import NEVER
+from .tasks import RobotView, vec9
 
 LANE = 8  # lanes are padded to a multiple of this (one AVX2 vector of float32)
 MAX_SMALL = 32  # larger swarms use `kernels_general.rollout` (compile time grows with the lanes)
@@ -392,7 +395,7 @@ def rollout_swarm_small(
     grid: ti.template(), fit: ti.template(), mean_field: ti.template(), order: ti.template(),
     collisions: ti.template(), rec_pos: ti.template(), rec_head: ti.template(),
     p: ti.template(), n_periods, t0, record_every, nc: ti.template(), ctl: ti.template(),
-    walls: ti.template(), traces: ti.template(), record: ti.template(),
+    objective: ti.template(), walls: ti.template(), traces: ti.template(), record: ti.template(),
     heading_noise: ti.template(), keys: ti.template(), clock, contact: ti.template(),
     grid2: ti.template(), shift: ti.template(), switch: ti.template(), motion: ti.template(),
     measures: ti.template(), msum: ti.template(), mtrace: ti.template(), rfield: ti.template(),
@@ -427,7 +430,7 @@ def rollout_swarm_small(
     y0 = ti.Vector([0.0] * nc)
     g_acc = ti.Vector([0.0] * nc)
     m_acc = ti.Vector([0.0] * msr.SUMS)
-    if ti.static(measures):
+    if ti.static(measures or objective.has_robot):
         for i in range(p.n):
             x0[i] = origin[s, i][0]
             y0[i] = origin[s, i][1]
@@ -471,34 +474,41 @@ def rollout_swarm_small(
         phi_sum = 0.0
         n_close = 0
         n_work = 0
+        r_sum = 0.0  # the task's per-robot terms (`tasks`), summed as g_sum
+        centroid = ti.math.vec2(0.0, 0.0)
+        if ti.static(objective.has_robot):
+            for i in range(p.n):
+                centroid += ti.math.vec2(px[i], py[i])
+            centroid /= p.n
         for i in range(p.n):
+            rt = 0.0
+            if ti.static(objective.has_robot):
+                inputs = vec9(0.0)
+                for m in ti.static(range(N_INPUTS)):
+                    inputs[m] = xs[m, i]
+                rt = objective.robot(RobotView(
+                    pos=ti.math.vec2(px[i], py[i]), heading=th[i], field=g[i] / p.field_max,
+                    inputs=inputs, start=ti.math.vec2(x0[i], y0[i]), centroid=centroid, n=p.n,
+                    arena=p.L))  # fmt: skip
             if ti.static(failures != FAIL_OFF):
                 if p.count_failed != 0 or failed[i] == 0:
                     g_sum += g[i]
+                    r_sum += rt
                     n_work += 1
             else:
                 g_sum += g[i]
+                r_sum += rt
             if ti.static(traces):
                 phi_sum += phi[i]
                 n_close += close[i]
-        f_k = 0.0
-        if ti.static(failures != FAIL_OFF):  # the mean over the robots that count
-            f_k = g_sum / (ti.max(n_work, 1) * p.field_max)
-        else:
-            f_k = g_sum / (p.n * p.field_max)
-        f_sum += f_k
-        if ti.static(traces):
-            mean_field[s, k] = f_k
-            order[s, k] = phi_sum / p.n
-            collisions[s, k] = n_close
+        mv = ti.Vector([0.0] * msr.N_SWARM)
         if ti.static(measures):
             mv = measure_lanes(px, py, c, sn, x0, y0, p, nc)
-            for q in ti.static(range(msr.N_SWARM)):
-                m_acc[q] += mv[q]
-                if ti.static(traces):
-                    mtrace[s, q, k] = mv[q]
-            m_acc[msr.N_SWARM] = mv[3]
-            m_acc[msr.N_SWARM + 1] = mv[4]
+        f_k = period_fitness(g_sum, r_sum, n_work, mv, p, failures, objective)
+        f_sum += f_k
+        m_acc = record_period(s, k, f_k, phi_sum, n_close, mv, m_acc, mean_field, order,
+                              collisions, mtrace, p, traces, measures)  # fmt: skip
+        if ti.static(measures):
             for i in range(nc):
                 g_acc[i] += g[i]
         if ti.static(record):
@@ -571,6 +581,7 @@ def rollout_small(
     tasks: ti.i32,
     nc: ti.template(),
     ctl: ti.template(),
+    objective: ti.template(),
     walls: ti.template(),
     traces: ti.template(),
     record: ti.template(),
@@ -602,7 +613,8 @@ def rollout_small(
         for s in range(first, last):
             rollout_swarm_small(s, pos, head, (cparams, cstate, cio), grid, fit, mean_field,
                                 order, collisions, rec_pos, rec_head, p, n_periods, t0,
-                                record_every, nc, ctl, walls, traces, record, heading_noise, keys,
+                                record_every, nc, ctl, objective, walls, traces, record,
+                                heading_noise, keys,
                                 clock, contact, grid2, shift, switch, motion, measures,
                                 msum, mtrace, rfield, origin, sensor_noise, failures,
                                 fail_period, ctrl, n_ctrl, adaptive)  # fmt: skip
@@ -614,7 +626,7 @@ def run(arrays: SwarmArrays, lane_width: int, p, launch: Launch, flags: Flags) -
         arrays.pos, arrays.head, arrays.params, arrays.state, arrays.io, arrays.grid, launch.fit,
         launch.mean_field, launch.order, launch.collisions, launch.rec_pos, launch.rec_head, p,
         launch.n_periods, launch.t0, launch.record_every, launch.tasks, lane_width,
-        flags.controller,
+        flags.controller, flags.task,
         flags.walls, flags.traces, flags.record, flags.heading_noise, launch.noise_keys,
         launch.clock, flags.contact_friction, arrays.grid2, launch.field_shift, flags.field_switch,
         flags.field_motion, flags.measures, launch.measure_sums, launch.measure_traces,

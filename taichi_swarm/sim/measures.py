@@ -29,13 +29,13 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..config import MEASURE_DEFINITIONS, fail
+from ..config import MEASURE_DEFINITIONS, SWARM_MEASURES, fail
 
 NEIGHBOUR_RADIUS = 2.0  # m: alignment (strict), cohesion (inclusive) and n_groups (strict)
 COLLISION_DISTANCE = 0.2  # m: separation's collision, 0 < d <= this
 MOVEMENT_SCALE = 10.0  # m: movement saturates at this distance from p_i(0)
 
-SWARM = ("alignment", "cohesion", "separation", "n_groups", "movement")  # one value per period
+SWARM = SWARM_MEASURES  # one value per period (the names live in config: task terms too)
 N_SWARM = len(SWARM)
 FINAL = ("n_groups_final", "movement_final")  # the value at the last period
 MEASURES = SWARM + FINAL + ("robot_field", "group_field")  # every name a run can return

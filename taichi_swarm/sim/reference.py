@@ -20,7 +20,7 @@ import numpy as np
 
 from ..config import SimConfig
 from . import measures as msr
-from . import noise
+from . import noise, tasks
 from .controllers import controller_for, unit_command_np
 from .landscapes import field_grid, switch_grid
 
@@ -376,6 +376,20 @@ def _record(cfg, g, neighbours, headings, d, failed=None):
     return f, phi.mean(axis=1), close.sum(axis=(1, 2)).astype(np.int64)
 
 
+def _task_period(cfg, field_mean, positions, headings, g, obs, origin, failed):
+    """f_k (S,) of cfg.task (`tasks.reference_period`) from the state and its readings."""
+    counted = np.ones(g.shape, dtype=bool)
+    if failed is not None and cfg.failures is not None and not cfg.failures.count_failed:
+        counted = ~failed
+    view = tasks.ReferenceView(pos=positions, heading=headings, field=g / cfg.field_max,
+                               inputs=obs, start=origin, centroid=positions.mean(axis=1),
+                               n=positions.shape[1], arena=cfg.arena_size)  # fmt: skip
+    swarm = None
+    if tasks.task_for(cfg).needs_measures:
+        swarm = state_measures(cfg, positions, headings, origin)
+    return tasks.reference_period(cfg, field_mean, view, swarm, counted)
+
+
 def metrics(cfg: SimConfig, grid, positions, headings) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """SPEC section 3 "Record" for the state (positions (S, N, 2), headings (S, N)) ->
     f (S,) in [0, 1], order Phi (S,) in [0, 1], collisions (S,) int (pairs < 2r + margin apart)."""
@@ -504,6 +518,8 @@ def rollout(
         failed = None if fail_period is None else fail_period <= m
         obs, neighbours, g, d = _observe(cfg, now, p, theta, shift, failed, keys, m)
         f[:, k], order[:, k], collisions[:, k] = _record(cfg, g, neighbours, theta, d, failed)
+        if cfg.task:  # a task other than the field alone (`tasks`)
+            f[:, k] = _task_period(cfg, f[:, k], p, theta, g, obs, origin, failed)
         if measures:
             for name, value in state_measures(cfg, p, theta, origin).items():
                 traces[name][:, k] = value

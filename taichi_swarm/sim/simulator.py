@@ -15,7 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .. import backend
-from ..config import CONTROLLERS, N_INPUTS, FieldError, SimConfig, check_int, fail, is_int
+from ..config import N_INPUTS, FieldError, SimConfig, check_int, fail, is_int
 from . import (
     controllers,
     kernels_common,
@@ -26,7 +26,9 @@ from . import (
     measures,
     neighbours,
     noise,
+    plugins,
     seeds,
+    tasks,
 )
 
 CHUNK_PERIODS = 500  # periods per launch; f32 chunk sums of f_k stay accurate to ~1e-6
@@ -147,6 +149,7 @@ class Simulator:
         # The controller (controllers.base): each swarm's and group's params, each robot's
         # state, and the buffer of step's commands and observe's readings (made on first use).
         self.controller = ctl = controllers.controller_for(cfg)
+        self.task = tasks.task_for(cfg)  # the fitness's terms (sim.tasks), a template too
         self._params = ti.ndarray(ti.f32, (S, G, max(ctl.n_params, 1)))
         self._params_host: np.ndarray | None = None  # what set_controllers loaded, float32
         self._state = ti.ndarray(ti.f32, (S, N, ctl.n_state) if ctl.n_state else (1, 1, 1))
@@ -328,7 +331,8 @@ class Simulator:
         keep_ctrl = self._ctrl.to_numpy() if self.cfg.group_policy == "adaptive" else None
         self._launch(*self._trace_placeholders(), 1, 0, 1, False, False, False,
                      self._measures_off, controller=probe, io=io,
-                     constants=kernels_common.make_params(self.cfg, substeps=0))  # fmt: skip
+                     constants=kernels_common.make_params(self.cfg, substeps=0),
+                     task=tasks.FIELD)  # fmt: skip
         if keep_state is not None:
             self._state.from_numpy(keep_state)
         if keep_ctrl is not None:
@@ -439,16 +443,18 @@ class Simulator:
         return out
 
     def _launch(self, mf, order, coll, rpos, rhead, n, t0, record_every, traces, record,
-                measure, mbufs, controller=None, io=None, constants=None):  # fmt: skip
+                measure, mbufs, controller=None, io=None, constants=None,
+                task=None):  # fmt: skip
         """One chunk of n periods on the kernel for this swarm size (see module docstring);
-        controller, io and constants replace the configuration's (`observe`, `step`)."""
+        controller, io, constants and task replace the configuration's (`observe`, `step`)."""
         self._fill_shift(n)
         launch = kernels_common.Launch(self._fit, mf, order, coll, rpos, rhead, n, t0,
                                        record_every, self._tasks, self._noise_keys,
                                        self._clock, self._shift,
                                        fail_period=self._fail_period, **mbufs)  # fmt: skip
         cfg = self.cfg
-        flags = kernels_common.Flags(controller or self.controller, cfg.walls, traces, record,
+        flags = kernels_common.Flags(controller or self.controller, task or self.task,
+                                     cfg.walls, traces, record,
                                      cfg.uses_grid, cfg.heading_noise > 0,
                                      cfg.contact_friction > 0, self.grid2 is not None,
                                      self._moving, measure, cfg.noise is not None,
@@ -464,10 +470,15 @@ class Simulator:
             else:
                 kernels_general.run(arrays, self._cmd, self._disp, self._cells, p, launch, flags)
         except Exception as exc:  # a plug-in's Taichi code that does not compile: one line
-            if cfg.controller in CONTROLLERS or not type(exc).__module__.startswith("taichi"):
+            parts = plugins.plugin_record(cfg)
+            if not parts or not type(exc).__module__.startswith("taichi"):
                 raise
+            field = "controller" if "controller" in parts else "task"
+            spec = cfg.controller if "controller" in parts else parts["task"][0]["spec"]
+            if "controller" in parts and "task" in parts:
+                spec = ", ".join([cfg.controller] + [t["spec"] for t in parts["task"]])
             lines = [x.strip() for x in str(exc).splitlines() if x.strip()]
-            raise FieldError("controller", f"plug-in {cfg.controller!r} failed to compile "
+            raise FieldError(field, f"plug-in {spec!r} failed to compile "
                              f"({type(exc).__name__}: {lines[-1] if lines else ''})"
                              ) from None  # fmt: skip
 
@@ -496,12 +507,15 @@ class Simulator:
         coll = self._buffer("collisions", ti.i32, (S, C) if traces else (1, 1))
         rpos = self._buffer("rec_pos", ti.math.vec2, (S, Cr, N) if record else (1, 1, 1))
         rhead = self._buffer("rec_head", ti.f32, (S, Cr, N) if record else (1, 1, 1))
-        mbufs = self._measure_buffers(measure, traces, C)
+        # A task with measure terms has the kernel compute the measures (reported only when
+        # asked); one with per-robot terms reads p_i(0), the measures' origin, too.
+        computed = measure or self.task.needs_measures
+        mbufs = self._measure_buffers(computed or self.task.has_robot, traces, C)
         for t0 in range(0, T, C):
             n = min(C, T - t0)
             ctl, io = override or (None, None)
             self._launch(mf, order, coll, rpos, rhead, n, t0, record_every, traces, record,
-                         measure, mbufs, ctl, io)  # fmt: skip
+                         computed, mbufs, ctl, io)  # fmt: skip
             self._clock += n
             chunk = Chunk(t0=t0, n=n, fitness_sum=self._fit.to_numpy().astype(np.float64))
             if traces:

@@ -22,9 +22,9 @@ import numpy as np
 
 from .. import backend
 from ..config import FieldError, SimConfig
-from ..sim.controllers import plugin_record
 from ..sim.evaluate import evaluate
 from ..sim.limits import check_fits
+from ..sim.plugins import plugin_record
 from ..sim.seeds import PURPOSES, candidate_fixed, de_generator, run_fixed, spawn_seeds
 from . import fsio, h5io, interrupts, runlog
 from .experiment import ExperimentConfig
@@ -253,7 +253,7 @@ def _run_evolution(
     if prepare:
         return
     provenance = h5io.provenance(info)  # this segment's: resumes record their own
-    plugins = plugin_record(exp.sim_config(exp.arenas[0]))  # module, class, source hash
+    plugins = plugin_record(exp.sim_config(exp.arenas[0]))  # module, name, source hash
     if plugins:
         provenance["plugins_json"] = json.dumps(plugins, sort_keys=True)
     opt_attr = arenas[0].opt.config_attr

@@ -194,6 +194,37 @@ def test_retests_on_a_cluster_equal_local_ones(tmp_path, reference, address):
         assert any("fitness" in s for s in seen), seen
 
 
+PLUGINS = Path(__file__).resolve().parents[2] / "examples" / "plugins"
+TASK_TOML = """
+name = "plugin_task"
+[sim.task]
+field = 1.0
+"my_tasks:spread" = 0.5
+"""
+
+
+def test_a_plugin_task_runs_on_the_workers_as_it_does_locally(tmp_path):
+    """The workers import a plug-in term by its name, as the driver does (docs/cluster.md:
+    `local:N` workers inherit the driver's PYTHONPATH): the files equal a local run's bit for
+    bit, and record the plug-in's source hash."""
+    config = tmp_path / "task.toml"
+    config.write_text(TASK_TOML)
+    path = [str(PLUGINS), *filter(None, [os.environ.get("PYTHONPATH")])]
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(path)}
+    outs = {}
+    for where, extra in (("local", ()), ("cluster", ("--cluster", "local:2"))):
+        outs[where] = tmp_path / where
+        proc = subprocess.run(
+            [sys.executable, "-m", "taichi_swarm.cli", "evolve", "--config", str(config),
+             *FLAGS, "--out", str(outs[where]), "--quiet", *extra],
+            capture_output=True, text=True, timeout=180, env=env,
+        )  # fmt: skip
+        assert proc.returncode == 0, proc.stderr[-3000:]
+    assert_same_experiment(outs["cluster"], outs["local"])
+    with h5py.File(outs["cluster"] / RUN_FILES[0], "r") as f:
+        assert '"spec": "my_tasks:spread"' in f.attrs["plugins_json"]
+
+
 def evolve_on(scheduler: str, out: Path) -> tuple[subprocess.CompletedProcess, float]:
     """`evolve` of the tiny experiment into out with --scheduler: the process, its seconds."""
     t = time.monotonic()

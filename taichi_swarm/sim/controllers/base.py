@@ -35,7 +35,7 @@ No `from __future__ import annotations` here: Taichi reads the annotations.
 import numpy as np
 import taichi as ti
 
-from ...config import CONTROLLERS, ControllerLayout, SimConfig, controller_layout
+from ...config import ControllerLayout, SimConfig, controller_layout
 
 
 @ti.data_oriented
@@ -124,31 +124,9 @@ def controller_for(cfg: SimConfig) -> Controller:
     return ctl
 
 
-def plugin_record(cfg: SimConfig) -> dict:
-    """What a run file records of the configuration's plug-ins (docs/controllers.md): for a
-    plug-in controller {"controller": {"spec", "module", "class", "file", "sha256"}}, the
-    SHA-256 of its module's source file, so that a log says which code made it; {} when every
-    part is built in."""
-    if cfg.controller in CONTROLLERS:
-        return {}
-    import hashlib
-    import importlib
-    import inspect
-
-    module, name = cfg.controller.split(":")
-    path = inspect.getsourcefile(importlib.import_module(module)) or ""
-    try:
-        digest = hashlib.sha256(open(path, "rb").read()).hexdigest()
-    except OSError:
-        digest = ""
-    return {"controller": {"spec": cfg.controller, "module": module, "class": name,
-                           "file": path, "sha256": digest}}  # fmt: skip
-
-
 __all__ = [
     "Controller",
     "controller_for",
-    "plugin_record",
     "unit_command",
     "unit_command_np",
     "controller_layout",
