@@ -15,7 +15,7 @@ import warnings
 from pathlib import Path
 
 from . import backend
-from .config import STUDY_DURATION, FieldError
+from .config import SPAWN_BOX_RULES, STUDY_DURATION, FieldError
 from .study import interrupts
 
 
@@ -304,7 +304,8 @@ def cmd_retest(args: argparse.Namespace) -> int:
         from .study.rundir import load_experiment, writer_lock
 
     flags = dict(repetitions=args.repetitions, duration=args.duration, seed=args.seed,
-                 arenas=tuple(args.arena) if args.arena else None)  # fmt: skip
+                 arenas=tuple(args.arena) if args.arena else None,
+                 spawn_box_rule=args.spawn_box_rule)  # fmt: skip
     if args.command == "scalability":
         flags["sizes"] = tuple(args.sizes) if args.sizes else None
     if args.command == "behaviour":
@@ -607,6 +608,9 @@ def build_parser() -> argparse.ArgumentParser:
             p.add_argument("--measures", action="store_true", help="also record the behaviour "
                            "measures (alignment, cohesion, ...; docs/model.md)")  # fmt: skip
         p.add_argument("--duration", type=float, help="seconds per evaluation")
+        p.add_argument("--spawn-box-rule", choices=SPAWN_BOX_RULES, help="the re-test's spawn "
+                       "box (default: the experiment's; 'scaled' where an L/10 box cannot hold "
+                       "the swarm)")  # fmt: skip
         p.add_argument("--seed", type=int, help="seed of the held-out spawns (default: the "
                        "experiment's)")  # fmt: skip
         p.add_argument("--out", help=f"output file (default RUNS_DIR/{name}.h5)")

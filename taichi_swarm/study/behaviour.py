@@ -67,8 +67,7 @@ def _record_behaviour(runs_dir: Path, rc: RetestConfig, path: Path, overwrite: b
     R = rc.repetitions
     cfgs = {}
     for arena in arenas:
-        cfg = exp.sim_config(arena)
-        cfgs[arena] = cfg if rc.duration is None else cfg.replace(duration=float(rc.duration))
+        cfgs[arena] = rc.sim_config(exp, arena)
         check_fits([(cfgs[arena], R)])  # memory of every arena, before the first one runs
     seeds = {a: retest_seeds(seed, "behaviour", arena_millimetres(a), 0, R) for a in arenas}
     recorded = {}

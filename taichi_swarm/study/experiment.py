@@ -37,6 +37,7 @@ from ..backend import ARCHES
 from ..config import (
     GENOME_SIZE,
     MAX_ROBOTS,
+    SPAWN_BOX_RULES,
     SimConfig,
     check_bool,
     check_choice,
@@ -352,9 +353,14 @@ class RetestConfig:
     duration: float | None = None  # None: the experiment's
     seed: int | None = None  # None: the experiment's
     measures: bool = False  # behaviour only: also the behaviour measures (`sim.measures`)
+    # None: the experiment's spawn box; else one of SPAWN_BOX_RULES for the re-test (e.g.
+    # "scaled" where the L/10 box of a small arena cannot hold the swarm)
+    spawn_box_rule: str | None = None
 
     def __post_init__(self) -> None:
         check_choice("kind", self.kind, tuple(RETEST_DEFAULTS))
+        if self.spawn_box_rule is not None:
+            check_choice(f"{self.kind}.spawn_box_rule", self.spawn_box_rule, SPAWN_BOX_RULES)
         check_bool(f"{self.kind}.measures", self.measures)
         if self.measures and self.kind != "behaviour":
             fail(f"{self.kind}.measures", "false (only the behaviour recording has measures)",
@@ -376,5 +382,19 @@ class RetestConfig:
         values.setdefault("repetitions", RETEST_DEFAULTS.get(kind, 30))
         return cls(kind=kind, **values)
 
+    def sim_config(self, exp: ExperimentConfig, arena: float) -> SimConfig:
+        """The model of a re-test condition: the experiment's in `arena`, with this re-test's
+        duration and spawn box where set."""
+        cfg = exp.sim_config(arena)
+        changes: dict[str, Any] = {}
+        if self.duration is not None:
+            changes["duration"] = float(self.duration)
+        if self.spawn_box_rule is not None:
+            changes["spawn_box_rule"] = self.spawn_box_rule
+        return cfg.replace(**changes) if changes else cfg
+
     def to_dict(self) -> dict[str, Any]:
-        return dataclasses.asdict(self)
+        out = dataclasses.asdict(self)
+        if self.spawn_box_rule is None:  # absent: older re-test files' settings compare equal
+            out.pop("spawn_box_rule")
+        return out

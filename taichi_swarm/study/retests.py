@@ -128,8 +128,7 @@ def scale_controller(cfgs: list, ctl: Controller, seeds: np.ndarray) -> tuple[np
 
 
 def _cfg(exp: ExperimentConfig, arena: float, rc: RetestConfig):
-    cfg = exp.sim_config(arena)
-    return cfg if rc.duration is None else cfg.replace(duration=float(rc.duration))
+    return rc.sim_config(exp, arena)
 
 
 # Files, statistics and tables ------------------------------------------------------------

@@ -486,6 +486,30 @@ def test_duration_flag_is_used(experiment, tmp_path, kind):
         assert np.array_equal(fit[c, 0], out.fitness) == same, duration
 
 
+@pytest.mark.parametrize("kind", ["crossval", "scalability"])
+def test_spawn_box_rule_flag_is_used(experiment, tmp_path, kind):
+    """A re-test's spawn box replaces the experiment's (e.g. "scaled" where L/10 is too small
+    for the swarm); the file records it, and the default records nothing new. (The boxes
+    differ where L/10 is not 3 sqrt(N / 14) m: 45 m for crossval, N = 5 for scalability.)"""
+    arena, extra = (45.0, {}) if kind == "crossval" else (30.0, {"sizes": (5,)})
+    rc = config(kind, repetitions=2, duration=2.0, arenas=(arena,),
+                spawn_box_rule="arena_tenth", **extra)  # fmt: skip
+    assert rc.sim_config(EXP, arena) == EXP.sim_config(arena).replace(
+        duration=2.0, spawn_box_rule="arena_tenth")  # fmt: skip
+    assert "spawn_box_rule" not in config(kind).to_dict()
+    path = run_retest(kind, experiment, rc, out=tmp_path / "r.h5", echo=[].append)
+    with h5py.File(path, "r") as f:
+        fit, seeds = f["fitness"][()], f["seeds"][()]
+        genome, res = f["genome"][()], f["reservoir"][()]
+        assert json.loads(f.attrs["retest_json"])["spawn_box_rule"] == "arena_tenth"
+    c = -1  # the 30 m controller: last in both tables
+    seeds = seeds[0] if kind == "crossval" else seeds[c, 0]
+    base = EXP.sim_config(arena).replace(duration=2.0, **({"n_robots": 5} if extra else {}))
+    for rule, same in (("arena_tenth", True), ("scaled", False)):
+        _, out = direct_run(base.replace(spawn_box_rule=rule), genome[c], res[c], seeds)
+        assert np.array_equal(fit[c, 0], out.fitness) == same, rule
+
+
 def test_scalability_really_changes_n(files):
     with h5py.File(files["scalability"], "r") as f:
         final = f["final_positions"][()]
@@ -836,6 +860,7 @@ BAD = [
     ("crossval", "duration", 0),
     ("crossval", "arenas", [-10.0]),
     ("behaviour", "seed", -1),
+    ("crossval", "spawn_box_rule", "tiny"),
 ]
 
 
