@@ -8,7 +8,8 @@ RUNS_DIR ?= runs/$(EXPERIMENT)
 ARCH ?= cpu
 
 .PHONY: venv test golden lint format bench bench-gpu evolve summary crossval scalability behaviour report clean \
-	calibrate reproduce homo hetero map-elites hebbian crazythymio transfer ratios robustness
+	calibrate reproduce homo hetero map-elites hebbian hebbian-retests crazythymio transfer ratios \
+	robustness
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -89,6 +90,17 @@ homo hetero map-elites hebbian: $(STAMP)
 	if [ -f runs/$$name/experiment.json ]; then resume=--resume; else resume=; fi; \
 	$(BIN)/taichi-swarm evolve --config runs/$$name.toml --arch $(ARCH) $$resume && \
 	$(BIN)/taichi-swarm report runs/$$name
+
+# make hebbian-retests: the best controllers of runs/hebbian and of its reservoir baseline
+# runs/homo in the study's three arenas and with N = 5, 14, 50; the spawn box grows with N
+# (3 sqrt(N / 14) m), since the follow-ups' L/10 box cannot hold 20 robots in 10 m nor 50 in 3 m.
+hebbian-retests: $(STAMP)
+	for name in hebbian homo; do \
+		$(BIN)/taichi-swarm crossval runs/$$name --arena 10 30 45 --spawn-box-rule scaled \
+			--arch $(ARCH) || exit 1; \
+		$(BIN)/taichi-swarm scalability runs/$$name --sizes 5 14 50 --spawn-box-rule scaled \
+			--arch $(ARCH) || exit 1; \
+	done
 
 # make crazythymio / transfer: the reality-gap experiments (issue 15, docs/model.md "Reality
 # gap"): runs/crazythymio_{homo,hetero}.toml (10 robots, 10 m, 20 Hz, the real sensors' noise,
