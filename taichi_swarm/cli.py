@@ -15,6 +15,7 @@ import warnings
 from pathlib import Path
 
 from . import backend
+from .bench.controllers import CONTROLLERS as CONTROLLER_ROWS
 from .config import SPAWN_BOX_RULES, STUDY_DURATION, FieldError
 from .study import interrupts
 
@@ -166,7 +167,8 @@ def cmd_bench(args: argparse.Namespace) -> int:
     if "controllers" in suites:
         from .bench.controllers import format_controllers, run_controllers
 
-        rows = run_controllers(args.controller_swarms, duration=args.duration)
+        rows = run_controllers(args.controller_swarms, duration=args.duration,
+                               names=tuple(args.controllers or CONTROLLER_ROWS))  # fmt: skip
         print(format_controllers(rows), flush=True)
         payload["controllers"] = [dataclasses.asdict(r) for r in rows]
     if "versus" in suites and not args.baseline:
@@ -553,6 +555,9 @@ def build_parser() -> argparse.ArgumentParser:
                              "controller on the homo problem (--suite controllers)")  # fmt: skip
     g.add_argument("--controller-swarms", type=int, default=500, metavar="S",
                    help="swarms of 20 robots for --duration (default 500)")  # fmt: skip
+    rows = "; ".join(CONTROLLER_ROWS)
+    g.add_argument("--controllers", nargs="+", metavar="NAME", choices=CONTROLLER_ROWS,
+                   help=f"only these rows (default all: {rows})")  # fmt: skip
     g = p.add_argument_group("versus", "this checkout against another, alternating fresh "
                              "processes (--suite versus)")  # fmt: skip
     g.add_argument("--baseline", metavar="DIR", help="the other checkout (e.g. a git worktree "

@@ -18,10 +18,7 @@ import subprocess
 import sys
 from dataclasses import dataclass
 
-import numpy as np
-
 from ..config import SimConfig
-from ..sim.simulator import Simulator
 
 MODEL = {"wheel_efficiency": 0.6, "body_wheel_base": 0.095, "contact_friction": 0.8,
          "n_robots": 20, "arena_size": 30.0, "walls": False,
@@ -73,8 +70,12 @@ print("ROW:" + json.dumps([first, warm, secs, sim.kernel]), flush=True)
 """
 
 
-def simulator(name: str, n_swarms: int, duration: float) -> Simulator:
+def simulator(name: str, n_swarms: int, duration: float):
     """A Simulator of controller `name` on the workload, reset and with random controllers."""
+    import numpy as np  # here, so that the command line reads CONTROLLERS without Taichi
+
+    from ..sim.simulator import Simulator
+
     cfg = SimConfig(**MODEL, **CONTROLLERS[name], duration=duration)
     rng = np.random.default_rng(1)
     sim = Simulator(cfg, n_swarms)

@@ -42,7 +42,7 @@ def test_bench_runs_every_suite_and_writes_json(tmp_path):
         "--duration", "1", "--ref-duration", "0.2", "--growth-swarms", "1", "--growth-robots",
         "5", "--growth-at-swarms", "1", "--growth-work", "1e3", "--memory-swarms", "4",
         "--memory-duration", "1", "--fastmath-rounds", "1", "--fastmath-swarms", "2",
-        "--out", str(out),
+        "--controller-swarms", "2", "--controllers", "original", "--out", str(out),
     )  # fmt: skip
     assert proc.returncode == 0, proc.stderr
     first = proc.stdout[proc.stdout.index("backend: ") :].splitlines()[0]
@@ -61,6 +61,9 @@ def test_bench_runs_every_suite_and_writes_json(tmp_path):
     assert len(fm["on"]) == len(fm["off"]) == 1 and fm["ratio"] > 0
     assert 0 <= fm["max_fitness_difference"] < 1e-3  # the bits may differ, results do not
     assert "fast-math (kinematic, S = 2, N = 14): median" in proc.stdout
+    # --controllers: only the rows named (each row is a cache-less compile in its own process)
+    assert [r["controller"] for r in data["controllers"]] == ["original"]
+    assert "| original | 18 | " in proc.stdout
 
 
 def test_bench_bad_suite_is_a_usage_error():
