@@ -19,8 +19,9 @@ $(STAMP): pyproject.toml
 
 venv: $(STAMP)
 
+# make test: the suite in one worker per core (at most 4), a test file per worker
 test: $(STAMP)
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q -n auto --maxprocesses 4 --dist loadfile
 
 # make golden: recompute the golden hashes of tests/golden/ (commit a changed hash on its own)
 golden: $(STAMP)

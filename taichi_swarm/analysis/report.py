@@ -272,7 +272,9 @@ def report_markdown(
                   "and table below shows only what its runs hold so far.", ""]  # fmt: skip
     if notes:
         lines += [*(f"- **stale:** {line}" for line in notes), ""]
-    optimiser = {"de": "DE", "cmaes": "CMA-ES", "map_elites": "MAP-Elites"}[exp.optimiser_name]
+    optimiser = {"de": "DE", "cmaes": "CMA-ES", "map_elites": "MAP-Elites"}.get(
+        exp.optimiser_name, f"`{exp.optimiser_name}`"
+    )  # a plug-in: its "module:Class"
     lines += [
         f"Arenas {', '.join(f'{a:g} m' for a in exp.arenas)}; {exp.runs} runs per arena; "
         f"{exp.generations} generations of {exp.population} candidates ({optimiser}), each the "

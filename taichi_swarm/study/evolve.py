@@ -24,7 +24,7 @@ from .. import backend
 from ..config import FieldError, SimConfig
 from ..sim.evaluate import evaluate
 from ..sim.limits import check_fits
-from ..sim.plugins import plugin_record
+from ..sim.plugins import plugin_record, source_record
 from ..sim.seeds import PURPOSES, candidate_fixed, de_generator, run_fixed, spawn_seeds
 from . import fsio, h5io, interrupts, runlog
 from .experiment import ExperimentConfig
@@ -254,6 +254,8 @@ def _run_evolution(
         return
     provenance = h5io.provenance(info)  # this segment's: resumes record their own
     plugins = plugin_record(exp.sim_config(exp.arenas[0]))  # module, name, source hash
+    if ":" in exp.optimiser_name:  # a plug-in optimiser's code is recorded as well
+        plugins["optimiser"] = source_record(exp.optimiser_name)
     if plugins:
         provenance["plugins_json"] = json.dumps(plugins, sort_keys=True)
     opt_attr = arenas[0].opt.config_attr

@@ -18,6 +18,7 @@
     # aggregate = "median"      # of the repetitions: "min" (the study, default), "median", "mean"
     # [optimiser]
     # name = "cmaes"            # required: "de" (then the [de] fields) | "cmaes" | "map_elites"
+    #                           # | a plug-in "package.module:Class" (optimisers/plugin.py)
     # population = 30           # plus that optimiser's fields
     [crossval]                  # re-tests (retests.RetestConfig): repetitions, arenas,
     repetitions = 30            # sizes (scalability), duration, seed
@@ -117,8 +118,9 @@ class ExperimentConfig:
         check_choice("aggregate", self.aggregate, AGGREGATES)
         check_bool("fast_math", self.fast_math)
         if self.optimiser is not None and type(self.optimiser).__name__ not in (
-            "CMAESConfig", "MAPElitesConfig"):  # fmt: skip
-            fail("optimiser", "a CMAESConfig, a MAPElitesConfig or None (DE)", self.optimiser)
+            "CMAESConfig", "MAPElitesConfig", "PluginConfig"):  # fmt: skip
+            fail("optimiser", "a CMAESConfig, a MAPElitesConfig, a PluginConfig or None (DE)",
+                 self.optimiser)  # fmt: skip
         for a in arenas:  # validate the model once per arena, so errors surface before any run
             cfg = self.sim_config(a)
             for name, t in cfg.unreached_times().items():
@@ -168,10 +170,13 @@ class ExperimentConfig:
 
     @property
     def optimiser_name(self) -> str:
-        """ "de", "cmaes" or "map_elites"."""
+        """ "de", "cmaes", "map_elites" or a plug-in's "package.module:Class"."""
         if self.optimiser is None:
             return "de"
-        return "cmaes" if type(self.optimiser).__name__ == "CMAESConfig" else "map_elites"
+        kind = type(self.optimiser).__name__
+        if kind == "PluginConfig":
+            return self.optimiser.spec
+        return "cmaes" if kind == "CMAESConfig" else "map_elites"
 
     @property
     def opt(self):

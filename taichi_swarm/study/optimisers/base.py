@@ -129,8 +129,13 @@ def config_from_table(table: dict[str, Any], where: str = "optimiser"):
         raise FieldError(f"{where}.name", f"missing; expected one of {', '.join(OPTIMISERS)} "
                          "(for DE a [de] table alone will do)")  # fmt: skip
     name = table.pop("name")
+    if isinstance(name, str) and ":" in name:  # a user's "package.module:Class" (plugin.py)
+        from .plugin import PluginConfig
+
+        return PluginConfig.from_table(name, table)
     if name not in OPTIMISERS:
-        raise ValueError(f"{where}.name: expected one of {', '.join(OPTIMISERS)}, got {name!r}")
+        raise ValueError(f"{where}.name: expected one of {', '.join(OPTIMISERS)} or a plug-in "
+                         f"'package.module:Class', got {name!r}")  # fmt: skip
     cls = config_class(name)
     check_keys(table, set(cls.__dataclass_fields__), where)
     try:
@@ -154,7 +159,8 @@ def config_class(name: str):
 
 
 def make(name: str, config: Any, n_runs: int, n_genes: int) -> Optimiser:
-    """The optimiser `name` of the registry over n_runs runs of n_genes genes."""
+    """The optimiser `name` of the registry (or a plug-in "package.module:Class", imported and
+    its settings checked here) over n_runs runs of n_genes genes."""
     if name == "de":
         from .de import DEOptimiser
 
@@ -167,10 +173,14 @@ def make(name: str, config: Any, n_runs: int, n_genes: int) -> Optimiser:
         from .map_elites import MAPElites
 
         return MAPElites(config, n_runs, n_genes)
+    if ":" in name:
+        from .plugin import PluginOptimiser
+
+        return PluginOptimiser(config, n_runs, n_genes)
     raise ValueError(f"optimiser.name: expected one of {', '.join(OPTIMISERS)}, got {name!r}")
 
 
-OPTIMISERS = ("de", "cmaes", "map_elites")
+OPTIMISERS = ("de", "cmaes", "map_elites")  # built in; a "package.module:Class" is a plug-in
 
 
 def config_json(name: str, config: Any) -> str:
