@@ -10,6 +10,9 @@ The model, its numbers and this interface are specified in SPEC.md (section 10 f
 
 from .backend import backend_info, init
 from .config import SimConfig
+from .envs import install_registration
+
+install_registration()  # "taichi_swarm/FieldClimb-v0" for gymnasium.make(_vec), once it loads
 
 # The simulator imports Taichi (a second of start-up and a banner): load it on first use, so
 # that `taichi-swarm --help`, config checks and the analysis start fast.

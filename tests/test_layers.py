@@ -19,8 +19,9 @@ ALLOWED = {
     "study": {"config", "backend", "sim"},
     "analysis": {"config", "backend", "sim", "study"},
     "bench": {"config", "backend", "sim", "study"},
+    "envs": {"config", "backend", "sim"},
     "cli": {"config", "backend", "sim", "study", "analysis", "bench"},
-    "__init__": {"config", "backend", "sim"},
+    "__init__": {"config", "backend", "sim", "envs"},
 }
 
 

@@ -308,6 +308,14 @@ class Simulator:
             return np.zeros((S, N), np.int32)
         return self._ctrl.to_numpy()
 
+    def failed(self) -> np.ndarray:
+        """(S, N) bool: the robots that have failed by the next period to run ([sim.failures]:
+        a failed robot stops and still collides); all False without failures."""
+        S, N = self.n_swarms, self.cfg.n_robots
+        if self.cfg.failures is None:
+            return np.zeros((S, N), bool)
+        return self._fail_period.to_numpy() <= self._clock
+
     def _require(self, state: bool = False, controllers: bool = False) -> None:
         if state and not self._has_state:
             raise RuntimeError("Simulator: no state yet; call reset(seeds) or set_state first")
