@@ -71,7 +71,19 @@ def _init(args: argparse.Namespace, exp=None) -> dict:
     return backend.init(arch, cpu_threads=args.cpu_threads, fast_math=_fast_math(args, exp))
 
 
-BENCH_SUITES = ("main", "growth", "memory", "agreement", "fastmath", "controllers", "versus", "all")
+BENCH_SUITES = ("main", "growth", "memory", "agreement", "fastmath", "controllers", "versus",
+                "peers", "all")  # fmt: skip
+
+
+def _swarm_size(text: str) -> tuple[int, int]:
+    """SxN ("100x14") -> (100, 14), for --peers-sizes."""
+    try:
+        S, N = (int(x) for x in text.lower().split("x"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected SxN such as 100x14, got {text!r}") from None
+    if S < 1 or N < 1:
+        raise argparse.ArgumentTypeError(f"expected S, N >= 1, got {text!r}")
+    return S, N
 
 
 def cmd_bench(args: argparse.Namespace) -> int:
@@ -181,6 +193,21 @@ def cmd_bench(args: argparse.Namespace) -> int:
         payload["versus"] = {"baseline": str(args.baseline),
                              "rows": [dataclasses.asdict(r) | {"ratio": r.ratio}
                                       for r in rows]}  # fmt: skip
+    if "peers" in suites:
+        import importlib.util
+
+        missing = [m for m in ("torch", "vmas", "gymnasium") if importlib.util.find_spec(m) is None]
+        if missing:
+            print(f"peers: skipped ({', '.join(missing)} not installed: pip install -e "
+                  "'.[peers]', about 1 GB with torch)")  # fmt: skip
+        else:
+            from .bench.peers import format_peers, run_peers
+
+            rows = run_peers(args.peers_sizes or None, steps=args.peers_steps)
+            print(format_peers(rows), flush=True)
+            payload["peers"] = [dataclasses.asdict(r) | {"env_ratio": r.env_ratio,
+                                                         "eval_ratio": r.eval_ratio}
+                                for r in rows]  # fmt: skip
     if "agreement" in suites:
         if arch == "cpu":
             print("agreement: skipped (it compares --arch with cpu; give a GPU --arch)")
@@ -518,7 +545,7 @@ def build_parser() -> argparse.ArgumentParser:
         "main: the paper's evaluation table (default); growth: cost over S and N; memory: peak "
         "memory; agreement: --arch against cpu; fastmath: the cost of fast-math off; "
         "controllers: each controller's compile time and cost; versus: against --baseline's "
-        "checkout; all: every one"))  # fmt: skip
+        "checkout; peers: against VMAS (the peers extra); all: every one"))  # fmt: skip
     p.add_argument("--swarms", type=int, nargs="+", help="batch sizes S (default: the table)")
     p.add_argument("--robots", type=int, nargs="+", help="swarm sizes N")
     p.add_argument(
@@ -564,6 +591,12 @@ def build_parser() -> argparse.ArgumentParser:
                    "of an earlier commit)")  # fmt: skip
     g.add_argument("--versus-rounds", type=int, default=2, metavar="K",
                    help="timings each way (default 2)")  # fmt: skip
+    g = p.add_argument_group("peers", "the study's workload here and in VMAS (--suite peers; "
+                             "the peers extra)")  # fmt: skip
+    g.add_argument("--peers-sizes", nargs="+", type=_swarm_size, metavar="SxN",
+                   help="swarms x robots per row (default 100x14 1500x14 100x200)")  # fmt: skip
+    g.add_argument("--peers-steps", type=int, default=20, metavar="K",
+                   help="VMAS steps per timing for N <= 32 (default 20; 2 beyond)")  # fmt: skip
     p.add_argument("--out", default=None, help="write every suite's rows as JSON here")
     _add_config(p, "bench")
     p.set_defaults(func=cmd_bench)

@@ -18,9 +18,9 @@ ALLOWED = {
     "sim": {"config", "backend"},
     "study": {"config", "backend", "sim"},
     "analysis": {"config", "backend", "sim", "study"},
-    "bench": {"config", "backend", "sim", "study"},
     "envs": {"config", "backend", "sim"},
-    "cli": {"config", "backend", "sim", "study", "analysis", "bench"},
+    "bench": {"config", "backend", "sim", "study", "envs"},
+    "cli": {"config", "backend", "sim", "study", "analysis", "bench", "envs"},
     "__init__": {"config", "backend", "sim", "envs"},
 }
 

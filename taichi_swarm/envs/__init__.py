@@ -32,20 +32,29 @@ def register() -> None:
 
 
 class _RegisterOnImport(importlib.abc.MetaPathFinder):
-    """Finds nothing itself: when `gymnasium` is first imported, wraps its loader so that
-    `register` runs once the package has executed."""
+    """Finds nothing itself: when `gymnasium` is imported, wraps its loader so that `register`
+    runs once the package has executed, then leaves `sys.meta_path`. A mere
+    `importlib.util.find_spec("gymnasium")` (which executes nothing) leaves it in place."""
+
+    def __init__(self) -> None:
+        self._searching = False
 
     def find_spec(self, name, path=None, target=None):
-        if name != "gymnasium":
+        if name != "gymnasium" or self._searching:
             return None
-        sys.meta_path.remove(self)  # once; and so that the search below skips this finder
-        spec = importlib.util.find_spec(name)
+        self._searching = True  # the search below asks every finder again, this one included
+        try:
+            spec = importlib.util.find_spec(name)
+        finally:
+            self._searching = False
         if spec is None or spec.loader is None or not hasattr(spec.loader, "exec_module"):
             return spec
         exec_module = spec.loader.exec_module
 
         def exec_and_register(module):
             exec_module(module)
+            if self in sys.meta_path:
+                sys.meta_path.remove(self)
             register()
 
         spec.loader.exec_module = exec_and_register

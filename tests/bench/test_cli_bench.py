@@ -42,7 +42,8 @@ def test_bench_runs_every_suite_and_writes_json(tmp_path):
         "--duration", "1", "--ref-duration", "0.2", "--growth-swarms", "1", "--growth-robots",
         "5", "--growth-at-swarms", "1", "--growth-work", "1e3", "--memory-swarms", "4",
         "--memory-duration", "1", "--fastmath-rounds", "1", "--fastmath-swarms", "2",
-        "--controller-swarms", "2", "--controllers", "original", "--out", str(out),
+        "--controller-swarms", "2", "--controllers", "original", "--peers-sizes", "2x5",
+        "--peers-steps", "2", "--out", str(out),
     )  # fmt: skip
     assert proc.returncode == 0, proc.stderr
     first = proc.stdout[proc.stdout.index("backend: ") :].splitlines()[0]
@@ -64,6 +65,11 @@ def test_bench_runs_every_suite_and_writes_json(tmp_path):
     # --controllers: only the rows named (each row is a cache-less compile in its own process)
     assert [r["controller"] for r in data["controllers"]] == ["original"]
     assert "| original | 18 | " in proc.stdout
+    if "peers" in data:  # the peers extra is installed: one row of 2 swarms of 5
+        assert [(r["n_swarms"], r["n_robots"]) for r in data["peers"]] == [(2, 5)]
+        assert "| 2 | 5 | " in proc.stdout
+    else:
+        assert "peers: skipped (" in proc.stdout
 
 
 def test_bench_bad_suite_is_a_usage_error():

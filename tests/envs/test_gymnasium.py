@@ -179,8 +179,12 @@ def test_importing_the_package_registers_the_id_without_importing_gymnasium():
     code = ("import sys, taichi_swarm; assert 'gymnasium' not in sys.modules; "
             "assert 'taichi' not in sys.modules; import gymnasium; "
             f"assert {ENV_ID!r} in gymnasium.registry; print('ok')")  # fmt: skip
+    probed = (
+        "import importlib.util, taichi_swarm; importlib.util.find_spec('gymnasium'); "
+        f"import gymnasium; assert {ENV_ID!r} in gymnasium.registry; print('ok')"
+    )
     first = ("import gymnasium, taichi_swarm; "
              f"assert {ENV_ID!r} in gymnasium.registry; print('ok')")  # fmt: skip
-    for c in (code, first):
+    for c in (code, probed, first):
         proc = subprocess.run([sys.executable, "-c", c], capture_output=True, text=True)
         assert proc.stdout.strip() == "ok", proc.stderr[-2000:]
