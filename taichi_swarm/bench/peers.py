@@ -6,12 +6,11 @@ sensing and reservoir controller (`peers_vmas` writes it for VMAS in torch). Per
 
 - env steps/s through each vector environment: here `FieldClimbVectorEnv` (the controller in
   NumPy on the observations, commands back through `step`), there `vmas.make_env` (the
-  controller in torch). One step is one control period of 0.1 s here (2 substeps of 0.05 s) and
-  one 0.05 s step there, so the table gives VMAS's rate per 0.1 s of simulated time (two of its
-  steps, each with sensing) beside ours;
+  controller in torch). A step is one control period of 0.1 s on both sides: 2 physics substeps
+  of 0.05 s (VMAS's `substeps = 2`), then sensing;
 - 600 s evaluations/s: here the batched evaluator (`Simulator.run`, the controller inside the
-  kernel), there VMAS stepping the same episodes (12 000 steps of 0.05 s), extrapolated from the
-  steps timed. Rows with N > 32 time a tenth of an evaluation here as well and scale it.
+  kernel), there VMAS stepping the same episodes (6000 steps), extrapolated from the steps
+  timed. Rows with N > 32 time a tenth of an evaluation here as well and scale it.
 
 Each figure is the fastest of `rounds` timings after one warm-up.
 """
@@ -26,23 +25,21 @@ import numpy as np
 from ..config import SimConfig
 
 ROWS = ((100, 14), (1500, 14), (100, 200))
-EVALUATION = 600.0  # s
 
 
 @dataclass
 class PeerRow:
     n_swarms: int
     n_robots: int
-    steps_timed: int  # VMAS steps per timing (half as many 0.1 s env steps here)
-    ours_env_steps_per_s: float  # swarm-steps (a control period, 0.1 s) per second
-    vmas_env_steps_per_s: float  # swarm-steps (0.05 s) per second
+    steps_timed: int  # env steps (control periods of 0.1 s) per timing, on both sides
+    ours_env_steps_per_s: float  # swarm-steps per second
+    vmas_env_steps_per_s: float  # swarm-steps per second
     ours_evals_per_s: float  # 600 s evaluations per second, batched evaluator
     vmas_evals_per_s: float  # the same episodes stepped in VMAS (extrapolated)
 
     @property
     def env_ratio(self) -> float:
-        """Simulated time per wall second, here over VMAS (0.1 s per our step, 0.05 per its)."""
-        return (self.ours_env_steps_per_s * 2) / self.vmas_env_steps_per_s
+        return self.ours_env_steps_per_s / self.vmas_env_steps_per_s
 
     @property
     def eval_ratio(self) -> float:
@@ -132,23 +129,23 @@ def time_ours_eval(cfg: SimConfig, S: int, rounds: int) -> float:
 
 
 def run_peers(rows=None, steps: int = 20, rounds: int = 2, big_steps: int = 2) -> list[PeerRow]:
-    """One PeerRow per (S, N): `steps` VMAS steps per timing (`big_steps` for N > 32, whose pair
-    tensors grow as S N^2), the same simulated time here (half as many of our 0.1 s steps)."""
+    """One PeerRow per (S, N): `steps` env steps per timing on each side (`big_steps` for
+    N > 32, where VMAS's pair tensors grow as S N^2)."""
     out = []
     for S, N in rows or ROWS:
         cfg = model(N)
         k = steps if N <= 32 else big_steps
         vmas_rate = time_vmas_env(cfg, S, k, rounds)
-        ours_rate = time_ours_env(cfg, S, max(1, k // 2), rounds)
+        ours_rate = time_ours_env(cfg, S, k, rounds)
         ours_eval = time_ours_eval(cfg, S, rounds)
-        vmas_eval = vmas_rate / (EVALUATION / 0.05)  # env steps/s over steps per evaluation
+        vmas_eval = vmas_rate / cfg.n_periods  # swarm-steps/s over the steps of an evaluation
         out.append(PeerRow(S, N, k, ours_rate, vmas_rate, ours_eval, vmas_eval))
     return out
 
 
 def format_peers(rows: list[PeerRow]) -> str:
-    lines = ["| S | N | env swarm-steps/s: ours (0.1 s) | VMAS (0.05 s) | simulated time per "
-             "second, ours / VMAS | 600 s evals/s: ours (batched) | VMAS | ours / VMAS |",
+    lines = ["| S | N | env swarm-steps/s (0.1 s each): ours | VMAS | ours / VMAS | "
+             "600 s evals/s: ours (batched) | VMAS | ours / VMAS |",
              "|---|---|---|---|---|---|---|---|"]  # fmt: skip
     for r in rows:
         lines.append(f"| {r.n_swarms} | {r.n_robots} | {r.ours_env_steps_per_s:,.0f} | "

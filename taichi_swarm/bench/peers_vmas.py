@@ -2,13 +2,14 @@
 `peers` extra): the one place outside `sim/` where the study's sensing is written again, so that
 a peer simulator can be timed on the same work (docs/results/performance "Peers").
 
-N discs of radius 0.055 m with VMAS's differential drive (Euler), dt = 0.05 s, collisions on, no
-walls; each step every robot senses as the study's robots do (the nearest robot within 2 m in
-each of its four quadrants: distance and relative heading; the field under it) and the study's
-reservoir controller maps its 9 inputs to (v, omega). The field is the model's grid (the
-circle landscape), looked up per robot. What differs from the model: VMAS's force-based
-contacts and its own integration (not the study's projection passes and midpoint step), so the
-two are the same amount of work, not the same trajectories.
+N discs of radius 0.055 m with VMAS's differential drive (Euler), steps of 0.1 s with 2 physics
+substeps of 0.05 s (VMAS's `substeps`), collisions on, no walls. Each step every robot senses as
+the study's robots do (the nearest robot within 2 m in each of its four quadrants: distance and
+relative heading; the field under it), and the study's reservoir controller maps its 9 inputs
+to (v, omega). The field is the model's grid (the circle landscape), looked up per robot. What
+differs from the model: VMAS's force-based contacts and its own integration (not the study's
+projection passes and midpoint step), so the two are the same amount of work, not the same
+trajectories.
 """
 
 from __future__ import annotations
@@ -37,7 +38,9 @@ class StudyScenario(BaseScenario):
         self.box = float(kwargs.pop("spawn_box", 2.0))
         self.grid = torch.tensor(grid, device=device)
         self.cell = self.arena / grid.shape[0]
-        world = World(batch_dim, device, dt=0.05, substeps=1, drag=0.0)
+        # a step is a control period of 0.1 s with 2 physics substeps of 0.05 s: the robots
+        # sense and act once per period, as the study's do
+        world = World(batch_dim, device, dt=0.1, substeps=2, drag=0.0)
         for i in range(n):
             drive = DiffDrive(world, "euler")
             world.add_agent(Agent(name=f"robot_{i}", shape=Sphere(RADIUS), collide=True,
