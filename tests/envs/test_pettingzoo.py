@@ -74,3 +74,28 @@ def test_another_task_rewards_every_agent_with_the_swarms_term():
     env.reset(seed=1)
     _, rewards, *_ = env.step({a: np.zeros(2, np.float32) for a in env.agents})
     assert len(set(rewards.values())) == 1
+
+
+def test_count_failed_keeps_its_meaning_for_the_swarms_reward():
+    """With count_failed = false the swarm's reward (the vector env's) is the mean of the working
+    robots' own rewards; with the default (true) the mean over all N, failed ones included."""
+    import gymnasium
+
+    from taichi_swarm.envs import ENV_ID
+
+    for count in (False, True):
+        settings = {**SETTINGS, "failures": {**FAILING["failures"], "count_failed": count}}
+        env = envs.parallel_env(**settings)
+        vec = gymnasium.make_vec(ENV_ID, num_envs=1, **settings)
+        env.reset(seed=5)
+        vec.reset(seed=5)
+        go = np.array([0.08, 0.2], np.float32)
+        cfg = ts.SimConfig(**settings)
+        grid = landscapes.field_grid(cfg)
+        for k in range(12):
+            every = landscapes.sample(cfg, grid, env.state()[:, :2]).mean() / cfg.field_max
+            _, rewards, *_ = env.step({a: go for a in env.agents})
+            _, swarm, *_ = vec.step(np.broadcast_to(go, (1, 6, 2)).copy())
+            assert len(rewards) == (6 if k < 5 else 3)  # the failed ones left after period 4
+            working = np.mean(list(rewards.values()))
+            np.testing.assert_allclose(swarm[0], every if count else working, rtol=1e-5)
