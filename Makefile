@@ -131,7 +131,7 @@ crossval scalability behaviour: $(STAMP)
 
 # make calibrate: fit the drive mechanisms to the study's logged Isaac Gym fitness of its own
 # genomes (runs/calibration.toml; ~20 min on 2 cores); a rerun replays the logged evaluations.
-STUDY_H5 ?= ../shared/reference/study_evolution.h5
+STUDY_H5 ?= taichi_swarm/data/study_evolution.h5
 calibrate: $(STAMP)
 	$(BIN)/taichi-swarm calibrate $(STUDY_H5) --config runs/calibration.toml --out runs/calibration
 

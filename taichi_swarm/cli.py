@@ -448,6 +448,10 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
                  holdout_runs=tuple(args.holdout_runs) if args.holdout_runs is not None else None,
                  generations=tuple(args.generations) if args.generations else None)  # fmt: skip
     cc = CalibrationConfig.from_toml(args.config, **flags)
+    if args.study is None:  # the study's own logs, shipped with the package
+        from .data import STUDY_EVOLUTION
+
+        args.study = str(STUDY_EVOLUTION)
     load_logged(args.study)  # check the data before Taichi starts, and the log of --out
     from .study.calibrate import Evaluations, log_key
 
@@ -679,7 +683,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("runs_dir", help="experiment directory, e.g. runs/paper")
     p.add_argument("--config", help="TOML file with a [robustness] table")
     p.add_argument("--reference", help="also re-test the study's best controllers, e.g. "
-                   "shared/reference/original_best_controllers.json")  # fmt: skip
+                   "taichi_swarm/data/original_best_controllers.json")  # fmt: skip
     p.add_argument("--repetitions", type=int, help="held-out spawns per condition (default 30)")
     p.add_argument("--noise-levels", type=float, nargs="+", help="multiples of the real "
                    "Thymios' sensor noise (default 0 1 2 4)")  # fmt: skip
@@ -712,8 +716,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("calibrate", help="fit the model's drive mechanisms to logged fitness "
                        "of known genomes (e.g. the study's Isaac Gym runs)")  # fmt: skip
-    p.add_argument("study", metavar="STUDY_H5", help="logged genomes and fitness, e.g. "
-                   "shared/reference/study_evolution.h5")  # fmt: skip
+    p.add_argument("study", metavar="STUDY_H5", nargs="?", help="logged genomes and fitness "
+                   "(default: the study's, taichi_swarm/data/study_evolution.h5)")  # fmt: skip
     p.add_argument("--out", required=True, help="output directory (parameters, residuals, "
                    "figure, evaluation log; a rerun replays the log)")  # fmt: skip
     p.add_argument("--config", help="TOML file with a [calibrate] table (parameters to fit and "

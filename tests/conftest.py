@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 
 import taichi_swarm as ts
+from taichi_swarm.data import STUDY_CONTROLLERS
 
 ARCH = os.environ.get("TAICHI_SWARM_TEST_ARCH", "cpu")
 FIXTURES = Path(__file__).parent / "fixtures"
@@ -44,8 +45,8 @@ def arch() -> str:
 
 @pytest.fixture(scope="session")
 def best_controllers() -> dict:
-    """The study's three best controllers (see tests/fixtures/README.md for the citation)."""
-    data = json.loads((FIXTURES / "original_best_controllers.json").read_text())
+    """The study's three best controllers (taichi_swarm/data/README.md: provenance)."""
+    data = json.loads(STUDY_CONTROLLERS.read_text())
     return {
         float(k): (np.array(v["genome"]), np.array(v["W_hidden"]), v["fitness_during_evolution"])
         for k, v in data["controllers"].items()

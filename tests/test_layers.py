@@ -13,14 +13,15 @@ import pytest
 PACKAGE = Path(__file__).resolve().parents[1] / "taichi_swarm"
 # What each layer may import from the package, besides itself.
 ALLOWED = {
+    "data": set(),  # the study's data files
     "config": set(),
     "backend": {"config"},
-    "sim": {"config", "backend"},
-    "study": {"config", "backend", "sim"},
-    "analysis": {"config", "backend", "sim", "study"},
-    "envs": {"config", "backend", "sim"},
-    "bench": {"config", "backend", "sim", "study", "envs"},
-    "cli": {"config", "backend", "sim", "study", "analysis", "bench", "envs"},
+    "sim": {"config", "backend", "data"},
+    "envs": {"config", "backend", "sim", "data"},
+    "study": {"config", "backend", "sim", "data"},
+    "analysis": {"config", "backend", "sim", "study", "data"},
+    "bench": {"config", "backend", "sim", "study", "envs", "data"},
+    "cli": {"config", "backend", "sim", "study", "analysis", "bench", "envs", "data"},
     "__init__": {"config", "backend", "sim", "envs"},
 }
 

@@ -2,7 +2,7 @@
 the tables and the figures read these and nothing else.
 
 Three statistics that are easy to confuse: the paper's text (`PAPER_FINAL_BEST`), the mean
-best-so-far that its code logged (`LOGGED_BEST_SO_FAR`, from `shared/reference/
+best-so-far that its code logged (`LOGGED_BEST_SO_FAR`, from `taichi_swarm/data/
 study_evolution.h5`), and the best trial of its final generation (`LOGGED_FINAL_GENERATION_BEST`).
 """
 
@@ -25,7 +25,7 @@ PAPER_FINAL_BEST = {10.0: (0.46, 0.038), 30.0: (0.39, 0.055), 45.0: (0.33, 0.040
 
 def study_curves() -> dict[float, dict[str, np.ndarray]]:
     """The study's logged curves per arena (m), over generations 0-99 (study_curves.json,
-    derived from shared/reference/study_evolution.h5): best_so_far_mean, best_so_far_sd (over
+    derived from taichi_swarm/data/study_evolution.h5): best_so_far_mean, best_so_far_sd (over
     its 30 runs) and generation_best_mean (the best trial of each generation, mean over runs)."""
     data = json.loads((Path(__file__).with_name("study_curves.json")).read_text())
     return {float(a): {k: np.asarray(v) for k, v in c.items()} for a, c in data["arenas"].items()}

@@ -1,6 +1,6 @@
 """Calibration (issue "Fidelity"; docs/model.md, "Mechanisms"): fit the model's drive mechanisms
 to logged fitness of known genomes, such as the study's own Isaac Gym runs
-(`shared/reference/study_evolution.h5`), or real-robot fitness of known genomes.
+(`taichi_swarm/data/study_evolution.h5`), or real-robot fitness of known genomes.
 
 The data: per arena, genomes (runs, generations, P, 18) with their reservoirs (runs, 9, 9) and
 the fitness the other simulator (or the robots) logged for them (runs, generations, P). Each

@@ -9,7 +9,7 @@ Switch: "none", or a landscape that replaces the evolved one at `switch_time`. F
 reads the true positions of every robot in the field as it is at that moment.
 
 Controllers: the best controller of each arena of an experiment directory, and optionally the
-study's own (shared/reference/original_best_controllers.json), each in its own arena with the
+study's own (taichi_swarm/data/original_best_controllers.json), each in its own arena with the
 experiment's model of that arena. Held-out spawn seeds (6, 0, arena in mm, 0, repetition): the
 same for every condition and controller of an arena (a paired design), disjoint from every
 other purpose. `robustness.h5`: fitness (controller, noise, failure, switch, repetition).

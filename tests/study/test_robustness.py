@@ -13,10 +13,10 @@ import os
 import h5py
 import numpy as np
 import pytest
-from conftest import FIXTURES
 from helpers import cli
 
 from taichi_swarm.config import RobotFailures, SensorNoise
+from taichi_swarm.data import STUDY_CONTROLLERS
 from taichi_swarm.sim.evaluate import evaluate
 from taichi_swarm.sim.seeds import spawn_seed
 from taichi_swarm.study import robustness as rb
@@ -41,7 +41,7 @@ def exp_dir(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def result(exp_dir):
-    ref = FIXTURES / "original_best_controllers.json"  # the study's three best controllers
+    ref = STUDY_CONTROLLERS  # the study's three best controllers
     path = rb.run_robustness(exp_dir, RC, reference=ref, echo=lambda *a: None)
     return rb.read(path), ref
 
