@@ -8,9 +8,13 @@ The model, its numbers and this interface are specified in SPEC.md (section 10 f
     fitness = ts.evaluate(cfg, genomes, w_hidden, seeds)
 """
 
-from .backend import backend_info, init
-from .config import SimConfig
-from .envs import install_registration
+from . import _startup
+
+_startup.install()  # a signal while the command line still imports: one line (_startup.py)
+
+from .backend import backend_info, init  # noqa: E402
+from .config import SimConfig  # noqa: E402
+from .envs import install_registration  # noqa: E402
 
 install_registration()  # "taichi_swarm/FieldClimb-v0" for gymnasium.make(_vec), once it loads
 

@@ -14,7 +14,7 @@ import time
 import warnings
 from pathlib import Path
 
-from . import backend
+from . import _startup, backend
 from .bench.controllers import CONTROLLERS as CONTROLLER_ROWS
 from .config import SPAWN_BOX_RULES, STUDY_DURATION, FieldError
 from .study import interrupts
@@ -826,6 +826,7 @@ def main(argv: list[str] | None = None) -> int:
     """The command line: one command, with SIGINT and SIGTERM handled alike throughout
     (`study.interrupts`): an interrupt exits with 128 + the signal's number and one line, never a
     traceback, and leaves no file half-written."""
+    _startup.uninstall()  # the imports are done: study.interrupts takes over from here
     with interrupts.handling(program=argv is None) as box:  # argv None: the program itself
         try:
             box["exit_status"] = _run(argv)

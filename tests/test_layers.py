@@ -14,6 +14,7 @@ PACKAGE = Path(__file__).resolve().parents[1] / "taichi_swarm"
 # What each layer may import from the package, besides itself.
 ALLOWED = {
     "data": set(),  # the study's data files
+    "_startup": set(),  # the command line's signals while it imports
     "config": set(),
     "backend": {"config"},
     "sim": {"config", "backend", "data"},
@@ -21,8 +22,8 @@ ALLOWED = {
     "study": {"config", "backend", "sim", "data"},
     "analysis": {"config", "backend", "sim", "study", "data"},
     "bench": {"config", "backend", "sim", "study", "envs", "data"},
-    "cli": {"config", "backend", "sim", "study", "analysis", "bench", "envs", "data"},
-    "__init__": {"config", "backend", "sim", "envs"},
+    "cli": {"config", "backend", "sim", "study", "analysis", "bench", "envs", "data", "_startup"},
+    "__init__": {"config", "backend", "sim", "envs", "_startup"},
 }
 
 
