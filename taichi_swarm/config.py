@@ -190,6 +190,21 @@ def check_nested_keys(data: Any, known: set[str], where: str) -> None:
                          f"unknown key; accepted: {', '.join(sorted(known))}")  # fmt: skip
 
 
+def setting(default: Any, doc: str, unit: str = "", source: str = "", accepted: Any = None,
+            factory: Any = None):  # fmt: skip
+    """A dataclass field with the metadata the config reference reads (docs/config.md,
+    `study.config_reference`): what it is, its unit, where its default comes from ("study": the
+    study's code; "paper": its text; "follow-ups": the authors' later studies; "calibrated":
+    `make calibrate`; "ours": the project's reading or choice) and, for a choice, the accepted
+    values. `factory` instead of `default` for a mutable default."""
+    meta = {"doc": doc, "unit": unit, "source": source}
+    if accepted is not None:
+        meta["accepted"] = accepted
+    if factory is not None:
+        return dataclasses.field(default_factory=factory, metadata=meta)
+    return dataclasses.field(default=default, metadata=meta)
+
+
 @dataclass(frozen=True)
 class SensorNoise:
     """The real Thymios' sensor noise (SPEC-followups section B, docs/model.md "Reality gap"),
@@ -197,12 +212,19 @@ class SensorNoise:
     round(v / R * 255) R / 255 over R = sensor_range, 2 pi, field_max, then per-quadrant dropout
     (reads sensor_range and 0 rad). None for a sigma takes the profile's."""
 
-    profile: str = "simulation"  # the sigmas of NOISE_PROFILES
-    distance_sigma: float | None = None  # m
-    heading_sigma: float | None = None  # rad
-    field_sigma: float | None = None  # field units (0 .. field_max)
-    quantise: bool = True  # 8-bit readings
-    dropout: float = DROPOUT  # probability that a quadrant's reading is lost, per period
+    profile: str = setting("simulation", "the sigmas: the follow-ups' simulation's or the ones "
+                           "they measured on the real robots", "", "follow-ups",
+                           tuple(NOISE_PROFILES))  # fmt: skip
+    distance_sigma: float | None = setting(None, "σ of the distance readings; None: the "
+                                           "profile's", "m", "follow-ups")  # fmt: skip
+    heading_sigma: float | None = setting(None, "σ of the relative headings; None: the "
+                                          "profile's", "rad", "follow-ups")  # fmt: skip
+    field_sigma: float | None = setting(None, "σ of the field reading; None: the profile's",
+                                        "field units", "follow-ups")  # fmt: skip
+    quantise: bool = setting(True, "readings rounded to 8 bits over their ranges", "",
+                             "follow-ups")  # fmt: skip
+    dropout: float = setting(DROPOUT, "probability that a quadrant's reading is lost, per "
+                             "period", "", "follow-ups (measured)")  # fmt: skip
 
     def __post_init__(self) -> None:
         check_choice("noise.profile", self.profile, tuple(NOISE_PROFILES))
@@ -234,11 +256,15 @@ class RobotFailures:
     the noise stream (`noise.failure_periods`): the round(fraction N) robots of a swarm drawn
     fail at `time`, and/or each robot fails at an exponential time of rate `hazard`."""
 
-    mode: str = "stop"  # one of FAILURE_MODES
-    fraction: float = 0.0  # of the robots, failing at `time`
-    time: float = 0.0  # s since the spawn
-    hazard: float = 0.0  # 1/s per robot
-    count_failed: bool = True  # False: the fitness averages over the working robots only
+    mode: str = setting("stop", "what a failed robot does: stop (still an obstacle), go dark "
+                        "(unseen) or go blind (its quadrants read empty)", "", "ours",
+                        FAILURE_MODES)  # fmt: skip
+    fraction: float = setting(0.0, "the share of the robots that fail at `time`", "", "ours")
+    time: float = setting(0.0, "when `fraction` fails, from the spawn", "s", "ours")
+    hazard: float = setting(0.0, "each robot fails at an exponential time of this rate", "1/s",
+                            "ours")  # fmt: skip
+    count_failed: bool = setting(True, "failed robots count in the fitness; false: the working "
+                                 "robots only", "", "ours")  # fmt: skip
 
     def __post_init__(self) -> None:
         check_choice("failures.mode", self.mode, FAILURE_MODES)
@@ -448,96 +474,262 @@ class SimConfig:
     Defaults are the study's code (SPEC section 11 lists where that differs from its paper).
     """
 
-    # World (SPEC section 1)
-    arena_size: float = 10.0  # L: the arena is [0, L)^2
-    walls: bool = False  # clamp centres into [r, L - r]^2 after each substep's collision passes
-    landscape: str = "circle"  # one of LANDSCAPES
-    map_file: str | None = None  # .npy (row = y cell) or grayscale .png (row 0 = top), for "map"
-    cell_size: float = 0.04  # field grid cell side
-    field_max: float = 255.0  # G_max
-    bimodal_centres: tuple[tuple[float, float], ...] = ((0.3, 0.5), (0.7, 0.5))  # fractions of L
-    bimodal_peaks: tuple[float, ...] = (255.0, 153.0)
-    # Robot (SPEC section 2)
-    n_robots: int = 14
-    robot_radius: float = 0.055
-    max_speed: float = 0.1  # v = max_speed * a0
-    max_turn_rate: float = 0.6283  # omega = max_turn_rate * (2 a1 - 1)
-    speed_offset: float = 0.025  # the study's constant forward offset on both wheels
-    wheel_base: float = 0.085
-    max_wheel_speed: float = 0.147  # |v_l|, |v_r| clipped to this (7 rad/s on a 0.021 m wheel)
-    # Time (SPEC section 2)
-    dt: float = 0.05  # physics substep
-    control_period: float = 0.1  # controller period, an integer multiple of dt
-    duration: float = STUDY_DURATION  # one evaluation; T = round(duration / control_period)
-    collision_iterations: int = 4  # Jacobi passes per substep
-    # Sensing and recording (SPEC section 3)
-    sensor_range: float = 2.0
-    collision_margin: float = 0.01  # a pair counts as colliding when closer than 2r + margin
-    order_neighbours: str = "all"  # Phi over every robot closer than order_radius (the study's
-    # code), or "perceived": over the <= 4 sensed neighbours (the paper's text)
-    order_radius: float = 2.0
-    # Drive mechanisms, off by default (SPEC section 11, docs/model.md "Mechanisms"): the
-    # study's PhysX robots moved less effectively than commanded. runs/paper.toml sets them.
-    wheel_efficiency: float = 1.0  # fraction of each (clipped) wheel speed realised on the ground
-    body_wheel_base: float | None = None  # m, the wheel base that turns the body; None: wheel_base
-    heading_noise: float = 0.0  # rad/sqrt(s): heading random walk, sigma sqrt(dt) z per substep
-    contact_friction: float = 0.0  # mu: a robot touching another (centres < 2r + collision_margin
-    # at the substep's start) realises only (1 - mu) of its forward motion in that substep
-    # The real Thymios (SPEC-followups section B, docs/model.md "Reality gap"): wheel speeds
-    # drive_scale (v + speed_offset -+ turn_gain omega wheel_base / 2), before the clip; the
-    # CrazyThymio scripts use 0.2 and 2.75 (hetero, adaptive) or 0.25 and 2 (baseline).
-    drive_scale: float = 1.0
-    turn_gain: float = 1.0
-    noise: SensorNoise | None = None  # [sim.noise]: sensor noise of the real robots; None: exact
-    failures: RobotFailures | None = None  # [sim.failures]: robot failures; None: none fail
-    # Controller (SPEC section 4)
-    controller: str = "original"  # one of CONTROLLERS, or a plug-in "package.module:Class"
-    # [sim.controller_options]: the controller's own settings (`mlp_options`,
-    # `hebbian_options`, a plug-in's `layout`); none for the reservoirs
-    controller_options: tuple = ()
-    # The fitness (`sim.tasks`, docs/controllers.md "Adding a task"): one term's name, or
-    # [sim.task] {name = weight}; stored as sorted (name, weight) pairs, () the field alone
-    task: tuple = ()
-    # Heterogeneous swarms (SPEC-followups section A): robots 0 .. groups[0] - 1 form group 0,
-    # and so on; each group has its own W_out (the genome concatenates them) and reservoir.
-    # None: one controller for every robot. Sizes may be 0 (a re-test's group mix) but must
-    # add up to n_robots.
-    groups: tuple[int, ...] | None = None
-    # How a robot picks its controller: "index", its group's; "adaptive" (two groups; the sizes
-    # are then unused): every robot holds both and, every adaptive_interval, reads its field
-    # value G and uses controller 0 with the probability P_k of the first band k with T_k <= G
-    # (a reading below every T_k: band 0).
-    group_policy: str = "index"  # one of GROUP_POLICIES
-    adaptive_table: str = "sim"  # P_k: "sim" (1, .75, .75, .5, .5) or "robots" (0, .25, .5, .75,
-    # .75), the simulation's and the real robots' code (ADAPTIVE_TABLES)
-    adaptive_probabilities: tuple[float, ...] | None = None  # explicit P_k in [0, 1]; None: table
-    adaptive_thresholds: tuple[float, ...] = ADAPTIVE_THRESHOLDS  # T_k, field units, descending
-    adaptive_interval: float | None = None  # s between re-draws (real robots: 0.25); None: every
-    # control period (the simulation code); at least control_period
-    reservoir_scale: float | None = None  # reservoir ~ U(-s, s); None: 1 (original), 2 (paper)
-    # Implementation (does not change results, only speed; see docs/model.md)
-    neighbour_search: str = "auto"  # one of NEIGHBOUR_SEARCHES; "auto": grid if N > 50
-    # Spawn (SPEC section 6)
-    spawn_distance: float = 0.4  # box centre at this fraction of L from the arena centre
-    spawn_box: float = 3.0  # box side for 14 robots; scaled by sqrt(N / 14)
-    spawn_spacing: float = 0.4  # minimum distance between spawned robots
-    spawn_max_draws: int = 10_000  # draws per robot before spawning is an error
-    # Spawn rules of the follow-ups (SPEC-followups section A, docs/model.md "Landscapes of the
-    # follow-ups"): the rule's scale s = spawn_distance / 0.4 (1 at the default)
-    spawn_rule: str = "auto"  # one of SPAWN_RULES; "auto": AUTO_SPAWN_RULE[landscape]
-    spawn_box_rule: str = "scaled"  # one of SPAWN_BOX_RULES
-    # Changing fields (docs/model.md "Changing fields"), off by default. Times count from the
-    # reset (the spawn).
-    switch_landscape: str | None = None  # one of LANDSCAPES: replaces `landscape` at switch_time
-    switch_map_file: str | None = None  # .npy / .png, for switch_landscape = "map"
-    switch_time: float = 300.0  # s; the switch takes the first period starting at or after it
-    field_motion: str = "none"  # one of FIELD_MOTIONS: the map translated along a path
-    field_speed: float = 0.01  # m/s along the path
-    field_heading: float = 0.0  # rad: the direction the map moves in at t = 0
-    field_orbit: float = 5.0  # m: radius of the "circle" path (turning counter-clockwise)
-    # Behaviour measures (SPEC-followups section D, `sim.measures`; computed only when a run
-    # asks for them, so the model does not depend on it): one of MEASURE_DEFINITIONS
-    measure_definitions: str = "corrected"
+    # World (docs/model.md "World and fields")
+    arena_size: float = setting(10.0, "L: the arena is the square [0, L)²", "m", "study")
+    walls: bool = setting(
+        False,
+        "clamp the robots' centres into [r, L − r]² after each substep's collision passes",
+        "",
+        "study",
+    )
+    landscape: str = setting("circle", "the field G", "", "study; the follow-ups' maps", LANDSCAPES)
+    map_file: str | None = setting(
+        None,
+        'the map of landscape = "map": a .npy array (row = '
+        "y cell) or a grayscale .png (row 0 = the top)",
+        "path",
+        "ours",
+    )
+    cell_size: float = setting(0.04, "side of a cell of the field grid", "m", "study")
+    field_max: float = setting(
+        255.0, "G_max, the field's peak and the fitness's unit", "field units", "study"
+    )
+    bimodal_centres: tuple[tuple[float, float], ...] = setting(
+        ((0.3, 0.5), (0.7, 0.5)), 'the two peaks of landscape = "bimodal"', "fractions of L", "ours"
+    )
+    bimodal_peaks: tuple[float, ...] = setting(
+        (255.0, 153.0), "their heights", "field units", "ours"
+    )
+    # Robot (docs/model.md "Robot")
+    n_robots: int = setting(14, "N, robots per swarm", "", "study", f"1 … {MAX_ROBOTS}")
+    robot_radius: float = setting(0.055, "r, the disc's radius", "m", "study (Thymio II)")
+    max_speed: float = setting(0.1, "commanded forward speed v = max_speed · a₀", "m/s", "study")
+    max_turn_rate: float = setting(
+        0.6283, "commanded turn rate ω = max_turn_rate · (2a₁ − 1)", "rad/s", "study"
+    )
+    speed_offset: float = setting(
+        0.025, "the study's constant forward offset on both wheels", "m/s", "study"
+    )
+    wheel_base: float = setting(
+        0.085, "distance between the wheels, for the wheel speeds", "m", "study"
+    )
+    max_wheel_speed: float = setting(
+        0.147,
+        "each wheel's speed is clipped to ± this (7 rad/s on a 0.021 m wheel)",
+        "m/s",
+        "study",
+    )
+    # Time (docs/model.md "Robot")
+    dt: float = setting(0.05, "physics substep", "s", "study")
+    control_period: float = setting(
+        0.1, "controller period, an integer multiple of dt", "s", "study"
+    )
+    duration: float = setting(
+        STUDY_DURATION, "one evaluation; T = round(duration / control_period) periods", "s", "study"
+    )
+    collision_iterations: int = setting(4, "Jacobi collision passes per substep", "", "study")
+    # Sensing and recording (docs/model.md "Sensing")
+    sensor_range: float = setting(
+        2.0, "a robot senses the others within this distance", "m", "study"
+    )
+    collision_margin: float = setting(
+        0.01,
+        "a pair counts as colliding when its centres are closer than 2r + margin",
+        "m",
+        "study",
+    )
+    order_neighbours: str = setting(
+        "all",
+        "the order Φ over every robot closer than "
+        "order_radius (the study's code), or over the ≤ 4 sensed "
+        'neighbours ("perceived": the paper\'s text)',
+        "",
+        "study; paper",
+        ORDER_NEIGHBOURS,
+    )
+    order_radius: float = setting(2.0, "the radius of Φ's neighbourhood", "m", "study")
+    # Drive mechanisms, off by default (docs/model.md "Mechanisms"): the study's PhysX robots
+    # moved less effectively than commanded. runs/paper.toml sets them.
+    wheel_efficiency: float = setting(
+        1.0,
+        "η: the fraction of each (clipped) wheel speed realised on the ground",
+        "",
+        "calibrated: 0.6 in the presets",
+    )
+    body_wheel_base: float | None = setting(
+        None,
+        "the wheel base that turns the body; None: wheel_base",
+        "m",
+        "calibrated: 0.095 (the Thymio model's) in the presets",
+    )
+    heading_noise: float = setting(
+        0.0, "heading random walk: σ √dt z per substep", "rad/√s", "ours (a calibration candidate)"
+    )
+    contact_friction: float = setting(
+        0.0,
+        "μ: a robot touching another (centres closer than "
+        "2r + collision_margin at the substep's start) realises "
+        "only 1 − μ of its forward motion",
+        "",
+        "calibrated: 0.8 in the presets",
+    )
+    # The real Thymios (docs/model.md "Reality gap"): wheel speeds drive_scale (v + speed_offset
+    # -+ turn_gain omega wheel_base / 2), before the clip
+    drive_scale: float = setting(
+        1.0,
+        "the real robots' wheel-speed scale (the CrazyThymio scripts: 0.2 or 0.25)",
+        "",
+        "follow-ups",
+    )
+    turn_gain: float = setting(1.0, "the real robots' turn gain (2.75 or 2)", "", "follow-ups")
+    noise: SensorNoise | None = setting(
+        None,
+        "[sim.noise]: the real robots' sensor noise; None: exact readings",
+        "table",
+        "follow-ups",
+    )
+    failures: RobotFailures | None = setting(
+        None,
+        "[sim.failures]: robots that stop, go dark or go blind; None: none fails",
+        "table",
+        "ours",
+    )
+    # Controller (docs/controllers.md)
+    controller: str = setting(
+        "original",
+        'the controller: a built-in or a plug-in "package.module:Class"',
+        "",
+        "study (original); paper; follow-ups (hebbian); ours (mlp)",
+        CONTROLLERS,
+    )
+    controller_options: tuple = setting(
+        (),
+        "[sim.controller_options]: the controller's own "
+        "settings (mlp: hidden, activation, bias; hebbian: eta, "
+        "init_sigma, speed, turn; a plug-in's); none for the "
+        "reservoirs",
+        "table",
+        "ours",
+    )
+    # The fitness (docs/controllers.md "Adding a task"): stored as sorted (name, weight) pairs
+    task: tuple = setting(
+        (),
+        "the fitness: one term's name, or [sim.task] {name = weight} "
+        '(built in: TASK_TERMS; a plug-in "package.module:function"); () '
+        "the study's field alone",
+        "table",
+        "study (field); ours",
+    )
+    # Heterogeneous swarms (docs/model.md "Heterogeneous swarms")
+    groups: tuple[int, ...] | None = setting(
+        None,
+        "robots 0 … groups[0] − 1 form group 0, "
+        "and so on, each with its own genome part and "
+        "reservoir; sizes may be 0 and add up to n_robots; "
+        "None: one controller",
+        "robots",
+        "follow-ups",
+    )
+    group_policy: str = setting(
+        "index",
+        "how a robot picks its controller: its group's, or "
+        '"adaptive" (two groups: by its field band)',
+        "",
+        "follow-ups",
+        GROUP_POLICIES,
+    )
+    adaptive_table: str = setting(
+        "sim",
+        "the adaptive policy's P_k: the simulation's (1, .75, "
+        ".75, .5, .5) or the real robots' (0, .25, .5, .75, .75)",
+        "",
+        "follow-ups",
+        tuple(ADAPTIVE_TABLES),
+    )
+    adaptive_probabilities: tuple[float, ...] | None = setting(
+        None, "explicit P_k in [0, 1]; None: adaptive_table's", "", "ours"
+    )
+    adaptive_thresholds: tuple[float, ...] = setting(
+        ADAPTIVE_THRESHOLDS,
+        "T_k, descending: controller 0 with probability P_k of the first band with T_k ≤ G",
+        "field units",
+        "follow-ups",
+    )
+    adaptive_interval: float | None = setting(
+        None,
+        "time between re-draws (the real robots: 0.25); None: every control period",
+        "s",
+        "follow-ups",
+    )
+    reservoir_scale: float | None = setting(
+        None, "reservoir weights ~ U(−s, s); None: 1 (original), 2 (paper)", "", "study; paper"
+    )
+    # Implementation (does not change results, only speed)
+    neighbour_search: str = setting(
+        "auto",
+        'how robots find their neighbours; "auto": the grid above 50 robots',
+        "",
+        "ours",
+        NEIGHBOUR_SEARCHES,
+    )
+    # Spawn (docs/model.md "Spawns")
+    spawn_distance: float = setting(
+        0.4,
+        "the spawn box's centre lies this fraction of L from the arena's centre",
+        "fraction of L",
+        "study",
+    )
+    spawn_box: float = setting(
+        3.0, "the spawn box's side for 14 robots (scaled by √(N / 14))", "m", "study"
+    )
+    spawn_spacing: float = setting(0.4, "minimum distance between spawned robots", "m", "study")
+    spawn_max_draws: int = setting(
+        10_000, "draws per robot before spawning is an error", "", "ours"
+    )
+    spawn_rule: str = setting(
+        "auto",
+        'where the box centre may lie; "auto": the landscape\'s rule',
+        "",
+        "study (ring); follow-ups",
+        SPAWN_RULES,
+    )
+    spawn_box_rule: str = setting(
+        "scaled",
+        "the box's side: spawn_box √(N / 14), or L / 10 (the follow-ups')",
+        "",
+        "study; follow-ups",
+        SPAWN_BOX_RULES,
+    )
+    # Changing fields (docs/model.md "Changing fields"), off by default; times from the spawn
+    switch_landscape: str | None = setting(
+        None,
+        "a landscape that replaces `landscape` at switch_time; None: no switch",
+        "",
+        "follow-ups",
+        LANDSCAPES,
+    )
+    switch_map_file: str | None = setting(
+        None, 'its map, for switch_landscape = "map"', "path", "ours"
+    )
+    switch_time: float = setting(
+        300.0, "the switch takes the first period starting at or after it", "s", "follow-ups"
+    )
+    field_motion: str = setting(
+        "none", "the map translated along a path", "", "ours", FIELD_MOTIONS
+    )
+    field_speed: float = setting(0.01, "speed along the path", "m/s", "ours")
+    field_heading: float = setting(0.0, "the direction the map moves in at t = 0", "rad", "ours")
+    field_orbit: float = setting(
+        5.0, 'radius of the "circle" path (counter-clockwise)', "m", "ours"
+    )
+    # Behaviour measures (docs/model.md "Behaviour measures"): computed only when a run asks
+    measure_definitions: str = setting(
+        "corrected",
+        "the measures' definitions: corrected, or the follow-ups' code as written",
+        "",
+        "follow-ups",
+        MEASURE_DEFINITIONS,
+    )
 
     def __post_init__(self) -> None:
         # TOML gives lists; keep the frozen value hashable and comparable.

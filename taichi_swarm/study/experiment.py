@@ -30,7 +30,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -49,6 +49,7 @@ from ..config import (
     is_int,
     is_number,
     load_toml,
+    setting,
     shown_names,
 )  # fmt: skip
 from .optimisers.base import config_from_table
@@ -70,19 +71,28 @@ CLUSTER_TABLE = "cluster"  # where work units run (study.cluster.ClusterSpec); n
 class ExperimentConfig:
     """A whole evolution experiment: arenas x runs of DE on the model of `sim`."""
 
-    name: str = "default"
-    seed: int = 2022
-    arenas: tuple[float, ...] = (10.0, 30.0, 45.0)
-    runs: int = 4
-    repetitions: int = 2
-    retest_repetitions: int = 10
-    arch: str = "cpu"
-    sim: dict[str, Any] = field(default_factory=dict)  # SimConfig overrides, validated
-    de: DEConfig = field(default_factory=DEConfig)
-    # another optimiser's settings (a CMAESConfig or MAPElitesConfig); None: DE, with `de`
-    optimiser: Any = None
-    aggregate: str = "min"  # of the repetitions (P, R): "min" (the study), "median", "mean"
-    fast_math: bool = False  # Taichi's fast-math (backend.init); run files record it
+    name: str = setting("default", "the experiment's name: outputs go to runs/<name>/", "",
+                        "ours")  # fmt: skip
+    seed: int = setting(2022, "the experiment seed every spawn, reservoir and optimiser "
+                        "stream derives from", "", "ours")  # fmt: skip
+    arenas: tuple[float, ...] = setting((10.0, 30.0, 45.0), "arena sizes L, one evolution each",
+                                        "m", "study")  # fmt: skip
+    runs: int = setting(4, "evolution runs per arena (the study: 30)", "", "ours")
+    repetitions: int = setting(2, "spawns per candidate, reduced by `aggregate`", "", "study")
+    retest_repetitions: int = setting(10, "held-out spawns per genome in the summary", "",
+                                      "ours")  # fmt: skip
+    arch: str = setting("cpu", "the Taichi backend", "", "ours", ARCHES)
+    sim: dict[str, Any] = setting(None, "[sim]: SimConfig fields, the model (arena_size comes "
+                                  "from `arenas`)", "table", "", factory=dict)  # fmt: skip
+    de: DEConfig = setting(None, "[de]: DE's settings (when there is no [optimiser])", "table",
+                           "study", factory=DEConfig)  # fmt: skip
+    optimiser: Any = setting(None, "[optimiser]: name = \"de\" | \"cmaes\" | \"map_elites\" "
+                             "| a plug-in \"package.module:Class\", and its settings; None: DE "
+                             "with [de]", "table", "follow-ups; ours")  # fmt: skip
+    aggregate: str = setting("min", "how a candidate's repetitions reduce to its fitness", "",
+                             "study (min); follow-ups (median)", AGGREGATES)  # fmt: skip
+    fast_math: bool = setting(False, "Taichi's fast-math: results then depend on the CPU; run "
+                              "files record it", "", "ours")  # fmt: skip
 
     def __post_init__(self) -> None:
         if not isinstance(self.name, str) or not self.name or "/" in self.name:

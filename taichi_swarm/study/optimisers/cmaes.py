@@ -33,7 +33,7 @@ from typing import Any
 
 import numpy as np
 
-from ...config import check_keys, fail, is_int, is_number
+from ...config import check_keys, fail, is_int, is_number, setting
 from .base import Optimiser
 
 RESTARTS = ("none", "ipop", "bipop")
@@ -45,15 +45,17 @@ class CMAESConfig:
     sigma0, bounds [lower, upper], x0 ~ U(init_low, init_high), restarts "none" | "ipop" |
     "bipop" with population growth `incpopsize`."""
 
-    population: int = 30
-    generations: int = 100
-    sigma0: float = 1.0
-    lower: float = -5.0
-    upper: float = 5.0
-    init_low: float = -1.0
-    init_high: float = 1.0
-    restarts: str = "none"
-    incpopsize: int = 2
+    population: int = setting(30, "popsize: candidates per generation", "", "follow-ups")
+    generations: int = setting(100, "generations of `population` asks each", "", "follow-ups")
+    sigma0: float = setting(1.0, "the initial step size", "", "follow-ups")
+    lower: float = setting(-5.0, "gene bounds [lower, upper] (pycma's BoundTransform)", "",
+                           "follow-ups")  # fmt: skip
+    upper: float = setting(5.0, "see lower", "", "follow-ups")
+    init_low: float = setting(-1.0, "x0 ~ U(init_low, init_high) per gene", "", "follow-ups")
+    init_high: float = setting(1.0, "see init_low", "", "follow-ups")
+    restarts: str = setting("none", "a fixed number of generations, or IPOP / BIPOP restarts",
+                            "", "ours", RESTARTS)  # fmt: skip
+    incpopsize: int = setting(2, "the population's growth per IPOP restart", "", "pycma")
 
     def __post_init__(self) -> None:
         if not is_int(self.population) or self.population < 2:

@@ -50,7 +50,7 @@ from typing import Any, ClassVar, NoReturn
 
 import numpy as np
 
-from ...config import check_keys, fail, is_int, is_number
+from ...config import check_keys, fail, is_int, is_number, setting
 from .base import Optimiser
 
 VARIANTS = ("original", "rand1bin", "paper")
@@ -74,16 +74,18 @@ class DEConfig:
     >= 3 for "paper".
     """
 
-    population: int = 25
-    generations: int = 100
-    F: float = 0.5
-    CR: float = 0.9
-    lower: float = -10.0
-    upper: float = 10.0
-    init_low: float = -2.0
-    init_high: float = 2.0
-    variant: str = "original"
-    n_genes: int = 18
+    population: int = setting(25, "P, candidates per generation", "", "study")
+    generations: int = setting(100, "generations, generation 0 included", "", "study")
+    F: float = setting(0.5, "the differential weight", "", "study")
+    CR: float = setting(0.9, "the crossover probability", "", "study")
+    lower: float = setting(-10.0, "genes are clipped to [lower, upper]", "", "study")
+    upper: float = setting(10.0, "see lower", "", "study")
+    init_low: float = setting(-2.0, "generation 0 ~ U(init_low, init_high) per gene", "", "study")
+    init_high: float = setting(2.0, "see init_low", "", "study")
+    variant: str = setting("original", "the study's code, all-at-once rand/1/bin, or the "
+                           "paper's text (see above)", "", "study; paper", VARIANTS)  # fmt: skip
+    n_genes: int = setting(18, "genes per candidate: set from the controller's layout", "",
+                           "study (the reservoir's W_out)")  # fmt: skip
 
     def __post_init__(self) -> None:
         if self.variant not in VARIANTS:

@@ -26,7 +26,7 @@ from typing import Any
 
 import numpy as np
 
-from ...config import check_keys, fail, is_int, is_number
+from ...config import check_keys, fail, is_int, is_number, setting
 from ...sim.measures import FINAL, SWARM
 from .base import Optimiser
 
@@ -44,17 +44,24 @@ class MAPElitesConfig:
     """MAP-Elites settings (SPEC-followups C): `population` candidates per generation over all
     `emitters`, `generations` iterations, the grid `cells` over `descriptors` within `ranges`."""
 
-    population: int = 30
-    generations: int = 100
-    emitters: int = 5
-    sigma0: float = 1.0
-    lower: float = -5.0
-    upper: float = 5.0
-    ranker: str = "2imp"
-    descriptors: tuple[str, ...] = DESCRIPTORS
-    cells: tuple[int, ...] = (10, 10, 10)
-    ranges: tuple[tuple[float, float], ...] = ((0.0, 1.0), (0.0, 1.0), (0.0, 1.0))
-    qd_score_offset: float = 0.0
+    population: int = setting(30, "candidates per iteration, over all emitters", "",
+                              "follow-ups")  # fmt: skip
+    generations: int = setting(100, "iterations", "", "follow-ups")
+    emitters: int = setting(5, "pyribs evolution-strategy emitters", "", "follow-ups")
+    sigma0: float = setting(1.0, "the emitters' initial step size", "", "follow-ups")
+    lower: float = setting(-5.0, "gene bounds [lower, upper]", "", "follow-ups")
+    upper: float = setting(5.0, "see lower", "", "follow-ups")
+    ranker: str = setting("2imp", "pyribs' ranker of the emitters", "", "follow-ups", RANKERS)
+    descriptors: tuple[str, ...] = setting(
+        DESCRIPTORS, "the behaviour descriptors: swarm measures", "", "follow-ups", SCALAR_MEASURES
+    )
+    cells: tuple[int, ...] = setting((10, 10, 10), "the grid archive's cells per descriptor",
+                                     "", "follow-ups")  # fmt: skip
+    ranges: tuple[tuple[float, float], ...] = setting(
+        ((0.0, 1.0), (0.0, 1.0), (0.0, 1.0)), "each descriptor's range", "", "follow-ups"
+    )
+    qd_score_offset: float = setting(0.0, "subtracted from every elite's fitness in the QD "
+                                     "score", "", "follow-ups")  # fmt: skip
 
     def __post_init__(self) -> None:
         for name in ("descriptors", "cells", "ranges"):

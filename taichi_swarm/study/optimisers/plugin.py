@@ -34,7 +34,7 @@ from typing import Any
 
 import numpy as np
 
-from ...config import FieldError, fail, is_int, plugin_class
+from ...config import FieldError, fail, is_int, plugin_class, setting
 from .base import Optimiser
 
 FRAMEWORK_KEYS = ("population", "generations")  # the project's keys of a plug-in's table
@@ -46,10 +46,12 @@ class PluginConfig:
     generation, `generations`, and `settings` (the table's other keys, (key, value) pairs
     sorted by key, JSON values) passed to the class as keywords."""
 
-    spec: str
-    population: int = 30
-    generations: int = 100
-    settings: tuple = ()
+    spec: str = setting(None, "`name`: the class, \"package.module:Class\", on the Python "
+                        "path", "", "yours")  # fmt: skip
+    population: int = setting(30, "candidates asked per generation and run", "", "ours")
+    generations: int = setting(100, "generations", "", "ours")
+    settings: tuple = setting((), "the table's other keys, passed to the class's __init__ as "
+                              "keywords", "", "yours")  # fmt: skip
 
     def __post_init__(self) -> None:
         if (
