@@ -7,7 +7,7 @@ EXPERIMENT ?= quick
 RUNS_DIR ?= runs/$(EXPERIMENT)
 ARCH ?= cpu
 
-.PHONY: venv test golden lint format bench bench-gpu evolve summary crossval scalability behaviour report clean \
+.PHONY: venv test docs golden lint format bench bench-gpu evolve summary crossval scalability behaviour report clean \
 	calibrate reproduce homo hetero map-elites hebbian hebbian-retests crazythymio transfer ratios \
 	robustness
 
@@ -22,6 +22,12 @@ venv: $(STAMP)
 # make test: the suite in one worker per core (at most 4), a test file per worker
 test: $(STAMP)
 	$(BIN)/python -m pytest -q -n auto --maxprocesses 4 --dist loadfile
+
+# make docs: the site (MkDocs, Material, the API from the docstrings) into site/, warnings as
+# errors; the config reference is regenerated from the dataclasses first
+docs: $(STAMP)
+	$(BIN)/python -m taichi_swarm.study.config_reference --out docs/config.md
+	NO_MKDOCS_2_WARNING=1 $(BIN)/mkdocs build --strict --quiet
 
 # make golden: recompute the golden hashes of tests/golden/ (commit a changed hash on its own)
 golden: $(STAMP)
