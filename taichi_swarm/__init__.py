@@ -1,6 +1,6 @@
 """taichi_swarm: evolve controllers for robot swarms with limited sensing.
 
-The model, its numbers and this interface are specified in SPEC.md (section 10 for the API):
+The model, its numbers and this interface are described in docs/model.md (docs/api.md for the API):
 
     import taichi_swarm as ts
     ts.init(arch="cpu")

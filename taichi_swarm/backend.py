@@ -1,4 +1,4 @@
-"""Taichi start-up: `init` once per process, and which backend really ran (SPEC.md section 10).
+"""Taichi start-up: `init` once per process, and which backend really ran (docs/api.md).
 
 An explicitly requested GPU backend never falls back to the CPU silently: if it cannot start,
 `init` raises. `backend_info()` is what every log records.

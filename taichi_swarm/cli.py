@@ -1,4 +1,4 @@
-"""`taichi-swarm` command line (SPEC.md section 10): one sub-command per experiment step.
+"""`taichi-swarm` command line (docs/api.md): one sub-command per experiment step.
 
 Bad input exits with status 2 and a one-line `error: ...` (no traceback).
 """
@@ -539,7 +539,8 @@ def cmd_animate(args: argparse.Namespace) -> int:
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
-        prog="taichi-swarm", description="Evolve and analyse robot-swarm controllers (SPEC.md)."
+        prog="taichi-swarm",
+        description="Evolve and analyse robot-swarm controllers (docs/model.md).",
     )
     sub = parser.add_subparsers(dest="command", required=True)
 
@@ -768,7 +769,7 @@ def _table_flags(parser: argparse.ArgumentParser, command: str):
 
 def apply_config(parser: argparse.ArgumentParser, argv: list[str] | None, args) -> None:
     """Fill the flags of `summary`, `report`, `animate` and `bench` that the command line did
-    not give from the [command] table of --config (SPEC section 10: --config everywhere). For
+    not give from the [command] table of --config (docs/api.md: --config everywhere). For
     `evolve`, whose experiment file may hold all those tables and the re-tests', check them
     now as their own commands would (it ignored them: a typo surfaced after the evolution)."""
     from .study.experiment import COMMAND_TABLES

@@ -1,4 +1,4 @@
-"""Simulation configuration: one frozen dataclass, every number of SPEC.md sections 1-4 a field.
+"""Simulation configuration: one frozen dataclass, every number of docs/model.md §1–4 a field.
 
 `SimConfig` is validated on construction: a bad value raises a one-line `ValueError` that names
 the field and what it accepts. `from_dict` rejects unknown keys, so a typo in a TOML file is an
@@ -22,9 +22,9 @@ from pathlib import Path
 from typing import Any, NoReturn
 
 LANDSCAPES = ("circle", "linear", "bimodal", "map",
-              # the follow-ups' maps by formula (SPEC-followups section A, docs/model.md)
+              # the follow-ups' maps by formula (docs/followups.md, docs/model.md)
               "circle_corner", "bimodal_equal", "linear_falling", "linear_sym")  # fmt: skip
-# Where a spawn box is centred (SPEC section 6 step 1; SPEC-followups section A): "ring" at
+# Where a spawn box is centred (docs/model.md §6 step 1; docs/followups.md): "ring" at
 # spawn_distance L from the centre, "corner" on an arc round the (0, 0) corner, "line_y" on the
 # line y = L/2 + 0.4 L, "line_x" on x = L/2 + 0.4 L; "auto": the landscape's rule below.
 SPAWN_RULES = ("auto", "ring", "corner", "line_x", "line_y")
@@ -34,8 +34,8 @@ AUTO_SPAWN_RULE = {"circle": "ring", "linear": "ring", "bimodal": "ring", "map":
 SPAWN_BOX_RULES = ("scaled", "arena_tenth")  # side spawn_box sqrt(N / 14), or L / 10
 FIELD_MOTIONS = ("none", "line", "circle")
 # Built-in controllers (docs/controllers.md): the study's reservoir networks "original" and
-# "paper", a multilayer perceptron "mlp" and the Hebbian network "hebbian" (SPEC-followups E);
-# any other value names a plug-in class, "package.module:Class" (`ControllerLayout.of`).
+# "paper", a multilayer perceptron "mlp" and the Hebbian network "hebbian" (docs/controllers.md
+# "hebbian"); any other value names a plug-in class, "package.module:Class" (`ControllerLayout.of`).
 CONTROLLERS = ("original", "paper", "mlp", "hebbian")
 RESERVOIRS = ("original", "paper")
 MLP_ACTIVATIONS = ("tanh", "softplus", "relu", "sigmoid")
@@ -44,21 +44,22 @@ MLP_MAX_LAYERS = 4  # hidden layers (compile time grows with the unrolled produc
 HEBBIAN_SYNAPSES = 9 * 9 + 9 * 9 + 2 * 9  # 9 -> 9 -> 9 -> 2, no biases
 NEIGHBOUR_SEARCHES = ("auto", "all_pairs", "grid")
 ORDER_NEIGHBOURS = ("all", "perceived")
-# Behaviour measures' cohesion and separation (SPEC-followups D.4, D.5): "corrected" is the
-# MAP-Elites code's (4b, 5b), "original" the GECCO 2022-2024 code's (4a, 5a).
+# Behaviour measures' cohesion and separation (docs/model.md "Behaviour measures"):
+# "corrected" is the MAP-Elites code's (4b, 5b), "original" the GECCO 2022-2024 code's (4a, 5a).
 MEASURE_DEFINITIONS = ("corrected", "original")
-# The swarm measures sampled every period (SPEC-followups D.2-D.6; `sim.measures` defines them).
+# The swarm measures sampled every period (docs/model.md "Behaviour measures"; `sim.measures`
+# defines them).
 SWARM_MEASURES = ("alignment", "cohesion", "separation", "n_groups", "movement")
 # A task's built-in terms (`sim.tasks`, docs/controllers.md "Adding a task"): the study's field
 # value, the per-robot "dispersion", and each swarm measure; a plug-in is "package.module:fn".
 TASK_TERMS = ("field", "dispersion") + SWARM_MEASURES
-# Sensor noise sigmas (distance m, heading rad, field 0-255) of SPEC-followups section B: the
+# Sensor noise sigmas (distance m, heading rad, field 0-255) of docs/model.md "Reality gap": the
 # follow-up's Sensors.py ("simulation", which swaps the first two) and its logs ("measured").
 NOISE_PROFILES = {
     "simulation": (0.004624489, 0.043254122, 12.75),
     "measured": (0.043254122, 0.004624489, 12.75),
 }
-DROPOUT = 26 / 1339  # the logged fraction of missing quadrant readings (SPEC-followups B)
+DROPOUT = 26 / 1339  # the logged fraction of missing quadrant readings (docs/model.md)
 FAILURE_MODES = ("stop", "dark", "blind")
 # "auto" uses the uniform grid for swarms of more robots than this: at and below it all pairs are
 # as fast or faster (measured crossover, docs/model.md); the results are the same either way.
@@ -72,16 +73,16 @@ MAX_ROBOTS = 10_000
 # in the default 0.05 s substeps: a smaller dt may not make an evaluation longer than that.
 MAX_DURATION = 86_400.0
 MAX_SUBSTEPS = 1_728_000
-N_INPUTS = 9  # s = [d0..d3 - 1, h0..h3 / pi, g / 127.5 - 1]   (SPEC section 3)
+N_INPUTS = 9  # s = [d0..d3 - 1, h0..h3 / pi, g / 127.5 - 1]   (docs/model.md §3)
 N_HIDDEN = 9
 N_OUTPUTS = 2
-STUDY_DURATION = 600.0  # s: one evaluation of the study (SPEC section 2)
+STUDY_DURATION = 600.0  # s: one evaluation of the study (docs/model.md §2)
 GENOME_SIZE = N_OUTPUTS * N_HIDDEN  # W_out row-major: genes 0-8 -> a0 (speed), 9-17 -> a1 (turn)
-# Heterogeneous swarms (SPEC-followups section A, docs/model.md "Heterogeneous swarms"): the
+# Heterogeneous swarms (docs/followups.md, docs/model.md "Heterogeneous swarms"): the
 # most controllers (groups) per swarm; the lanes kernel holds all of them in thread-local arrays.
 MAX_GROUPS = 4
 GROUP_POLICIES = ("index", "adaptive")
-# The adaptive controller's bands (SPEC-followups section A): field values T_k, and P_k, the
+# The adaptive controller's bands (docs/followups.md): field values T_k, and P_k, the
 # probability of controller 0 in band k, of the simulation code and of the real robots' code.
 ADAPTIVE_THRESHOLDS = (229.14699, 178.0845, 127.02098, 75.957306, 0.0)
 ADAPTIVE_TABLES = {"sim": (1.0, 0.75, 0.75, 0.5, 0.5), "robots": (0.0, 0.25, 0.5, 0.75, 0.75)}
@@ -207,7 +208,7 @@ def setting(default: Any, doc: str, unit: str = "", source: str = "", accepted: 
 
 @dataclass(frozen=True)
 class SensorNoise:
-    """The real Thymios' sensor noise (SPEC-followups section B, docs/model.md "Reality gap"),
+    """The real Thymios' sensor noise (docs/model.md "Reality gap"),
     applied to the 9 raw readings in this order: additive Gaussian (sigma), 8-bit quantisation
     round(v / R * 255) R / 255 over R = sensor_range, 2 pi, field_max, then per-quadrant dropout
     (reads sensor_range and 0 rad). None for a sigma takes the profile's."""
@@ -412,8 +413,8 @@ def mlp_options(options: tuple) -> dict[str, Any]:
 
 
 def hebbian_options(options: tuple) -> dict[str, Any]:
-    """The "hebbian" controller's settings (SPEC-followups E): eta, the learning rate (0.1),
-    init_sigma, the sd of the starting weights (0.1), and the command's scales speed (0.1 m/s
+    """The "hebbian" controller's settings (docs/controllers.md "hebbian"): eta, the learning rate
+    (0.1), init_sigma, the sd of the starting weights (0.1), and the command's scales speed (0.1 m/s
     per unit of o0, which may be negative) and turn (0.6283 rad/s per unit of o1)."""
     o = _options(options, {"eta": 0.1, "init_sigma": 0.1, "speed": 0.1, "turn": 0.6283},
                  "hebbian")  # fmt: skip
@@ -469,9 +470,10 @@ def describe_task(task: tuple) -> str:
 
 @dataclass(frozen=True)
 class SimConfig:
-    """The model of SPEC.md sections 1-4. Lengths in m, times in s, angles in rad.
+    """The model of docs/model.md §1–4. Lengths in m, times in s, angles in rad.
 
-    Defaults are the study's code (SPEC section 11 lists where that differs from its paper).
+    Defaults are the study's code (docs/model.md "Readings where the spec is silent" lists where
+    that differs from its paper).
     """
 
     # World (docs/model.md "World and fields")

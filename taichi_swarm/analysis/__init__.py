@@ -1,4 +1,4 @@
-"""Analysis of an experiment (SPEC.md sections 8-10): loaders, one figure function per figure of
+"""Analysis of an experiment (docs/model.md §8–9): loaders, one figure function per figure of
 the study, the comparison table, the report and the animation.
 
     from taichi_swarm import analysis as an

@@ -1,5 +1,5 @@
 """`taichi-swarm animate RUNS_DIR/behaviour.h5 --arena 10 --out swarm.gif`: an animation of a
-collective-behaviour recording (SPEC.md sections 3 and 8): the robots moving over the field as
+collective-behaviour recording (docs/model.md §3 and §8): the robots moving over the field as
 arrows along their headings, with short trails, and the time, order Φ and mean field f_t in the
 title. GIF through Pillow; MP4 through ffmpeg, which must be on PATH.
 """

@@ -1,4 +1,4 @@
-"""Figures of the collective-behaviour recordings (SPEC.md sections 3 and 8): order Φ(t) and
+"""Figures of the collective-behaviour recordings (docs/model.md §3 and §8): order Φ(t) and
 mean field f_t with snapshots of the swarm at the peaks of order, collisions against time, and
 the trajectories of every robot over the field.
 
@@ -81,7 +81,7 @@ def order_peaks(order: np.ndarray, window: int, n: int = 5) -> np.ndarray:
 
 def field_image(cfg, xlim, ylim, resolution: int = 240, period: int = 0, grids=None):
     """G (0-255) on a resolution x resolution raster of the view (row = y), 0 outside the
-    arena (SPEC 1); a changing field as the robots sense it in `period` (since the reset),
+    arena (docs/model.md §1); a changing field as the robots sense it in `period` (since the reset),
     from grids = (first, switched) when given (`landscapes.sample_at`)."""
     xs = np.linspace(*xlim, resolution)
     ys = np.linspace(*ylim, resolution)
@@ -97,7 +97,7 @@ def field_grids(cfg):
 
 
 def draw_field(ax, cfg, xlim, ylim, resolution: int = 240, period: int = 0, grids=None, **kw):
-    """The field G (0-255) as a grey image over the view, 0 outside the arena (SPEC 1); a
+    """The field G (0-255) as a grey image over the view, 0 outside the arena (docs/model.md §1); a
     changing field as sensed in `period` (`field_image`)."""
     return ax.imshow(
         field_image(cfg, xlim, ylim, resolution, period, grids),

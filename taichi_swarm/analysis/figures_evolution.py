@@ -1,4 +1,4 @@
-"""Figures of the environment and of evolution (SPEC.md sections 1, 6, 7 and 9).
+"""Figures of the environment and of evolution (docs/model.md §1, §6, §7 and §9).
 
 - `plot_landscape`: the scalar field of each arena with the ring of spawn-box centres and one
   example spawn box (the study's environment figure);
@@ -71,7 +71,7 @@ def plot_landscape(source, seed: int = 3) -> Figure:
             interpolation="bilinear",
         )
         c = (L / 2, L / 2)
-        locus = spawn_locus(cfg)  # the ring of SPEC 6, or a follow-up rule's arc or segment
+        locus = spawn_locus(cfg)  # the ring of docs/model.md §6, or a rule's arc or segment
         if cfg.spawn_centre_rule == "ring":
             ring = Circle(c, cfg.spawn_distance * L, fill=False, ls="--", lw=1.1, ec="white")
             ax.add_patch(ring)
@@ -113,7 +113,7 @@ def plot_efficacy(source, show_study: bool = True) -> Figure:
     """Efficacy: best-so-far fitness F (mean field value / G_max, 0-1) against generation,
     per arena the mean over runs (line) and mean ± sd (band). With `show_study`, the study's
     logged mean best-so-far over its 30 runs (dashed) and its mean ± sd (hatched band) over the
-    generations drawn (SPEC section 9; `study_numbers.study_curves`), and, once the runs reach
+    generations drawn (docs/model.md §9; `study_numbers.study_curves`), and, once the runs reach
     100 generations, the paper text's final mean ± sd as error bars; never for an experiment of
     another optimiser than the study's DE (CMA-ES, MAP-Elites: another problem).
 

@@ -1,4 +1,5 @@
-"""Figures comparing experiments of the follow-up studies (SPEC-followups sections A and B):
+"""Figures comparing experiments of the follow-up studies (docs/followups.md, docs/model.md
+"Reality gap"):
 best-so-far curves of several experiments side by side (e.g. heterogeneous against homogeneous
 swarms), with the Mann-Whitney U test between their final best-so-far fitness."""
 

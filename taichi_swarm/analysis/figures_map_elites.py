@@ -1,4 +1,4 @@
-"""Figures of a MAP-Elites experiment (SPEC-followups C): the archive over iterations and its
+"""Figures of a MAP-Elites experiment (docs/followups.md): the archive over iterations and its
 final map over the behaviour descriptors.
 
 - `plot_qd_progress`: QD score and coverage per iteration, mean ± sd over runs, per arena;

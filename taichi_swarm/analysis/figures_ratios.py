@@ -1,4 +1,5 @@
-"""Figure of the ratios re-test (SPEC-followups sections A and B, `study/ratios.py`): mean
+"""Figure of the ratios re-test (docs/followups.md, docs/model.md "Reality gap",
+`study/ratios.py`): mean
 fitness of each two-group controller over group mix x spawn distance, as heat maps, beside the
 follow-up's own stored table where the swarm matches it (N = 10 in the 10 m arena)."""
 

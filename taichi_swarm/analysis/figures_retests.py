@@ -1,4 +1,4 @@
-"""Figures of the re-tests on held-out spawns (SPEC.md section 8): flexibility
+"""Figures of the re-tests on held-out spawns (docs/model.md §8): flexibility
 (cross-validation of each arena's best controller in every arena) and scalability (each best
 controller in its own arena with N = 5, 14, 50 robots).
 

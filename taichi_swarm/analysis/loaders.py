@@ -1,5 +1,5 @@
-"""Read an experiment's HDF5 files into xarray for the figures and tables (SPEC.md sections 3,
-8 and 10; the schemas are in docs/runlog.md, `study/retests.py` and `study/behaviour.py`).
+"""Read an experiment's HDF5 files into xarray for the figures and tables (docs/model.md §3 and
+§8; the schemas are in docs/runlog.md, `study/retests.py` and `study/behaviour.py`).
 
 - `load_evolution(runs_dir)`: best-so-far fitness per generation of every run, dims
   (arena, run, generation), NaN where a run has fewer generations than the longest one;
@@ -285,5 +285,5 @@ def sim_config_of(ds: xr.Dataset) -> SimConfig:
 
 
 def field_of(cfg: SimConfig) -> np.ndarray:
-    """G on the 0.04 m grid, [y cell, x cell] (SPEC section 1)."""
+    """G on the 0.04 m grid, [y cell, x cell] (docs/model.md §1)."""
     return field_grid(cfg)

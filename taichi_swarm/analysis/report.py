@@ -1,5 +1,5 @@
 """`taichi-swarm report RUNS_DIR`: every figure of the analysis as PNG and PDF, and
-`report.md` with the comparison table (SPEC.md section 9) and the re-test tables (section 8),
+`report.md` with the comparison table (docs/model.md §9) and the re-test tables (§8),
 in `RUNS_DIR/report/`.
 
 A figure whose data is missing (no crossval.h5 yet, no behaviour.h5, ...) is skipped with a
@@ -290,7 +290,7 @@ def report_markdown(
         lines += [
             "## This experiment and the study",
             "",
-            "This experiment's numbers beside the study's. The study's (SPEC section 9) are "
+            "This experiment's numbers beside the study's. The study's (docs/model.md §9) are "
             f"for {study_numbers.budget()} evaluations; a smaller experiment is not expected "
             "to reach them.",
             "",
@@ -304,7 +304,7 @@ def report_markdown(
         ]
     else:  # another optimiser or swarm: the study's numbers answer another question
         lines += ["This is not the study's problem (its DE on homogeneous swarms of 14 robots), "
-                  "so the report does not compare it with the study's numbers (SPEC section 9).",
+                  "so the report does not compare it with the study's numbers (docs/model.md §9).",
                   ""]  # fmt: skip
     if "evolution" in data:
         lines += [

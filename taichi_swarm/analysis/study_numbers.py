@@ -1,4 +1,4 @@
-"""What the GECCO 2022 study reported and logged (SPEC.md section 9), in one place: the report,
+"""What the GECCO 2022 study reported and logged (docs/model.md §9), in one place: the report,
 the tables and the figures read these and nothing else.
 
 Three statistics that are easy to confuse: the paper's text (`PAPER_FINAL_BEST`), the mean
@@ -57,7 +57,7 @@ def budget() -> str:
     return f"{RUNS} runs, {GENERATIONS} generations, {DURATION:g} s"
 
 
-# The follow-up's stored ratio test (SPEC-followups section B, CrazyThymio results/sim): mean
+# The follow-up's stored ratio test (docs/model.md "Reality gap", CrazyThymio results/sim): mean
 # fitness of its heterogeneous controller (N = 10, 10 m, 20 Hz with sensor noise) over 60
 # repetitions per cell; rows: spawn distance fraction s, columns: share r of controller 0.
 FOLLOWUP_RATIOS = {

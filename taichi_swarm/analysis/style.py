@@ -1,4 +1,4 @@
-"""Shared look of every figure of the analysis (SPEC.md sections 8-9): one colour per arena
+"""Shared look of every figure of the analysis (docs/model.md §8–9): one colour per arena
 kept across all figures, a colour-blind-safe palette (Okabe & Ito 2008), one font family and
 size scale, and figures drawn on the non-interactive Agg canvas.
 

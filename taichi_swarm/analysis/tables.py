@@ -1,8 +1,8 @@
-"""The comparison table: this experiment's numbers beside the study's (SPEC.md section 9),
+"""The comparison table: this experiment's numbers beside the study's (docs/model.md §9),
 as Markdown, with a verdict per row.
 
 Rows: the final best fitness per arena (mean ± sd over runs) and the order of the arenas
-with Mann-Whitney U between them (SPEC section 8); flexibility (which controller is the most
+with Mann-Whitney U between them (docs/model.md §8); flexibility (which controller is the most
 even across arenas, does the 10 m one drop in larger arenas); scalability (which N has the
 highest mean and which the lowest spread); collective behaviour (is f_t rising at the peaks of
 order, are collisions highest at the start and in the smallest arena). A row whose data is
@@ -36,7 +36,7 @@ def _ms(x: np.ndarray) -> str:
 
 def evolution_rows(evo: xr.Dataset | None) -> list[tuple[str, str, str, str]]:
     if evo is None:
-        return [("final best fitness", "not available (no run logs)", "see SPEC 9", "—")]
+        return [("final best fitness", "not available (no run logs)", "see docs/model.md §9", "—")]
     finals = {a: f for a, f in final_best(evo).items() if len(f)}
     G, dur = evo.sizes["generation"], evo.attrs.get("duration", float("nan"))
     rows = []
@@ -201,7 +201,7 @@ def comparison_table(
         + behaviour_rows(behaviour)
     )
     lines = [
-        "| quantity | this experiment | study (GECCO 2022, SPEC 9) | agrees |",
+        "| quantity | this experiment | study (GECCO 2022, docs/model.md §9) | agrees |",
         "|---|---|---|:-:|",
     ]
     lines += [f"| {q} | {mine} | {ref} | {ok} |" for q, mine, ref, ok in rows]

@@ -46,7 +46,7 @@ class BenchRow:
     ref_evals_per_s: float | None = None
     ratio: float | None = None
     search: str | None = None  # neighbour search that ran, where the config has that field
-    model: str = "kinematic"  # the SimConfig: SPEC's kinematic model, or a preset's [sim]
+    model: str = "kinematic"  # the SimConfig: the study's kinematic model, or a preset's [sim]
 
 
 # Shared pieces ---------------------------------------------------------------------------------

@@ -1,4 +1,4 @@
-"""`evaluate`: fitness of P candidates over R spawns each (SPEC.md sections 5 and 10).
+"""`evaluate`: fitness of P candidates over R spawns each (docs/model.md §5 and docs/api.md).
 
 Candidate p's repetition r is swarm p * R + r of one batched `Simulator`; simulators are kept
 per (config, batch size) so repeated calls, such as one per DE generation, reuse their arrays
@@ -37,7 +37,7 @@ def evaluate(
     """Fitness of genomes (P, cfg.genome_size) with reservoir(s) w_hidden over seeds (P, R).
 
     w_hidden: cfg.reservoir_shape (shared) or (P,) + it (one per candidate). Returns (P,) the
-    minimum over the R repetitions (reduce="min", SPEC section 5) or (P, R) with reduce=None.
+    minimum over the R repetitions (reduce="min", docs/model.md §5) or (P, R) with reduce=None.
     measures: a sequence of names of `sim.measures.MEASURES`; then returns (fitness, {name:
     (P, R)}), each repetition's value (robot_field (P, R, N), group_field (P, R, G)).
     """

@@ -1,4 +1,4 @@
-"""Float32 exp, softplus, sigmoid (SPEC.md section 4) and sincos (section 2) as inline Taichi
+"""Float32 exp, softplus, sigmoid (docs/model.md §4) and sincos (§2) as inline Taichi
 functions: branch-free polynomials that the compiler inlines and vectorises, in place of libm
 calls (about 10-15 % of a rollout's time on the CPU for the controller alone, and the
 condition for `kernels_lanes`' loops over robots to become SIMD code).

@@ -1,4 +1,4 @@
-"""What both rollout kernels share (SPEC.md sections 2-4): the `Params` struct of model
+"""What both rollout kernels share (docs/model.md §2–4): the `Params` struct of model
 constants, the ndarray types, angle wrapping, the field lookup, the controller, the body velocity
 and the split of swarms over threads.
 
@@ -21,7 +21,7 @@ from . import noise
 PI = math.pi
 TWO_PI = 2.0 * math.pi
 TASKS = 4096  # outer-loop iterations of a rollout kernel on the CPU, see `task_swarms`
-COINCIDENT = 1e-9  # m: centres closer than this are pushed apart along +-x (SPEC section 2)
+COINCIDENT = 1e-9  # m: centres closer than this are pushed apart along +-x (docs/model.md §2)
 
 Params = ti.types.struct(
     n=ti.i32,  # robots per swarm
@@ -49,7 +49,7 @@ Params = ti.types.struct(
     contact_keep=ti.f32,  # 1 - contact_friction
     switch_period=ti.i32,  # the first period (since the reset) that senses the switched field
     measures_original=ti.i32,  # 1: the original cohesion and separation (`measures`)
-    drive_scale=ti.f32,  # the real robots' drive (SPEC-followups B): wheel speed scale s
+    drive_scale=ti.f32,  # the real robots' drive (docs/model.md "Reality gap"): wheel speed scale s
     turn_gain=ti.f32,  # and the gain k on the turn term of the wheel speeds
     noise_d=ti.f32,  # sensor noise sigmas: distance m, heading rad, field (0 if noise is off)
     noise_h=ti.f32,
@@ -406,8 +406,8 @@ def quantised(v, r, on):
 
 @ti.func
 def noisy_reading(h, d, hq, g, p: ti.template()):
-    """The real sensors' readings (SPEC-followups B) of one robot in one period: true distances
-    d (4,) m, relative headings hq (4,) rad and field g -> the same three, noisy. h is the
+    """The real sensors' readings (docs/model.md "Reality gap") of one robot in one period: true
+    distances d (4,) m, relative headings hq (4,) rad and field g -> the same three, noisy. h is the
     robot's step key (`noise.at_step` of its stream at the period): Gaussian noise, 8-bit
     quantisation over the ranges (sensor_range, 2 pi, field_max), then per-quadrant dropout
     (sensor_range and 0 rad). Selects and integer hashing only: the lanes still vectorise."""

@@ -1,5 +1,5 @@
 """The general rollout kernel, any swarm size, all pairs or the neighbour grid: one controller
-period is sense, record, act, move (SPEC.md sections 2-4).
+period is sense, record, act, move (docs/model.md §2–4).
 
 One thread per swarm: the outermost loop runs in parallel over tasks that each own a range of
 swarms, and a task steps each of its swarms through a whole chunk of periods, so a chunk is one
@@ -73,10 +73,10 @@ def sense(s, i, pos: ti.template(), head: ti.template(), grid: ti.template(), p:
           fail_period: ti.template(), period):  # fmt: skip
     """Robot i's inputs and record terms from the current state.
 
-    Returns a 12-vector: the 9 inputs s of SPEC section 3, then G(p_i), phi_i and the number of
+    Returns a 12-vector: the 9 inputs s of docs/model.md §3, then G(p_i), phi_i and the number of
     robots j > i closer than 2r + margin (so summing over i counts each pair once); the last two
     only with traces. Quadrants are tested in the robot's frame, (lx, ly) = R(-theta) d, which
-    is the bearing test of SPEC section 3 without an atan2 per pair: beta in [-pi/4, pi/4) is
+    is the bearing test of docs/model.md §3 without an atan2 per pair: beta in [-pi/4, pi/4) is
     -lx <= ly < lx, and so on round the circle, each edge going to the quadrant it opens
     (`neighbours.see`). use_grid: candidates from the grid `neighbours.build` made in
     cells = (cell_start, cell_items, ...) with cells of side
@@ -130,7 +130,7 @@ def sense(s, i, pos: ti.template(), head: ti.template(), grid: ti.template(), p:
         out[8] = gn / p.field_half - 1.0
     out[9] = g
     if ti.static(traces):
-        if p.order_all:  # every robot closer than order_radius (SPEC section 3)
+        if p.order_all:  # every robot closer than order_radius (docs/model.md §3)
             cx = c + acc[0]
             sy = sn + acc[1]
             seen = ti.cast(acc[2], ti.i32)
@@ -146,7 +146,7 @@ def substep(s, pos: ti.template(), head: ti.template(), cmd: ti.template(),
             use_grid: ti.template(), cells: ti.template(), heading_noise: ti.template(),
             keys: ti.template(), step, contact: ti.template(), failures: ti.template(),
             fail_period: ti.template(), period):  # fmt: skip
-    """Midpoint integration, Jacobi collision passes, then walls (SPEC section 2).
+    """Midpoint integration, Jacobi collision passes, then walls (docs/model.md §2).
 
     use_grid: each pass is `neighbours.collision_pass`, over neighbour lists kept in
     cells = (cell_start, cell_items, robot_cell, near, ref); it gives the same sums bit for bit.
@@ -261,7 +261,8 @@ def measure_pair(s, i, j, pos: ti.template(), unit: ti.template(), scratch: ti.t
 def measure_swarm(s, pos: ti.template(), head: ti.template(), origin: ti.template(),
                   unit: ti.template(), scratch: ti.template(), p: ti.template(),
                   use_grid: ti.template(), cells: ti.template()):  # fmt: skip
-    """This period's swarm measures (`measures`; SPEC-followups D.2-D.6): vec5 (alignment,
+    """This period's swarm measures (`measures`; docs/model.md "Behaviour measures"): vec5
+    (alignment,
     cohesion, separation, n_groups, movement). unit (S, N) vec2 is scratch for the unit headings
     (disp, free between substeps), scratch (S, N, 3) i32 for the union-find parents and the
     original cohesion's zero counts. Partners in ascending j, or with the grid (when its cells

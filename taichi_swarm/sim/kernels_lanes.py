@@ -1,5 +1,5 @@
 """The lanes rollout kernel for small swarms (N <= MAX_SMALL = 32): a swarm's state in local
-arrays, robots in SIMD lanes (SPEC.md sections 2-4, the same model as
+arrays, robots in SIMD lanes (docs/model.md §2–4, the same model as
 `kernels_general.rollout`).
 
 One thread still owns one swarm for a whole chunk (no atomics, thread-count independent), but
@@ -105,7 +105,7 @@ def sense_lanes(px, py, th, c, sn, grid: ti.template(), p: ti.template(), nc: ti
                 ok = ok & visible
             q = quadrant_local(lx, ly)
             for qq in ti.static(range(4)):
-                # strict < and ascending j keep the lower index on ties (SPEC section 3)
+                # strict < and ascending j keep the lower index on ties (docs/model.md §3)
                 take = ok & (q == qq) & (d2 < bd[qq, i])
                 bd[qq, i] = ti.select(take, d2, bd[qq, i])
                 bj[qq, i] = ti.select(take, j, bj[qq, i])
@@ -141,7 +141,7 @@ def sense_lanes(px, py, th, c, sn, grid: ti.template(), p: ti.template(), nc: ti
                 sy += ti.select(found, sn[k], 0.0)
                 seen += ti.select(found, 1, 0)
         if ti.static(traces):
-            every = p.order_all != 0  # SPEC section 3: every robot closer than order_radius
+            every = p.order_all != 0  # docs/model.md §3: every robot closer than order_radius
             cx = ti.select(every, c[i] + ox[i], cx)
             sy = ti.select(every, sn[i] + oy[i], sy)
             seen = ti.select(every, on[i], seen)
@@ -230,7 +230,7 @@ def act_lanes_groups(xs, cl, ws: ti.template(), ctl: ti.template(), arr: ti.temp
 
 @ti.func
 def collide_lanes(px, py, p: ti.template(), nc: ti.template()):
-    """One Jacobi pass (SPEC section 2) in gather form: robot i sums its terms over j
+    """One Jacobi pass (docs/model.md §2) in gather form: robot i sums its terms over j
     ascending, as `kernels_general.substep`. Returns (dx, dy, overlaps among real robots)."""
     two_r = 2.0 * p.r
     dispx = ti.Vector([0.0] * nc)
@@ -279,7 +279,8 @@ def keep_lanes(px, py, p: ti.template(), nc: ti.template()):
 
 @ti.func
 def measure_lanes(px, py, c, sn, x0, y0, p: ti.template(), nc: ti.template()):
-    """This period's swarm measures (`measures`; SPEC-followups D.2-D.6) from the lanes' state,
+    """This period's swarm measures (`measures`; docs/model.md "Behaviour measures") from the
+    lanes' state,
     (alignment, cohesion, separation, n_groups, movement); sums over robots run in ascending i,
     pairs in ascending j per robot, as `kernels_general.measure_swarm` does."""
     r2 = msr.NEIGHBOUR_RADIUS * msr.NEIGHBOUR_RADIUS

@@ -1,5 +1,5 @@
-"""Scalar fields G on the 0.04 m grid (SPEC.md section 1; the follow-ups' maps of
-SPEC-followups section A; changing fields, docs/model.md "Changing fields").
+"""Scalar fields G on the 0.04 m grid (docs/model.md §1; the follow-ups' maps of
+docs/followups.md; changing fields, docs/model.md "Changing fields").
 
 `field_grid(cfg)` returns the float32 array the simulator samples: element [j, i] (row = y cell,
 column = x cell) is G at the centre of cell [0.04 i, 0.04 (i+1)) x [0.04 j, 0.04 (j+1)). A robot

@@ -1,4 +1,4 @@
-"""Behaviour measures of the follow-up studies (SPEC-followups.md section D): their names, the
+"""Behaviour measures of the follow-up studies (docs/followups.md.md section D): their names, the
 definitions, and what the host derives from the kernels' sums.
 
 The kernels (`kernels_lanes.measure_lanes`, `kernels_general.measure_swarm`) and the NumPy

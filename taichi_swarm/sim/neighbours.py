@@ -1,4 +1,4 @@
-"""Neighbour search for large swarms: a uniform grid and Verlet lists (SPEC.md sections 2-3).
+"""Neighbour search for large swarms: a uniform grid and Verlet lists (docs/model.md §2–3).
 
 Per swarm, robots are counting-sorted into the buckets of a hashed uniform grid: cell
 (cx, cy) = floor(p / h) goes to bucket (cy mod K) K + (cx mod K) of K x K buckets, so any
@@ -125,7 +125,7 @@ def see(i, j, d, c, sn, best_d2, best_j, n_close, range2, coll2, traces: ti.temp
         lx = d.x * c + d.y * sn
         ly = d.y * c - d.x * sn
         q = quadrant_local(lx, ly)
-        # Nearest by the key (d^2, j), ties to the lower index (SPEC section 3): in ascending
+        # Nearest by the key (d^2, j), ties to the lower index (docs/model.md §3): in ascending
         # j the strict < alone does it, the tie test makes any visiting order agree.
         take = (ti.Vector([0, 1, 2, 3]) == q) & ((d2 < best_d2) | ((d2 == best_d2) & (j < best_j)))
         best_d2 = ti.select(take, d2, best_d2)
@@ -136,7 +136,7 @@ def see(i, j, d, c, sn, best_d2, best_j, n_close, range2, coll2, traces: ti.temp
 @ti.func
 def order_term(acc, d, hj, order_r2):
     """Fold a robot at offset d (vec2, m) with heading hj into acc = (sum cos, sum sin, count)
-    of the robots closer than sqrt(order_r2) (SPEC section 3, order over every such robot)."""
+    of the robots closer than sqrt(order_r2) (docs/model.md §3, order over every such robot)."""
     inside = d.dot(d) < order_r2
     return acc + ti.select(inside, ti.math.vec3(ti.cos(hj), ti.sin(hj), 1.0), ti.math.vec3(0.0))
 

@@ -1,4 +1,4 @@
-"""The counter-based noise stream of the model (SPEC.md section 6: no Taichi random generator
+"""The counter-based noise stream of the model (docs/model.md §6: no Taichi random generator
 in anything that affects results): a pure function of (spawn seed, robot, step, channel), the
 same on every backend and thread count, in Taichi (`normal`) and in NumPy (`normal_np`, for the
 reference and the tests).
@@ -11,7 +11,7 @@ variance, tails cut at +-2 sqrt(3) = 3.46 sigma, and integer arithmetic only, so
 loops of the lanes kernel still vectorise (no libm call).
 
 Channels: 0 heading noise (step = substeps since `Simulator.reset`); the sensor noise of
-SPEC-followups section B (step = control periods since the reset): 1-4 the distances d0-d3,
+docs/model.md "Reality gap" (step = control periods since the reset): 1-4 the distances d0-d3,
 5-8 the headings h0-h3, 9 the field g (`normal8_at`: one hash, four 8-bit uniforms, as the
 readings are 8-bit anyway), 10-11 the dropouts of quadrants 0-1 and 2-3 (16-bit uniforms, two
 per hash); 14 the robot failures (step 0, drawn on the host: `failure_periods`); 16 the

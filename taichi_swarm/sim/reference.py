@@ -1,11 +1,11 @@
 """Plain NumPy float64 reference of the swarm model: the test oracle and the benchmark baseline.
 
-Written from SPEC.md alone, independently of the Taichi kernels:
-section 1 (world: field sampling, walls), section 2 (robot: wheels, midpoint substep, Jacobi
-collision passes), section 3 (one period: sense, record, act, move; fitness and traces),
-section 4 (the controllers: each one's NumPy `reference`, `sim.controllers`, since a
-controller is written once per language), section 5 (repetitions, minimum over R) and
-section 6 (spawn from seeds, exactly); SPEC-followups section A (heterogeneous swarms and the
+Written from docs/model.md alone, independently of the Taichi kernels:
+§1 (world: field sampling, walls), §2 (robot: wheels, midpoint substep, Jacobi
+collision passes), §3 (one period: sense, record, act, move; fitness and traces),
+§4 (the controllers: each one's NumPy `reference`, `sim.controllers`, since a
+controller is written once per language), §5 (repetitions, minimum over R) and
+§6 (spawn from seeds, exactly); docs/followups.md (heterogeneous swarms and the
 adaptive controller). Every number comes from `SimConfig`.
 
 Arrays are batched over S swarms and N robots. Pairwise arrays are (S, N, N) with [s, i, j] =
@@ -25,7 +25,7 @@ from .controllers import controller_for, unit_command_np
 from .landscapes import field_grid, switch_grid
 
 TWO_PI = 2.0 * np.pi
-COINCIDENT = 1e-9  # m: centres closer than this are pushed apart along +-x (SPEC section 2)
+COINCIDENT = 1e-9  # m: centres closer than this are pushed apart along +-x (docs/model.md §2)
 
 
 def wrap(angle):
@@ -36,7 +36,7 @@ def wrap(angle):
 
 
 def spawn(cfg: SimConfig, seeds) -> tuple[np.ndarray, np.ndarray]:
-    """SPEC section 6: seeds int (S,) -> positions (S, N, 2) m, headings (S, N) rad in [-pi, pi).
+    """docs/model.md §6: seeds int (S,) -> positions (S, N, 2) m, headings (S, N) rad in [-pi, pi).
 
     Per swarm, one `default_rng(seed)` draws in this order: the box angle, then robot by robot
     positions (rejection until `spawn_spacing` from every robot already placed), then headings.
@@ -73,7 +73,7 @@ def spawn(cfg: SimConfig, seeds) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _box_centre(cfg: SimConfig, rng, centre: np.ndarray) -> np.ndarray:
-    """SPEC section 6 step 1, or a follow-up's rule (SPEC-followups section A), with the rule's
+    """docs/model.md §6 step 1, or a follow-up's rule (docs/followups.md), with the rule's
     scale s = spawn_distance / 0.4 and one draw from rng."""
     L, d = cfg.arena_size, cfg.spawn_distance
     rule = cfg.spawn_centre_rule
@@ -90,7 +90,7 @@ def _box_centre(cfg: SimConfig, rng, centre: np.ndarray) -> np.ndarray:
 
 
 def sample_field(cfg: SimConfig, grid: np.ndarray, positions: np.ndarray) -> np.ndarray:
-    """G at robot centres (SPEC section 1): positions (S, N, 2) m -> (S, N), 0 outside [0, L)^2.
+    """G at robot centres (docs/model.md §1): positions (S, N, 2) m -> (S, N), 0 outside [0, L)^2.
 
     grid is `field_grid(cfg)`, [j, i] = (y cell, x cell); cell i = floor(x / cell_size).
     """
@@ -114,7 +114,7 @@ def _pairs(positions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _quadrant(bearing: np.ndarray) -> np.ndarray:
-    """Quadrant of bearings in [-pi, pi), half-open as in SPEC section 3: 0 front, 1 left, 2 back,
+    """Quadrant of bearings in [-pi, pi), half-open as in docs/model.md §3: 0 front, 1 left, 2 back,
     3 right."""
     q = np.full(bearing.shape, 2, dtype=np.int64)  # back: [3 pi/4, pi) U [-pi, -3 pi/4)
     q[(bearing >= -np.pi / 4) & (bearing < np.pi / 4)] = 0
@@ -145,7 +145,7 @@ def quantise(v, r):
 
 
 def noisy_readings(cfg: SimConfig, dist, h, g, keys, step: int):
-    """The real sensors (SPEC-followups B, docs/model.md "Reality gap"): true distances
+    """The real sensors (docs/model.md "Reality gap"): true distances
     dist (S, N, 4) m, relative headings h (S, N, 4) rad and field g (S, N) -> the readings,
     from the stream at (keys (S, 2), robot, step = period since the spawn): Gaussian noise,
     8-bit quantisation over (sensor_range, 2 pi, field_max), then per-quadrant dropout."""
@@ -191,7 +191,7 @@ def _observe(cfg, grid, positions, headings, shift=None, failed=None, keys=None,
         h = np.where(failed[..., None], 0.0, h)
     if cfg.noise is not None and keys is not None:
         dist, h, gs = noisy_readings(cfg, dist, h, g, keys, step)
-    # SPEC writes d_q - 1 and g / 127.5 - 1: these equal 2 d_q / sensor_range - 1 and
+    # docs/model.md writes d_q - 1 and g / 127.5 - 1: these equal 2 d_q / sensor_range - 1 and
     # g / (field_max/2) - 1 at the defaults (2 m, 255), the forms used here (inputs in [-1, 1]).
     obs = np.concatenate(
         [2 * dist / cfg.sensor_range - 1.0, h / np.pi, (gs / (cfg.field_max / 2) - 1.0)[..., None]],
@@ -201,7 +201,7 @@ def _observe(cfg, grid, positions, headings, shift=None, failed=None, keys=None,
 
 
 def observe(cfg: SimConfig, grid: np.ndarray, positions: np.ndarray, headings: np.ndarray):
-    """SPEC section 3 "Sense": positions (S, N, 2), headings (S, N) ->
+    """docs/model.md §3 "Sense": positions (S, N, 2), headings (S, N) ->
     obs (S, N, 9) = [d0..d3 - 1, h0..h3 / pi, g / 127.5 - 1], neighbours (S, N, 4) int
     (index of the robot perceived in quadrant q, -1 if empty) and g (S, N) in 0..field_max."""
     obs, neighbours, g, _ = _observe(cfg, grid, positions, headings)
@@ -209,7 +209,7 @@ def observe(cfg: SimConfig, grid: np.ndarray, positions: np.ndarray, headings: n
 
 
 def groups_of(cfg: SimConfig) -> np.ndarray:
-    """SPEC-followups section A: (N,) int, robot i's group by index (0 when homogeneous)."""
+    """docs/followups.md: (N,) int, robot i's group by index (0 when homogeneous)."""
     if cfg.groups is None:
         return np.zeros(cfg.n_robots, dtype=np.int64)
     return np.concatenate([np.full(size, k, dtype=np.int64) for k, size in enumerate(cfg.groups)])
@@ -237,7 +237,7 @@ def commands(cfg: SimConfig, obs: np.ndarray, params: np.ndarray, state=None, ct
     """The controllers' period (docs/controllers.md): obs (S, N, 9), params (S, G, n_params)
     (`controller_params`), state (S, N, K) or None -> (commands (S, N, 2) (v m/s, omega rad/s),
     the state after the period). With groups, robot i runs controller ctrl[s, i] (S, N)
-    (default its group; SPEC-followups section A). Each controller's NumPy oracle is its
+    (default its group; docs/followups.md). Each controller's NumPy oracle is its
     `reference` (`controllers`)."""
     ctl = controller_for(cfg)
     if cfg.groups is None:
@@ -271,7 +271,7 @@ def adaptive_redraws(cfg: SimConfig, t: int) -> tuple[bool, int]:
 
 
 def adaptive_choice(cfg: SimConfig, g: np.ndarray, keys: np.ndarray, idx: int) -> np.ndarray:
-    """SPEC-followups section A: readings g (S, N) -> controller (S, N): 0 with probability P_k
+    """docs/followups.md: readings g (S, N) -> controller (S, N): 0 with probability P_k
     of the first band k with T_k <= g (band 0 when none is), else 1. The draw is the 24-bit
     uniform of (keys, robot, idx, adaptive channel) below round(P_k 2^24); thresholds compare
     as float32, the kernels' precision."""
@@ -302,7 +302,7 @@ def body_velocity(cfg: SimConfig, a: np.ndarray) -> tuple[np.ndarray, np.ndarray
 
 
 def resolve_collisions(cfg: SimConfig, positions: np.ndarray, passes: int | None = None):
-    """SPEC section 2: `collision_iterations` Jacobi passes, positions (S, N, 2) m -> new array.
+    """docs/model.md §2: `collision_iterations` Jacobi passes, positions (S, N, 2) m -> new array.
 
     Each pass moves robot i by sum_j (p_i - p_j)/d * (2r - d)/2 over j with d < 2r, all from the
     positions at the start of the pass; coincident pairs push along +-x, lower index towards -x.
@@ -327,7 +327,7 @@ def resolve_collisions(cfg: SimConfig, positions: np.ndarray, passes: int | None
 def substep(
     cfg: SimConfig, positions, headings, v_b, w_b, noise_keys=None, step: int = 0, still=None
 ) -> tuple[np.ndarray, np.ndarray]:
-    """SPEC section 2, one dt: midpoint integration, wrap, collision passes, then walls if on.
+    """docs/model.md §2, one dt: midpoint integration, wrap, collision passes, then walls if on.
     positions (S, N, 2) m, headings (S, N) rad, v_b (S, N) m/s, w_b (S, N) rad/s. With
     heading_noise, each heading also steps by heading_noise sqrt(dt) z, z the deviate of
     (noise_keys (S, 2) uint32, robot, step = substeps since the spawn, heading channel), except
@@ -353,7 +353,7 @@ def substep(
 
 
 def _record(cfg, g, neighbours, headings, d, failed=None):
-    """SPEC section 3 "Record" from sensed quantities -> f (S,), order (S,), collisions (S,).
+    """docs/model.md §3 "Record" from sensed quantities -> f (S,), order (S,), collisions (S,).
     Order: over every other robot closer than order_radius, or ("perceived") the <= 4 sensed.
     With failures and count_failed = False, f is the mean over the working robots (0 if none)."""
     f = g.mean(axis=1) / cfg.field_max
@@ -391,7 +391,7 @@ def _task_period(cfg, field_mean, positions, headings, g, obs, origin, failed):
 
 
 def metrics(cfg: SimConfig, grid, positions, headings) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """SPEC section 3 "Record" for the state (positions (S, N, 2), headings (S, N)) ->
+    """docs/model.md §3 "Record" for the state (positions (S, N, 2), headings (S, N)) ->
     f (S,) in [0, 1], order Phi (S,) in [0, 1], collisions (S,) int (pairs < 2r + margin apart)."""
     _, neighbours, g, d = _observe(cfg, grid, positions, headings)
     return _record(cfg, g, neighbours, headings, d)
@@ -421,7 +421,7 @@ def _mean_nonzero(values: np.ndarray) -> float:
 
 
 def state_measures(cfg: SimConfig, positions, headings, origin) -> dict[str, np.ndarray]:
-    """The behaviour measures of one state (SPEC-followups D.2-D.6; definitions in
+    """The behaviour measures of one state (docs/model.md "Behaviour measures"; definitions in
     `sim.measures`), brute force: positions (S, N, 2) m, headings (S, N) rad, origin (S, N, 2)
     the positions p_i(0) -> {name: (S,)} for the names of measures.SWARM, with cohesion and
     separation as cfg.measure_definitions says."""
@@ -459,7 +459,7 @@ def rollout(
     cfg: SimConfig, grid, positions, headings, genomes, w_hidden, steps=None, record=False,
     record_every=1, noise_seeds=None, clock=0, grid2=None, measures=False, controller_state=None,
 ) -> dict:  # fmt: skip
-    """SPEC section 3: `steps` periods (None: cfg.n_periods) from s_0 = (positions (S, N, 2),
+    """docs/model.md §3: `steps` periods (None: cfg.n_periods) from s_0 = (positions (S, N, 2),
     headings (S, N)). Each period senses and records s_k, acts, then runs cfg.substeps substeps.
     noise_seeds (S,): the spawn seeds that key the noise stream (needed with heading_noise,
     noise, failures and the adaptive controller). clock: periods since the spawn at s_0 (the
@@ -467,7 +467,7 @@ def rollout(
     Changing fields (docs/model.md): from period cfg.switch_period on the robots sense grid2
     (None: built from cfg.switch_landscape), and in period m the map moved by
     `map_offset(cfg, m control_period)`; fitness and traces read the field they sense. Groups
-    (SPEC-followups section A): genomes (S, cfg.genome_size), w_hidden (S,) +
+    (docs/followups.md): genomes (S, cfg.genome_size), w_hidden (S,) +
     cfg.reservoir_shape; each robot runs its group's controller or, with group_policy =
     "adaptive", the one drawn at its latest re-draw. controller_state (S, N, K): each robot's
     controller state at s_0 (None: as at a reset, `initial_state`).
@@ -559,7 +559,7 @@ def rollout(
 
 
 def evaluate(cfg: SimConfig, genomes, w_hidden, seeds, reduce: str | None = "min") -> np.ndarray:
-    """SPEC section 5: genomes (P, cfg.genome_size), w_hidden cfg.reservoir_shape or per
+    """docs/model.md §5: genomes (P, cfg.genome_size), w_hidden cfg.reservoir_shape or per
     candidate (P, ...), seeds (P, R) -> fitness (P,) = min over R, or (P, R) with reduce=None.
 
     Swarm p * R + r is candidate p spawned from seeds[p, r], the whole duration each."""

@@ -1,4 +1,4 @@
-"""Seeds, spawns, reservoirs, optimiser generators and re-test keys (SPEC.md section 6), drawn
+"""Seeds, spawns, reservoirs, optimiser generators and re-test keys (docs/model.md §6), drawn
 on the host from NumPy streams.
 
 Everything random that affects results comes from here, so the same experiment seed gives the
@@ -47,7 +47,7 @@ def spawn_seeds(
 def reservoir(cfg: SimConfig, experiment_seed: int, run: int) -> np.ndarray:
     """The fixed hidden weights of run k: U(-s, s) of shape cfg.reservoir_shape, float64.
 
-    With groups, one reservoir per group (SPEC-followups section A), (G, ...): group 0's is the
+    With groups, one reservoir per group (docs/followups.md), (G, ...): group 0's is the
     homogeneous draw (key (9, k)), group g > 0's comes from its own key (9, k, g), so group 0 of
     a heterogeneous run has the reservoir of the homogeneous run k."""
     one = cfg.reservoir_shape if cfg.groups is None else cfg.reservoir_shape[1:]
@@ -109,7 +109,7 @@ def arena_millimetres(length: float) -> int:
 
 
 def retest_seeds(seed: int, purpose: str, arena_mm: int, candidate: int, reps: int) -> np.ndarray:
-    """(reps,) uint64 held-out spawn seeds of a re-test (SPEC 6, purposes 1-3): key
+    """(reps,) uint64 held-out spawn seeds of a re-test (docs/model.md §6, purposes 1-3): key
     (q, 0, 0, arena_mm, r) for crossval (one set per test arena, shared by all controllers),
     (q, 0, arena_mm, candidate, r) for scalability (candidate = N) and behaviour."""
     q = PURPOSES[purpose]
@@ -127,15 +127,16 @@ def wrap_angles(a) -> np.ndarray:
     return np.where(out >= np.pi, out - 2 * np.pi, out)
 
 
-SPAWN_SCALE = 0.4  # spawn_distance at the rules' scale s = 1 (SPEC-followups section A)
+SPAWN_SCALE = 0.4  # spawn_distance at the rules' scale s = 1 (docs/followups.md)
 
 
 def spawn_box(cfg: SimConfig, rng: np.random.Generator) -> tuple[np.ndarray, float]:
-    """Step 1 of SPEC section 6: the box centre (2,) m, drawn from rng, and its side w (m).
+    """Step 1 of docs/model.md §6: the box centre (2,) m, drawn from rng, and its side w (m).
 
-    The centre follows cfg.spawn_centre_rule (SPEC-followups section A), with c = L / 2 and
-    s = spawn_distance / 0.4: "ring" c + spawn_distance L (sin a, cos a), a ~ U(0, 2 pi) (SPEC
-    section 6); "corner" 0.9 L s (sin a, cos a) from the (0, 0) corner, a ~ U(0, pi / 2);
+    The centre follows cfg.spawn_centre_rule (docs/followups.md), with c = L / 2 and
+    s = spawn_distance / 0.4: "ring" c + spawn_distance L (sin a, cos a), a ~ U(0, 2 pi)
+    (docs/model.md
+    §6); "corner" 0.9 L s (sin a, cos a) from the (0, 0) corner, a ~ U(0, pi / 2);
     "line_y" (u, c + 0.4 L) and "line_x" (c + 0.4 L, u), u ~ U(c - 0.4 L s, c + 0.4 L s).
     Each rule takes one draw from rng."""
     L, w = cfg.arena_size, cfg.spawn_box_side

@@ -1,4 +1,5 @@
-"""The batched simulator: S swarms of N robots held in Taichi arrays (SPEC.md sections 3 and 10).
+"""The batched simulator: S swarms of N robots held in Taichi arrays (docs/model.md §3 and
+docs/api.md).
 
 `Simulator.run` advances every swarm through T controller periods in chunks, one kernel launch
 per chunk: `kernels_lanes` for swarms of up to 32 robots, `kernels_general` for larger ones.
@@ -106,7 +107,7 @@ def group_of(cfg: SimConfig) -> np.ndarray:
 
 
 class Simulator:
-    """S swarms of cfg.n_robots robots, all with their own controller (SPEC section 10).
+    """S swarms of cfg.n_robots robots, all with their own controller (docs/api.md).
 
     kernel: "lanes" runs `kernels_lanes` (robots in SIMD lanes, N <= 32, all pairs),
     "general" runs `kernels_general` (any N, all pairs or the neighbour grid), "auto" the first
@@ -203,7 +204,7 @@ class Simulator:
 
     # State ------------------------------------------------------------------------------
     def reset(self, seeds_) -> None:
-        """Spawn every swarm from its integer seed (S,), exactly as SPEC section 6."""
+        """Spawn every swarm from its integer seed (S,), exactly as docs/model.md §6."""
         arr = seeds.check_seeds(seeds_, ndim=1)
         if arr.shape != (self.n_swarms,):
             raise ValueError(f"seeds: expected shape ({self.n_swarms},), got {arr.shape}")
@@ -549,7 +550,8 @@ class Simulator:
         self, steps: int | None = None, traces: bool = False, record: bool = False,
         record_every: int = 1, measures: bool = False, _controller=None,
     ) -> RunOutput:  # fmt: skip
-        """T periods from the current state (None: the whole duration); SPEC sections 3, 10.
+        """T periods from the current state (None: the whole duration); docs/model.md §3 and
+        docs/api.md.
 
         Fitness uses fresh accumulators each call. `record` implies traces. measures: also the
         behaviour measures (`sim.measures`), time averages over this call's periods, with

@@ -1,5 +1,5 @@
 """The adaptive controller against the fixed heterogeneous and the homogeneous swarm
-(SPEC-followups section A, issue 14): one re-test on shared held-out spawns.
+(docs/followups.md, issue 14): one re-test on shared held-out spawns.
 
 Controllers, each the best of its experiment (`rundir.best_controllers`):
 - "homogeneous": the homogeneous experiment's (one W_out for every robot);

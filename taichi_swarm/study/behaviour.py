@@ -1,7 +1,7 @@
-"""Collective-behaviour recordings (SPEC.md sections 3 and 8): each arena's best controller in
+"""Collective-behaviour recordings (docs/model.md §3 and §8): each arena's best controller in
 its own arena, positions, headings, f_t, Phi(t) and collisions(t) at every controller period;
 with `measures = true` in [behaviour] (or --measures) also the behaviour measures of
-SPEC-followups section D (`sim.measures`): alignment, cohesion, separation, n_groups and
+docs/model.md "Behaviour measures" (`sim.measures`): alignment, cohesion, separation, n_groups and
 movement (repetition x period) and robot_field (repetition x robot, time-averaged G / G_max).
 
 `behaviour.h5` has one group per arena (`arena10`, ...) with dimensions repetition x period x

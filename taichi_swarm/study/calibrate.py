@@ -35,7 +35,7 @@ from ..config import SimConfig, check_file, check_int, check_keys, fail, is_numb
 from ..sim.seeds import arena_millimetres
 from .fsio import PathError, check_regular, write_atomic
 
-CALIBRATION_PURPOSE = 5  # spawn seeds of calibration scoring (SPEC section 6 purposes 0-4 taken)
+CALIBRATION_PURPOSE = 5  # spawn seeds of calibration scoring (docs/model.md §6 purposes 0-4 taken)
 STATISTICS = ("mean", "sd", "best")
 TOLERANCES = {"mean": 0.025, "sd": 0.025, "best": 0.04}
 # What can be fitted: SimConfig fields with their physical bounds.

@@ -5,7 +5,7 @@ Work units. Evolution: a group of runs of one arena with its whole evolution ins
 (`evolve.evolve_unit`), so a generation's batch stays large on each worker; each arena's runs
 are split into ceil(workers / arenas) contiguous groups (at most one run each, sizes differing by
 at most one). Run k depends only on (experiment seed, k) and each swarm's rollout is independent
-of its batch (SPEC.md sections 6-7), so the unit that evolves runs [a, b) of arena L writes the
+of its batch (docs/model.md §6–7), so the unit that evolves runs [a, b) of arena L writes the
 files a local run writes, bit for bit (timings aside). Re-tests: one unit per test arena
 (crossval), per controller (scalability) or per arena (behaviour); they return their results,
 which the driver writes. A unit returns a small status (evolution) or its result arrays

@@ -1,11 +1,11 @@
 """The evolution driver: every run of every arena advances generation by generation.
 
 Per generation and arena, the candidates x repetitions of all runs form one batched `evaluate`
-call (SPEC.md section 7). Spawn seeds and reservoirs come from the experiment seed (section 6);
+call (docs/model.md §7). Spawn seeds and reservoirs come from the experiment seed (§6);
 the optimiser's generator k is `default_rng(SeedSequence(seed, spawn_key=(10, k)))`, shared by
 run k of every arena like its reservoir and spawns (a paired design across arenas). The
 optimiser (DE, CMA-ES or MAP-Elites: `optimisers.base`) is told the `aggregate` ("min" of the
-study, "median", "mean") of each candidate's repetitions (SPEC-followups A). Each generation is
+study, "median", "mean") of each candidate's repetitions (docs/followups.md). Each generation is
 committed to each run's HDF5 log atomically (`runlog`), and `resume=True` continues from the last
 generation every run has, bit for bit: DE from its logged state, the others by replaying the
 logged candidates and fitness.
@@ -112,7 +112,7 @@ def _state_from_runs(rows: list[dict], generations: int) -> DEState:
 
 
 def aggregate(fitness: np.ndarray, how: str) -> np.ndarray:
-    """A candidate's fitness from its repetitions (..., R): "min" (the study, SPEC section 5),
+    """A candidate's fitness from its repetitions (..., R): "min" (the study, docs/model.md §5),
     "median" (the follow-ups: of 3) or "mean"."""
     if how == "min":
         return fitness.min(axis=-1)
@@ -127,7 +127,7 @@ def pick_descriptors(fitness: np.ndarray, measures: dict[str, np.ndarray],
                      names: tuple[str, ...]) -> np.ndarray:  # fmt: skip
     """Descriptors (..., m) of each candidate: the measures `names` (each (..., R)) of its one
     repetition whose fitness (..., R) is closest to the median, the first on ties
-    (SPEC-followups C)."""
+    (docs/followups.md)."""
     pick = median_repetition(fitness)[..., None]
     return np.stack([np.take_along_axis(measures[m], pick, axis=-1)[..., 0] for m in names],
                     axis=-1)  # fmt: skip
@@ -135,7 +135,7 @@ def pick_descriptors(fitness: np.ndarray, measures: dict[str, np.ndarray],
 
 def median_repetition(fitness: np.ndarray) -> np.ndarray:
     """Index (...,) of the repetition whose fitness (..., R) is closest to the median, the first
-    on ties (SPEC-followups C: the repetition MAP-Elites takes the descriptors from)."""
+    on ties (docs/followups.md: the repetition MAP-Elites takes the descriptors from)."""
     med = np.median(fitness, axis=-1, keepdims=True)
     return np.argmin(np.abs(fitness - med), axis=-1)
 

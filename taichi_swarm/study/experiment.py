@@ -1,20 +1,20 @@
-"""Experiment settings: one TOML file in runs/ describes a whole study (SPEC.md sections 5-8).
+"""Experiment settings: one TOML file in runs/ describes a whole study (docs/model.md §5–8).
 
     name = "quick"              # outputs go to runs/<name>/ unless --out says otherwise
-    seed = 2022                 # the experiment seed of SPEC section 6
+    seed = 2022                 # the experiment seed of docs/model.md §6
     arenas = [10.0, 30.0, 45.0]
     runs = 4                    # evolution runs per arena
-    repetitions = 2             # spawns per candidate; fitness is their minimum (section 5)
+    repetitions = 2             # spawns per candidate; fitness is their minimum (§5)
     retest_repetitions = 10     # held-out spawns per genome in the evolution summary
     arch = "cpu"
     fast_math = false           # Taichi's fast-math: off (results the same on every CPU); a
                                 # run made with it on resumes only with it on
     [sim]                       # SimConfig fields (arena_size comes from `arenas`)
     duration = 600.0
-    [de]                        # DEConfig fields (section 7)
+    [de]                        # DEConfig fields (§7)
     population = 25
     generations = 100
-    # or, for another optimiser (study/optimisers; SPEC-followups A, C), instead of [de]:
+    # or, for another optimiser (study/optimisers; docs/followups.md, C), instead of [de]:
     # aggregate = "median"      # of the repetitions: "min" (the study, default), "median", "mean"
     # [optimiser]
     # name = "cmaes"            # required: "de" (then the [de] fields) | "cmaes" | "map_elites"

@@ -1,4 +1,5 @@
-"""The ratios re-test of the heterogeneous follow-up (SPEC-followups sections A and B): each
+"""The ratios re-test of the heterogeneous follow-up (docs/followups.md, docs/model.md "Reality
+gap"): each
 two-group best controller with other group mixes, started at other distances from the peak.
 
 Group mix r: n0 = int(N r) robots run controller 0 and n1 = int(N (1 - r)) run controller 1

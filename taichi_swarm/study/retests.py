@@ -1,8 +1,8 @@
-"""Re-tests of SPEC.md section 8 on held-out spawns: flexibility (cross-validation) and
+"""Re-tests of docs/model.md §8 on held-out spawns: flexibility (cross-validation) and
 scalability of each arena's best controller, written to HDF5 with named dimensions.
 
 Best controller of an arena: the final best-so-far genome of its run with the highest final
-best-so-far fitness, with that run's reservoir. Held-out spawn seeds (SPEC section 6):
+best-so-far fitness, with that run's reservoir. Held-out spawn seeds (docs/model.md §6):
 cross-validation `(1, 0, 0, test arena in mm, r)`, scalability `(2, 0, arena in mm, N, r)`,
 behaviour `(3, 0, arena in mm, 0, r)`; the same spawns for every controller tested in one arena,
 so controllers are compared on identical spawns, and disjoint from evolution's (purpose 0).

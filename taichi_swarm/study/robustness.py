@@ -3,7 +3,7 @@ of sensor-noise levels x robot-failure fractions x field switches, on held-out s
 
 Conditions. Noise level l: no sensor noise at l = 0; otherwise the `SensorNoise` of
 `noise_profile` with every sigma and the dropout probability multiplied by l (l = 1 is the real
-Thymios' noise, SPEC-followups section B; quantisation stays on). Failure fraction f: the
+Thymios' noise, docs/model.md "Reality gap"; quantisation stays on). Failure fraction f: the
 round(f N) robots drawn fail at `failure_time` in `failure_mode` (`RobotFailures`); f = 0: none.
 Switch: "none", or a landscape that replaces the evolved one at `switch_time`. Fitness always
 reads the true positions of every robot in the field as it is at that moment.

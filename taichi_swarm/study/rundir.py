@@ -1,5 +1,5 @@
-"""The runs directory of an experiment (SPEC.md sections 8 and 10; docs/runlog.md): where each
-file lives, which runs are complete, each arena's best controller, and reading re-test files.
+"""The runs directory of an experiment (docs/model.md §8 and docs/api.md; docs/runlog.md): where
+each file lives, which runs are complete, each arena's best controller, and reading re-test files.
 
     runs/<name>/experiment.json           the experiment (`ExperimentConfig.to_dict`)
     runs/<name>/arena<L>/run<k>.h5        one evolution run (`runlog`)
@@ -315,7 +315,7 @@ def best_origin(data: dict, genome: np.ndarray) -> tuple[int, int]:
 
 
 def best_controllers(runs_dir: str | Path) -> tuple[ExperimentConfig, dict[float, Controller]]:
-    """The experiment and each arena's best controller over its complete runs (SPEC 8)."""
+    """The experiment and each arena's best controller over its complete runs (docs/model.md §8)."""
     runs_dir = Path(runs_dir)
     if not runs_dir.is_dir():
         raise ValueError(f"RUNS_DIR: no such directory {str(runs_dir)!r}")

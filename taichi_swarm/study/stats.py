@@ -1,4 +1,4 @@
-"""Statistics of SPEC.md section 8: two-sided Mann-Whitney U with the rank-biserial effect size."""
+"""Statistics of docs/model.md §8: two-sided Mann-Whitney U with the rank-biserial effect size."""
 
 from __future__ import annotations
 

@@ -1,7 +1,7 @@
-"""Evolution summary (SPEC.md sections 8-9): final best fitness per arena, held-out re-tests of
+"""Evolution summary (docs/model.md §8–9): final best fitness per arena, held-out re-tests of
 each run's final and generation-0 best genomes, and Mann-Whitney U tests between arenas.
 
-The re-test spawns are purpose 4 of SPEC section 6 with key (4, run, 0, 0, repetition): the same
+The re-test spawns are purpose 4 of docs/model.md §6 with key (4, run, 0, 0, repetition): the same
 held-out spawns for a run's final and generation-0 genome, so the two are compared pairwise.
 """
 

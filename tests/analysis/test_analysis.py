@@ -1,4 +1,4 @@
-"""Analysis (taichi_swarm/analysis, SPEC.md sections 8-10): loaders, the seven figures, the
+"""Analysis (taichi_swarm/analysis, docs/model.md §8–10): loaders, the seven figures, the
 comparison table, `taichi-swarm report`, `taichi-swarm animate` and the notebooks.
 
 A tiny experiment with its re-tests (arenas 10 and 30 m x 2 runs x 3 generations x 6 candidates,
@@ -224,7 +224,7 @@ def test_efficacy():
     assert len(study) == 3 and len(fig.axes[0].collections) == 6
     curves = study_numbers.study_curves()
     assert np.allclose(study[0].get_ydata(), curves[10.0]["best_so_far_mean"][:5])
-    assert study[0].get_ydata()[0] == pytest.approx(0.269, abs=5e-4)  # SPEC section 9
+    assert study[0].get_ydata()[0] == pytest.approx(0.269, abs=5e-4)  # docs/model.md §9
     # Once the runs reach the study's 100 generations, the paper text's final mean ± sd too.
     fig = an.plot_efficacy(evolution_ds(gens=100))
     assert len(fig.axes[0].containers) == 3

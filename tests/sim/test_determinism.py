@@ -1,4 +1,4 @@
-"""Determinism (SPEC.md sections 2 and 6): the same seeds give bit-identical fitness in one
+"""Determinism (docs/model.md §2 and §6): the same seeds give bit-identical fitness in one
 process, whatever the batch (tests/test_golden.py checks every case in another process on one
 thread). Spawns and reservoirs are drawn on the host from NumPy streams, each thread writes only
 its own swarm and collision sums are gathered in a fixed order, so nothing depends on

@@ -1,4 +1,5 @@
-"""evaluate (SPEC sections 5 and 10): minimum over repetitions, per-repetition values, bad input."""
+"""evaluate (docs/model.md §5 and §10): minimum over repetitions, per-repetition values, bad
+input."""
 
 from __future__ import annotations
 

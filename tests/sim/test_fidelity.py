@@ -5,9 +5,9 @@ emergence of collective behaviour in evolving swarms with limited sensing" (F. v
 J. Luo, T. A. Karaguzel, N. Cambier, E. Ferrante, A. E. Eiben), from the published results of
 its code base (branch GECCO_2022, DATA/DE-results; fixture `best_controllers`, see
 tests/fixtures/README.md).
-They were evolved in Isaac Gym; evaluated in an independent kinematic model of SPEC.md they
+They were evolved in Isaac Gym; evaluated in an independent kinematic model of docs/model.md they
 scored about 0.52 (10 m), 0.57 (30 m) and 0.32 (45 m, sd 0.13) over 12 fresh spawns, against
-about 0.2 for random genomes (SPEC.md, introduction). This model must reproduce that picture.
+about 0.2 for random genomes (docs/model.md, introduction). This model must reproduce that picture.
 
 Each evaluation is 600 s of 14 robots in the controller's own arena, 16 fresh spawns (held-out
 re-test seeds, purpose 4, not the evolution's). With these spawns this model gives means of

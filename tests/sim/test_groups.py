@@ -1,4 +1,4 @@
-"""Heterogeneous swarms (SimConfig.groups, SPEC-followups section A; docs/model.md
+"""Heterogeneous swarms (SimConfig.groups, docs/followups.md; docs/model.md
 "Heterogeneous swarms"): robot i runs its group's W_out and reservoir in both kernels, the NumPy
 reference, `evaluate` and `observe`/`actions`; two groups with one controller are the
 homogeneous swarm. The adaptive controller picks its bands' controllers with the configured

@@ -1,4 +1,4 @@
-"""Exact hand-built cases on the Taichi Simulator (SPEC.md sections 1-4), no reference needed.
+"""Exact hand-built cases on the Taichi Simulator (docs/model.md §1–4), no reference needed.
 
 Controllers are chosen so their outputs are known exactly in float32: the zero genome gives
 a = (0.5, 0.5) whatever the inputs (sigmoid(0) = 0.5), and with a zero reservoir every hidden unit
@@ -147,7 +147,7 @@ def test_turn_rates_from_headings(a0, a1, omega):
 
 def test_bearings_exactly_on_quadrant_edges():
     """Observer at (5, 5) heading 0; neighbours at bearings +pi/4 (left), +3pi/4 (back), -3pi/4
-    (right), -pi/4 (front): each edge belongs to the quadrant it opens (SPEC section 3)."""
+    (right), -pi/4 (front): each edge belongs to the quadrant it opens (docs/model.md §3)."""
     cfg = ts.SimConfig(n_robots=5)
     a = 0.5
     pts = [[5.0, 5.0], [5 + a, 5 + a], [5 - a, 5 + a], [5 - a, 5 - a], [5 + a, 5 - a]]
@@ -201,7 +201,7 @@ def test_nearest_neighbour_ties_go_to_lower_index():
 
 
 def _expected_circle(L, x, y):
-    """G of the cell holding (x, y), from the SPEC section 1 formula in float64."""
+    """G of the cell holding (x, y), from the docs/model.md §1 formula in float64."""
     if not (0 <= x < L and 0 <= y < L):
         return 0.0
     cx = (math.floor(x / 0.04) + 0.5) * 0.04

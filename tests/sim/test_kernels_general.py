@@ -66,7 +66,7 @@ SPAWN_SEEDS = np.array([0, 1, 7, 12345, 2**40 + 3, 2**63 + 11], dtype=np.uint64)
 @pytest.mark.parametrize("kw", SPAWN_CASES)
 def test_spawn_positions_identical_to_reference(kw):
     """seeds.spawn (used by Simulator.reset) and reference.spawn draw the same float64 spawn
-    (SPEC section 6 fixes the draw order, so any implementation must agree): positions bit for
+    (docs/model.md §6 fixes the draw order, so any implementation must agree): positions bit for
     bit, headings the same angles (within one float64 ulp; bit-identity is the next test)."""
     cfg = ts.SimConfig(**kw)
     pos, head = seedlib.spawn(cfg, SPAWN_SEEDS)

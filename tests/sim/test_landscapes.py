@@ -1,4 +1,4 @@
-"""landscapes: the fields of SPEC section 1 against their formulas, sampling, user maps (and
+"""landscapes: the fields of docs/model.md §1 against their formulas, sampling, user maps (and
 their rejection before any kernel runs)."""
 
 from __future__ import annotations
@@ -33,7 +33,7 @@ CELLS = [(0, 0), (124, 124), (125, 125), (249, 0), (37, 200), (75, 125), (175, 1
 @pytest.mark.parametrize("landscape", ["circle", "linear", "bimodal"])
 @pytest.mark.parametrize("L", [10.0, 30.0])
 def test_landscape_formulas(landscape, L):
-    """SPEC section 1: cell (i, j) holds the formula at its centre; grid[j, i] (row = y)."""
+    """docs/model.md §1: cell (i, j) holds the formula at its centre; grid[j, i] (row = y)."""
     cfg = ts.SimConfig(arena_size=L, landscape=landscape)
     grid = field_grid(cfg)
     n = int(math.ceil(L / 0.04 - 1e-9))
@@ -59,7 +59,7 @@ def test_landscape_formulas(landscape, L):
         assert row[int(0.7 * n)] == pytest.approx(153 * (1 - 0.02 / (L / 2)), abs=1)
 
 
-# The follow-ups' maps (SPEC-followups section A), at cell centres (the SPEC's floor reading)
+# The follow-ups' maps (docs/followups.md), at cell centres (the the study's floor reading)
 
 
 @pytest.mark.parametrize("L", [10.0, 30.0])

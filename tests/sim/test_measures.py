@@ -1,4 +1,5 @@
-"""The behaviour measures (`sim.measures`, SPEC-followups section D): both kernels against the
+"""The behaviour measures (`sim.measures`, docs/model.md "Behaviour measures"): both kernels
+against the
 NumPy reference on short rollouts, hand-made states with known values, the original against
 the corrected definitions, measures off leaving the model untouched, any thread count."""
 

@@ -1,5 +1,5 @@
 """The drive mechanisms (SimConfig.wheel_efficiency, body_wheel_base, heading_noise; docs/model.md
-"Mechanisms") and the order over every robot within order_radius (SPEC section 3): off is the
+"Mechanisms") and the order over every robot within order_radius (docs/model.md §3): off is the
 kinematic model bit for bit, on agrees across kernels and with the NumPy reference, the noise is
 reproducible, chunk- and thread-independent, and has the configured statistics."""
 

@@ -159,7 +159,7 @@ def assert_runs_same(out) -> None:
     assert_same(hg, ha, atol=1e-4)
     assert_same(g.fitness, a.fitness, atol=1e-5)
     assert_same(g.mean_field, a.mean_field, atol=1e-5)
-    # Phi sums every robot within 2 m (SPEC section 3) in the order the search visits them,
+    # Phi sums every robot within 2 m (docs/model.md §3) in the order the search visits them,
     # cells or ascending j: float32 rounding apart, even on the CPU (it moves no robot)
     np.testing.assert_allclose(g.order, a.order, rtol=0, atol=1e-5 if CPU else 1e-4)
     if CPU:

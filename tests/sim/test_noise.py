@@ -1,4 +1,4 @@
-"""noise: the counter-based stream (SPEC section 6: no ti.random), its statistics, and Taichi
+"""noise: the counter-based stream (docs/model.md §6: no ti.random), its statistics, and Taichi
 against NumPy. (No `from __future__ import annotations`: Taichi reads the kernel's.)"""
 
 import numpy as np

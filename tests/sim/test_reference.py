@@ -1,4 +1,5 @@
-"""Self-checks of the NumPy reference model (taichi_swarm.reference) against SPEC.md by hand."""
+"""Self-checks of the NumPy reference model (taichi_swarm.reference) against docs/model.md by
+hand."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Spawns and seeds (SPEC.md section 6): box placement, spacing, walls, errors, seed derivation."""
+"""Spawns and seeds (docs/model.md §6): box placement, spacing, walls, errors, seed derivation."""
 
 from __future__ import annotations
 
@@ -14,7 +14,7 @@ SEEDS = np.array([0, 1, 42, 2**32 + 7, 2**63 + 5], dtype=np.uint64)
 
 
 def box_centre(cfg: ts.SimConfig, seed: int) -> np.ndarray:
-    """b of SPEC section 6 step 1, from the first draw of the seed's generator (no walls)."""
+    """b of docs/model.md §6 step 1, from the first draw of the seed's generator (no walls)."""
     alpha = np.random.default_rng(int(seed)).uniform(0.0, 2 * np.pi)
     L = cfg.arena_size
     return np.array([L / 2, L / 2]) + 0.4 * L * np.array([math.sin(alpha), math.cos(alpha)])
@@ -96,7 +96,7 @@ def test_impossible_spawn_is_a_clear_error():
 
 
 def all_pairs_spawn(cfg: ts.SimConfig, seed: int) -> tuple[np.ndarray, np.ndarray]:
-    """SPEC section 6 with the spacing test against every robot placed (the earlier code)."""
+    """docs/model.md §6 with the spacing test against every robot placed (the earlier code)."""
     rng = np.random.default_rng(int(seed))
     centre, w = seedlib.spawn_box(cfg, rng)
     placed = np.empty((cfg.n_robots, 2))
@@ -163,7 +163,7 @@ def test_same_seed_same_spawn_and_independent_of_batch():
 
 
 def direct_seed(e, q, run, gen, cand, rep) -> int:
-    """SPEC section 6, literally."""
+    """docs/model.md §6, literally."""
     ss = np.random.SeedSequence(e, spawn_key=(q, run, gen, cand, rep))
     return int(ss.generate_state(1, np.uint64)[0])
 
@@ -201,12 +201,12 @@ def test_reservoir_derivation(controller, half, shape):
 
 
 # --------------------------------------------------------------------------------------------
-# Spawn rules of the follow-ups (SPEC-followups section A) and the L/10 box
+# Spawn rules of the follow-ups (docs/followups.md) and the L/10 box
 # --------------------------------------------------------------------------------------------
 
 
 def test_default_spawn_golden_and_explicit_ring():
-    """The default spawn is SPEC section 6's, as before the spawn rules (golden values), and
+    """The default spawn is docs/model.md §6's, as before the spawn rules (golden values), and
     spawn_rule = "ring" or "auto" on any of the base study's landscapes is it bit for bit."""
     cfg = ts.SimConfig(arena_size=30.0)
     pos, head = seedlib.spawn(cfg, [0, 2022])

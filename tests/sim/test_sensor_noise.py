@@ -1,5 +1,5 @@
 """The real Thymios' sensor noise and drive (config.SensorNoise, SimConfig.drive_scale and
-turn_gain; SPEC-followups section B, docs/model.md "Reality gap"): the configured statistics,
+turn_gain; docs/model.md "Reality gap", docs/model.md "Reality gap"): the configured statistics,
 Taichi against NumPy, both kernels against the reference, zero noise as no noise bit for bit,
 the fitness on true positions, and the same noisy run on 1 and 2 threads.
 (No `from __future__ import annotations`: Taichi reads the kernel's.)"""
@@ -179,7 +179,8 @@ def test_zero_noise_and_unit_drive_are_no_noise(kernel):
 
 
 def test_real_drive_scales_speed_and_turn():
-    """SPEC-followups B: s (v + 0.025 -+ k omega 0.0425) -> v_b = s (v + 0.025), omega = s k w."""
+    """docs/model.md "Reality gap": s (v + 0.025 -+ k omega 0.0425) -> v_b = s (v + 0.025),
+    omega = s k w."""
     a = np.array([[[0.5, 0.9]]])
     v, w = ref.body_velocity(ts.SimConfig(), a)
     v2, w2 = ref.body_velocity(ts.SimConfig(drive_scale=0.2, turn_gain=2.75), a)

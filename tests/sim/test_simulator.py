@@ -1,4 +1,4 @@
-"""The Simulator of SPEC.md section 10: input validation, state round trips, chunked runs and
+"""The Simulator of docs/model.md §10: input validation, state round trips, chunked runs and
 fresh accumulators."""
 
 from __future__ import annotations

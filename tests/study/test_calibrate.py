@@ -272,7 +272,7 @@ def preset() -> dict:
 def test_the_preset_reproduces_the_study_where_kinematics_does_not():
     """The study's own held-out genomes (10 m, runs 14-19, generations 0 and 99) scored with
     runs/paper.toml's model match the fitness Isaac Gym logged for them, within the targets'
-    tolerances, and SPEC's ideal kinematic model does not: this test sees a calibration error.
+    tolerances, and the study's ideal kinematic model does not: this test sees a calibration error.
     (The one statistic that resists is pinned apart below.)"""
     dev = slice_deviation(preset())
     assert np.all(np.abs(dev["mean"]) <= 1.0) and np.all(np.abs(dev["sd"]) <= 1.0), dev

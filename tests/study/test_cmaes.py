@@ -1,4 +1,4 @@
-"""CMA-ES (study/optimisers/cmaes.py; SPEC-followups A): pycma's draws pinned, runs independent,
+"""CMA-ES (study/optimisers/cmaes.py; docs/followups.md): pycma's draws pinned, runs independent,
 restarts, chunked populations, replay-resume, and `evolve` with CMA-ES end to end, including a
 SIGKILL and `--resume` that must equal the uninterrupted run."""
 

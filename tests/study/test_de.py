@@ -1,4 +1,4 @@
-"""DE (SPEC.md section 7): draw order, convergence, selection, bounds, determinism, resume."""
+"""DE (docs/model.md §7): draw order, convergence, selection, bounds, determinism, resume."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""`taichi-swarm evolve` / `summary` end to end (SPEC.md sections 6, 7 and 10; docs/runlog.md).
+"""`taichi-swarm evolve` / `summary` end to end (docs/model.md §6 and §7 and §10; docs/runlog.md).
 
 One tiny experiment (2 arenas x 2 runs x 3 generations x 6 candidates x 2 repetitions of 20 s)
 is run once through the real command line in a subprocess; the tests read what it wrote.
@@ -195,7 +195,7 @@ def test_evolution_datasets(exp, logs, index):
 def test_selection_uses_min_over_repetitions(logs, index):
     arena, k, _ = run_paths(Path("."))[index]
     d = logs[(arena, k)]
-    seen = d["candidate_fitness"].min(axis=2)  # what selection saw (SPEC section 5)
+    seen = d["candidate_fitness"].min(axis=2)  # what selection saw (docs/model.md §5)
     np.testing.assert_array_equal(d["population_fitness"][0], seen[0])
     np.testing.assert_array_equal(d["population"][0], d["candidates"][0])
     for g in range(1, GENERATIONS):  # greedy one-to-one selection, "original" variant

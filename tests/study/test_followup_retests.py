@@ -31,7 +31,7 @@ HOMO = HETERO.replace(name="hom", sim=dict(SIM))
 
 
 def held_out(purpose: int, d: int, reps: int) -> np.ndarray:
-    """SPEC 6 keys (purpose, 0, 10 m in mm, distance index, repetition), written out."""
+    """docs/model.md §6 keys (purpose, 0, 10 m in mm, distance index, repetition), written out."""
     return np.array([spawn_seed(HETERO.seed, purpose, 0, 10_000, d, r) for r in range(reps)],
                     dtype=np.uint64)  # fmt: skip
 

@@ -1,4 +1,4 @@
-"""MAP-Elites (study/optimisers/map_elites.py; SPEC-followups C) on synthetic objectives and
+"""MAP-Elites (study/optimisers/map_elites.py; docs/followups.md) on synthetic objectives and
 descriptors: pyribs' draws pinned, runs independent, the archive logged, replay-resume, the
 descriptors of the repetition closest to the median, and `run_evolution` with MAP-Elites on a
 stand-in for `evaluate` (fitness and measures from the genomes and seeds, no simulation)."""

@@ -2,7 +2,7 @@
 
 An uninterrupted 6-generation experiment (2 arenas x 2 runs x 8 candidates x 2 repetitions of
 60 s) is the reference; interrupted, SIGKILLed and hand-truncated experiments must resume to it
-bit for bit in every dataset except timings (names with "time" or "seconds", SPEC section 10).
+bit for bit in every dataset except timings (names with "time" or "seconds", docs/model.md §10).
 """
 
 from __future__ import annotations

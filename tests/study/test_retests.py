@@ -1,10 +1,10 @@
-"""Re-tests of SPEC.md section 8 (retests.py, behaviour.py, stats.py, cli.py): cross-validation,
+"""Re-tests of docs/model.md §8 (retests.py, behaviour.py, stats.py, cli.py): cross-validation,
 scalability and behaviour recordings of each arena's best controller on held-out spawns.
 
 One tiny evolved experiment (arenas 10 and 30 m x 2 runs x 3 generations x 6 candidates x 2
 repetitions of 20 s) is made once in-process; the re-tests run on it through the real command line
 (subprocesses) and in-process, and every number they store is checked against an independent
-recomputation: the run files read with h5py, the seeds from `SeedSequence` as in SPEC section 6,
+recomputation: the run files read with h5py, the seeds from `SeedSequence` as in docs/model.md §6,
 the fitness and traces from `Simulator`, the statistics from `scipy.stats.mannwhitneyu`.
 """
 
@@ -75,7 +75,7 @@ def one_line_error(proc: subprocess.CompletedProcess) -> str:
 
 
 def seed_of(purpose: int, *key: int, seed: int = SEED) -> int:
-    """SPEC section 6, written out independently of taichi_swarm.seeds."""
+    """docs/model.md §6, written out independently of taichi_swarm.seeds."""
     ss = np.random.SeedSequence(seed, spawn_key=(purpose, *key))
     return int(ss.generate_state(1, np.uint64)[0])
 
@@ -109,7 +109,7 @@ def is_timing(name: str) -> bool:
 
 def contents(path: Path) -> dict:
     """Every dataset (values, dtype, attached dimension names) and every group's attributes,
-    timings left out (SPEC section 10)."""
+    timings left out (docs/model.md §10)."""
     out: dict = {}
     with h5py.File(path, "r") as f:
 
@@ -525,7 +525,7 @@ def test_scalability_really_changes_n(files):
 
 def test_scalability_spawn_box_scales_with_n(files):
     """Re-spawn from the stored seeds: every robot lies in a box of side 3 sqrt(N / 14) about
-    the centre drawn first from the seed (SPEC section 6), and the box is filled to its edge."""
+    the centre drawn first from the seed (docs/model.md §6), and the box is filled to its edge."""
     with h5py.File(files["scalability"], "r") as f:
         seeds = f["seeds"][()]
     for c, arena in enumerate(ARENAS):

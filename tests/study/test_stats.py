@@ -1,4 +1,4 @@
-"""stats: Mann-Whitney U with the rank-biserial effect size (SPEC section 8), by hand."""
+"""stats: Mann-Whitney U with the rank-biserial effect size (docs/model.md §8), by hand."""
 
 from __future__ import annotations
 

@@ -1,4 +1,5 @@
-"""The Hebbian controller of the authors' follow-up (SPEC-followups E; docs/controllers.md):
+"""The Hebbian controller of the authors' follow-up (docs/controllers.md "hebbian";
+docs/controllers.md):
 a 9 -> 9 -> 9 -> 2 network, tanh at every layer, no biases, whose 180 weights each robot
 adapts on its own, every control period, after acting:
 

@@ -1,4 +1,4 @@
-"""The shared ask/tell shape of the optimisers (SPEC.md section 7; SPEC-followups A and C) and
+"""The shared ask/tell shape of the optimisers (docs/model.md §7; docs/followups.md) and
 the registry that picks one by name (`[optimiser] name = ...` of an experiment).
 
 An `Optimiser` advances R independent runs at once; fitness is maximised. Per generation:

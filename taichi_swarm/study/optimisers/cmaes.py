@@ -1,4 +1,4 @@
-"""CMA-ES of the PPSN 2024 follow-up (SPEC-followups section A) from pycma, over many runs.
+"""CMA-ES of the PPSN 2024 follow-up (docs/followups.md) from pycma, over many runs.
 
 pycma's `cma.CMAEvolutionStrategy` with popsize P = `population` (30), sigma0 = 1, bounds
 [-5, 5] per gene through its default `BoundTransform` (asked points are feasible), x0 ~
@@ -41,7 +41,7 @@ RESTARTS = ("none", "ipop", "bipop")
 
 @dataclass(frozen=True)
 class CMAESConfig:
-    """CMA-ES settings (SPEC-followups A): popsize `population`, `generations` of P asks each,
+    """CMA-ES settings (docs/followups.md): popsize `population`, `generations` of P asks each,
     sigma0, bounds [lower, upper], x0 ~ U(init_low, init_high), restarts "none" | "ipop" |
     "bipop" with population growth `incpopsize`."""
 

@@ -1,4 +1,4 @@
-"""Differential Evolution of controller genomes (SPEC.md section 7), plain NumPy, ask/tell.
+"""Differential Evolution of controller genomes (docs/model.md §7), plain NumPy, ask/tell.
 
 Fitness is maximised. One `DifferentialEvolution` advances `runs` independent evolution runs at
 once; run k draws only from its own generator, so run k of a many-run DE equals a one-run DE
@@ -62,7 +62,7 @@ def _fail(name: str, accepted: str, value: Any) -> NoReturn:
 
 @dataclass(frozen=True)
 class DEConfig:
-    """DE settings of SPEC section 7; `generations` counts generation 0 (25 x 100 = 2500).
+    """DE settings of docs/model.md §7; `generations` counts generation 0 (25 x 100 = 2500).
 
     variant: "original" (default; the study's code, in its order: per target i in turn, select
     i, then build trial i from the population as it stands), "rand1bin" (select all, then build

@@ -1,4 +1,4 @@
-"""MAP-Elites with CMA-ME emitters (SPEC-followups section C) from pyribs, over many runs.
+"""MAP-Elites with CMA-ME emitters (docs/followups.md) from pyribs, over many runs.
 
 Per run: a `ribs.archives.GridArchive` over the behaviour descriptors (default alignment x
 cohesion x separation, 10 x 10 x 10 cells on [0, 1]^3, `qd_score_offset` 0: our fitness is >= 0),
@@ -41,7 +41,7 @@ def _fail(name: str, accepted: str, value: Any):
 
 @dataclass(frozen=True)
 class MAPElitesConfig:
-    """MAP-Elites settings (SPEC-followups C): `population` candidates per generation over all
+    """MAP-Elites settings (docs/followups.md): `population` candidates per generation over all
     `emitters`, `generations` iterations, the grid `cells` over `descriptors` within `ranges`."""
 
     population: int = setting(30, "candidates per iteration, over all emitters", "",
