@@ -92,13 +92,15 @@ def load_evolution(runs_dir: str | Path) -> xr.Dataset:
         best[arenas.index(arena), k, : len(c)] = c
         stat[arenas.index(arena), k] = status[arena, k]
     cfg = exp.sim_config(exp.arenas[0])
+    long_name, units = runlog.VARIABLE_ATTRS["best_fitness"]
     return xr.Dataset(
         {
-            "best_fitness": (("arena", "run", "generation"), best),
+            "best_fitness": (("arena", "run", "generation"), best,
+                             {"long_name": long_name, "units": units}),
             "status": (("arena", "run"), stat.astype(str)),
         },
         coords={
-            "arena": np.array(arenas, float),
+            "arena": ("arena", np.array(arenas, float), {"long_name": "arena side", "units": "m"}),
             "run": np.arange(exp.runs),
             "generation": np.arange(G),
         },

@@ -77,6 +77,36 @@ OPTIMISER_DATASETS = {
     "evaluation_seconds": ((), "f8"),
 }
 LAYOUT_ATTR = "row_datasets_json"  # absent: a DE file (ROW_DATASETS)
+# CF-style labels of every logged variable (units "1": a dimensionless number), so that xarray
+# labels its plots (`best_fitness.plot()`: "best fitness so far [1]"); attributes are not part
+# of a row's checksum, and files written before them gain them at their next commit
+VARIABLE_ATTRS = {
+    "candidates": ("genes of each candidate evaluated", "1"),
+    "candidate_fitness": ("fitness on each spawn (mean field under the robots / G_max)", "1"),
+    "seeds": ("spawn seed of each repetition", "1"),
+    "population": ("DE population after selection", "1"),
+    "population_fitness": ("fitness of the population after selection", "1"),
+    "fitness": ("fitness the optimiser was told (aggregate of the repetitions)", "1"),
+    "best_fitness": ("best fitness so far", "1"),
+    "best_genome": ("best genome so far", "1"),
+    "evaluation_seconds": ("wall time of the generation's batched evaluation", "s"),
+    "descriptors": ("behaviour descriptors of each candidate", "1"),
+    "qd_score": ("QD score of the archive", "1"),
+    "coverage": ("share of the archive's cells filled", "1"),
+    "archive_objective": ("objective of the elite in each cell (NaN: empty)", "1"),
+    "rng_state": ("the optimiser's state after the generation (JSON)", ""),
+    "row_sha256": ("SHA-256 of the generation's row", ""),
+    "generation": ("generation", "1"),
+}
+
+
+def label(group: h5py.Group) -> None:
+    """Give the group's logged variables their long_name and units (VARIABLE_ATTRS)."""
+    for name, (long_name, units) in VARIABLE_ATTRS.items():
+        if name in group and group[name].attrs.get("long_name") != long_name:
+            group[name].attrs["long_name"] = long_name
+            if units:
+                group[name].attrs["units"] = units
 
 
 def _checksummed(layout) -> tuple[str, ...]:
@@ -159,6 +189,7 @@ def create(
                 name, shape=(0,), maxshape=(None,), dtype=h5py.string_dtype(), chunks=(16,)
             )
             attach(ds, evo, ("generation",))
+        label(evo)
         _set_segments(f, [] if segment is None else [_segment(0, segment)])
         write_array(f.create_group("controller"), "reservoir", reservoir,
                     fixed_dims(reservoir.shape))  # fmt: skip
@@ -204,6 +235,7 @@ def append_generation(path: Path, row: dict[str, Any], rng_state: dict, generati
         evo["rng_state"][g] = state
         evo["row_sha256"][g] = row_checksum(row, state, layout)
         _write_checkpoint(f, g + 1)
+        label(evo)  # a file from before the labels gains them
         f.attrs.update(status="running", end_time="")
 
 

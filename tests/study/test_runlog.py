@@ -176,3 +176,25 @@ def test_reseal_takes_a_change_made_on_purpose(run_file):
     assert data["best_fitness"][-1] == 0.99
     with h5py.File(run_file, "r") as f:
         assert f["checkpoint/best_fitness"][()] == 0.99
+
+
+def test_every_logged_variable_labels_itself(run_file):
+    """CF-style long_name and units on every dataset of the evolution group, read by xarray
+    (so `best_fitness.plot()` labels its axis), old files labelled at their next commit."""
+    import xarray as xr
+
+    filled(run_file, 2)
+    evo = xr.open_dataset(run_file, engine="h5netcdf", group="evolution")
+    for name in evo.data_vars:
+        assert evo[name].attrs.get("long_name"), name
+    assert evo.best_fitness.attrs["long_name"] == "best fitness so far"
+    assert evo.best_fitness.attrs["units"] == "1"
+    assert evo.evaluation_seconds.attrs["units"] == "s"
+    evo.close()
+    with h5py.File(run_file, "a") as f:  # a file from before the labels
+        for name in f["evolution"]:
+            f["evolution"][name].attrs.pop("long_name", None)
+    runlog.append_generation(run_file, row(2), {"g": 2}, 2)
+    with h5py.File(run_file) as f:
+        assert f["evolution/best_fitness"].attrs["long_name"] == "best fitness so far"
+    runlog.read_run(run_file)  # verified on reading: labels are not part of a row's checksum
