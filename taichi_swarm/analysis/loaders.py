@@ -95,8 +95,11 @@ def load_evolution(runs_dir: str | Path) -> xr.Dataset:
     long_name, units = runlog.VARIABLE_ATTRS["best_fitness"]
     return xr.Dataset(
         {
-            "best_fitness": (("arena", "run", "generation"), best,
-                             {"long_name": long_name, "units": units}),
+            "best_fitness": (
+                ("arena", "run", "generation"),
+                best,
+                {"long_name": long_name, "units": units},
+            ),
             "status": (("arena", "run"), stat.astype(str)),
         },
         coords={
