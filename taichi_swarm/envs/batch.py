@@ -60,6 +60,16 @@ def make_config(config=None, **fields) -> SimConfig:
     return SimConfig.from_dict({**base, **fields}, where="config")
 
 
+def open_batch(n_swarms: int, config, render_mode, arch: str, kernel: str,
+               fields: dict) -> tuple[SimConfig, SwarmBatch]:  # fmt: skip
+    """What every environment starts with: its model (`make_config`) and its SwarmBatch;
+    render_mode must be None or "rgb_array"."""
+    if render_mode not in (None, "rgb_array"):
+        fail("render_mode", "None or 'rgb_array'", render_mode)
+    cfg = make_config(config, **fields)
+    return cfg, SwarmBatch(cfg, n_swarms, arch=arch, kernel=kernel)
+
+
 class SwarmBatch:
     """S swarms of cfg.n_robots robots stepped by external commands (v m/s, omega rad/s)."""
 
@@ -125,6 +135,13 @@ class SwarmBatch:
     def observe(self) -> np.ndarray:
         """(S, N, 9) float32: each robot's inputs now (docs/envs.md "Observations")."""
         return self.sim.observe()
+
+    def frame(self) -> np.ndarray:
+        """One RGB frame (H, W, 3) uint8 of the first 16 swarms over their field (`render`)."""
+        from .render import frame
+
+        pos, head = self.sim.get_state()
+        return frame(self.sim.grid, pos, head, self.cfg.arena_size, self.cfg.robot_radius)
 
     def step(self, actions, measures: bool = False):
         """One period of commands (S, N, 2); the RunOutput (fitness: f_k per swarm)."""

@@ -19,9 +19,8 @@ import numpy as np
 from gymnasium import spaces
 from pettingzoo import ParallelEnv
 
-from ..config import N_INPUTS, fail
-from .batch import SwarmBatch, input_bound, make_config
-from .render import frame
+from ..config import N_INPUTS
+from .batch import input_bound, open_batch
 
 
 class FieldClimbParallelEnv(ParallelEnv):
@@ -32,10 +31,7 @@ class FieldClimbParallelEnv(ParallelEnv):
 
     def __init__(self, config=None, render_mode: str | None = None, arch: str = "cpu",
                  kernel: str = "auto", **fields) -> None:  # fmt: skip
-        if render_mode not in (None, "rgb_array"):
-            fail("render_mode", "None or 'rgb_array'", render_mode)
-        self.cfg = make_config(config, **fields)
-        self.batch = SwarmBatch(self.cfg, 1, arch=arch, kernel=kernel)
+        self.cfg, self.batch = open_batch(1, config, render_mode, arch, kernel, fields)
         self.render_mode = render_mode
         self.possible_agents = [f"robot_{i}" for i in range(self.cfg.n_robots)]
         self.agents: list[str] = []
@@ -96,8 +92,7 @@ class FieldClimbParallelEnv(ParallelEnv):
     def render(self):
         if self.render_mode != "rgb_array":
             return None
-        pos, head = self.batch.sim.get_state()
-        return frame(self.batch.sim.grid, pos, head, self.cfg.arena_size, self.cfg.robot_radius)
+        return self.batch.frame()
 
     def close(self) -> None:
         pass

@@ -9,8 +9,7 @@ import gymnasium
 import numpy as np
 
 from ..config import fail
-from .batch import SwarmBatch, make_config
-from .render import frame
+from .batch import open_batch
 from .vector import spaces_for
 
 
@@ -21,10 +20,7 @@ class FieldClimbEnv(gymnasium.Env):
 
     def __init__(self, config=None, render_mode: str | None = None, arch: str = "cpu",
                  kernel: str = "auto", **fields) -> None:  # fmt: skip
-        if render_mode not in (None, "rgb_array"):
-            fail("render_mode", "None or 'rgb_array'", render_mode)
-        self.cfg = make_config(config, **fields)
-        self.batch = SwarmBatch(self.cfg, 1, arch=arch, kernel=kernel)
+        self.cfg, self.batch = open_batch(1, config, render_mode, arch, kernel, fields)
         self.render_mode = render_mode
         self.observation_space, self.action_space = spaces_for(self.cfg)
 
@@ -46,5 +42,4 @@ class FieldClimbEnv(gymnasium.Env):
     def render(self):
         if self.render_mode != "rgb_array":
             return None
-        pos, head = self.batch.sim.get_state()
-        return frame(self.batch.sim.grid, pos, head, self.cfg.arena_size, self.cfg.robot_radius)
+        return self.batch.frame()

@@ -21,8 +21,7 @@ from gymnasium import spaces
 from gymnasium.vector import AutoresetMode, VectorEnv
 
 from ..config import N_INPUTS, fail
-from .batch import SwarmBatch, input_bound, make_config
-from .render import frame
+from .batch import input_bound, open_batch
 
 
 def spaces_for(cfg) -> tuple[spaces.Box, spaces.Box]:
@@ -45,10 +44,7 @@ class FieldClimbVectorEnv(VectorEnv):
 
     def __init__(self, num_envs: int = 1, config=None, render_mode: str | None = None,
                  arch: str = "cpu", kernel: str = "auto", **fields) -> None:  # fmt: skip
-        if render_mode not in (None, "rgb_array"):
-            fail("render_mode", "None or 'rgb_array'", render_mode)
-        self.cfg = make_config(config, **fields)
-        self.batch = SwarmBatch(self.cfg, num_envs, arch=arch, kernel=kernel)
+        self.cfg, self.batch = open_batch(num_envs, config, render_mode, arch, kernel, fields)
         self.num_envs = self.batch.n_swarms
         self.render_mode = render_mode
         self.single_observation_space, self.single_action_space = spaces_for(self.cfg)
@@ -102,5 +98,4 @@ class FieldClimbVectorEnv(VectorEnv):
         """One RGB frame (H, W, 3) uint8 tiling the first 16 swarms over their field."""
         if self.render_mode != "rgb_array":
             return None
-        pos, head = self.batch.sim.get_state()
-        return frame(self.batch.sim.grid, pos, head, self.cfg.arena_size, self.cfg.robot_radius)
+        return self.batch.frame()
