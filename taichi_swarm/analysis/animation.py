@@ -60,6 +60,34 @@ def _check(path: Path, out: Path, repetition: int, fps: float, every: int, trail
     if path.is_dir():
         path = path / "behaviour.h5"
     check_file("BEHAVIOUR_H5", path, " (written by `taichi-swarm behaviour`)")
+    _check_frames(out, repetition, fps, every, trail)
+    return path
+
+
+def _from_run(run, cfg, swarm: int, record_every: int):
+    """(cfg, positions (T', N, 2), headings (T', N), order, mean_field, time (T',) s) of one
+    swarm of a RunOutput, the traces taken at the recorded periods."""
+    from ..config import SimConfig
+
+    if not isinstance(cfg, SimConfig):
+        fail("cfg", "the SimConfig the run was made with", cfg)
+    if run.positions is None or run.order is None:
+        raise ValueError("behaviour: a RunOutput of Simulator.run(record=True) (positions, "
+                         "headings and traces), got one without a recording")  # fmt: skip
+    if not (is_int(record_every) and record_every >= 1):
+        fail("record_every", "the run's record_every, an integer >= 1", record_every)
+    S = run.positions.shape[0]
+    if not (is_int(swarm) and 0 <= swarm < S):
+        fail("repetition", f"a swarm index in 0..{S - 1}", swarm)
+    pos = np.asarray(run.positions[swarm], np.float64)
+    head = np.asarray(run.headings[swarm], np.float64)
+    rows = np.arange(pos.shape[0]) * record_every
+    order = np.asarray(run.order[swarm])[rows]
+    field = np.asarray(run.mean_field[swarm])[rows]
+    return cfg, pos, head, order, field, rows * cfg.control_period
+
+
+def _check_frames(out: Path, repetition: int, fps: float, every: int, trail: float) -> None:
     if out.suffix.lower() not in FORMATS:
         raise ValueError(f"--out: expected a .gif or .mp4 file, got {str(out)!r}")
     if out.suffix.lower() == ".mp4" and shutil.which("ffmpeg") is None:
@@ -75,40 +103,52 @@ def _check(path: Path, out: Path, repetition: int, fps: float, every: int, trail
         fail("--every", "a frame stride >= 1 (periods)", every)
     if not (is_number(trail) and trail >= 0):
         fail("--trail", "a trail length >= 0 s", trail)
-    return path
 
 
 @styled
 def animate(
-    behaviour: str | Path,
-    arena: float,
-    out: str | Path,
+    behaviour,
+    arena: float | None = None,
+    out: str | Path = "swarm.gif",
     repetition: int = 0,
     fps: float = 20.0,
     every: int = 10,
     trail: float = 10.0,
     dpi: int = 100,
     size: float = 5.0,
+    cfg=None,
+    record_every: int = 1,
 ) -> Path:
-    """Write the animation of one arena's recording; returns the output path.
+    """Write the animation of one recording; returns the output path.
 
-    Frames are every `every`-th controller period (0.1 s each), played at `fps` frames per
-    second; each robot trails its path over the last `trail` seconds. The view is fixed: the
-    square holding every robot's whole path. `size` is the frame's width in inches."""
+    `behaviour` is a `behaviour.h5` file (or its folder) with `arena` the arena to draw and
+    `repetition` the recording, or the in-memory result of `Simulator.run(record=True)` (a
+    `RunOutput` with positions (S, T', N, 2), headings (S, T', N) and the traces order,
+    mean_field (S, T)) with `cfg` its SimConfig, `repetition` the swarm to draw and
+    `record_every` the run's. Frames are every `every`-th recorded period (0.1 s each),
+    played at `fps` frames per second; each robot trails its path over the last `trail` seconds.
+    The view is fixed: the square holding every robot's whole path. `size` is the frame's width
+    in inches."""
     out = Path(out)
-    path = _check(Path(behaviour), out, repetition, fps, every, trail)
-    ds = load_behaviour(path, arena)
-    R = ds.sizes["repetition"]
-    if repetition >= R:
-        raise ValueError(f"--repetition: {path} holds repetitions 0..{R - 1}, got {repetition}")
-    ds = ds.isel(repetition=repetition)
-    cfg = sim_config_of(ds)
+    if hasattr(behaviour, "positions"):  # a RunOutput of Simulator.run(record=True)
+        cfg, pos, head, order, field, t = _from_run(behaviour, cfg, repetition, record_every)
+        _check_frames(out, repetition, fps, every, trail)
+    else:
+        path = _check(Path(behaviour), out, repetition, fps, every, trail)
+        ds = load_behaviour(path, arena)
+        R = ds.sizes["repetition"]
+        if repetition >= R:
+            raise ValueError(f"--repetition: {path} holds repetitions 0..{R - 1}, got "
+                             f"{repetition}")  # fmt: skip
+        ds = ds.isel(repetition=repetition)
+        cfg = sim_config_of(ds)
+        pos, head = ds.positions.values, ds.headings.values
+        order, field, t = ds.order.values, ds.mean_field.values, ds.time.values
     L = cfg.arena_size
-    pos, head = ds.positions.values, ds.headings.values
-    order, field, t = ds.order.values, ds.mean_field.values, ds.time.values
     dt = cfg.control_period
+    row_dt = dt * (record_every if hasattr(behaviour, "positions") else 1)  # s between rows
     frames = np.arange(0, len(t), every)
-    n_trail = int(round(trail / dt))
+    n_trail = int(round(trail / row_dt))
     colour = arena_colour(L)
 
     fig = new_figure(size, size * 1.04)

@@ -553,6 +553,30 @@ def test_animate_cli_writes_a_gif(experiment, tmp_path):
         assert im.n_frames == 10 and im.info["duration"] == 100
 
 
+def test_animate_takes_a_run_in_memory(tmp_path):
+    """The arrays of Simulator.run(record=True) animate as a behaviour file does: one frame
+    per `every` recorded rows; bad arguments name the field."""
+    from PIL import Image
+
+    import taichi_swarm as ts
+    from taichi_swarm.config import FieldError
+
+    cfg = ts.SimConfig(n_robots=6, arena_size=10.0, duration=6.0)
+    sim = ts.Simulator(cfg, 2)
+    sim.reset(np.array([3, 4]))
+    rng = np.random.default_rng(0)
+    sim.set_controllers(rng.uniform(-2, 2, (2, 18)), rng.uniform(-1, 1, (9, 9)))
+    run = sim.run(record=True, record_every=2)  # 60 periods, 30 rows
+    out = an.animate(run, out=tmp_path / "run.gif", cfg=cfg, repetition=1, every=3,
+                     record_every=2, fps=10)  # fmt: skip
+    with Image.open(out) as im:
+        assert im.n_frames == 10
+    with pytest.raises(FieldError, match="^cfg: expected the SimConfig"):
+        an.animate(run, out=tmp_path / "x.gif")
+    with pytest.raises(FieldError, match=r"^repetition: expected a swarm index in 0\.\.1"):
+        an.animate(run, out=tmp_path / "x.gif", cfg=cfg, repetition=2)
+
+
 @pytest.mark.skipif(shutil.which("ffmpeg") is None, reason="ffmpeg is not on PATH")
 def test_animate_mp4(experiment, tmp_path):
     out = an.animate(experiment / "behaviour.h5", 10.0, tmp_path / "s.mp4", every=60)
