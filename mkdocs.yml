@@ -35,6 +35,8 @@ validation:
   unrecognized_links: info
 nav:
   - Home: index.md
+  - Tutorials:
+      - Your own experiment, and its logs: tutorials/experiment.md
   - Guide:
       - The model: model.md
       - Config reference: config.md
