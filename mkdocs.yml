@@ -37,6 +37,7 @@ nav:
   - Home: index.md
   - Tutorials:
       - Your own experiment, and its logs: tutorials/experiment.md
+      - On a Dask cluster: tutorials/cluster.md
   - Guide:
       - The model: model.md
       - Config reference: config.md
