@@ -18,9 +18,13 @@ import taichi_swarm as ts
 from taichi_swarm.study.runlog import plain_value as plain  # noqa: F401  (re-exported for tests)
 
 
-def cli(*args: str, cwd: Path | None = None) -> subprocess.CompletedProcess:
-    """`taichi-swarm ARGS` in a fresh process (its own ti.init), output captured as text."""
+def cli(*args: str, cwd: Path | None = None, paths=()) -> subprocess.CompletedProcess:
+    """`taichi-swarm ARGS` in a fresh process (its own ti.init), output captured as text;
+    `paths` go first on its PYTHONPATH (plug-in modules outside the package)."""
     env = {**os.environ, "MPLBACKEND": "Agg"}
+    if paths:
+        env["PYTHONPATH"] = os.pathsep.join([*map(str, paths),
+                                             *filter(None, [env.get("PYTHONPATH")])])  # fmt: skip
     return subprocess.run(
         [sys.executable, "-m", "taichi_swarm.cli", *args],
         capture_output=True, text=True, timeout=300, cwd=cwd, env=env,

@@ -130,7 +130,8 @@ def animate(
     The view is fixed: the square holding every robot's whole path. `size` is the frame's width
     in inches."""
     out = Path(out)
-    if hasattr(behaviour, "positions"):  # a RunOutput of Simulator.run(record=True)
+    in_memory = hasattr(behaviour, "positions")  # a RunOutput of Simulator.run(record=True)
+    if in_memory:
         cfg, pos, head, order, field, t = _from_run(behaviour, cfg, repetition, record_every)
         _check_frames(out, repetition, fps, every, trail)
     else:
@@ -146,7 +147,7 @@ def animate(
         order, field, t = ds.order.values, ds.mean_field.values, ds.time.values
     L = cfg.arena_size
     dt = cfg.control_period
-    row_dt = dt * (record_every if hasattr(behaviour, "positions") else 1)  # s between rows
+    row_dt = dt * (record_every if in_memory else 1)  # s between recorded rows
     frames = np.arange(0, len(t), every)
     n_trail = int(round(trail / row_dt))
     colour = arena_colour(L)

@@ -70,18 +70,17 @@ def time_ours_env(cfg: SimConfig, S: int, steps: int, rounds: int) -> float:
     import gymnasium
 
     from ..envs import ENV_ID
+    from ..sim import reference
 
     genome, w = controllers()
-    w_out = genome.reshape(2, 9).astype(np.float32)
-    w_h = w.astype(np.float32)
+    params = reference.controller_params(cfg, np.repeat(genome[None], S, 0), w, S)
     envs = gymnasium.make_vec(ENV_ID, num_envs=S, config=cfg)
     obs, _ = envs.reset(seed=1)
     state = {"obs": obs}
 
     def go():
         for _ in range(steps):
-            a = 1 / (1 + np.exp(-(np.logaddexp(0, state["obs"] @ w_h.T) @ w_out.T)))
-            act = np.stack([0.1 * a[..., 0], 0.6283 * (2 * a[..., 1] - 1)], axis=-1)
+            act, _ = reference.commands(cfg, state["obs"], params)  # the model's NumPy controller
             state["obs"], *_ = envs.step(act.astype(np.float32))
 
     return steps * S / fastest(go, rounds)

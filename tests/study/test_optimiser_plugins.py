@@ -7,11 +7,10 @@ example resumes bit for bit as well."""
 from __future__ import annotations
 
 import json
-import os
 import subprocess
-import sys
 from pathlib import Path
 
+import helpers
 import numpy as np
 import pytest
 
@@ -144,12 +143,7 @@ def test_an_ask_of_the_wrong_shape_is_one_error():
 
 
 def cli(root: Path, *args: str, plugins: bool = True) -> subprocess.CompletedProcess:
-    env = {**os.environ, "MPLBACKEND": "Agg"}
-    if plugins:
-        env["PYTHONPATH"] = os.pathsep.join([str(PLUGINS), str(BROKEN),
-                                             *filter(None, [env.get("PYTHONPATH")])])  # fmt: skip
-    return subprocess.run([sys.executable, "-m", "taichi_swarm.cli", *args], cwd=root, env=env,
-                          capture_output=True, text=True, timeout=300)  # fmt: skip
+    return helpers.cli(*args, cwd=root, paths=[PLUGINS, BROKEN] if plugins else [])
 
 
 @pytest.fixture(scope="module")

@@ -5,11 +5,10 @@ and reports through the real command line, and its logs name and hash both plug-
 from __future__ import annotations
 
 import json
-import os
 import subprocess
-import sys
 from pathlib import Path
 
+import helpers
 import numpy as np
 import pytest
 
@@ -40,11 +39,7 @@ RUN = "arena10/run0.h5"
 
 
 def cli(root: Path, *args: str, plugins: bool = True) -> subprocess.CompletedProcess:
-    env = {**os.environ, "MPLBACKEND": "Agg"}
-    if plugins:
-        env["PYTHONPATH"] = os.pathsep.join([str(PLUGINS), *filter(None, [env.get("PYTHONPATH")])])
-    return subprocess.run([sys.executable, "-m", "taichi_swarm.cli", *args], cwd=root, env=env,
-                          capture_output=True, text=True, timeout=300)  # fmt: skip
+    return helpers.cli(*args, cwd=root, paths=[PLUGINS] if plugins else [])
 
 
 @pytest.fixture(scope="module")
