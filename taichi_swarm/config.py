@@ -24,6 +24,9 @@ from typing import Any, NoReturn
 LANDSCAPES = ("circle", "linear", "bimodal", "map",
               # the follow-ups' maps by formula (docs/followups.md, docs/model.md)
               "circle_corner", "bimodal_equal", "linear_falling", "linear_sym")  # fmt: skip
+# How a map file's array lies on the arena (matplotlib's `origin`): "upper", row 0 is the top
+# edge y = L, as an image viewer or imshow(arr) shows it; "lower", row 0 is y = 0 (row = y cell).
+MAP_ORIGINS = ("upper", "lower")
 # Where a spawn box is centred (docs/model.md §6 step 1; docs/followups.md): "ring" at
 # spawn_distance L from the centre, "corner" on an arc round the (0, 0) corner, "line_y" on the
 # line y = L/2 + 0.4 L, "line_x" on x = L/2 + 0.4 L; "auto": the landscape's rule below.
@@ -487,10 +490,21 @@ class SimConfig:
     landscape: str = setting("circle", "the field G", "", "study; the follow-ups' maps", LANDSCAPES)
     map_file: str | None = setting(
         None,
-        'the map of landscape = "map": a .npy array (row = '
-        "y cell) or a grayscale .png (row 0 = the top)",
+        'the map of landscape = "map": a 2-D .npy array or a grayscale .png, values 0 … 255, '
+        "one picture of the arena seen from above (column 0 at x = 0, row 0 where map_origin "
+        "says), any shape, stretched over [0, L)²; resampled by nearest cell: grid cell (i, j) "
+        "reads the map cell that holds its centre (docs/model.md §1)",
         "path",
         "ours",
+    )
+    map_origin: str = setting(
+        "upper",
+        'where row 0 of map_file and switch_map_file lies: "upper", the top edge (y = L), as '
+        'an image viewer or imshow(arr) shows the array; "lower", y = 0 (row = y cell: the '
+        'authors\' arrays, imshow(arr, origin="lower"))',
+        "",
+        "ours",
+        MAP_ORIGINS,
     )
     cell_size: float = setting(0.04, "side of a cell of the field grid", "m", "study")
     field_max: float = setting(
@@ -777,6 +791,7 @@ class SimConfig:
                 fail("map_file", "a file ending in .npy or .png", self.map_file)
         elif self.map_file is not None:
             fail("map_file", "unset unless landscape = 'map'", self.map_file)
+        check_choice("map_origin", self.map_origin, MAP_ORIGINS)
         check_choice("spawn_rule", self.spawn_rule, SPAWN_RULES)
         check_choice("spawn_box_rule", self.spawn_box_rule, SPAWN_BOX_RULES)
         if self.switch_landscape is not None:
@@ -1126,5 +1141,5 @@ __all__ = [
     "MAX_SUBSTEPS",
     "MAX_GROUPS", "GROUP_POLICIES", "GeneBlock", "ControllerLayout", "controller_layout",
     "plugin_class", "RESERVOIRS", "MLP_ACTIVATIONS", "HEBBIAN_SYNAPSES", "ADAPTIVE_THRESHOLDS",
-    "ADAPTIVE_TABLES", "MAX_BANDS",
+    "ADAPTIVE_TABLES", "MAX_BANDS", "MAP_ORIGINS",
 ]  # fmt: skip

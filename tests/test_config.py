@@ -160,6 +160,7 @@ def test_an_empty_file_says_that_the_defaults_apply(tmp_path):
         ("walls", "yes"),
         ("reservoir_scale", -1.0),
         ("map_file", "field.npy"),  # a map file without landscape = "map"
+        ("map_origin", "bottom"),  # "upper" or "lower"
         ("spawn_rule", "spiral"),
         ("spawn_box_rule", "tenth"),
         ("switch_landscape", "hill"),

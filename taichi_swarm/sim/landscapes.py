@@ -6,6 +6,12 @@ column = x cell) is G at the centre of cell [0.04 i, 0.04 (i+1)) x [0.04 j, 0.04
 reads the cell that holds its centre and 0 outside [0, L)^2 (`sample`). `switch_grid(cfg)` is
 the field that replaces it at switch_time; `field_offset(cfg, t)` how far a moving map has
 been translated at time t, so that G_t(p) = G_0(p - offset(t)) (`sample_at`).
+
+A user map (`load_map`) is a picture of the arena seen from above, .npy or .png alike: column 0
+at x = 0, row 0 at the top edge y = L (map_origin = "upper") or at y = 0 ("lower"). Of H rows
+and W columns, it is stretched over [0, L)^2 and resampled by nearest cell: grid cell (i, j)
+reads the map cell holding its centre, y-up row min(floor((j + 1/2) cell_size H / L), H - 1)
+and column min(floor((i + 1/2) cell_size W / L), W - 1).
 """
 
 from __future__ import annotations
@@ -15,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..config import SimConfig, check_file
+from ..config import MAP_ORIGINS, SimConfig, check_choice, check_file
 from . import hostmath
 
 
@@ -28,12 +34,16 @@ def _cone(x: np.ndarray, y: np.ndarray, cx: float, cy: float, radius: float, pea
     return peak * np.maximum(0.0, 1.0 - np.hypot(x - cx, y - cy) / radius)
 
 
-def load_map(path: str | Path) -> np.ndarray:
-    """A user map as float64 (rows = y, row 0 at y = 0), values checked to lie in 0..255.
+def load_map(path: str | Path, origin: str = "upper") -> np.ndarray:
+    """A user map as float64 with row 0 at y = 0 (rows = y, columns = x), values checked to lie
+    in 0..255.
 
-    `.npy`: a 2-D numeric array, row index = y cell (loaded without pickle). `.png`: a grayscale
-    image, row 0 is the top edge (y = L), so it is flipped to put row 0 at y = 0.
+    Both formats are one picture of the arena seen from above, column 0 at x = 0: a `.npy` 2-D
+    numeric array (loaded without pickle) and a grayscale `.png`. `origin` (`map_origin`) says
+    where the file's row 0 lies: "upper", the top edge y = L (as an image viewer or
+    `imshow(arr)` shows it), so the rows are flipped; "lower", y = 0 (row = y cell), kept.
     """
+    check_choice("map_origin", origin, MAP_ORIGINS)
     path = Path(path)
     suffix = path.suffix.lower()
     check_file("map_file", path, " (a .npy or grayscale .png)")
@@ -61,7 +71,7 @@ def load_map(path: str | Path) -> np.ndarray:
                 data = np.asarray(img.convert("L") if img.mode in ("LA", "1") else img)
         except (UnidentifiedImageError, OSError, SyntaxError) as exc:
             raise ValueError(f"map_file: {path} is not a readable PNG ({exc})") from None
-        data = np.flipud(data.astype(np.float64))
+        data = data.astype(np.float64)
     else:
         raise ValueError(f"map_file: expected a .npy or .png file, got {str(path)!r}")
     if not np.all(np.isfinite(data)) or data.min() < 0 or data.max() > 255:
@@ -69,7 +79,7 @@ def load_map(path: str | Path) -> np.ndarray:
             f"map_file: values must be finite and within 0..255, got range "
             f"[{np.nanmin(data)}, {np.nanmax(data)}]"
         )
-    return data
+    return np.flipud(data) if origin == "upper" else data
 
 
 # The authors' bimodal map: exponential peaks of decay length 7.5 m in their 30 m arena; here
@@ -115,8 +125,8 @@ def _grid(cfg: SimConfig, landscape: str, map_file: str | None) -> np.ndarray:
         g = cfg.field_max * (1.0 - x / L)
     elif landscape == "linear_sym":  # a tent in x, 255 at x = L / 2
         g = cfg.field_max * np.maximum(0.0, 1.0 - np.abs(x - L / 2) / (L / 2))
-    else:  # "map": nearest-neighbour resampling of the user's array onto the grid
-        data = load_map(map_file)
+    else:  # "map": nearest-cell resampling of the user's array onto the grid (module docstring)
+        data = load_map(map_file, cfg.map_origin)
         rows = np.minimum((xc / L * data.shape[0]).astype(np.int64), data.shape[0] - 1)
         cols = np.minimum((xc / L * data.shape[1]).astype(np.int64), data.shape[1] - 1)
         g = data[np.ix_(rows, cols)] * (cfg.field_max / 255.0)

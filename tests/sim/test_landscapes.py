@@ -3,6 +3,7 @@ their rejection before any kernel runs)."""
 
 from __future__ import annotations
 
+import json
 import math
 
 import numpy as np
@@ -132,53 +133,155 @@ def test_simulator_reads_landscape(landscape):
     np.testing.assert_allclose(g, want, atol=2e-4)
 
 
+# --------------------------------------------------------------------------------------------
+# User maps: .npy and .png read alike, a picture of the arena seen from above (y up), resampled
+# by nearest cell (docs/model.md §1)
+# --------------------------------------------------------------------------------------------
+
 MAP = np.array(
     [
-        [0, 10, 20, 30],  # row 0: y in [0, 2.5) for a 10 m arena
-        [40, 50, 60, 70],
-        [80, 90, 100, 110],
-        [120, 130, 140, 150],  # row 3: y in [7.5, 10)
+        [10, 20, 30],  # file row 0: the top, y in [7.5, 10) of a 10 m arena (map_origin "upper")
+        [40, 50, 60],
+        [70, 80, 90],
+        [100, 110, 120],  # file row 3: the bottom, y in [0, 2.5)
     ],
-    dtype=np.float64,
-)[:, :3]  # 4 rows (y) x 3 columns (x): not square, so a transpose would show
+    dtype=np.uint8,
+)  # 4 rows x 3 columns: not square, so a transpose would show; no value twice, nor 0
 POINTS = [(0.5, 0.5), (4.0, 0.5), (9.5, 0.5), (0.5, 9.5), (5.0, 6.0), (9.5, 9.5), (2.0, 3.0)]
 
 
+def save(arr, path):
+    """The same array as a .npy or as a grayscale .png, by the path's suffix."""
+    if path.suffix == ".npy":
+        np.save(path, arr)
+    else:
+        Image.fromarray(np.asarray(arr, dtype=np.uint8), mode="L").save(path)
+    return path
+
+
+def map_cfg(path, **changes):
+    return ts.SimConfig(landscape="map", map_file=str(path), **changes)
+
+
 def expected_map_value(x, y, rows_y_up, L=10.0):
-    """Nearest neighbour: the map pixel holding the centre of the robot's 0.04 m cell."""
+    """Nearest cell: the map cell (row 0 at y = 0 here) that holds the centre of the robot's
+    0.04 m grid cell."""
     cx, cy = cell_centre(math.floor(x / 0.04)), cell_centre(math.floor(y / 0.04))
     r = min(int(cy / L * rows_y_up.shape[0]), rows_y_up.shape[0] - 1)
     c = min(int(cx / L * rows_y_up.shape[1]), rows_y_up.shape[1] - 1)
     return rows_y_up[r, c]
 
 
-def read_back(path):
-    cfg = ts.SimConfig(n_robots=len(POINTS), landscape="map", map_file=str(path))
-    sim = ts.Simulator(cfg, 1)
+def read_back(cfg):
+    """What the robots at POINTS sense of cfg's field (the simulator, not field_grid), and the
+    mean field over one period of the run."""
+    sim = ts.Simulator(cfg.replace(n_robots=len(POINTS)), 1)
     sim.set_state(np.array([POINTS]), np.zeros((1, len(POINTS))))
     g = (sim.observe()[0, :, 8].astype(np.float64) + 1) * 127.5
     sim.set_controllers(np.zeros((1, 18)), np.zeros((9, 9)))
-    return g, sim
-
-
-def test_npy_map_row_index_is_y(tmp_path):
-    path = tmp_path / "field.npy"
-    np.save(path, MAP)
-    g, sim = read_back(path)
-    want = [expected_map_value(x, y, MAP) for x, y in POINTS]
-    np.testing.assert_allclose(g, want, atol=2e-4)
-    assert want[3] == 120.0 and want[2] == 20.0  # (0.5, 9.5): last row; (9.5, 0.5): last column
     out = sim.run(steps=1, traces=True)
-    np.testing.assert_allclose(out.mean_field[0, 0], np.mean(want) / 255, atol=1e-6)
+    return g, out.mean_field[0, 0]
 
 
-def test_png_map_row_zero_is_top(tmp_path):
-    path = tmp_path / "field.png"
-    Image.fromarray(MAP.astype(np.uint8), mode="L").save(path)  # image row 0 = top edge (y = L)
-    g, _ = read_back(path)
+@pytest.mark.parametrize("origin", ["upper", "lower"])
+def test_npy_and_png_of_one_array_give_one_field(tmp_path, origin):
+    """One array saved as .npy (uint8 and float64) and as .png: the same field grid, for
+    either map_origin."""
+    arr = np.random.default_rng(3).integers(0, 256, (37, 23), dtype=np.uint8)  # non-square
+    paths = [save(arr, tmp_path / "m.npy"), save(arr.astype(np.float64), tmp_path / "f.npy"),
+             save(arr, tmp_path / "m.png")]  # fmt: skip
+    grids = [field_grid(map_cfg(p, map_origin=origin)) for p in paths]
+    assert np.array_equal(grids[0], grids[2]) and np.array_equal(grids[1], grids[2])
+    assert len(np.unique(grids[2])) > 100  # the map, not a constant
+    flipped = field_grid(map_cfg(paths[2], map_origin="lower" if origin == "upper" else "upper"))
+    assert not np.array_equal(flipped, grids[2])  # the origin matters
+
+
+@pytest.mark.parametrize("suffix", [".npy", ".png"])
+def test_default_origin_puts_row_zero_at_the_top(tmp_path, suffix):
+    """map_origin = "upper" (the default): the array as imshow(arr) shows it, the top-left
+    element at the top-left of the arena (x = 0, y = L), the last row at y = 0."""
+    cfg = map_cfg(save(MAP, tmp_path / f"field{suffix}"))
+    assert cfg.map_origin == "upper"
+    grid, L = field_grid(cfg), cfg.arena_size
+    corners = [(0.01, L - 0.01), (L - 0.01, L - 0.01), (0.01, 0.01), (L - 0.01, 0.01)]
+    got = landscapes.sample(cfg, grid, np.array(corners))
+    assert list(got) == [MAP[0, 0], MAP[0, -1], MAP[-1, 0], MAP[-1, -1]] == [10, 30, 100, 120]
+    g, mean = read_back(cfg)
     want = [expected_map_value(x, y, MAP[::-1]) for x, y in POINTS]
     np.testing.assert_allclose(g, want, atol=2e-4)
-    assert want[3] == 0.0 and want[0] == 120.0  # top-left pixel at the top-left of the arena
+    assert want[3] == 10 and want[0] == 100  # (0.5, 9.5): file row 0; (0.5, 0.5): the last
+    np.testing.assert_allclose(mean, np.mean(want) / 255, atol=1e-6)
+
+
+@pytest.mark.parametrize("suffix", [".npy", ".png"])
+def test_lower_origin_puts_row_zero_at_y_zero(tmp_path, suffix):
+    """map_origin = "lower" (row = y cell, the authors' arrays): file row 0 at y = 0."""
+    cfg = map_cfg(save(MAP, tmp_path / f"field{suffix}"), map_origin="lower")
+    grid, L = field_grid(cfg), cfg.arena_size
+    corners = [(0.01, 0.01), (L - 0.01, 0.01), (0.01, L - 0.01), (L - 0.01, L - 0.01)]
+    got = landscapes.sample(cfg, grid, np.array(corners))
+    assert list(got) == [MAP[0, 0], MAP[0, -1], MAP[-1, 0], MAP[-1, -1]] == [10, 30, 100, 120]
+    g, mean = read_back(cfg)
+    want = [expected_map_value(x, y, MAP) for x, y in POINTS]
+    np.testing.assert_allclose(g, want, atol=2e-4)
+    assert want[3] == 100 and want[0] == 10 and want[2] == 30  # (9.5, 0.5): the last column
+    np.testing.assert_allclose(mean, np.mean(want) / 255, atol=1e-6)
+
+
+@pytest.mark.parametrize("L", [10.0, 30.0])
+def test_resampling_reads_the_map_cell_that_holds_the_cell_centre(tmp_path, L):
+    """docs/model.md §1: a 50 x 50 map over an L arena of n = 25 L cells: grid cell (i, j)
+    reads file row 49 - floor(j / k) (row floor(j / k) with "lower") and column floor(i / k),
+    k = n / 50 grid cells per map cell (5 in 10 m, 15 in 30 m)."""
+    r, c = np.meshgrid(np.arange(50), np.arange(50), indexing="ij")
+    by_row, by_col = save(5 * r, tmp_path / "rows.png"), save(5 * c, tmp_path / "cols.npy")
+    n = int(L / 0.04)
+    k = n // 50
+    j = np.arange(n)
+    for origin, file_row in (("upper", 49 - j // k), ("lower", j // k)):
+        grid = field_grid(map_cfg(by_row, map_origin=origin, arena_size=L))
+        assert grid.shape == (n, n) and np.array_equal(grid, np.tile(5.0 * file_row[:, None], n))
+        grid = field_grid(map_cfg(by_col, map_origin=origin, arena_size=L))
+        assert np.array_equal(grid, np.tile(5.0 * (j // k), (n, 1)))
+
+
+def test_resampling_of_a_grid_sized_and_a_non_square_map(tmp_path):
+    """A 250 x 250 map in 10 m is read cell for cell (flipped: row 0 is the top); the 4 x 3
+    MAP is stretched, each axis apart: its columns end at x = 10/3 and 20/3, its rows at 2.5,
+    5 and 7.5 (for the cells whose centres are not on those lines)."""
+    arr = np.random.default_rng(5).integers(0, 256, (250, 250), dtype=np.uint8)
+    assert np.array_equal(field_grid(map_cfg(save(arr, tmp_path / "g.npy"))), arr[::-1])
+    grid = field_grid(map_cfg(save(MAP, tmp_path / "m.png")))
+    # columns: cell 82 (centre 3.30 m) in column 0, 83 (3.34) in 1, 166 (6.66) in 1, 167 in 2
+    assert list(grid[0, [82, 83, 166, 167]]) == [100, 110, 110, 120]
+    # rows (y up): cell 61 (centre 2.46 m) in the bottom row, 63 (2.54) in the next; 186 / 188
+    assert list(grid[[61, 63, 186, 188], 0]) == [100, 70, 40, 10]
+
+
+def test_bad_map_origin_is_one_line_naming_the_field(tmp_path):
+    path = save(MAP, tmp_path / "field.npy")
+    for bad in ("bottom", "Upper", None, 0):
+        with pytest.raises(ValueError, match="^map_origin: expected one of upper, lower, got "):
+            map_cfg(path, map_origin=bad)
+    toml = tmp_path / "sim.toml"
+    toml.write_text(f'landscape = "map"\nmap_file = "{path}"\nmap_origin = "bottom"\n')
+    with pytest.raises(ValueError) as exc:
+        SimConfig.from_toml(toml)
+    assert str(exc.value) == "map_origin: expected one of upper, lower, got 'bottom'"
+    with pytest.raises(ValueError, match="^map_origin: expected one of upper, lower, got 'x'$"):
+        landscapes.load_map(path, "x")
+
+
+def test_map_origin_round_trips_and_old_configs_read_upper(tmp_path):
+    """map_origin is stored with the model (to_dict / to_json); a config written before it
+    existed (no key) reads the default, "upper"."""
+    cfg = map_cfg(save(MAP, tmp_path / "field.npy"), map_origin="lower")
+    assert json.loads(cfg.to_json())["map_origin"] == "lower"
+    assert SimConfig.from_dict(json.loads(cfg.to_json())) == cfg
+    old = cfg.to_dict()
+    del old["map_origin"]
+    assert SimConfig.from_dict(old).map_origin == "upper" and SimConfig.from_dict(old) != cfg
 
 
 def test_sample_reads_the_cell_of_the_centre_and_zero_outside():
