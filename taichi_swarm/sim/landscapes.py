@@ -11,7 +11,8 @@ A user map (`load_map`) is a picture of the arena seen from above, .npy or .png 
 at x = 0, row 0 at the top edge y = L (map_origin = "upper") or at y = 0 ("lower"). Of H rows
 and W columns, it is stretched over [0, L)^2 and resampled by nearest cell: grid cell (i, j)
 reads the map cell holding its centre, y-up row min(floor((j + 1/2) cell_size H / L), H - 1)
-and column min(floor((i + 1/2) cell_size W / L), W - 1).
+and column min(floor((i + 1/2) cell_size W / L), W - 1); a centre on a boundary between map
+cells reads the one above or to the right of it (`map_index`).
 """
 
 from __future__ import annotations
@@ -82,6 +83,16 @@ def load_map(path: str | Path, origin: str = "upper") -> np.ndarray:
     return np.flipud(data) if origin == "upper" else data
 
 
+def map_index(centres: np.ndarray, L: float, n: int) -> np.ndarray:
+    """The map cell (of n along an axis, stretched over [0, L)) that holds each grid-cell
+    centre c: min(floor(c n / L), n - 1), the cell [k L / n, (k + 1) L / n) half-open like the
+    grid's own. A centre on a boundary between two map cells (every other centre of a 100-cell
+    map in 10 m) reads the one above it: the 1e-9 absorbs float64's rounding of c n / L, which
+    put 2 of those 50 centres in the cell below (16 of 250 for a 500-cell map)."""
+    k = np.floor(centres / L * n + 1e-9).astype(np.int64)
+    return np.minimum(k, n - 1)
+
+
 # The authors' bimodal map: exponential peaks of decay length 7.5 m in their 30 m arena; here
 # 7.5 m x L / 30, so the map keeps its shape in every arena as the cones do (docs/model.md).
 BIMODAL_EQUAL_DECAY = 0.25  # fraction of L
@@ -125,10 +136,9 @@ def _grid(cfg: SimConfig, landscape: str, map_file: str | None) -> np.ndarray:
         g = cfg.field_max * (1.0 - x / L)
     elif landscape == "linear_sym":  # a tent in x, 255 at x = L / 2
         g = cfg.field_max * np.maximum(0.0, 1.0 - np.abs(x - L / 2) / (L / 2))
-    else:  # "map": nearest-cell resampling of the user's array onto the grid (module docstring)
+    else:  # "map": nearest-cell resampling of the user's array onto the grid (`map_index`)
         data = load_map(map_file, cfg.map_origin)
-        rows = np.minimum((xc / L * data.shape[0]).astype(np.int64), data.shape[0] - 1)
-        cols = np.minimum((xc / L * data.shape[1]).astype(np.int64), data.shape[1] - 1)
+        rows, cols = (map_index(xc, L, n) for n in data.shape)
         g = data[np.ix_(rows, cols)] * (cfg.field_max / 255.0)
     return np.ascontiguousarray(g, dtype=np.float32)
 

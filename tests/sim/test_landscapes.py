@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import math
+from fractions import Fraction
 
 import numpy as np
 import pytest
@@ -163,13 +164,17 @@ def map_cfg(path, **changes):
     return ts.SimConfig(landscape="map", map_file=str(path), **changes)
 
 
+def map_cell(k, n, L=10.0):
+    """The map cell of n along an axis (over [0, L)) that holds grid cell k's centre, exactly:
+    floor((k + 1/2) 0.04 n / L), the one above on a boundary (half-open cells)."""
+    return min(math.floor(Fraction(2 * k + 1, 50) * n / Fraction(L)), n - 1)
+
+
 def expected_map_value(x, y, rows_y_up, L=10.0):
     """Nearest cell: the map cell (row 0 at y = 0 here) that holds the centre of the robot's
     0.04 m grid cell."""
-    cx, cy = cell_centre(math.floor(x / 0.04)), cell_centre(math.floor(y / 0.04))
-    r = min(int(cy / L * rows_y_up.shape[0]), rows_y_up.shape[0] - 1)
-    c = min(int(cx / L * rows_y_up.shape[1]), rows_y_up.shape[1] - 1)
-    return rows_y_up[r, c]
+    i, j = math.floor(x / 0.04), math.floor(y / 0.04)
+    return rows_y_up[map_cell(j, rows_y_up.shape[0], L), map_cell(i, rows_y_up.shape[1], L)]
 
 
 def read_back(cfg):
@@ -255,8 +260,28 @@ def test_resampling_of_a_grid_sized_and_a_non_square_map(tmp_path):
     grid = field_grid(map_cfg(save(MAP, tmp_path / "m.png")))
     # columns: cell 82 (centre 3.30 m) in column 0, 83 (3.34) in 1, 166 (6.66) in 1, 167 in 2
     assert list(grid[0, [82, 83, 166, 167]]) == [100, 110, 110, 120]
-    # rows (y up): cell 61 (centre 2.46 m) in the bottom row, 63 (2.54) in the next; 186 / 188
-    assert list(grid[[61, 63, 186, 188], 0]) == [100, 70, 40, 10]
+    # rows (y up): cell 61 (centre 2.46 m) in the bottom row, 62 (2.50, on the line) and 63 in
+    # the next; 186 (7.46) in the third, 187 (7.50) and 188 in the top row
+    assert list(grid[[61, 62, 63, 186, 187, 188], 0]) == [100, 70, 70, 40, 10, 10]
+
+
+@pytest.mark.parametrize(("L", "n"), [(10.0, 100), (10.0, 500), (30.0, 300), (45.0, 2000)])
+def test_a_centre_on_a_boundary_between_map_cells_reads_the_one_above(tmp_path, L, n):
+    """Where a map-cell boundary falls on a grid-cell centre (every other centre of a 100 x 100
+    map in 10 m), the cell reads the map cell above (or to the right of) it, as the half-open
+    cells [k L / n, (k + 1) L / n) say, every time: float64 rounding of (j + 1/2) 0.04 n / L
+    put some in the cell below (2 of 50 for 100 rows, 16 of 250 for 500)."""
+    r, c = np.meshgrid(np.arange(n), np.arange(n), indexing="ij")
+    by_row, by_col = save(r / 8.0, tmp_path / "rows.npy"), save(c / 8.0, tmp_path / "cols.npy")
+    cells = int(L / 0.04)
+    want = np.array([map_cell(k, n, L) for k in range(cells)])
+    ties = [k for k in range(cells) if (Fraction(2 * k + 1, 50) * n / Fraction(L)).denominator == 1]
+    assert len(ties) >= cells // 10  # the case is there
+    rows = field_grid(map_cfg(by_row, arena_size=L, map_origin="lower"))[:, 0] * 8
+    cols = field_grid(map_cfg(by_col, arena_size=L))[0] * 8
+    assert np.array_equal(rows, want) and np.array_equal(cols, want)
+    up = field_grid(map_cfg(by_row, arena_size=L))[:, 0] * 8  # "upper": file row n - 1 - k
+    assert np.array_equal(up, n - 1 - want)
 
 
 def test_bad_map_origin_is_one_line_naming_the_field(tmp_path):
