@@ -38,6 +38,7 @@ nav:
   - Tutorials:
       - Your own experiment, and its logs: tutorials/experiment.md
       - On a Dask cluster: tutorials/cluster.md
+      - Your own landscape: tutorials/landscape.md
   - Guide:
       - The model: model.md
       - Config reference: config.md
