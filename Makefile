@@ -85,7 +85,7 @@ summary: $(STAMP)
 	$(BIN)/taichi-swarm summary $(RUNS_DIR)
 
 report: $(STAMP)
-	$(BIN)/taichi-swarm report $(RUNS_DIR)
+	$(BIN)/taichi-swarm report $(RUNS_DIR) --html
 
 # make homo / hetero / map-elites: the follow-ups (runs/homo.toml: the PPSN 2024 homogeneous
 # baseline, CMA-ES, 10 runs x 100 generations x 30 candidates x median of 3 spawns of 600 s, 20
@@ -96,7 +96,7 @@ homo hetero map-elites hebbian: $(STAMP)
 	name=$(subst -,_,$@); \
 	if [ -f runs/$$name/experiment.json ]; then resume=--resume; else resume=; fi; \
 	$(BIN)/taichi-swarm evolve --config runs/$$name.toml --arch $(ARCH) $$resume && \
-	$(BIN)/taichi-swarm report runs/$$name
+	$(BIN)/taichi-swarm report runs/$$name --html
 
 # make hebbian-retests: the best controllers of runs/hebbian and of its reservoir baseline
 # runs/homo in the study's three arenas and with N = 5, 14, 50; the spawn box grows with N
@@ -150,4 +150,4 @@ reproduce: $(STAMP)
 	for step in crossval scalability behaviour; do \
 		$(BIN)/taichi-swarm $$step runs/$(REPRODUCE) --config runs/$(REPRODUCE).toml --arch $(ARCH) \
 			|| exit 1; done
-	$(BIN)/taichi-swarm report runs/$(REPRODUCE)
+	$(BIN)/taichi-swarm report runs/$(REPRODUCE) --html

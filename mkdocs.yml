@@ -46,6 +46,7 @@ nav:
       - Optimisers: optimisers.md
       - Environments (Gymnasium, PettingZoo): envs.md
       - The HDF5 logs: runlog.md
+      - Reports and the web page: report.md
       - Clusters: cluster.md
       - GPUs: gpu.md
       - Portability: portability.md

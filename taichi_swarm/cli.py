@@ -512,7 +512,9 @@ def cmd_report(args: argparse.Namespace) -> int:
         matplotlib.use("Agg")
         from .analysis.report import write_report
 
-    write_report(args.runs_dir, out=args.out, formats=args.formats)
+    write_report(args.runs_dir, out=args.out, formats=args.formats, html=args.html,
+                 replay_every=args.replay_every,
+                 replay_repetitions=args.replay_repetitions)  # fmt: skip
     return 0
 
 
@@ -529,6 +531,13 @@ def cmd_animate(args: argparse.Namespace) -> int:
     src = Path(args.behaviour)
     check_file("BEHAVIOUR_H5", src / "behaviour.h5" if src.is_dir() else src,
                " (written by `taichi-swarm behaviour`)")  # fmt: skip
+    if args.out and Path(args.out).suffix.lower() == ".html":  # the in-page replay
+        from .analysis.replay import write_replay
+
+        write_replay(src, args.out, [args.arena] if args.arena is not None else None,
+                     every=args.every, repetitions=None, every_flag="--every")  # fmt: skip
+        print(f"written: {args.out}")
+        return 0
     arena = args.arena if args.arena is not None else behaviour_arenas(src)[0]
     out = Path(args.out) if args.out else Path(f"swarm_arena{arena:g}.gif")
     animate(src, arena, out, repetition=args.repetition, fps=args.fps, every=args.every,
@@ -737,13 +746,40 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("runs_dir", help="experiment directory, e.g. runs/quick")
     p.add_argument("--out", help="output directory (default RUNS_DIR/report)")
     p.add_argument("--formats", nargs="+", default=["png", "pdf"], help="png pdf svg")
+    p.add_argument(
+        "--html",
+        action="store_true",
+        help="also report.html: one self-contained "
+        "page with the figures, the provenance and a replay of behaviour.h5",
+    )
+    p.add_argument(
+        "--replay-every",
+        type=int,
+        default=10,
+        help="the replay's frame stride in "
+        "controller periods (default 10: one frame per simulated second)",
+    )
+    p.add_argument(
+        "--replay-repetitions",
+        type=int,
+        default=1,
+        help="recordings of each arena in the replay (default 1)",
+    )
     _add_config(p, "report")
     p.set_defaults(func=cmd_report)
 
-    p = sub.add_parser("animate", help="animate a behaviour recording (GIF, or MP4 via ffmpeg)")
+    p = sub.add_parser(
+        "animate",
+        help="animate a behaviour recording (GIF, MP4 via ffmpeg, or "
+        "HTML: a self-contained page replaying every arena)",
+    )
     p.add_argument("behaviour", metavar="BEHAVIOUR_H5", help="RUNS_DIR/behaviour.h5")
     p.add_argument("--arena", type=float, help="arena in m (default: the smallest recorded)")
-    p.add_argument("--out", help="output .gif or .mp4 (default swarm_arena<L>.gif)")
+    p.add_argument(
+        "--out",
+        help="output .gif, .mp4 or .html (default swarm_arena<L>.gif; "
+        ".html: every arena unless --arena, every repetition)",
+    )
     p.add_argument("--repetition", type=int, default=0, help="which recorded spawn (default 0)")
     p.add_argument("--fps", type=float, default=20.0, help="frames per second (default 20)")
     p.add_argument("--every", type=int, default=10, help="frame stride in 0.1 s periods "

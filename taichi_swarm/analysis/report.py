@@ -25,6 +25,7 @@ from ..study.rundir import (
     changed_sources,
     load_experiment,
     record_written,
+    run_paths,
     run_sources,
     writer_lock,
 )
@@ -48,7 +49,9 @@ from .loaders import (
     load_robustness,
     load_scalability,
 )
-from .style import save_figure, stamp
+from .replay import check_thinning, replay_data
+from .report_html import page, provenance_markdown
+from .style import figure_bytes, save_figure, stamp
 from .tables import comparison_table
 
 # name of the figure, its function, the data it needs (a key of `load_all`).
@@ -129,17 +132,25 @@ def write_report(
     out: str | Path | None = None,
     formats: Iterable[str] = ("png", "pdf"),
     echo=print,
+    html: bool = False,
+    replay_every: int = 10,
+    replay_repetitions: int = 1,
 ) -> Path:
-    """Write the figures and report.md into out (default RUNS_DIR/report); returns out."""
+    """Write the figures and report.md into out (default RUNS_DIR/report); returns out.
+    With `html` also report.html, the same report as one self-contained page (figures inlined,
+    the provenance of the data, and an in-page replay of behaviour.h5 thinned to every
+    `replay_every`-th period of its first `replay_repetitions` recordings)."""
     runs_dir = experiment_dir(runs_dir)
     exp = load_experiment(runs_dir)
     formats = tuple(formats)
     for fmt in formats:
         if fmt not in ("png", "pdf", "svg"):
             raise ValueError(f"--formats: expected png, pdf or svg, got {fmt!r}")
+    check_thinning(replay_every, replay_repetitions)
     out = Path(out) if out is not None else runs_dir / "report"
+    replay = (replay_every, replay_repetitions) if html else None
     with writer_lock(runs_dir, "report", out):
-        return _write_report(runs_dir, exp, out, formats, echo)
+        return _write_report(runs_dir, exp, out, formats, echo, replay)
 
 
 def incomplete(evolution, exp) -> str | None:
@@ -190,12 +201,14 @@ def stale(runs_dir: Path, data: dict, exp=None) -> list[str]:
     return lines
 
 
-def _write_report(runs_dir: Path, exp, out: Path, formats: tuple[str, ...], echo) -> Path:
+def _write_report(runs_dir: Path, exp, out: Path, formats: tuple[str, ...], echo,
+                  replay: tuple[int, int] | None = None) -> Path:  # fmt: skip
     figures = figures_for(exp)
     data, missing = load_all(runs_dir, exp)
     # the manifest names what may be written, before it is: the figures whose data is here
     names = [f"{name}.{fmt}" for name, _, key in figures if key in data for fmt in formats]
-    record_written(runs_dir, *(out / n for n in (*names, "report.md")))
+    pages = ("report.md", "report.html") if replay else ("report.md",)
+    record_written(runs_dir, *(out / n for n in (*names, *pages)))
     fsio.make_dirs(out)
     note = incomplete(data.get("evolution"), exp)
     if note:
@@ -204,7 +217,7 @@ def _write_report(runs_dir: Path, exp, out: Path, formats: tuple[str, ...], echo
     notes = stale(runs_dir, data, exp)
     for line in notes:
         warnings.warn(f"report: {line}", stacklevel=3)
-    written = []
+    written, pngs = [], {}
     for name, func, key in figures:
         interrupts.check()
         if key not in data and key not in missing:  # a follow-up re-test that was not run
@@ -221,11 +234,33 @@ def _write_report(runs_dir: Path, exp, out: Path, formats: tuple[str, ...], echo
             stamp(fig, note)
         paths = save_figure(fig, out / name, formats)
         written.append((name, func, paths))
+        if replay:  # the page inlines a PNG of every figure, whatever the formats
+            png = out / f"{name}.png"
+            pngs[png.name] = png.read_bytes() if "png" in formats else figure_bytes(fig)
         echo(f"figure: {', '.join(str(p) for p in paths)}")
     md = report_markdown(runs_dir, exp, data, missing, written, formats, note, notes)
     fsio.write_atomic(out / "report.md", md)
     echo(f"written: {out / 'report.md'}")
+    if replay:
+        _write_page(runs_dir, exp, out, data, missing, written, formats, note, notes, pngs,
+                    replay)  # fmt: skip
+        echo(f"written: {out / 'report.html'}")
     return out
+
+
+def _write_page(runs_dir, exp, out, data, missing, written, formats, note, notes, pngs,
+                replay) -> None:  # fmt: skip
+    """report.html: the report's Markdown with the PNGs inlined and no links to the other
+    formats' files (the page travels alone), and the replay of behaviour.h5 when there is one."""
+    interrupts.check()
+    shown = [(name, func, [paths[0].with_suffix(".png")]) for name, func, paths in written]
+    md = report_markdown(runs_dir, exp, data, missing, shown, ("png",), note, notes, links=False)
+    payload = None
+    if "behaviour" in data:
+        path = next(iter(data["behaviour"].values())).attrs["path"]
+        payload = replay_data(path, None, *replay)
+    text = page(f"Report: experiment {exp.name}", md, pngs, payload, exp.to_json())
+    fsio.write_atomic(out / "report.html", text.encode("utf-8"))
 
 
 def md_block(text: str) -> str:
@@ -263,7 +298,7 @@ def md_block(text: str) -> str:
 
 def report_markdown(
     runs_dir: Path, exp, data: dict, missing: dict, written: list, formats: tuple[str, ...],
-    note: str | None = None, notes: list[str] = (),
+    note: str | None = None, notes: list[str] = (), links: bool = True,
 ) -> str:  # fmt: skip
     cfg = exp.sim_config(exp.arenas[0])
     lines = [f"# Report: experiment `{exp.name}`", ""]
@@ -355,11 +390,18 @@ def report_markdown(
             "",
             f"![{name}]({shown.name})",
             "",
-            f"{caption(func)} ({others})",
+            f"{caption(func)} ({others})" if links else caption(func),
             "",
         ]
     lines += [f"- not drawn ({key}): {why}" for key, why in missing.items()]
+    lines += ["", "## Provenance", "", "What wrote each data file the report read.", "",
+              provenance_markdown(runs_dir, existing_run_files(runs_dir, exp))]  # fmt: skip
     return "\n".join(lines).rstrip() + "\n"
+
+
+def existing_run_files(runs_dir: Path, exp) -> list[Path]:
+    """The experiment's run files that are on disk, arena by arena."""
+    return [p for arena in exp.arenas for p in run_paths(runs_dir, exp, arena) if p.is_file()]
 
 
 __all__ = ["write_report", "FIGURES", "MAP_ELITES_FIGURES", "FOLLOWUP_FIGURES", "figures_for",

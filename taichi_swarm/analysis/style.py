@@ -290,12 +290,17 @@ def save_figure(fig: Figure, stem: str | Path, formats: Iterable[str] = ("png", 
     paths = []
     for fmt in formats:
         path = stem.with_suffix(f".{fmt}")
-        buf = io.BytesIO()
-        with matplotlib.rc_context(RC):
-            fig.savefig(buf, format=fmt, dpi=DPI, metadata=_metadata(fmt))
-        fsio.write_atomic(path, buf.getbuffer())
+        fsio.write_atomic(path, figure_bytes(fig, fmt))
         paths.append(path)
     return paths
+
+
+def figure_bytes(fig: Figure, fmt: str = "png") -> bytes:
+    """fig rendered in memory as one file of format fmt (png, pdf, svg)."""
+    buf = io.BytesIO()
+    with matplotlib.rc_context(RC):
+        fig.savefig(buf, format=fmt, dpi=DPI, metadata=_metadata(fmt))
+    return buf.getvalue()
 
 
 def _metadata(fmt: str) -> dict | None:
