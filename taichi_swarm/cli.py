@@ -329,7 +329,8 @@ def cmd_summary(args: argparse.Namespace) -> int:
 
 def cmd_retest(args: argparse.Namespace) -> int:
     with interrupts.deferred():
-        from .study.experiment import RetestConfig
+        from .study.behaviour import is_controllers_file, read_controllers
+        from .study.experiment import RetestConfig, table_values
         from .study.rundir import load_experiment, writer_lock
 
     flags = dict(repetitions=args.repetitions, duration=args.duration, seed=args.seed,
@@ -339,11 +340,22 @@ def cmd_retest(args: argparse.Namespace) -> int:
         flags["sizes"] = tuple(args.sizes) if args.sizes else None
     if args.command == "behaviour":
         flags["measures"] = True if args.measures else None
-    rc = RetestConfig.load(args.command, args.config, **flags)
     spec = _cluster_spec(args, args.config)
-    exp = load_experiment(args.runs_dir)
-    out = Path(args.out) if args.out else Path(args.runs_dir) / f"{args.command}.h5"
-    with writer_lock(args.runs_dir, args.command, out), contextlib.ExitStack() as stack:
+    if args.command == "behaviour" and is_controllers_file(args.runs_dir):
+        # the controllers a recording played: its settings, then the TOML table and the flags
+        exp, _, stored, _ = read_controllers(args.runs_dir)
+        stored = {k: tuple(v) if isinstance(v, list) else v for k, v in stored.items()
+                  if k != "kind"}  # fmt: skip
+        given = table_values(RetestConfig, "behaviour", args.config, flags, exclude={"kind"})
+        rc = RetestConfig(kind="behaviour", **{**stored, **given})
+        out = Path(args.out) if args.out else Path(args.runs_dir).parent / "behaviour.h5"
+        lock = contextlib.nullcontext()  # record_behaviour locks an experiment it lies in
+    else:
+        rc = RetestConfig.load(args.command, args.config, **flags)
+        exp = load_experiment(args.runs_dir)
+        out = Path(args.out) if args.out else Path(args.runs_dir) / f"{args.command}.h5"
+        lock = writer_lock(args.runs_dir, args.command, out)
+    with lock, contextlib.ExitStack() as stack:
         with interrupts.deferred():  # imports Taichi: only once the input is checked
             from .study.behaviour import record_behaviour
             from .study.retests import run_retest
@@ -650,7 +662,10 @@ def build_parser() -> argparse.ArgumentParser:
     }
     for name, text in retests.items():
         p = sub.add_parser(name, help=f"re-test: {text}")
-        p.add_argument("runs_dir", help="experiment directory, e.g. runs/quick")
+        where = "experiment directory, e.g. runs/quick"
+        if name == "behaviour":  # the controllers a recording played, where the runs are not
+            where += ", or the behaviour_controllers.json written beside a behaviour.h5"
+        p.add_argument("runs_dir", help=where)
         p.add_argument("--config", help="TOML file with a [" + name + "] table")
         p.add_argument("--repetitions", type=int, help="held-out spawns per condition")
         p.add_argument("--arena", type=float, nargs="+", help="arena sizes in m (default: all)")

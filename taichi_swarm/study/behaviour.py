@@ -7,10 +7,17 @@ movement (repetition x period) and robot_field (repetition x robot, time-average
 `behaviour.h5` has one group per arena (`arena10`, ...) with dimensions repetition x period x
 robot x xy; datasets are chunked along time and gzip-compressed, and the rollout streams into
 them chunk by chunk (`Simulator.run_chunks`), so memory stays bounded whatever the duration.
+
+Beside it, `behaviour_controllers.json` (`controllers_path`) holds what the recording played, in
+a few kB: the experiment, the recording's settings, each arena's best controller (genome, fixed
+array, run, fitness) and its spawn seeds, and the hashes of the run files they came from. Given
+in place of RUNS_DIR (`taichi-swarm behaviour behaviour_controllers.json`), it records the same
+behaviour.h5 again, bit for bit, where the run files are not (a clone of a published result).
 """
 
 from __future__ import annotations
 
+import contextlib
 import json
 import warnings
 from pathlib import Path
@@ -23,43 +30,117 @@ from ..sim.limits import check_fits
 from ..sim.measures import SWARM as MEASURE_TRACES
 from ..sim.seeds import arena_millimetres, retest_seeds
 from . import fsio, interrupts
-from .experiment import RetestConfig
+from .experiment import ExperimentConfig, RetestConfig
 from .h5io import atomic_file, fixed_dims, now, provenance, scale, write_array
 from .retests import SCHEMA_VERSION
 from .rundir import (
+    Controller,
     best_controllers,
     changed_sources,
     record_written,
     run_sources,
     stored_sim_config,
+    write_json_atomic,
     writer_lock,
 )
 from .stats import describe
 
 TRACES = {"mean_field": "f4", "order": "f4", "collisions": "i4"}
+CONTROLLERS_KIND = "taichi_swarm behaviour controllers"
+
+
+def controllers_path(out: str | Path) -> Path:
+    """The controllers file written beside a recording: <stem>_controllers.json."""
+    out = Path(out)
+    return out.with_name(f"{out.stem}_controllers.json")
+
+
+def is_controllers_file(src: str | Path) -> bool:
+    """Whether a behaviour source names a controllers file rather than an experiment directory."""
+    return Path(src).suffix.lower() == ".json" and not Path(src).is_dir()
+
+
+def read_controllers(path: str | Path) -> tuple[ExperimentConfig, dict[float, Controller],
+                                                dict, dict[str, str]]:  # fmt: skip
+    """(experiment, arena -> best controller, the recording's settings (`RetestConfig` fields),
+    the run files' hashes) of a controllers file; ValueError naming the file otherwise."""
+    path = Path(path)
+    try:
+        data = json.loads(fsio.check_regular(path).read_text())
+        if data.get("kind") != CONTROLLERS_KIND:
+            raise ValueError(f"its kind is {data.get('kind')!r}, not {CONTROLLERS_KIND!r}")
+        exp = ExperimentConfig.from_dict(data["experiment"], where=f"{path}: experiment")
+        best = {}
+        for c in data["controllers"].values():
+            key = c.get("start_key")
+            best[float(c["arena_size_m"])] = Controller(
+                float(c["arena_size_m"]), int(c["run"]), float(c["fitness_during_evolution"]),
+                np.asarray(c["genome"], np.float64), np.asarray(c["reservoir"], np.float64),
+                None if key is None else tuple(int(k) for k in key))  # fmt: skip
+        return exp, best, dict(data["behaviour"]), dict(data["sources"])
+    except OSError as exc:
+        raise ValueError(f"RUNS_DIR: {path} is unreadable ({exc.strerror or exc})") from None
+    except (ValueError, KeyError, TypeError, AttributeError) as exc:
+        raise ValueError(f"RUNS_DIR: {path} is not a behaviour controllers file "
+                         f"({exc})") from None  # fmt: skip
+
+
+def write_controllers(path: Path, exp, best: dict[float, Controller], rc: RetestConfig,
+                      seeds: dict[float, np.ndarray], sources: dict[str, str]) -> None:  # fmt: skip
+    """The controllers file of a recording (`read_controllers` reads it), written atomically."""
+    controllers = {
+        f"{a:g}": {"arena_size_m": a, "run": c.run, "fitness_during_evolution": c.fitness,
+                   "genome": c.genome.tolist(), "reservoir": c.reservoir.tolist(),
+                   "start_key": None if c.start_key is None else list(c.start_key),
+                   "behaviour_seeds": [int(x) for x in seeds[a]]}
+        for a, c in sorted(best.items()) if a in seeds
+    }  # fmt: skip
+    write_json_atomic(path, {
+        "kind": CONTROLLERS_KIND,
+        "schema_version": SCHEMA_VERSION,
+        "about": "Each arena's best controller as `taichi-swarm behaviour` recorded it: give "
+                 "this file in place of RUNS_DIR to record the same behaviour.h5 again.",
+        "created_time": now(),
+        "experiment": exp.to_dict(),
+        "behaviour": rc.to_dict(),
+        "sources": sources,
+        "controllers": controllers,
+    })  # fmt: skip
 
 
 def record_behaviour(runs_dir: str | Path, rc: RetestConfig, out: str | Path | None = None,
                      overwrite: bool = False, echo=print, units=None) -> Path:  # fmt: skip
     """Record every selected arena's best controller; a finished file is kept unless overwrite.
+    `runs_dir` is an experiment directory, or a controllers file (`read_controllers`) whose
+    controllers are recorded instead of the runs' (default out: behaviour.h5 beside it).
     `units`: a cluster's `study.cluster.Units` that records each arena (a work unit) and
     returns its arrays; by default they stream from the simulator into the file here."""
     runs_dir = Path(runs_dir)
-    path = Path(out) if out else runs_dir / "behaviour.h5"
-    with writer_lock(runs_dir, "behaviour", path):
+    home = runs_dir.parent if is_controllers_file(runs_dir) else runs_dir
+    path = Path(out) if out else home / "behaviour.h5"
+    if (home / "experiment.json").is_file() or home == runs_dir:
+        lock = writer_lock(home, "behaviour", path)
+    else:  # a controllers file outside any experiment directory: no experiment to lock
+        lock = contextlib.nullcontext()
+    with lock:
         return _record_behaviour(runs_dir, rc, path, overwrite, echo, units)
 
 
 def _record_behaviour(runs_dir: Path, rc: RetestConfig, path: Path, overwrite: bool,
                       echo, units=None) -> Path:  # fmt: skip
+    from_file = is_controllers_file(runs_dir)
     if path.exists() and not overwrite:
         echo(f"kept the finished behaviour recording {path} (--overwrite records it again)")
-        for line in changed_sources(runs_dir, read_sources(path), path.name):
-            warnings.warn(line, stacklevel=3)
+        if not from_file:
+            for line in changed_sources(runs_dir, read_sources(path), path.name):
+                warnings.warn(line, stacklevel=3)
         echo(format_behaviour(read_summary(path)))
         return path
-    exp, best = best_controllers(runs_dir)
-    sources = run_sources(runs_dir, exp)  # what the controllers came from
+    if from_file:  # the controllers a recording played, and the run files they came from
+        exp, best, _, sources = read_controllers(runs_dir)
+    else:
+        exp, best = best_controllers(runs_dir)
+        sources = run_sources(runs_dir, exp)  # what the controllers came from
     arenas = [a for a in sorted(best) if rc.arenas is None or a in rc.arenas]
     if not arenas:
         raise ValueError(f"--arena: none of {list(rc.arenas)} has a best controller")
@@ -74,7 +155,9 @@ def _record_behaviour(runs_dir: Path, rc: RetestConfig, path: Path, overwrite: b
     if units is not None:  # every arena's arrays first, then the file as below
         jobs = [(cfgs[a], best[a], seeds[a], rc.measures) for a in arenas]
         recorded = dict(zip(arenas, units(record_arena, jobs), strict=True))
-    record_written(runs_dir, path)
+    home = runs_dir.parent if from_file else runs_dir
+    if (home / "experiment.json").is_file():
+        record_written(home, path, controllers_path(path))
     per_period = 12 + (4 * len(MEASURE_TRACES) if rc.measures else 0)
     raw = sum(R * c.n_periods * (12 * c.n_robots + per_period) for c in cfgs.values())
     with atomic_file(path, size_hint=raw) as f:  # in memory unless huge: see h5io.atomic_file
@@ -94,8 +177,11 @@ def _record_behaviour(runs_dir: Path, rc: RetestConfig, path: Path, overwrite: b
                 run=ctl.run, evolution_fitness=ctl.fitness, sim_config_json=cfg.to_json()
             )
             _record(g, cfg, ctl, seeds[arena], rc.measures, recorded.get(arena))
+    # then what it played (a recording from before this file gains it with --overwrite)
+    write_controllers(controllers_path(path), exp, {a: best[a] for a in arenas}, rc, seeds,
+                      sources)  # fmt: skip
     echo(format_behaviour(read_summary(path)))
-    echo(f"written: {path}")
+    echo(f"written: {path}, {controllers_path(path).name}")
     return path
 
 
