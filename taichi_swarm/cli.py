@@ -329,7 +329,8 @@ def cmd_summary(args: argparse.Namespace) -> int:
 
 def cmd_retest(args: argparse.Namespace) -> int:
     with interrupts.deferred():
-        from .study.experiment import RetestConfig
+        from .study.behaviour import is_controllers_file, read_controllers
+        from .study.experiment import RetestConfig, table_values
         from .study.rundir import load_experiment, writer_lock
 
     flags = dict(repetitions=args.repetitions, duration=args.duration, seed=args.seed,
@@ -339,11 +340,22 @@ def cmd_retest(args: argparse.Namespace) -> int:
         flags["sizes"] = tuple(args.sizes) if args.sizes else None
     if args.command == "behaviour":
         flags["measures"] = True if args.measures else None
-    rc = RetestConfig.load(args.command, args.config, **flags)
     spec = _cluster_spec(args, args.config)
-    exp = load_experiment(args.runs_dir)
-    out = Path(args.out) if args.out else Path(args.runs_dir) / f"{args.command}.h5"
-    with writer_lock(args.runs_dir, args.command, out), contextlib.ExitStack() as stack:
+    if args.command == "behaviour" and is_controllers_file(args.runs_dir):
+        # the controllers a recording played: its settings, then the TOML table and the flags
+        exp, _, stored, _ = read_controllers(args.runs_dir)
+        stored = {k: tuple(v) if isinstance(v, list) else v for k, v in stored.items()
+                  if k != "kind"}  # fmt: skip
+        given = table_values(RetestConfig, "behaviour", args.config, flags, exclude={"kind"})
+        rc = RetestConfig(kind="behaviour", **{**stored, **given})
+        out = Path(args.out) if args.out else Path(args.runs_dir).parent / "behaviour.h5"
+        lock = contextlib.nullcontext()  # record_behaviour locks an experiment it lies in
+    else:
+        rc = RetestConfig.load(args.command, args.config, **flags)
+        exp = load_experiment(args.runs_dir)
+        out = Path(args.out) if args.out else Path(args.runs_dir) / f"{args.command}.h5"
+        lock = writer_lock(args.runs_dir, args.command, out)
+    with lock, contextlib.ExitStack() as stack:
         with interrupts.deferred():  # imports Taichi: only once the input is checked
             from .study.behaviour import record_behaviour
             from .study.retests import run_retest
@@ -512,7 +524,9 @@ def cmd_report(args: argparse.Namespace) -> int:
         matplotlib.use("Agg")
         from .analysis.report import write_report
 
-    write_report(args.runs_dir, out=args.out, formats=args.formats)
+    write_report(args.runs_dir, out=args.out, formats=args.formats, html=args.html,
+                 replay_every=args.replay_every,
+                 replay_repetitions=args.replay_repetitions)  # fmt: skip
     return 0
 
 
@@ -529,6 +543,13 @@ def cmd_animate(args: argparse.Namespace) -> int:
     src = Path(args.behaviour)
     check_file("BEHAVIOUR_H5", src / "behaviour.h5" if src.is_dir() else src,
                " (written by `taichi-swarm behaviour`)")  # fmt: skip
+    if args.out and Path(args.out).suffix.lower() == ".html":  # the in-page replay
+        from .analysis.replay import write_replay
+
+        write_replay(src, args.out, [args.arena] if args.arena is not None else None,
+                     every=args.every, repetitions=None, every_flag="--every")  # fmt: skip
+        print(f"written: {args.out}")
+        return 0
     arena = args.arena if args.arena is not None else behaviour_arenas(src)[0]
     out = Path(args.out) if args.out else Path(f"swarm_arena{arena:g}.gif")
     animate(src, arena, out, repetition=args.repetition, fps=args.fps, every=args.every,
@@ -641,7 +662,10 @@ def build_parser() -> argparse.ArgumentParser:
     }
     for name, text in retests.items():
         p = sub.add_parser(name, help=f"re-test: {text}")
-        p.add_argument("runs_dir", help="experiment directory, e.g. runs/quick")
+        where = "experiment directory, e.g. runs/quick"
+        if name == "behaviour":  # the controllers a recording played, where the runs are not
+            where += ", or the behaviour_controllers.json written beside a behaviour.h5"
+        p.add_argument("runs_dir", help=where)
         p.add_argument("--config", help="TOML file with a [" + name + "] table")
         p.add_argument("--repetitions", type=int, help="held-out spawns per condition")
         p.add_argument("--arena", type=float, nargs="+", help="arena sizes in m (default: all)")
@@ -737,13 +761,40 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("runs_dir", help="experiment directory, e.g. runs/quick")
     p.add_argument("--out", help="output directory (default RUNS_DIR/report)")
     p.add_argument("--formats", nargs="+", default=["png", "pdf"], help="png pdf svg")
+    p.add_argument(
+        "--html",
+        action="store_true",
+        help="also report.html: one self-contained "
+        "page with the figures, the provenance and a replay of behaviour.h5",
+    )
+    p.add_argument(
+        "--replay-every",
+        type=int,
+        default=10,
+        help="the replay's frame stride in "
+        "controller periods (default 10: one frame per simulated second)",
+    )
+    p.add_argument(
+        "--replay-repetitions",
+        type=int,
+        default=1,
+        help="recordings of each arena in the replay (default 1)",
+    )
     _add_config(p, "report")
     p.set_defaults(func=cmd_report)
 
-    p = sub.add_parser("animate", help="animate a behaviour recording (GIF, or MP4 via ffmpeg)")
+    p = sub.add_parser(
+        "animate",
+        help="animate a behaviour recording (GIF, MP4 via ffmpeg, or "
+        "HTML: a self-contained page replaying every arena)",
+    )
     p.add_argument("behaviour", metavar="BEHAVIOUR_H5", help="RUNS_DIR/behaviour.h5")
     p.add_argument("--arena", type=float, help="arena in m (default: the smallest recorded)")
-    p.add_argument("--out", help="output .gif or .mp4 (default swarm_arena<L>.gif)")
+    p.add_argument(
+        "--out",
+        help="output .gif, .mp4 or .html (default swarm_arena<L>.gif; "
+        ".html: every arena unless --arena, every repetition)",
+    )
     p.add_argument("--repetition", type=int, default=0, help="which recorded spawn (default 0)")
     p.add_argument("--fps", type=float, default=20.0, help="frames per second (default 20)")
     p.add_argument("--every", type=int, default=10, help="frame stride in 0.1 s periods "
