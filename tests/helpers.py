@@ -108,6 +108,52 @@ def marked_outputs(script: str, args: list, mark: str) -> list[str]:
     return [marked_line(proc, mark) for proc in procs]
 
 
+def is_text(dtype) -> bool:
+    return dtype.kind in "OSU"
+
+
+def assert_labelled(path: Path) -> set[str]:
+    """Every dataset of the HDF5 file at `path` has a non-empty CF-style long_name, and a units
+    attribute unless it holds text (labels, JSON: CF's units are for numbers); returns the
+    datasets' paths. It iterates over the file, not over a table, so a dataset written without
+    an entry fails here."""
+    seen, missing = set(), []
+    with h5py.File(path, "r") as f:
+
+        def visit(name, obj):
+            if isinstance(obj, h5py.Dataset):
+                seen.add(name)
+                if not plain(obj.attrs.get("long_name", "")):
+                    missing.append(f"{name}: no long_name")
+                if not is_text(obj.dtype) and "units" not in obj.attrs:
+                    missing.append(f"{name}: no units")
+
+        f.visititems(visit)
+    assert not missing, f"{path}: {missing}"
+    return seen
+
+
+def strip_labels(path: Path) -> None:
+    """The file as it was written before the labels: no long_name or units on any dataset."""
+    with h5py.File(path, "a") as f:
+
+        def visit(name, obj):
+            if isinstance(obj, h5py.Dataset):
+                for key in ("long_name", "units"):
+                    obj.attrs.pop(key, None)
+
+        f.visititems(visit)
+
+
+def assert_dataset_labelled(ds) -> None:
+    """Every variable and coordinate of an xarray Dataset has a long_name, and units unless it
+    holds text."""
+    for name, var in ds.variables.items():
+        assert var.attrs.get("long_name"), name
+        if not is_text(var.dtype):
+            assert "units" in var.attrs, name
+
+
 def assert_versions(attrs) -> None:
     """The software versions a file's provenance attributes must record."""
     assert attrs["package_version"] == ts.__version__

@@ -11,7 +11,12 @@
 - `load_behaviour(src, arena)`: one arena's recording, dims (repetition, time, robot, xy), time
   in s (the controller periods times the control period);
 - `load_robustness(src)`, `load_ratios(src)`, `load_adaptive(src)`: the follow-ups' re-tests
-  as their modules read them (`study.robustness.read`, ...).
+  as their modules read them (`study.robustness.read`, ...), a dict of arrays.
+
+Every variable and coordinate of the Datasets carries CF-style `long_name` and `units` attributes
+(docs/runlog.md, "Labels"), so `ds.fitness.plot()` labels its axes: the file's, or, for a file
+written before them, its writer's table (`h5io.labels_of`); the dict loaders give them as
+`labels`, {name: {"long_name", "units"}}.
 
 `src` is the experiment directory or the file itself. A file that is not there raises
 `MissingData` (a ValueError), so the report can skip the figures it feeds.
@@ -29,8 +34,12 @@ import xarray as xr
 
 from ..config import SimConfig
 from ..sim.landscapes import field_grid
+from ..sim.measures import LABELS as MEASURE_LABELS
+from ..sim.measures import SWARM as MEASURE_TRACES
 from ..study import runlog
+from ..study.behaviour import VARIABLES as BEHAVIOUR_VARIABLES
 from ..study.fsio import check_regular
+from ..study.h5io import label_of, labels_of
 from ..study.rundir import (
     RETEST_AXIS,
     foreign_run,
@@ -58,6 +67,26 @@ def _file(src: str | Path, name: str, option: str) -> Path:
     if not path.is_file():
         raise MissingData(f"{option}: no {name} at {str(path)!r}")
     return path
+
+
+RUN_INDEX = {"long_name": "run index k (run<k>.h5)", "units": "1"}  # the Datasets' run coordinate
+
+
+def _cf(table: dict, *names: str) -> dict[str, dict]:
+    """{name: {"long_name", "units"}} of names from a writer's table (`h5io.label_of`)."""
+    out = {}
+    for name in names:
+        long_name, units = label_of(name, table) or ("", "")
+        out[name] = {"long_name": long_name, **({"units": units} if units else {})}
+    return out
+
+
+def _labelled(ds: xr.Dataset, labels: dict[str, dict]) -> xr.Dataset:
+    """ds with the long_name and units of `labels` on each of its variables and coordinates."""
+    for name, attrs in labels.items():
+        if name in ds.variables:
+            ds[name].attrs.update(attrs)
+    return ds
 
 
 def load_evolution(runs_dir: str | Path) -> xr.Dataset:
@@ -92,18 +121,16 @@ def load_evolution(runs_dir: str | Path) -> xr.Dataset:
         best[arenas.index(arena), k, : len(c)] = c
         stat[arenas.index(arena), k] = status[arena, k]
     cfg = exp.sim_config(exp.arenas[0])
-    long_name, units = runlog.VARIABLE_ATTRS["best_fitness"]
-    return xr.Dataset(
+    labels = _cf(runlog.VARIABLE_ATTRS, "best_fitness", "arena", "generation")
+    labels["run"] = RUN_INDEX
+    labels["status"] = {"long_name": "status of the run file (missing: not read)"}
+    ds = xr.Dataset(
         {
-            "best_fitness": (
-                ("arena", "run", "generation"),
-                best,
-                {"long_name": long_name, "units": units},
-            ),
+            "best_fitness": (("arena", "run", "generation"), best),
             "status": (("arena", "run"), stat.astype(str)),
         },
         coords={
-            "arena": ("arena", np.array(arenas, float), {"long_name": "arena side", "units": "m"}),
+            "arena": ("arena", np.array(arenas, float)),
             "run": np.arange(exp.runs),
             "generation": np.arange(G),
         },
@@ -118,6 +145,7 @@ def load_evolution(runs_dir: str | Path) -> xr.Dataset:
             "aggregate": exp.aggregate,
         },
     )
+    return _labelled(ds, labels)
 
 
 def load_map_elites(runs_dir: str | Path) -> xr.Dataset:
@@ -158,7 +186,7 @@ def load_map_elites(runs_dir: str | Path) -> xr.Dataset:
     dims = tuple(c.descriptors)
     centres = {d: lo + (np.arange(n) + 0.5) * (hi - lo) / n
                for d, n, (lo, hi) in zip(dims, c.cells, c.ranges, strict=True)}  # fmt: skip
-    return xr.Dataset(
+    ds = xr.Dataset(
         {**{n: (("arena", "run", "generation"), v) for n, v in curves.items()},
          "archive": (("arena", "run", *dims), archive)},
         coords={"arena": np.array(arenas, float), "run": np.arange(exp.runs),
@@ -166,6 +194,13 @@ def load_map_elites(runs_dir: str | Path) -> xr.Dataset:
         attrs={"experiment": exp.name, "descriptors": list(dims), "cells": list(c.cells),
                "ranges": [list(r) for r in c.ranges], "qd_score_offset": c.qd_score_offset},
     )  # fmt: skip
+    labels = _cf(runlog.VARIABLE_ATTRS, "qd_score", "coverage", "arena", "generation")
+    labels["archive"] = _cf(runlog.VARIABLE_ATTRS, "archive_objective")["archive_objective"]
+    labels["run"] = RUN_INDEX
+    for d in dims:  # a descriptor's cell centres, in the measure's units
+        labels[d] = _cf(MEASURE_LABELS, d)[d]
+        labels[d]["long_name"] = f"{labels[d]['long_name'] or d} (cell centre)"
+    return _labelled(ds, labels)
 
 
 def _retest(src: str | Path, kind: str) -> xr.Dataset:
@@ -179,11 +214,11 @@ def _retest(src: str | Path, kind: str) -> xr.Dataset:
               "repetition": np.arange(r["fitness"].shape[2])}  # fmt: skip
     attrs = {k: r[k] for k in ("statistics", "retest", "experiment", "sources")}
     attrs.update(path=str(path), run=r["run"].tolist())
-    return xr.Dataset(data, coords=coords, attrs=attrs)
+    return _labelled(xr.Dataset(data, coords=coords, attrs=attrs), r["labels"])
 
 
 def load_crossval(src: str | Path) -> xr.Dataset:
-    """fitness (controller_arena, test_arena, repetition) of crossval.h5."""
+    """fitness (controller_arena, test_arena, repetition) of crossval.h5 (arenas in m)."""
     return _retest(src, "crossval")
 
 
@@ -195,7 +230,7 @@ def load_scalability(src: str | Path) -> xr.Dataset:
 
 def load_robustness(src: str | Path) -> dict:
     """robustness.h5 (`study.robustness.read`): fitness (controller, noise, failure, switch,
-    repetition) and its statistics."""
+    repetition), its statistics and the labels (long_name, units) of its arrays."""
     from ..study import robustness
 
     return robustness.read(_file(src, "robustness.h5", "robustness"))
@@ -203,15 +238,16 @@ def load_robustness(src: str | Path) -> dict:
 
 def load_ratios(src: str | Path) -> dict:
     """ratios.h5 (`study.ratios.read`): fitness (controller_arena, ratio, distance,
-    repetition), the group sizes and the statistics."""
+    repetition), the group sizes, the statistics and the labels (long_name, units) of its
+    arrays."""
     from ..study import ratios
 
     return ratios.read(_file(src, "ratios.h5", "ratios"))
 
 
 def load_adaptive(src: str | Path) -> dict:
-    """adaptive.h5 (`study.adaptive.read`): fitness (variant, distance, repetition) and the
-    statistics."""
+    """adaptive.h5 (`study.adaptive.read`): fitness (variant, distance, repetition), the
+    statistics and the labels (long_name, units) of its arrays."""
     from ..study import adaptive
 
     return adaptive.read(_file(src, "adaptive.h5", "adaptive"))
@@ -243,8 +279,10 @@ def _open_behaviour(path: Path):
 
 
 def load_behaviour(src: str | Path, arena: float, option: str = "--arena") -> xr.Dataset:
-    """One arena's recording: positions (repetition, time, robot, xy) m, headings rad,
-    mean_field f_t, order Phi and collisions (repetition, time); time in s."""
+    """One arena's recording: positions (repetition, time, robot, xy) m, headings (repetition,
+    time, robot) rad, mean_field f_t, order Phi and collisions (repetition, time), fitness and
+    seeds (repetition); with measures also alignment, cohesion, separation, n_groups, movement
+    (repetition, time) and robot_field (repetition, robot); time in s."""
     path = _file(src, "behaviour.h5", "behaviour")
     with _open_behaviour(path) as f:
         groups = {stored_sim_config(g.attrs).arena_size: g for g in f.values()}
@@ -255,28 +293,39 @@ def load_behaviour(src: str | Path, arena: float, option: str = "--arena") -> xr
             )
         g = groups[float(arena)]
         dt = stored_sim_config(g.attrs).control_period
-        data = {
-            name: g[name][()]
-            for name in ("positions", "headings", "mean_field", "order", "collisions", "fitness")
-        }
+        names = ["positions", "headings", "mean_field", "order", "collisions", "fitness"]
+        names += [n for n in (*MEASURE_TRACES, "robot_field", "seeds") if n in g]
+        data = {name: g[name][()] for name in names}
         attrs = {
             k: runlog.plain_value(g.attrs[k])
             for k in ("run", "evolution_fitness", "sim_config_json")
         }
-    T = data["order"].shape[1]
+        labels = labels_of(g, [*names, "time", "repetition", "robot", "xy"], BEHAVIOUR_VARIABLES)
+    ds = behaviour_dataset(data, dt, {**attrs, "path": str(path)})
+    return _labelled(ds, labels)
+
+
+def behaviour_dataset(data: dict, row_seconds: float, attrs: dict) -> xr.Dataset:
+    """The Dataset of one arena's recording (`load_behaviour`'s layout) from its arrays:
+    positions (R, T, N, 2) m, headings (R, T, N) rad, the traces (R, T) (mean_field, order,
+    collisions and any of MEASURE_TRACES), fitness, seeds (R,) and robot_field (R, N) where
+    given; time = row index x row_seconds (s). Labelled from the behaviour table
+    (`study.behaviour.VARIABLES`)."""
+    R, T, N = data["headings"].shape
     rt, rtn = ("repetition", "time"), ("repetition", "time", "robot")
-    return xr.Dataset(
-        {
-            "positions": ((*rtn, "xy"), data["positions"]),
-            "headings": (rtn, data["headings"]),
-            "mean_field": (rt, data["mean_field"]),
-            "order": (rt, data["order"]),
-            "collisions": (rt, data["collisions"]),
-            "fitness": (("repetition",), data["fitness"]),
-        },
-        coords={"time": np.arange(T) * dt, "repetition": np.arange(data["order"].shape[0])},
-        attrs={**attrs, "path": str(path)},
+    dims = {"positions": (*rtn, "xy"), "headings": rtn, "fitness": ("repetition",),
+            "seeds": ("repetition",), "robot_field": ("repetition", "robot")}  # fmt: skip
+    ds = xr.Dataset(
+        {name: (dims.get(name, rt), value) for name, value in data.items()},
+        coords={
+            "time": np.arange(T) * row_seconds,
+            "repetition": np.arange(R),
+            "robot": np.arange(N),
+            "xy": np.arange(2),
+        },  # fmt: skip
+        attrs=attrs,
     )
+    return _labelled(ds, _cf(BEHAVIOUR_VARIABLES, *ds.variables))
 
 
 def load_behaviour_all(src: str | Path) -> dict[float, xr.Dataset]:

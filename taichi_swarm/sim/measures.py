@@ -59,8 +59,22 @@ DOCS = {
     "group_field": "robot_field averaged over each group of SimConfig.groups, (S, G); D.1",
 }  # fmt: skip
 
+# CF-style (long_name, units) of each measure where a file logs it (behaviour.h5, run files'
+# descriptors); units "1": dimensionless (n_groups: a count)
+LABELS = {
+    "alignment": ("alignment: local order with the robots within 2 m (D.2)", "1"),
+    "cohesion": ("cohesion: 1 - |mean offset to the robots within 2 m| / 2 (D.4)", "1"),
+    "separation": ("separation: robots with another within 0.2 m (D.5)", "1"),
+    "n_groups": ("number of groups: connected components within 2 m (D.6)", "1"),
+    "movement": ("movement: mean min(1, distance from the spawn / 10 m) (D.3)", "1"),
+    "n_groups_final": ("number of groups at the last period (D.6)", "1"),
+    "movement_final": ("movement at the last period (D.3)", "1"),
+    "robot_field": ("each robot's time-averaged field value G / field_max (D.1)", "1"),
+    "group_field": ("robot_field averaged over each group (D.1)", "1"),
+}
+
 __all__ = [
-    "MEASURES", "SWARM", "N_SWARM", "FINAL", "SUMS", "DOCS", "MEASURE_DEFINITIONS",
+    "MEASURES", "SWARM", "N_SWARM", "FINAL", "SUMS", "DOCS", "LABELS", "MEASURE_DEFINITIONS",
     "NEIGHBOUR_RADIUS", "COLLISION_DISTANCE", "MOVEMENT_SCALE", "check_names", "group_field",
     "from_sums",
 ]  # fmt: skip

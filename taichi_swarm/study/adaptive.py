@@ -10,8 +10,9 @@ Controllers, each the best of its experiment (`rundir.best_controllers`):
 Each runs at the spawn distance fractions s (box centre at s times the experiment's
 `spawn_distance` from the arena centre), with held-out seeds (8, 0, arena in mm, distance
 index, repetition), the same for every controller (a paired design). `adaptive.h5`: fitness
-(controller, distance, repetition); the statistics compare each adaptive variant with each
-fixed controller at every distance (Mann-Whitney U).
+(variant, distance, repetition), every dataset with its CF-style long_name and units
+(VARIABLES; docs/runlog.md); the statistics compare each adaptive variant with each fixed
+controller at every distance (Mann-Whitney U).
 """
 
 from __future__ import annotations
@@ -31,13 +32,17 @@ from ..sim.seeds import arena_millimetres, retest_seeds
 from . import interrupts
 from .experiment import check_scope, table_values
 from .fsio import check_regular
-from .h5io import atomic_file, now, provenance, write_array
+from .h5io import atomic_file, label_datasets, labels_of, now, provenance, write_array
 from .rundir import best_controllers, record_written, run_sources, writer_lock
 from .stats import describe, mann_whitney
 
 SCHEMA_VERSION = 1
 VARIANTS = ("homogeneous", "heterogeneous", "adaptive (sim)", "adaptive (robots)")
 ROBOTS_INTERVAL = 0.25  # s: the real robots re-draw every 5th call of their 20 Hz loop
+# CF-style (long_name, units) of adaptive.h5's datasets beyond h5io.SHARED_LABELS ("": text)
+VARIABLES = {
+    "variant": ("controller variant (VARIANTS)", ""),
+}
 
 
 @dataclass(frozen=True)
@@ -173,10 +178,13 @@ def write(path: Path, result: dict, stats: list[dict], exp, baseline, rc: Adapti
         f.create_dataset("distance", data=result["distance"]).make_scale("distance")
         write_array(f, "fitness", result["fitness"], ("variant", "distance", "repetition"))
         write_array(f, "seeds", result["seeds"], ("distance", "repetition"))
+        label_datasets(f, VARIABLES)
 
 
 def read(path: str | Path) -> dict:
-    """A complete adaptive.h5 as plain arrays and its JSON attributes; ValueError otherwise."""
+    """A complete adaptive.h5 as plain arrays and its JSON attributes, with labels ({name:
+    {"long_name", "units"}} of those arrays and of repetition, `h5io.labels_of`); ValueError
+    otherwise."""
     import h5py
 
     try:
@@ -187,6 +195,8 @@ def read(path: str | Path) -> dict:
                    "variant": np.array([x.decode() for x in f["variant"][()]])}  # fmt: skip
             for key in ("statistics", "retest", "sources"):
                 out[key] = json.loads(f.attrs[f"{key}_json"])
+            out["labels"] = labels_of(f, ("fitness", "variant", "distance", "repetition"),
+                                      VARIABLES)  # fmt: skip
     except OSError as exc:
         raise ValueError(f"adaptive: {path} is unreadable ({exc})") from None
     return out

@@ -3,6 +3,8 @@ its own arena, positions, headings, f_t, Phi(t) and collisions(t) at every contr
 with `measures = true` in [behaviour] (or --measures) also the behaviour measures of
 docs/model.md "Behaviour measures" (`sim.measures`): alignment, cohesion, separation, n_groups and
 movement (repetition x period) and robot_field (repetition x robot, time-averaged G / G_max).
+Every dataset carries CF-style long_name and units (VARIABLES, `h5io.SHARED_LABELS`;
+docs/runlog.md): positions in m, headings in rad, the rest dimensionless.
 
 `behaviour.h5` has one group per arena (`arena10`, ...) with dimensions repetition x period x
 robot x xy; datasets are chunked along time and gzip-compressed, and the rollout streams into
@@ -20,11 +22,12 @@ import numpy as np
 
 from ..backend import backend_info
 from ..sim.limits import check_fits
+from ..sim.measures import LABELS as MEASURE_LABELS
 from ..sim.measures import SWARM as MEASURE_TRACES
 from ..sim.seeds import arena_millimetres, retest_seeds
 from . import fsio, interrupts
 from .experiment import RetestConfig
-from .h5io import atomic_file, fixed_dims, now, provenance, scale, write_array
+from .h5io import atomic_file, fixed_dims, label_datasets, now, provenance, scale, write_array
 from .retests import SCHEMA_VERSION
 from .rundir import (
     best_controllers,
@@ -37,6 +40,19 @@ from .rundir import (
 from .stats import describe
 
 TRACES = {"mean_field": "f4", "order": "f4", "collisions": "i4"}
+# CF-style (long_name, units) of each dataset of an arena's group beyond h5io.SHARED_LABELS, and
+# of the loaders' time coordinate (the period scale times the control period)
+VARIABLES = {
+    "positions": ("robot position (x, y) at the start of each period", "m"),
+    "headings": ("robot heading θ, counter-clockwise from +x, in [-π, π)", "rad"),
+    "mean_field": ("mean field value under the robots f_t (G / G_max)", "1"),
+    "order": ("order Φ (docs/model.md §3)", "1"),
+    "collisions": ("robot pairs closer than 2r + 0.01 m", "1"),
+    **{name: MEASURE_LABELS[name] for name in (*MEASURE_TRACES, "robot_field")},
+    "fitness": ("fitness F of each repetition (mean f_t over the recording)", "1"),
+    "seeds": ("held-out spawn seed of each repetition (docs/model.md §6)", "1"),
+    "time": ("time since the spawn", "s"),
+}
 
 
 def record_behaviour(runs_dir: str | Path, rc: RetestConfig, out: str | Path | None = None,
@@ -94,6 +110,7 @@ def _record_behaviour(runs_dir: Path, rc: RetestConfig, path: Path, overwrite: b
                 run=ctl.run, evolution_fitness=ctl.fitness, sim_config_json=cfg.to_json()
             )
             _record(g, cfg, ctl, seeds[arena], rc.measures, recorded.get(arena))
+        label_datasets(f, VARIABLES)
     echo(format_behaviour(read_summary(path)))
     echo(f"written: {path}")
     return path

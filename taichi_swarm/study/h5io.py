@@ -6,6 +6,13 @@ beside the target, fsynced, renamed over it), so a reader never sees a half-writ
 crash never destroys the previous one, and a full disk or a read-only file system is one clean
 error naming the file: HDF5 itself never writes to the disk, so it never meets a failed write
 (on which it prints raw text, leaks handles and can crash the process).
+
+Every dataset of every file carries CF-style `long_name` and `units` attributes (docs/runlog.md,
+"Labels"): `label_datasets` writes them from the writer's own table (`runlog.VARIABLE_ATTRS`,
+`rundir.RETEST_VARIABLES`, `behaviour.VARIABLES`, `robustness.VARIABLES`, `ratios.VARIABLES`,
+`adaptive.VARIABLES`) and `SHARED_LABELS` (the dimension scales, the controller arrays and the
+re-tests' fitness and seeds); `labels_of` reads them back, from the same tables for a file
+written before them.
 """
 
 from __future__ import annotations
@@ -16,6 +23,7 @@ import gc
 import io
 import os
 import platform
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -78,6 +86,91 @@ def provenance(backend: dict) -> dict[str, Any]:
         "backend_fast_math": bool(backend.get("fast_math", False)),
         **git_info(),
     }
+
+
+# CF-style (long_name, units) of what the file kinds share: the dimension scales (indices, the
+# re-tests' axes), the controller arrays and the re-tests' fitness and seeds. units "1": a
+# dimensionless number, a count or an index (CF's convention); "": none, for text (labels,
+# JSON). A writer's own table comes first (the run files' and behaviour.h5's fitness and seeds).
+SHARED_LABELS: dict[str, tuple[str, str]] = {
+    "generation": ("generation", "1"),
+    "candidate": ("candidate index in the population", "1"),
+    "gene": ("gene index", "1"),
+    "repetition": ("repetition (spawn) index", "1"),
+    "measure": ("behaviour descriptor index", "1"),
+    "cell": ("archive cell index (C order over the descriptor axes)", "1"),
+    "segment": ("provenance segment index (the first run, then each resume)", "1"),
+    "period": ("controller period index since the spawn (times control_period: time)", "1"),
+    "robot": ("robot index", "1"),
+    "xy": ("position component (0: x, 1: y)", "1"),
+    "hidden": ("reservoir row (hidden neuron)", "1"),
+    "input": ("reservoir column (controller input)", "1"),
+    "layer": ("reservoir layer", "1"),
+    "weight": ("starting weight index", "1"),
+    "fixed": ("fixed-array index (the controller has none)", "1"),
+    "group": ("robot group index (SimConfig.groups)", "1"),
+    "controller_arena": ("arena side the controller was evolved in", "m"),
+    "test_arena": ("arena side of the test", "m"),
+    "n_robots": ("swarm size N", "1"),
+    "distance": ("spawn distance fraction s (of the evolution's spawn distance)", "1"),
+    "genome": ("genes of the controller (its evolved parameters)", "1"),
+    "reservoir": ("the controller's fixed array (reservoir W_hidden, or starting weights)", "1"),
+    "arena": ("arena side L", "m"),
+    "run": ("run the controller came from (index k of run<k>.h5)", "1"),
+    "fitness": ("fitness F on each held-out spawn (mean field value / G_max)", "1"),
+    "seeds": ("held-out spawn seed (docs/model.md §6)", "1"),
+}
+
+
+def label_of(path: str, table: dict[str, tuple[str, str]]) -> tuple[str, str] | None:
+    """(long_name, units) of the dataset at `path` (inside its file: "evolution/seeds"): the
+    writer's `table` by path, then by name, then SHARED_LABELS (a fixed array's axis<k> too);
+    None where none has it."""
+    name = path.rsplit("/", 1)[-1]
+    for key, where in ((path, table), (name, table), (name, SHARED_LABELS)):
+        if key in where:
+            return where[key]
+    if re.fullmatch(r"axis\d+", name):
+        return (f"fixed-array axis {name[4:]}", "1")
+    return None
+
+
+def label_datasets(root: h5py.Group, table: dict[str, tuple[str, str]]) -> None:
+    """Give every dataset under `root` (a file or group) its CF-style long_name and units
+    (`label_of`; no units attribute where the entry's units are "", text), leaving the ones
+    already right alone. A dataset no table names is left unlabelled (the tests catch it)."""
+
+    def visit(path: str, obj) -> None:
+        entry = label_of(path, table) if isinstance(obj, h5py.Dataset) else None
+        if entry is None:
+            return
+        long_name, units = entry
+        if obj.attrs.get("long_name") != long_name:
+            obj.attrs["long_name"] = long_name
+        if units and obj.attrs.get("units") != units:
+            obj.attrs["units"] = units
+
+    root.visititems(visit)
+
+
+def labels_of(group: h5py.Group, names, table: dict[str, tuple[str, str]]) -> dict[str, dict]:
+    """{name: {"long_name": ..., "units": ...}} of `names` (datasets of `group`, or variables a
+    reader derives, such as a loader's time): as the file has them, else from `table` and
+    SHARED_LABELS (a file written before the labels); no "units" key for text."""
+    out = {}
+    for name in names:
+        path = f"{group.name.strip('/')}/{name}".lstrip("/")
+        entry = label_of(path, table) or ("", "")
+        attrs = group[name].attrs if name in group else {}
+        long_name, units = attrs.get("long_name", entry[0]), attrs.get("units", entry[1])
+        out[name] = {"long_name": str(_text(long_name))}
+        if units:
+            out[name]["units"] = str(_text(units))
+    return out
+
+
+def _text(v):
+    return v.decode() if isinstance(v, bytes) else v
 
 
 def scale(group: h5py.Group, name: str, size: int | None) -> h5py.Dataset:

@@ -10,8 +10,9 @@ Held-out spawn seeds: key (7, 0, arena in mm, distance index, repetition), the s
 mix at one distance (a paired design across mixes), disjoint from every other purpose.
 
 `ratios.h5`: fitness (controller_arena, ratio, distance, repetition), with the group sizes,
-seeds, the controllers and provenance; the statistics compare every mix with the evolved one
-at each distance (Mann-Whitney U).
+seeds, the controllers and provenance, every dataset with its CF-style long_name and units
+(VARIABLES; docs/runlog.md); the statistics compare every mix with the evolved one at each
+distance (Mann-Whitney U).
 """
 
 from __future__ import annotations
@@ -32,7 +33,7 @@ from ..sim.seeds import arena_millimetres, retest_seeds
 from . import interrupts
 from .experiment import ExperimentConfig, check_scope, table_values
 from .fsio import check_regular
-from .h5io import atomic_file, fixed_dims, now, provenance, write_array
+from .h5io import atomic_file, fixed_dims, label_datasets, labels_of, now, provenance, write_array
 from .rundir import (
     Controller,
     best_controllers,
@@ -45,6 +46,11 @@ from .stats import describe, mann_whitney
 
 SCHEMA_VERSION = 1
 DIMS = ("controller_arena", "ratio", "distance", "repetition")
+# CF-style (long_name, units) of ratios.h5's datasets beyond h5io.SHARED_LABELS
+VARIABLES = {
+    "ratio": ("share r of the robots running controller 0", "1"),
+    "group_sizes": ("robots running each controller (n0, n1)", "1"),
+}
 
 
 def _fractions(name: str, values: Any) -> tuple[float, ...]:
@@ -212,10 +218,13 @@ def write(path: Path, result: dict, exp: ExperimentConfig, best: dict[float, Con
             f, "reservoir", res, ("controller_arena", *fixed_dims(res.shape[1:], grouped=True))
         )
         write_array(f, "run", np.array([c.run for c in ctl]), ("controller_arena",))
+        label_datasets(f, VARIABLES)
 
 
 def read(path: str | Path) -> dict:
-    """A complete ratios.h5 as plain arrays and its JSON attributes; ValueError otherwise."""
+    """A complete ratios.h5 as plain arrays and its JSON attributes, with labels ({name:
+    {"long_name", "units"}} of those arrays and of repetition, `h5io.labels_of`); ValueError
+    otherwise."""
     import h5py
 
     try:
@@ -226,6 +235,7 @@ def read(path: str | Path) -> dict:
                                          "group_sizes", "run")}  # fmt: skip
             for key in ("statistics", "retest", "experiment", "sources"):
                 out[key] = json.loads(f.attrs[f"{key}_json"])
+            out["labels"] = labels_of(f, ("fitness", *DIMS, "group_sizes", "run"), VARIABLES)
     except OSError as exc:
         raise ValueError(f"ratios: {path} is unreadable ({exc})") from None
     return out

@@ -21,8 +21,9 @@ from ..sim.limits import check_fits
 from ..sim.seeds import arena_millimetres, retest_seeds
 from . import interrupts
 from .experiment import ExperimentConfig, RetestConfig
-from .h5io import atomic_file, fixed_dims, now, provenance, write_array
+from .h5io import atomic_file, fixed_dims, label_datasets, now, provenance, write_array
 from .rundir import (
+    RETEST_VARIABLES,
     Controller,
     best_controllers,
     changed_sources,
@@ -187,7 +188,8 @@ def write(path: Path, kind: str, result: dict, exp: ExperimentConfig,
           sources: dict[str, str] | None = None, backend: dict | None = None) -> None:  # fmt: skip
     """`crossval.h5` / `scalability.h5`: the fitness table, seeds, controllers, provenance (of
     `backend`: what ran them, default this process's), and `sources_json`, the content hash of
-    every run file it came from (`rundir.run_sources`)."""
+    every run file it came from (`rundir.run_sources`); every dataset labelled with its
+    long_name and units (`rundir.RETEST_VARIABLES`, `h5io.SHARED_LABELS`)."""
     dims = {"crossval": ("controller_arena", "test_arena", "repetition"),
             "scalability": ("controller_arena", "n_robots", "repetition")}[kind]  # fmt: skip
     with atomic_file(path) as f:
@@ -212,6 +214,7 @@ def write(path: Path, kind: str, result: dict, exp: ExperimentConfig,
         write_array(f, "run", np.array([c.run for c in ctl]), ("controller_arena",))
         write_array(f, "evolution_fitness", np.array([c.fitness for c in ctl]),
                     ("controller_arena",))  # fmt: skip
+        label_datasets(f, RETEST_VARIABLES)
 
 
 def run_retest(kind: str, runs_dir: str | Path, rc: RetestConfig, out: str | Path | None = None,

@@ -12,7 +12,8 @@ Controllers: the best controller of each arena of an experiment directory, and o
 study's own (taichi_swarm/data/original_best_controllers.json), each in its own arena with the
 experiment's model of that arena. Held-out spawn seeds (6, 0, arena in mm, 0, repetition): the
 same for every condition and controller of an arena (a paired design), disjoint from every
-other purpose. `robustness.h5`: fitness (controller, noise, failure, switch, repetition).
+other purpose. `robustness.h5`: fitness (controller, noise, failure, switch, repetition), every
+dataset with its CF-style long_name and units (VARIABLES; docs/runlog.md).
 """
 
 from __future__ import annotations
@@ -46,13 +47,21 @@ from ..sim.seeds import arena_millimetres, retest_seeds
 from . import interrupts
 from .experiment import check_scope, table_values
 from .fsio import check_regular
-from .h5io import atomic_file, now, provenance, write_array
+from .h5io import atomic_file, label_datasets, labels_of, now, provenance, write_array
 from .rundir import best_controllers, changed_sources, record_written, run_sources, writer_lock
 from .stats import describe, mann_whitney, significance_mark
 
 SCHEMA_VERSION = 1
 DIMS = ("controller", "noise", "failure", "switch", "repetition")
 NO_SWITCH = "none"
+# CF-style (long_name, units) of robustness.h5's datasets beyond h5io.SHARED_LABELS ("": text)
+VARIABLES = {
+    "controller": ("controller under test", ""),
+    "noise": ("sensor-noise level (multiple of the real Thymios' noise)", "1"),
+    "failure": ("fraction of the robots that fail", "1"),
+    "switch": ("landscape the field switches to (none: no switch)", ""),
+    "arena": ("arena side of the controller's model", "m"),
+}
 
 
 def _levels(name: str, values: Any, upper: float | None = None) -> tuple[float, ...]:
@@ -287,10 +296,13 @@ def write(path: Path, result: dict, rc: RobustnessConfig, tested: list[Tested],
         write_array(f, "seeds", result["seeds"], ("controller", "repetition"))
         write_array(f, "arena", result["arena"], ("controller",))
         write_array(f, "genome", np.stack([t.genome for t in tested]), ("controller", "gene"))
+        label_datasets(f, VARIABLES)
 
 
 def read(path: str | Path) -> dict:
-    """A complete robustness.h5 as plain arrays and its JSON attributes; ValueError otherwise."""
+    """A complete robustness.h5 as plain arrays and its JSON attributes, with labels ({name:
+    {"long_name", "units"}} of those arrays and of repetition, `h5io.labels_of`); ValueError
+    otherwise."""
     import h5py
 
     try:
@@ -302,6 +314,7 @@ def read(path: str | Path) -> dict:
             out["switch"] = np.array([x.decode() for x in f["switch"][()]])
             for key in ("statistics", "retest", "sources", "controllers"):
                 out[key] = json.loads(f.attrs[f"{key}_json"])
+            out["labels"] = labels_of(f, ("fitness", *DIMS, "arena"), VARIABLES)
     except OSError as exc:
         raise ValueError(f"robustness: {path} is unreadable ({exc})") from None
     return out

@@ -25,12 +25,20 @@ import numpy as np
 from ..config import SimConfig
 from . import fsio, runlog
 from .experiment import ExperimentConfig
+from .h5io import labels_of
 from .lock import LOCK_FILE, experiment_lock, inside
 
 EXPERIMENT_FILE = "experiment.json"
 SUMMARY_FILE = "summary.json"
 RETEST_FILES = ("crossval.h5", "scalability.h5", "behaviour.h5")
 RETEST_AXIS = {"crossval": "test_arena", "scalability": "n_robots"}  # the second axis of a table
+# CF-style (long_name, units) of the datasets of crossval.h5 and scalability.h5 beyond
+# h5io.SHARED_LABELS (their axes and controller arrays): written by `retests.write`, read back
+# by `read_retest` (from here for a file written before them)
+RETEST_VARIABLES = {
+    "final_positions": ("robot positions at the end of the run (NaN beyond the N tested)", "m"),
+    "evolution_fitness": ("the controller's final best-so-far fitness during evolution", "1"),
+}
 
 
 def run_paths(out_dir: Path, exp: ExperimentConfig, arena: float) -> list[Path]:
@@ -346,8 +354,9 @@ def stored_sim_config(attrs) -> SimConfig:
 def read_retest(path: Path, kind: str) -> dict:
     """A complete crossval.h5 / scalability.h5 as plain arrays: fitness (controller_arena,
     axis, repetition), controller_arena (m), the axis (test_arena m or n_robots), run,
-    final_positions (scalability only) and the JSON attributes statistics, retest and
-    experiment. Raises ValueError naming the file when it is not such a file."""
+    final_positions (scalability only), the JSON attributes statistics, retest and
+    experiment, and labels ({name: {"long_name", "units"}} of those arrays and of repetition,
+    `h5io.labels_of`). Raises ValueError naming the file when it is not such a file."""
     axis = RETEST_AXIS[kind]
     try:
         with h5py.File(fsio.check_regular(path), "r") as f:
@@ -360,6 +369,8 @@ def read_retest(path: Path, kind: str) -> dict:
                 out[key] = json.loads(f.attrs[f"{key}_json"])
             sources = f.attrs.get("sources_json")
             out["sources"] = None if sources is None else json.loads(sources)
+            names = [k for k in (*out, "repetition") if k in f and isinstance(f[k], h5py.Dataset)]
+            out["labels"] = labels_of(f, names, RETEST_VARIABLES)
     except OSError as exc:
         raise ValueError(f"{kind}: {path} is unreadable ({exc})") from None
     return out

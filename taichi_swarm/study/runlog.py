@@ -34,6 +34,9 @@ Schema (version 1) of `runs/<experiment>/arena<L>/run<k>.h5`; read it with h5py 
   `--resume` rebuilds the DE state from the rows: the last one, and the population row before
   it (the population before the last selection, which DE "original" builds trials from).
 
+Every dataset, dimension scales included, carries CF-style long_name and units attributes
+(VARIABLE_ATTRS, then `h5io.SHARED_LABELS`; docs/runlog.md "Labels"), set by every writer here.
+
 Every commit builds the new file in memory, writes it to a temporary file, fsyncs it and
 `os.replace`s it over the old file (`h5io.atomic_file`), so a crash leaves either the previous
 generation's file or the new one, never a half-written file.
@@ -50,7 +53,7 @@ import h5py
 import numpy as np
 
 from .fsio import PathError, check_regular
-from .h5io import atomic_file, attach, fixed_dims, now, scale, write_array
+from .h5io import atomic_file, attach, fixed_dims, label_datasets, now, scale, write_array
 
 SCHEMA_VERSION = 1
 KIND = "evolution_run"
@@ -77,9 +80,11 @@ OPTIMISER_DATASETS = {
     "evaluation_seconds": ((), "f8"),
 }
 LAYOUT_ATTR = "row_datasets_json"  # absent: a DE file (ROW_DATASETS)
-# CF-style labels of every logged variable (units "1": a dimensionless number), so that xarray
-# labels its plots (`best_fitness.plot()`: "best fitness so far [1]"); attributes are not part
-# of a row's checksum, and files written before them gain them at their next commit
+# CF-style labels (long_name, units) of every dataset of a run file (units "1": a dimensionless
+# number; "": text, no units attribute), by name or by path inside the file; the dimension scales
+# and the reservoir are h5io.SHARED_LABELS'. xarray labels its plots with them
+# (`best_fitness.plot()`: "best fitness so far [1]"); attributes are not part of a row's
+# checksum, and files written before them gain them at their next commit
 VARIABLE_ATTRS = {
     "candidates": ("genes of each candidate evaluated", "1"),
     "candidate_fitness": ("fitness on each spawn (mean field under the robots / G_max)", "1"),
@@ -96,17 +101,18 @@ VARIABLE_ATTRS = {
     "archive_objective": ("objective of the elite in each cell (NaN: empty)", "1"),
     "rng_state": ("the optimiser's state after the generation (JSON)", ""),
     "row_sha256": ("SHA-256 of the generation's row", ""),
-    "generation": ("generation", "1"),
+    "provenance": ("provenance of each segment of the run (JSON)", ""),
+    "checkpoint/population": ("DE population after the last generation's selection", "1"),
+    "checkpoint/fitness": ("fitness of the population after the last generation", "1"),
+    "checkpoint/best_genome": ("best genome after the last generation", "1"),
+    "checkpoint/best_fitness": ("best fitness after the last generation", "1"),
 }
 
 
-def label(group: h5py.Group) -> None:
-    """Give the group's logged variables their long_name and units (VARIABLE_ATTRS)."""
-    for name, (long_name, units) in VARIABLE_ATTRS.items():
-        if name in group and group[name].attrs.get("long_name") != long_name:
-            group[name].attrs["long_name"] = long_name
-            if units:
-                group[name].attrs["units"] = units
+def label(f: h5py.File) -> None:
+    """Give every dataset of a run file its long_name and units (VARIABLE_ATTRS, then
+    h5io.SHARED_LABELS): called by every writer of the file, so an older file gains them."""
+    label_datasets(f, VARIABLE_ATTRS)
 
 
 def _checksummed(layout) -> tuple[str, ...]:
@@ -189,11 +195,11 @@ def create(
                 name, shape=(0,), maxshape=(None,), dtype=h5py.string_dtype(), chunks=(16,)
             )
             attach(ds, evo, ("generation",))
-        label(evo)
         _set_segments(f, [] if segment is None else [_segment(0, segment)])
         write_array(f.create_group("controller"), "reservoir", reservoir,
                     fixed_dims(reservoir.shape))  # fmt: skip
         f.create_group("checkpoint").attrs.update(generation=0, rng_state="")
+        label(f)
 
 
 CHECKPOINT = {"population": "population", "fitness": "population_fitness",
@@ -214,6 +220,7 @@ def _write_checkpoint(f: h5py.File, g: int) -> None:
             ck.create_dataset(name, data=evo[src][g - 1])
     ck.attrs.update(generation=g, rng_state=_str(evo["rng_state"][g - 1]) if g > 0 else "")
     f.attrs["generations_complete"] = g
+    label(f)  # the new checkpoint datasets; a file from before the labels gains them
 
 
 def append_generation(path: Path, row: dict[str, Any], rng_state: dict, generation: int) -> None:
@@ -235,7 +242,6 @@ def append_generation(path: Path, row: dict[str, Any], rng_state: dict, generati
         evo["rng_state"][g] = state
         evo["row_sha256"][g] = row_checksum(row, state, layout)
         _write_checkpoint(f, g + 1)
-        label(evo)  # a file from before the labels gains them
         f.attrs.update(status="running", end_time="")
 
 
@@ -291,6 +297,7 @@ def begin_segment(path: Path, first_generation: int, record: dict[str, Any],
                                sort_keys=True)] if first_generation > 0 else []  # fmt: skip
         _set_segments(f, [*kept, _segment(first_generation, record)])
         f.attrs.update(attrs)
+        label(f)
 
 
 def _set_segments(f: h5py.File, records: list[str]) -> None:

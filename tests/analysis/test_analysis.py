@@ -161,6 +161,55 @@ def test_loaders_read_the_experiment(experiment):
     assert np.allclose(np.diff(beh.time.values), 0.1)
 
 
+def test_every_file_and_loaded_variable_labels_itself(experiment, tmp_path):
+    """CF-style long_name and units on every dataset of crossval.h5, scalability.h5 and
+    behaviour.h5 (with the behaviour measures too), and on every variable and coordinate the
+    loaders give; files written before the labels load with the same ones (the writers'
+    tables)."""
+    from helpers import assert_dataset_labelled, assert_labelled, strip_labels
+
+    measures = tmp_path / "measures.h5"
+    rc = RetestConfig.load("behaviour", repetitions=1, duration=2.0, measures=True,
+                           arenas=(10.0,))  # fmt: skip
+    record_behaviour(experiment, rc, out=measures, echo=QUIET)
+    names = {k: assert_labelled(experiment / f"{k}.h5")
+             for k in ("crossval", "scalability", "behaviour")}  # fmt: skip
+    assert {"fitness", "test_arena", "controller_arena", "reservoir", "hidden"} <= names["crossval"]
+    assert {"final_positions", "n_robots", "robot", "xy"} <= names["scalability"]
+    assert {"arena10/positions", "arena30/period", "arena10/seeds"} <= names["behaviour"]
+    assert {"arena10/alignment", "arena10/n_groups", "arena10/robot_field"} <= assert_labelled(
+        measures)  # fmt: skip
+    loaded = {
+        "crossval": an.load_crossval(experiment),
+        "scalability": an.load_scalability(experiment),
+        "behaviour": an.load_behaviour(experiment, 10.0),
+        "measures": an.load_behaviour(measures, 10.0),
+        "evolution": an.load_evolution(experiment),
+    }
+    for ds in loaded.values():
+        assert_dataset_labelled(ds)
+    beh, cv = loaded["behaviour"], loaded["crossval"]
+    assert (beh.time.attrs["units"], beh.positions.attrs["units"]) == ("s", "m")
+    assert beh.headings.attrs["units"] == "rad" and beh.order.attrs["units"] == "1"
+    assert cv.test_arena.attrs["units"] == "m" and cv.fitness.attrs["units"] == "1"
+    assert "alignment" in loaded["measures"] and "robot_field" in loaded["measures"]
+    assert loaded["scalability"].n_robots.attrs["long_name"] == "swarm size N"
+    ax = beh.order.isel(repetition=0).plot()[0].axes  # xarray labels the axes itself
+    assert ax.get_xlabel() == "time since the spawn [s]" and ax.get_ylabel().endswith("[1]")
+    # files from before the labels: the loaders give the same labels, from the tables
+    for kind in ("crossval", "scalability", "behaviour"):
+        shutil.copy(experiment / f"{kind}.h5", tmp_path / f"{kind}.h5")
+        strip_labels(tmp_path / f"{kind}.h5")
+    shutil.copy(measures, tmp_path / "old_measures.h5")
+    strip_labels(tmp_path / "old_measures.h5")
+    old = {"crossval": an.load_crossval(tmp_path), "scalability": an.load_scalability(tmp_path),
+           "behaviour": an.load_behaviour(tmp_path, 10.0),
+           "measures": an.load_behaviour(tmp_path / "old_measures.h5", 10.0)}  # fmt: skip
+    for kind, ds in old.items():
+        for name, var in ds.variables.items():
+            assert var.attrs == loaded[kind][name].attrs, (kind, name)
+
+
 def test_loader_errors_name_the_option(experiment, tmp_path):
     with pytest.raises(ValueError, match="RUNS_DIR: no such directory"):
         an.load_evolution(tmp_path / "nowhere")

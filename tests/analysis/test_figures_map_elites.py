@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from helpers import TINY_MAP_ELITES, me_evaluate
+from helpers import TINY_MAP_ELITES, assert_dataset_labelled, assert_labelled, me_evaluate
 
 from taichi_swarm.analysis import load_map_elites, plot_archive, plot_qd_progress
 from taichi_swarm.analysis.loaders import MissingData
@@ -32,6 +32,9 @@ def test_loader_reshapes_the_last_archive(experiment):
     d = runlog.read_run(experiment / "arena10/run1.h5")
     np.testing.assert_array_equal(ds.archive.values[0, 1].ravel(), d["archive_objective"][-1])
     np.testing.assert_array_equal(ds.coverage.values[0, 1], d["coverage"])
+    assert_dataset_labelled(ds)  # CF-style long_name and units on every variable and coordinate
+    assert ds.alignment.attrs["long_name"].endswith("(cell centre)")
+    assert "evolution/archive_objective" in assert_labelled(experiment / "arena10/run1.h5")
 
 
 def test_figures(experiment):

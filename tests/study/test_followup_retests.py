@@ -72,6 +72,34 @@ def test_ratios_cells_equal_evaluate(dirs):
     assert "best mix per distance" in rt.format_table(res)
 
 
+def test_ratios_and_adaptive_files_label_themselves(dirs, tmp_path):
+    """CF-style long_name and units on every dataset of ratios.h5 and adaptive.h5 (written by
+    the tests above), given by the loaders as `labels`, from the writers' tables for files
+    written before them."""
+    import shutil
+
+    from helpers import assert_labelled, strip_labels
+
+    from taichi_swarm.analysis import load_adaptive, load_ratios
+
+    het, hom = dirs
+    if not (het / "ratios.h5").exists():
+        rt.run_ratios(het, rt.RatiosConfig(repetitions=1, ratios=(0.5,), distances=(1.0,)),
+                      echo=lambda *a: None)  # fmt: skip
+    if not (het / "adaptive.h5").exists():
+        ad.run_adaptive(het, hom, ad.AdaptiveConfig(repetitions=1, distances=(1.0,)),
+                        echo=lambda *a: None)  # fmt: skip
+    assert {"group_sizes", "ratio", "distance", "reservoir", "group"} <= assert_labelled(
+        het / "ratios.h5")  # fmt: skip
+    assert {"variant", "distance", "seeds"} <= assert_labelled(het / "adaptive.h5")
+    for kind, load in (("ratios", load_ratios), ("adaptive", load_adaptive)):
+        labels = load(het)["labels"]
+        assert labels["fitness"]["units"] == "1" and labels["distance"]["long_name"]
+        shutil.copy(het / f"{kind}.h5", tmp_path / f"{kind}.h5")
+        strip_labels(tmp_path / f"{kind}.h5")
+        assert load(tmp_path)["labels"] == labels, kind
+
+
 def test_ratios_refuses_a_homogeneous_experiment(dirs):
     _, hom = dirs
     proc = cli("ratios", str(hom), "--repetitions", "1")

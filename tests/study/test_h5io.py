@@ -59,3 +59,59 @@ def test_provenance_records_the_fast_math_setting():
     assert info["fast_math"] is False  # the default: results the same on every CPU
     assert h5io.provenance(info)["backend_fast_math"] is False
     assert h5io.provenance({**info, "fast_math": True})["backend_fast_math"] is True
+
+
+def test_labels_of_falls_back_to_the_tables(tmp_path):
+    """A dataset is looked up by its path, then its name in the writer's table, then in the
+    shared one; a file without the attributes reads the tables' labels."""
+    table = {
+        "x": ("an x", "m"),
+        "g/y": ("the y of g", "s"),
+        "note": ("a note", ""),
+        "z": ("z", "1"),
+    }
+    path = tmp_path / "f.h5"
+    with h5io.atomic_file(path) as f:
+        g = f.create_group("g")
+        h5io.write_array(g, "x", np.zeros(3), ("robot",))
+        h5io.write_array(g, "y", np.zeros(3), ("robot",))
+        h5io.write_array(g, "z", np.zeros(1), ("axis0",))
+        g["note"] = "text"
+        h5io.label_datasets(f, table)
+    with h5py.File(path, "r") as f:
+        assert (f["g/x"].attrs["long_name"], f["g/x"].attrs["units"]) == ("an x", "m")
+        assert f["g/y"].attrs["units"] == "s" and f["g/robot"].attrs["long_name"] == "robot index"
+        assert f["g/axis0"].attrs["long_name"] == "fixed-array axis 0"
+        assert "units" not in f["g/note"].attrs  # text has no units
+        labels = h5io.labels_of(f["g"], ["x", "note", "time"], {**table, "time": ("t", "s")})
+    assert labels == {"x": {"long_name": "an x", "units": "m"}, "note": {"long_name": "a note"},
+                      "time": {"long_name": "t", "units": "s"}}  # fmt: skip
+    with h5py.File(path, "a") as f:  # written before the labels
+        del f["g/x"].attrs["long_name"], f["g/x"].attrs["units"]
+        assert h5io.labels_of(f["g"], ["x"], table) == {"x": {"long_name": "an x", "units": "m"}}
+
+
+def test_runlog_page_lists_every_label():
+    """docs/runlog.md's Labels tables name every entry of every table, with its units."""
+    from pathlib import Path
+
+    from taichi_swarm.study import adaptive, behaviour, ratios, robustness, rundir, runlog
+
+    tables = {"h5io.SHARED_LABELS": h5io.SHARED_LABELS, "runlog.VARIABLE_ATTRS":
+              runlog.VARIABLE_ATTRS, "rundir.RETEST_VARIABLES": rundir.RETEST_VARIABLES,
+              "behaviour.VARIABLES": behaviour.VARIABLES, "robustness.VARIABLES":
+              robustness.VARIABLES, "ratios.VARIABLES": ratios.VARIABLES,
+              "adaptive.VARIABLES": adaptive.VARIABLES}  # fmt: skip
+    page = (Path(__file__).resolve().parents[2] / "docs" / "runlog.md").read_text()
+    labels = page.split("\n## Labels")[1].split("\n## ")[0]
+    for section in labels.split("\n### ")[1:]:
+        (source,) = [name for name in tables if f"`{name}`" in section.splitlines()[0]]
+        rows = {}
+        for line in section.splitlines():
+            cells = [c.strip() for c in line.strip().strip("|").split("|")]
+            if line.startswith("| `"):
+                for name in re.findall(r"`([^`]+)`", cells[0]):
+                    rows[name] = "" if cells[1] == "—" else cells[1]
+        want = {name: units for name, (_, units) in tables.pop(source).items()}
+        assert {n: u for n, u in rows.items() if n != "axis<k>"} == want, source
+    assert not tables, f"no section for {list(tables)}"

@@ -79,6 +79,25 @@ def test_every_cell_equals_evaluate_on_its_condition(exp_dir, result):
     assert not np.allclose(res["fitness"][c, 0, 0, 1], clean)
 
 
+def test_every_dataset_labels_itself(exp_dir, result, tmp_path):
+    """CF-style long_name and units on every dataset of robustness.h5, given by the loader as
+    `labels`, from the writer's table for a file written before them."""
+    import shutil
+
+    from helpers import assert_labelled, strip_labels
+
+    from taichi_swarm.analysis import load_robustness
+
+    names = assert_labelled(exp_dir / "robustness.h5")
+    assert {"fitness", "noise", "switch", "controller", "arena", "genome", "gene"} <= names
+    labels = load_robustness(exp_dir)["labels"]
+    assert labels["arena"] == {"long_name": "arena side of the controller's model", "units": "m"}
+    assert labels["fitness"]["units"] == "1" and "units" not in labels["switch"]
+    shutil.copy(exp_dir / "robustness.h5", tmp_path / "robustness.h5")
+    strip_labels(tmp_path / "robustness.h5")
+    assert load_robustness(tmp_path)["labels"] == labels
+
+
 def test_statistics_and_table(result):
     res, _ = result
     rows = res["statistics"]

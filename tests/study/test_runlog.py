@@ -179,22 +179,46 @@ def test_reseal_takes_a_change_made_on_purpose(run_file):
 
 
 def test_every_logged_variable_labels_itself(run_file):
-    """CF-style long_name and units on every dataset of the evolution group, read by xarray
-    (so `best_fitness.plot()` labels its axis), old files labelled at their next commit."""
+    """CF-style long_name and units on every dataset of the file (the evolution group, its
+    dimension scales, the reservoir, the checkpoint, the provenance), read by xarray (so
+    `best_fitness.plot()` labels its axis), old files labelled at their next commit."""
     import xarray as xr
+    from helpers import assert_labelled, strip_labels
 
     filled(run_file, 2)
+    runlog.begin_segment(run_file, 2, {"backend_cpu_threads": 1})
+    names = assert_labelled(run_file)
+    assert {"evolution/candidate", "controller/reservoir", "checkpoint/fitness", "provenance",
+            "segment", "controller/hidden"} <= names  # fmt: skip
     evo = xr.open_dataset(run_file, engine="h5netcdf", group="evolution")
-    for name in evo.data_vars:
+    for name in evo.variables:
         assert evo[name].attrs.get("long_name"), name
     assert evo.best_fitness.attrs["long_name"] == "best fitness so far"
     assert evo.best_fitness.attrs["units"] == "1"
     assert evo.evaluation_seconds.attrs["units"] == "s"
+    assert "units" not in evo.rng_state.attrs  # text
     evo.close()
-    with h5py.File(run_file, "a") as f:  # a file from before the labels
-        for name in f["evolution"]:
-            f["evolution"][name].attrs.pop("long_name", None)
+    strip_labels(run_file)  # a file from before the labels
     runlog.append_generation(run_file, row(2), {"g": 2}, 2)
+    assert assert_labelled(run_file) == names
     with h5py.File(run_file) as f:
         assert f["evolution/best_fitness"].attrs["long_name"] == "best fitness so far"
     runlog.read_run(run_file)  # verified on reading: labels are not part of a row's checksum
+    runlog.truncate(run_file, 1)  # a new checkpoint: labelled too
+    assert assert_labelled(run_file) == names
+
+
+def test_an_optimiser_run_file_labels_itself(tmp_path):
+    """The rows of CMA-ES and MAP-Elites (fitness, descriptors, the archive) too."""
+    from helpers import assert_labelled
+
+    from taichi_swarm.study.optimisers.map_elites import MAPElites, MAPElitesConfig
+
+    opt = MAPElites(MAPElitesConfig(population=10, generations=2, cells=(2, 2, 2)), 1, G)
+    path = tmp_path / "run0.h5"
+    runlog.create(path, attrs={"run": 0}, reservoir=np.eye(9), population=10, genes=G,
+                  repetitions=R, layout=runlog.optimiser_layout(opt.row_datasets()),
+                  sizes=opt.row_sizes())  # fmt: skip
+    names = assert_labelled(path)
+    assert {"evolution/descriptors", "evolution/archive_objective", "evolution/cell",
+            "evolution/measure", "evolution/fitness"} <= names  # fmt: skip
