@@ -12,7 +12,13 @@ Figures: `plot_landscape`, `plot_efficacy`, `plot_flexibility`, `plot_scalabilit
 directory or the data its loader returns (`load_evolution`, `load_crossval`,
 `load_scalability`, `load_behaviour` / `load_behaviour_all`). The follow-ups' re-tests:
 `plot_robustness`, `plot_ratios`, `plot_adaptive`, of what `load_robustness`, `load_ratios`
-and `load_adaptive` return.
+and `load_adaptive` return. They take data in memory too (`sources`): the behaviour figures and
+`animate` the result of `Simulator.run(record=True)` with `cfg=` and `record_every=`
+(`behaviour_from_run` gives it as `load_behaviour`'s Dataset), the re-test figures the arrays of
+a re-test, `plot_efficacy` best-so-far curves per arena.
+
+    run = sim.run(record=True, record_every=5)
+    an.plot_trajectories(run, cfg=cfg, record_every=5)
 """
 
 from .animation import animate
@@ -37,11 +43,13 @@ from .loaders import (
     load_scalability,
 )
 from .report import write_report
+from .sources import behaviour_from_run
 from .style import arena_colour, save_figure
 from .tables import comparison_table
 
 __all__ = [
-    "MissingData", "animate", "arena_colour", "behaviour_arenas", "comparison_table",
+    "MissingData", "animate", "arena_colour", "behaviour_arenas", "behaviour_from_run",
+    "comparison_table",
     "load_adaptive", "load_behaviour", "load_behaviour_all", "load_crossval", "load_evolution",
     "load_map_elites", "load_ratios", "load_robustness", "load_scalability", "plot_adaptive",
     "plot_archive", "plot_collective_behaviour", "plot_collisions", "plot_efficacy",

@@ -25,7 +25,8 @@ from .figures_behaviour import (
     field_image,
     square_view,
 )
-from .loaders import load_behaviour, sim_config_of
+from .loaders import load_behaviour, row_seconds, sim_config_of
+from .sources import behaviour_from_run, is_run_output
 from .style import arena_colour, new_figure, styled
 
 FORMATS = (".gif", ".mp4")
@@ -62,29 +63,6 @@ def _check(path: Path, out: Path, repetition: int, fps: float, every: int, trail
     check_file("BEHAVIOUR_H5", path, " (written by `taichi-swarm behaviour`)")
     _check_frames(out, repetition, fps, every, trail)
     return path
-
-
-def _from_run(run, cfg, swarm: int, record_every: int):
-    """(cfg, positions (T', N, 2), headings (T', N), order, mean_field, time (T',) s) of one
-    swarm of a RunOutput, the traces taken at the recorded periods."""
-    from ..config import SimConfig
-
-    if not isinstance(cfg, SimConfig):
-        fail("cfg", "the SimConfig the run was made with", cfg)
-    if run.positions is None or run.order is None:
-        raise ValueError("behaviour: a RunOutput of Simulator.run(record=True) (positions, "
-                         "headings and traces), got one without a recording")  # fmt: skip
-    if not (is_int(record_every) and record_every >= 1):
-        fail("record_every", "the run's record_every, an integer >= 1", record_every)
-    S = run.positions.shape[0]
-    if not (is_int(swarm) and 0 <= swarm < S):
-        fail("repetition", f"a swarm index in 0..{S - 1}", swarm)
-    pos = np.asarray(run.positions[swarm], np.float64)
-    head = np.asarray(run.headings[swarm], np.float64)
-    rows = np.arange(pos.shape[0]) * record_every
-    order = np.asarray(run.order[swarm])[rows]
-    field = np.asarray(run.mean_field[swarm])[rows]
-    return cfg, pos, head, order, field, rows * cfg.control_period
 
 
 def _check_frames(out: Path, repetition: int, fps: float, every: int, trail: float) -> None:
@@ -130,9 +108,11 @@ def animate(
     The view is fixed: the square holding every robot's whole path. `size` is the frame's width
     in inches."""
     out = Path(out)
-    in_memory = hasattr(behaviour, "positions")  # a RunOutput of Simulator.run(record=True)
-    if in_memory:
-        cfg, pos, head, order, field, t = _from_run(behaviour, cfg, repetition, record_every)
+    if is_run_output(behaviour):  # the in-memory result of Simulator.run(record=True)
+        ds = behaviour_from_run(behaviour, cfg, record_every, "behaviour")
+        S = ds.sizes["repetition"]
+        if not (is_int(repetition) and 0 <= repetition < S):
+            fail("repetition", f"a swarm index in 0..{S - 1}", repetition)
         _check_frames(out, repetition, fps, every, trail)
     else:
         path = _check(Path(behaviour), out, repetition, fps, every, trail)
@@ -141,13 +121,13 @@ def animate(
         if repetition >= R:
             raise ValueError(f"--repetition: {path} holds repetitions 0..{R - 1}, got "
                              f"{repetition}")  # fmt: skip
-        ds = ds.isel(repetition=repetition)
-        cfg = sim_config_of(ds)
-        pos, head = ds.positions.values, ds.headings.values
-        order, field, t = ds.order.values, ds.mean_field.values, ds.time.values
+    ds = ds.isel(repetition=repetition)
+    cfg = sim_config_of(ds)
+    pos, head = ds.positions.values, ds.headings.values
+    order, field, t = ds.order.values, ds.mean_field.values, ds.time.values
     L = cfg.arena_size
     dt = cfg.control_period
-    row_dt = dt * (record_every if in_memory else 1)  # s between recorded rows
+    row_dt = row_seconds(ds)  # s between recorded rows
     frames = np.arange(0, len(t), every)
     n_trail = int(round(trail / row_dt))
     colour = arena_colour(L)

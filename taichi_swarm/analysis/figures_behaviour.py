@@ -2,15 +2,15 @@
 mean field f_t with snapshots of the swarm at the peaks of order, collisions against time, and
 the trajectories of every robot over the field.
 
-Data: `load_behaviour(src, arena)` Datasets (or an experiment directory / behaviour.h5). Time
-series are at the controller period (0.1 s); one repetition is drawn where a figure shows a
-single swarm (`repetition`, default 0).
+Data (`source`, `sources.behaviour_source`): an experiment directory or a behaviour.h5, a
+`load_behaviour` Dataset or a mapping arena (m) -> Datasets, or the in-memory result of
+`Simulator.run(record=True)` (a RunOutput, each swarm a repetition) with `cfg=` its SimConfig and
+`record_every=` the run's. Time series are at the recorded periods (every controller period,
+0.1 s, in a file); one repetition is drawn where a figure shows a single swarm (`repetition`,
+default 0).
 """
 
 from __future__ import annotations
-
-from collections.abc import Mapping
-from pathlib import Path
 
 import numpy as np
 import xarray as xr
@@ -18,8 +18,10 @@ from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 from matplotlib.patches import Rectangle
 
+from ..config import fail, is_int
 from ..sim.landscapes import sample, sample_at, switch_grid
-from .loaders import field_of, load_behaviour_all, sim_config_of
+from .loaders import field_of, row_seconds, sim_config_of
+from .sources import behaviour_source
 from .style import (
     FIELD_CMAP,
     arena_colour,
@@ -34,20 +36,18 @@ SMOOTH_S = 5.0  # moving-mean window of the order and collision curves, s (at mo
 # the recording, so that short recordings keep their detail)
 
 
-def behaviour_data(source) -> dict[float, xr.Dataset]:
-    """Arena (m) -> recording, from a directory, a behaviour.h5, a Dataset or a mapping."""
-    if isinstance(source, xr.Dataset):
-        return {sim_config_of(source).arena_size: source}
-    if isinstance(source, str | Path):
-        return load_behaviour_all(source)
-    if isinstance(source, Mapping):
-        return {float(a): ds for a, ds in sorted(source.items())}
-    raise ValueError(f"behaviour: expected a directory, a file or Datasets, got {source!r}")
+def one_repetition(ds: xr.Dataset, repetition: int, option: str = "repetition") -> xr.Dataset:
+    """The recording's repetition (a RunOutput's swarm) `repetition`; a one-line error naming
+    `option` if it holds none such."""
+    R = ds.sizes["repetition"]
+    if not (is_int(repetition) and 0 <= repetition < R):
+        fail(option, f"a repetition (swarm) index in 0..{R - 1}", repetition)
+    return ds.isel(repetition=repetition)
 
 
 def smoothing(ds: xr.Dataset) -> tuple[int, float]:
-    """The moving-mean window of a recording: (periods, seconds), SMOOTH_S or a 30th of it."""
-    dt = sim_config_of(ds).control_period
+    """The moving-mean window of a recording: (rows, seconds), SMOOTH_S or a 30th of it."""
+    dt = row_seconds(ds)
     seconds = min(SMOOTH_S, ds.sizes["time"] * dt / 30)
     w = max(1, int(round(seconds / dt)))
     return w, w * dt
@@ -190,7 +190,8 @@ def snapshot_instant(order: np.ndarray, peak: int, window: int) -> int:
 
 
 @styled
-def plot_collective_behaviour(source, repetition: int = 0, n_peaks: int = 5) -> Figure:
+def plot_collective_behaviour(source, repetition: int = 0, n_peaks: int = 5, cfg=None,
+                              record_every: int = 1) -> Figure:  # fmt: skip
     """Collective behaviour, one row per arena: order Φ(t) (0-1; raw, and its moving mean
     over 5 s, or a 30th of a shorter recording, in the arena's colour) and mean field value
     f_t (G / G_max, 0-1, dashed) against time (s), the n_peaks highest peaks of the smoothed Φ
@@ -200,20 +201,25 @@ def plot_collective_behaviour(source, repetition: int = 0, n_peaks: int = 5) -> 
     A peak is marked only if it stands out: a prominence of at least 0.05 in Φ, or a fifth of
     the smoothed curve's range where that is more (`order_peaks`); where none does (a flat
     curve), the title says so and the snapshots are at evenly spaced times.
+
+    `source`: an experiment directory or a behaviour.h5, a `load_behaviour` Dataset or a
+    mapping arena (m) -> Datasets, or a RunOutput of `Simulator.run(record=True)` with `cfg`
+    its SimConfig and `record_every` the run's (`sources.behaviour_source`).
     """
-    data = behaviour_data(source)
+    data = behaviour_source(source, cfg, record_every)
     arenas = list(data)
     fig = new_figure(11.5, 2.05 * len(arenas) + 0.55)
     gs = fig.add_gridspec(len(arenas), 1 + n_peaks, width_ratios=[3.6] + [1.0] * n_peaks)
     im, snapshot_axes, flat = None, [], False
     for row, arena in enumerate(arenas):
-        ds, col = data[arena].isel(repetition=repetition), arena_colour(arena, arenas)
+        ds, col = one_repetition(data[arena], repetition), arena_colour(arena, arenas)
         t, order, field = ds.time.values, ds.order.values, ds.mean_field.values
         w, seconds = smoothing(ds)
         smooth = moving_average(order, w)
         peaks = order_peaks(order, w, n_peaks)
         ax = fig.add_subplot(gs[row, 0])
-        ax.plot(t, order, color=col, lw=0.5, alpha=0.35, label="order Φ (every 0.1 s)")
+        every = f"every {row_seconds(ds):g} s"
+        ax.plot(t, order, color=col, lw=0.5, alpha=0.35, label=f"order Φ ({every})")
         ax.plot(t, smooth, color=col, lw=1.5, label=f"order Φ ({seconds:g} s mean)")
         ax.plot(t, field, color="black", lw=1.3, ls="--", label="mean field value $f_t$")
         for k, i in enumerate(peaks, start=1):
@@ -281,11 +287,13 @@ def plot_collective_behaviour(source, repetition: int = 0, n_peaks: int = 5) -> 
 
 
 @styled
-def plot_collisions(source) -> Figure:
+def plot_collisions(source, cfg=None, record_every: int = 1) -> Figure:
     """Collisions against time (s): the number of robot pairs closer than 2r + 0.01 m, as a
     moving mean over 5 s (or a 30th of a shorter recording), mean over repetitions (line)
-    ± sd (band), one colour per arena."""
-    data = behaviour_data(source)
+    ± sd (band), one colour per arena.
+
+    `source`: as `plot_collective_behaviour`'s (a RunOutput's swarms are its repetitions)."""
+    data = behaviour_source(source, cfg, record_every)
     arenas = list(data)
     fig = new_figure(5.4, 3.0)
     ax = fig.subplots()
@@ -308,18 +316,20 @@ def plot_collisions(source) -> Figure:
 
 
 @styled
-def plot_trajectories(source, repetition: int = 0) -> Figure:
+def plot_trajectories(source, repetition: int = 0, cfg=None, record_every: int = 1) -> Figure:
     """Trajectories, one panel per arena: the path of every robot over the recording (thin
     lines in the arena's colour) over the field (grey, darker = higher G, colour bar 0-255),
     starts as black squares and ends as white squares, the arena's edge as a rectangle and its
-    centre as +; axes in m. One repetition (`repetition`) per arena."""
-    data = behaviour_data(source)
+    centre as +; axes in m. One repetition (`repetition`) per arena.
+
+    `source`: as `plot_collective_behaviour`'s (a RunOutput's swarm `repetition`)."""
+    data = behaviour_source(source, cfg, record_every)
     arenas = list(data)
     fig = new_figure(3.0 * len(arenas) + 0.8, 3.35)
     axes = fig.subplots(1, len(arenas), squeeze=False)[0]
     im = None
     for ax, (arena, ds) in zip(axes, data.items(), strict=True):
-        ds = ds.isel(repetition=repetition)
+        ds = one_repetition(ds, repetition)
         cfg, col, pos = sim_config_of(ds), arena_colour(arena, arenas), ds.positions.values
         xlim, ylim = square_view(pos, 1.5, pad=0.12)
         im = draw_field(ax, cfg, xlim, ylim)
@@ -333,7 +343,7 @@ def plot_trajectories(source, repetition: int = 0) -> Figure:
         _towards_centre(ax, arena, xlim, ylim)
         ax.set(xlim=xlim, ylim=ylim, aspect="equal", xlabel="x (m)")
         ax.set_title(f"{arena_label(arena)} arena", color=col, weight="bold")
-        seconds = ds.time.values[-1] + sim_config_of(ds).control_period
+        seconds = ds.time.values[-1] + row_seconds(ds)
     axes[0].set_ylabel("y (m)")
     handles = [
         Line2D([], [], color="0.3", lw=0.8, label="robot path"),

@@ -11,7 +11,6 @@ from collections.abc import Mapping
 from pathlib import Path
 
 import numpy as np
-import xarray as xr
 from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 from matplotlib.patches import Circle, Patch, Rectangle
@@ -19,7 +18,8 @@ from matplotlib.patches import Circle, Patch, Rectangle
 from ..config import SimConfig
 from ..study.rundir import load_experiment
 from . import study_numbers
-from .loaders import experiment_dir, field_of, load_evolution
+from .loaders import experiment_dir, field_of
+from .sources import evolution_source
 from .style import (
     LANDSCAPE_CMAP,
     arena_colour,
@@ -104,10 +104,6 @@ def plot_landscape(source, seed: int = 3) -> Figure:
     return fig
 
 
-def _evolution(source) -> xr.Dataset:
-    return source if isinstance(source, xr.Dataset) else load_evolution(source)
-
-
 @styled
 def plot_efficacy(source, show_study: bool = True) -> Figure:
     """Efficacy: best-so-far fitness F (mean field value / G_max, 0-1) against generation,
@@ -117,9 +113,11 @@ def plot_efficacy(source, show_study: bool = True) -> Figure:
     100 generations, the paper text's final mean ± sd as error bars; never for an experiment of
     another optimiser than the study's DE (CMA-ES, MAP-Elites: another problem).
 
-    `source`: an experiment directory or `load_evolution`'s Dataset.
+    `source`: an experiment directory, `load_evolution`'s Dataset, or best-so-far curves in
+    memory, a mapping arena (m) -> best-so-far fitness (runs, generations) from any
+    optimisation loop (`sources.evolution_source`).
     """
-    evo = _evolution(source)
+    evo = evolution_source(source)
     show_study = show_study and evo.attrs.get("optimiser", "de") == "de"
     arenas = [float(a) for a in evo.arena.values]
     fig = new_figure(5.4, 3.1)
@@ -130,7 +128,12 @@ def plot_efficacy(source, show_study: bool = True) -> Figure:
         curves = evo.best_fitness.sel(arena=arena).values
         curves = curves[~np.all(np.isnan(curves), axis=1)]
         n = np.sum(~np.isnan(curves), axis=0)
-        mean = np.nanmean(curves, axis=0)
+        mean = np.array(
+            [
+                np.mean(col[~np.isnan(col)]) if k else np.nan
+                for col, k in zip(curves.T, n, strict=True)
+            ]
+        )  # no run reached it: NaN
         sd = np.array(
             [np.nanstd(col, ddof=1) if k > 1 else 0.0 for col, k in zip(curves.T, n, strict=True)]
         )
@@ -172,7 +175,7 @@ def plot_efficacy(source, show_study: bool = True) -> Figure:
 
 def final_best(source) -> dict[float, np.ndarray]:
     """Per arena, the final best-so-far fitness of the runs that reached the last generation."""
-    last = _evolution(source).best_fitness.isel(generation=-1)
+    last = evolution_source(source).best_fitness.isel(generation=-1)
     return {float(a): v[~np.isnan(v)] for a, v in zip(last.arena.values, last.values, strict=True)}
 
 

@@ -5,28 +5,29 @@ swarms), with the Mann-Whitney U test between their final best-so-far fitness.""
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import numpy as np
 from matplotlib.figure import Figure
 
 from ..study.stats import describe, mann_whitney
-from .loaders import load_evolution
+from .sources import evolution_source, followup_source
 from .style import integer_ticks, new_figure, styled
 
 COLOURS = ("#1b6ca8", "#d1495b", "#3a9d5d", "#edae49", "#66462c")
 
 
-def final_values(runs_dir: str | Path) -> np.ndarray:
-    """Final best-so-far fitness of every run (all arenas pooled; the follow-ups have one)."""
-    last = load_evolution(runs_dir).best_fitness.isel(generation=-1).values.reshape(-1)
+def final_values(source, option: str = "source") -> np.ndarray:
+    """Final best-so-far fitness of every run (all arenas pooled; the follow-ups have one) of
+    an experiment directory, `load_evolution`'s Dataset or best-so-far curves in memory
+    (`sources.evolution_source`)."""
+    last = evolution_source(source, option).best_fitness.isel(generation=-1).values.reshape(-1)
     return last[~np.isnan(last)]
 
 
-def compare_rows(sources: dict[str, str | Path]) -> list[dict]:
-    """Per experiment: runs, final best-so-far mean/sd/median; then, for each pair, the
-    two-sided Mann-Whitney U test of the final best-so-far (p, rank-biserial r)."""
-    finals = {label: final_values(src) for label, src in sources.items()}
+def compare_rows(sources: dict) -> list[dict]:
+    """Per experiment (label -> an experiment directory, `load_evolution`'s Dataset or
+    best-so-far curves in memory): runs, final best-so-far mean/sd/median; then, for each pair,
+    the two-sided Mann-Whitney U test of the final best-so-far (p, rank-biserial r)."""
+    finals = {label: final_values(src, f"sources[{label!r}]") for label, src in sources.items()}
     rows = [{"experiment": k, "n": len(v), "median": float(np.median(v)), **describe(v)}
             for k, v in finals.items()]  # fmt: skip
     labels = list(finals)
@@ -50,13 +51,16 @@ def format_compare(rows: list[dict]) -> str:
 
 
 @styled
-def plot_compare(sources: dict[str, str | Path], title: str = "") -> Figure:
+def plot_compare(sources: dict, title: str = "") -> Figure:
     """Best-so-far fitness against generation: per experiment the mean over runs (line), mean
     ± sd (band) and each run (thin); the legend gives the final Mann-Whitney p of the first
-    two experiments."""
+    two experiments.
+
+    `sources`: label -> an experiment directory, `load_evolution`'s Dataset or a mapping arena
+    (m) -> best-so-far fitness (runs, generations) (`sources.evolution_source`)."""
     fig = new_figure(5.4, 3.1)
     ax = fig.subplots()
-    evos = {label: load_evolution(src) for label, src in sources.items()}
+    evos = {label: evolution_source(src, f"sources[{label!r}]") for label, src in sources.items()}
     for (label, evo), col in zip(evos.items(), COLOURS, strict=False):
         curves = evo.best_fitness.values.reshape(-1, evo.sizes["generation"])
         curves = curves[~np.all(np.isnan(curves), axis=1)]
@@ -68,7 +72,8 @@ def plot_compare(sources: dict[str, str | Path], title: str = "") -> Figure:
         ax.plot(g, mean, color=col, lw=1.6, label=f"{label} ({len(curves)} runs)")
     labels = list(sources)
     if len(labels) >= 2:
-        t = mann_whitney(final_values(sources[labels[0]]), final_values(sources[labels[1]]))
+        a, b = (final_values(evos[k]) for k in labels[:2])
+        t = mann_whitney(a, b)
         ax.plot([], [], " ", label=f"final: Mann–Whitney p = {t['p_value']:.3g}")
     ax.set_xlabel("generation")
     integer_ticks(ax.xaxis)
@@ -80,20 +85,24 @@ def plot_compare(sources: dict[str, str | Path], title: str = "") -> Figure:
 
 
 @styled
-def plot_adaptive(result: dict) -> Figure:
+def plot_adaptive(source) -> Figure:
     """The adaptive re-test: fitness (0-1) against the spawn distance fraction s (1: where
     evolution spawned), one line per controller (solid: the fixed homogeneous and
     heterogeneous ones; dashed: the adaptive one with the simulation's and the robots' field
     bands), mean ± sd over the held-out spawns they share (points offset a little in s).
 
-    `result`: `study.adaptive.read` output.
+    `source`: an experiment directory or adaptive.h5 (`load_adaptive`), or the re-test in
+    memory: the dict of `study.adaptive.read` or of `study.adaptive.adaptive` (fitness (variant,
+    distance, repetition) with variant and distance; `sources.followup_source`).
     """
+    result = followup_source(source, "adaptive")
     fig = new_figure(5.8, 3.0)
     ax = fig.subplots()
     fit, s = np.asarray(result["fitness"]), np.asarray(result["distance"])
     for v, (name, col) in enumerate(zip(result["variant"], COLOURS, strict=False)):
-        ax.errorbar(s + 0.006 * (v - 1.5), fit[v].mean(axis=-1), yerr=fit[v].std(axis=-1, ddof=1),
-                    marker="o", ms=3, capsize=2, lw=1.3, color=col, label=str(name),
+        sd = fit[v].std(axis=-1, ddof=1) if fit.shape[-1] > 1 else np.zeros(fit.shape[1])
+        ax.errorbar(s + 0.006 * (v - 1.5), fit[v].mean(axis=-1), yerr=sd, marker="o", ms=3,
+                    capsize=2, lw=1.3, color=col, label=str(name),
                     ls="--" if str(name).startswith("adaptive") else "-")  # fmt: skip
     ax.set_xlabel("spawn distance fraction s (1: the evolution's spawn)")
     ax.set_ylabel("fitness (mean ± sd)")

@@ -8,6 +8,7 @@ from __future__ import annotations
 import numpy as np
 from matplotlib.figure import Figure
 
+from .sources import followup_source
 from .study_numbers import FOLLOWUP_RATIOS
 from .style import new_figure, styled
 
@@ -37,15 +38,19 @@ def _outline(i: int, d: int):
 
 
 @styled
-def plot_ratios(result: dict) -> Figure:
+def plot_ratios(source) -> Figure:
     """Group mix x spawn distance: the mean fitness (0-1, colour and number) of each two-group
     controller (one heat map each) with a share r of its robots running controller 0 (x) and
     spawned at a fraction s of the evolution's spawn distance (y; 0: on the peak), the best mix
     of each distance outlined in red; beside them, the follow-up's own table (Isaac Gym) where
     the swarm matches it (N = 10 in the 10 m arena).
 
-    `result`: `study.ratios.read` output (or the dict `ratios` returns plus group_sizes).
+    `source`: an experiment directory or ratios.h5 (`load_ratios`), or the re-test in memory:
+    the dict of `study.ratios.read` or of `study.ratios.ratios` (fitness (controller_arena,
+    ratio, distance, repetition) with controller_arena, ratio, distance and group_sizes;
+    `sources.followup_source`).
     """
+    result = followup_source(source, "ratios")
     fit = np.asarray(result["fitness"]).mean(axis=-1)  # (controller, ratio, distance)
     ratios, distances = np.asarray(result["ratio"]), np.asarray(result["distance"])
     arenas = np.asarray(result["controller_arena"])

@@ -19,7 +19,7 @@ from matplotlib.patches import Patch
 from ..study import retests
 from ..study.rundir import RETEST_AXIS
 from ..study.stats import significance_mark
-from .loaders import load_crossval, load_scalability
+from .sources import retest_source
 from .style import MEAN_COLOUR, arena_colour, arena_label, legend, new_figure, styled
 
 # no-break spaces (\u00a0) keep each mark with its p when the note wraps (`style.fit_text`)
@@ -110,9 +110,12 @@ def plot_flexibility(source) -> Figure:
     1.5 IQR, outliers as circles) coloured by test arena, means as red dots, and the
     Mann-Whitney mark of the controller's own arena against each other one.
 
-    `source`: an experiment directory, crossval.h5, or `load_crossval`'s Dataset.
+    `source`: an experiment directory, crossval.h5, `load_crossval`'s Dataset, or the arrays of
+    a re-test in memory, a mapping with fitness (controller_arena, test_arena, repetition),
+    controller_arena and test_arena (m), as `study.retests.crossval` returns them
+    (`sources.retest_source`).
     """
-    ds = source if isinstance(source, xr.Dataset) else load_crossval(source)
+    ds = retest_source(source, "crossval")
     stats = statistics(ds, "crossval")
     ctrl = [float(a) for a in ds.controller_arena.values]
     tests = [float(a) for a in ds.test_arena.values]
@@ -161,10 +164,12 @@ def plot_scalability(source, own_n: int | None = None, seed: int = 0) -> Figure:
     arena's colour), every repetition as a grey point (jittered in x), means as red dots, and
     the Mann-Whitney mark of the experiment's N against each other N.
 
-    `source`: an experiment directory, scalability.h5, or `load_scalability`'s Dataset (own_n:
-    the own N of a Dataset without statistics, default 14).
+    `source`: an experiment directory, scalability.h5, `load_scalability`'s Dataset, or a
+    mapping with fitness (controller_arena, n_robots, repetition), controller_arena (m) and
+    n_robots, as `study.retests.scalability` returns them (`sources.retest_source`); own_n: the
+    own N of data without statistics, default 14.
     """
-    ds = source if isinstance(source, xr.Dataset) else load_scalability(source)
+    ds = retest_source(source, "scalability")
     stats = statistics(ds, "scalability", own_n)
     ctrl = [float(a) for a in ds.controller_arena.values]
     sizes = [int(n) for n in ds.n_robots.values]

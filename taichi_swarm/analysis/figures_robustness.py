@@ -10,6 +10,7 @@ from matplotlib.figure import Figure
 
 from ..study.robustness import single_perturbations, statistics
 from ..study.stats import significance_mark
+from .sources import followup_source
 from .style import legend, new_figure, styled
 
 LINESTYLES = {"ours": "-", "study": "--"}
@@ -23,7 +24,7 @@ def _colour(arena: float, arenas: list[float]) -> str:
 
 
 @styled
-def plot_robustness(result: dict) -> Figure:
+def plot_robustness(source) -> Figure:
     """Robustness: fitness (0-1, mean ± sd over the held-out spawns) of each best controller
     (one line each; dashed: the study's own) under each perturbation alone, the other two at
     their first, clean, value: sensor-noise level (multiples of the real Thymios' noise), the
@@ -31,8 +32,12 @@ def plot_robustness(result: dict) -> Figure:
     fitness differs from clean is marked as the re-test's table marks it (Mann-Whitney U:
     * p < 0.05, ** p < 0.01, *** p < 0.001; no mark: not significant).
 
-    `result`: `study.robustness.read` output (or `combine`'s).
+    `source`: an experiment directory or robustness.h5 (`load_robustness`), or the re-test in
+    memory: the dict of `study.robustness.read`, of `study.robustness.robustness` or of
+    `combine` (fitness (controller, noise, failure, switch, repetition) with controller, arena,
+    noise, failure and switch; `sources.followup_source`).
     """
+    result = followup_source(source, "robustness")
     fit = np.asarray(result["fitness"])  # (controller, noise, failure, switch, repetition)
     rows = single_perturbations(result, result.get("statistics") or statistics(result))
     arenas = sorted({float(a) for a in result["arena"]})

@@ -42,6 +42,7 @@ from ..study.fsio import check_regular
 from ..study.h5io import label_of, labels_of
 from ..study.rundir import (
     RETEST_AXIS,
+    RETEST_VARIABLES,
     foreign_run,
     load_experiment,
     read_retest,
@@ -72,7 +73,7 @@ def _file(src: str | Path, name: str, option: str) -> Path:
 RUN_INDEX = {"long_name": "run index k (run<k>.h5)", "units": "1"}  # the Datasets' run coordinate
 
 
-def _cf(table: dict, *names: str) -> dict[str, dict]:
+def cf_labels(table: dict, *names: str) -> dict[str, dict]:
     """{name: {"long_name", "units"}} of names from a writer's table (`h5io.label_of`)."""
     out = {}
     for name in names:
@@ -81,7 +82,7 @@ def _cf(table: dict, *names: str) -> dict[str, dict]:
     return out
 
 
-def _labelled(ds: xr.Dataset, labels: dict[str, dict]) -> xr.Dataset:
+def labelled(ds: xr.Dataset, labels: dict[str, dict]) -> xr.Dataset:
     """ds with the long_name and units of `labels` on each of its variables and coordinates."""
     for name, attrs in labels.items():
         if name in ds.variables:
@@ -121,7 +122,7 @@ def load_evolution(runs_dir: str | Path) -> xr.Dataset:
         best[arenas.index(arena), k, : len(c)] = c
         stat[arenas.index(arena), k] = status[arena, k]
     cfg = exp.sim_config(exp.arenas[0])
-    labels = _cf(runlog.VARIABLE_ATTRS, "best_fitness", "arena", "generation")
+    labels = cf_labels(runlog.VARIABLE_ATTRS, "best_fitness", "arena", "generation")
     labels["run"] = RUN_INDEX
     labels["status"] = {"long_name": "status of the run file (missing: not read)"}
     ds = xr.Dataset(
@@ -145,7 +146,7 @@ def load_evolution(runs_dir: str | Path) -> xr.Dataset:
             "aggregate": exp.aggregate,
         },
     )
-    return _labelled(ds, labels)
+    return labelled(ds, labels)
 
 
 def load_map_elites(runs_dir: str | Path) -> xr.Dataset:
@@ -194,27 +195,40 @@ def load_map_elites(runs_dir: str | Path) -> xr.Dataset:
         attrs={"experiment": exp.name, "descriptors": list(dims), "cells": list(c.cells),
                "ranges": [list(r) for r in c.ranges], "qd_score_offset": c.qd_score_offset},
     )  # fmt: skip
-    labels = _cf(runlog.VARIABLE_ATTRS, "qd_score", "coverage", "arena", "generation")
-    labels["archive"] = _cf(runlog.VARIABLE_ATTRS, "archive_objective")["archive_objective"]
+    labels = cf_labels(runlog.VARIABLE_ATTRS, "qd_score", "coverage", "arena", "generation")
+    labels["archive"] = cf_labels(runlog.VARIABLE_ATTRS, "archive_objective")["archive_objective"]
     labels["run"] = RUN_INDEX
     for d in dims:  # a descriptor's cell centres, in the measure's units
-        labels[d] = _cf(MEASURE_LABELS, d)[d]
+        labels[d] = cf_labels(MEASURE_LABELS, d)[d]
         labels[d]["long_name"] = f"{labels[d]['long_name'] or d} (cell centre)"
-    return _labelled(ds, labels)
+    return labelled(ds, labels)
 
 
 def _retest(src: str | Path, kind: str) -> xr.Dataset:
     path = _file(src, f"{kind}.h5", kind)
-    r, axis = read_retest(path, kind), RETEST_AXIS[kind]
+    r = read_retest(path, kind)
+    return retest_dataset(kind, r, {"path": str(path), "run": r["run"].tolist()})
+
+
+def retest_dataset(kind: str, r: dict, attrs: dict | None = None) -> xr.Dataset:
+    """The Dataset of a crossval / scalability re-test (`load_crossval`'s layout) from its
+    arrays (`rundir.read_retest`'s, or `retests.crossval`'s): fitness (controller_arena,
+    test_arena | n_robots, repetition), final_positions (scalability, where given); the JSON
+    attributes statistics, retest, experiment and sources where given; labelled as the file is
+    (its `labels`) or from the re-tests' table."""
+    axis = RETEST_AXIS[kind]
     dims = ("controller_arena", axis, "repetition")
     data = {"fitness": (dims, r["fitness"])}
-    if "final_positions" in r:
+    if r.get("final_positions") is not None:
         data["final_positions"] = ((*dims, "robot", "xy"), r["final_positions"])
-    coords = {"controller_arena": r["controller_arena"].astype(float), axis: r[axis],
-              "repetition": np.arange(r["fitness"].shape[2])}  # fmt: skip
-    attrs = {k: r[k] for k in ("statistics", "retest", "experiment", "sources")}
-    attrs.update(path=str(path), run=r["run"].tolist())
-    return _labelled(xr.Dataset(data, coords=coords, attrs=attrs), r["labels"])
+    coords = {"controller_arena": np.asarray(r["controller_arena"], float),
+              axis: np.asarray(r[axis]),
+              "repetition": np.arange(np.shape(r["fitness"])[2])}  # fmt: skip
+    attrs = {**{k: r[k] for k in ("statistics", "retest", "experiment", "sources") if k in r},
+             **(attrs or {})}  # fmt: skip
+    ds = xr.Dataset(data, coords=coords, attrs=attrs)
+    labels = r.get("labels") or cf_labels(RETEST_VARIABLES, *ds.variables)
+    return labelled(ds, labels)
 
 
 def load_crossval(src: str | Path) -> xr.Dataset:
@@ -301,8 +315,8 @@ def load_behaviour(src: str | Path, arena: float, option: str = "--arena") -> xr
             for k in ("run", "evolution_fitness", "sim_config_json")
         }
         labels = labels_of(g, [*names, "time", "repetition", "robot", "xy"], BEHAVIOUR_VARIABLES)
-    ds = behaviour_dataset(data, dt, {**attrs, "path": str(path)})
-    return _labelled(ds, labels)
+    ds = behaviour_dataset(data, dt, {**attrs, "path": str(path), "record_every": 1})
+    return labelled(ds, labels)
 
 
 def behaviour_dataset(data: dict, row_seconds: float, attrs: dict) -> xr.Dataset:
@@ -325,7 +339,7 @@ def behaviour_dataset(data: dict, row_seconds: float, attrs: dict) -> xr.Dataset
         },  # fmt: skip
         attrs=attrs,
     )
-    return _labelled(ds, _cf(BEHAVIOUR_VARIABLES, *ds.variables))
+    return labelled(ds, cf_labels(BEHAVIOUR_VARIABLES, *ds.variables))
 
 
 def load_behaviour_all(src: str | Path) -> dict[float, xr.Dataset]:
@@ -336,6 +350,12 @@ def load_behaviour_all(src: str | Path) -> dict[float, xr.Dataset]:
 def sim_config_of(ds: xr.Dataset) -> SimConfig:
     """The SimConfig a behaviour recording was made with (its arena size, control period, ...)."""
     return stored_sim_config(ds.attrs)
+
+
+def row_seconds(ds: xr.Dataset) -> float:
+    """Seconds between a recording's rows: the control period, times the run's record_every
+    for a RunOutput's (`sources.behaviour_from_run`; a file records every period)."""
+    return sim_config_of(ds).control_period * int(ds.attrs.get("record_every", 1))
 
 
 def field_of(cfg: SimConfig) -> np.ndarray:

@@ -623,7 +623,129 @@ def test_animate_takes_a_run_in_memory(tmp_path):
     with pytest.raises(FieldError, match="^cfg: expected the SimConfig"):
         an.animate(run, out=tmp_path / "x.gif")
     with pytest.raises(FieldError, match=r"^repetition: expected a swarm index in 0\.\.1"):
-        an.animate(run, out=tmp_path / "x.gif", cfg=cfg, repetition=2)
+        an.animate(run, out=tmp_path / "x.gif", cfg=cfg, repetition=2, record_every=2)
+    with pytest.raises(FieldError, match=r"^record_every: expected the run's record_every \(30 "
+                       r"rows recorded of 60 periods\), got 1"):  # fmt: skip
+        an.animate(run, out=tmp_path / "x.gif", cfg=cfg)
+
+
+def recorded_again(experiment: Path, arena: float, record_every: int = 1):
+    """(RunOutput, SimConfig): the recording of `arena` in behaviour.h5 made again in memory,
+    through Simulator.run(record=True), with its SimConfig, controller and spawns."""
+    import h5py
+
+    import taichi_swarm as ts
+
+    with h5py.File(experiment / "behaviour.h5", "r") as f:
+        g = f[f"arena{arena:g}"]
+        cfg = SimConfig.from_dict(json.loads(g.attrs["sim_config_json"]))
+        seeds, genome, reservoir = g["seeds"][()], g["genome"][()], g["reservoir"][()]
+    sim = ts.Simulator(cfg, len(seeds))
+    sim.reset(seeds)
+    sim.set_controllers(np.repeat(genome[None], len(seeds), axis=0), reservoir)
+    return sim.run(record=True, record_every=record_every), cfg
+
+
+def drawn(fig) -> list[tuple]:
+    """What a figure draws: every line's (x, y) and every quiver's offsets and directions."""
+    out = [(ln.get_xdata(), ln.get_ydata()) for ax in fig.axes for ln in ax.lines]
+    out += [(q.get_offsets(), q.U, q.V) for ax in fig.axes for q in ax.collections
+            if isinstance(q, Quiver)]  # fmt: skip
+    return out
+
+
+def test_behaviour_figures_take_a_run_in_memory(experiment):
+    """The RunOutput of Simulator.run(record=True) draws what the behaviour.h5 of the same run
+    (model, controller, spawns) draws: the same trajectories, collision curves, order and f_t
+    curves and snapshots, through one conversion (`behaviour_from_run`, which `animate` uses);
+    with record_every = 3, every third row of them."""
+    ds = an.load_behaviour(experiment, 10.0)
+    run, cfg = recorded_again(experiment, 10.0)
+    mem = an.behaviour_from_run(run, cfg)
+    for name in ("positions", "headings", "order", "mean_field", "collisions", "time"):
+        np.testing.assert_array_equal(mem[name].values, ds[name].values, err_msg=name)
+        assert mem[name].attrs == ds[name].attrs, name  # labelled as the loader labels
+    np.testing.assert_allclose(mem.fitness.values, ds.fitness.values, rtol=1e-12)
+    for plot in (an.plot_trajectories, an.plot_collisions, an.plot_collective_behaviour):
+        from_file, from_run = drawn(plot(ds)), drawn(plot(run, cfg=cfg))
+        assert len(from_file) == len(from_run) > 0, plot.__name__
+        for a, b in zip(from_file, from_run, strict=True):
+            for x, y in zip(a, b, strict=True):
+                np.testing.assert_array_equal(np.asarray(x), np.asarray(y), err_msg=plot.__name__)
+    run3, _ = recorded_again(experiment, 10.0, record_every=3)
+    (panel, _) = an.plot_trajectories(run3, cfg=cfg, record_every=3, repetition=1).axes
+    paths = [ln for ln in panel.lines if ln.get_marker() in ("None", "", None)]
+    assert len(paths) == cfg.n_robots
+    np.testing.assert_array_equal(paths[2].get_ydata(), ds.positions.values[1, ::3, 2, 1])
+    (ax,) = an.plot_collisions(run3, cfg=cfg, record_every=3).axes
+    np.testing.assert_allclose(ax.lines[0].get_xdata(), ds.time.values[::3])
+
+
+def test_figures_name_a_wrong_source_in_one_line(experiment):
+    """Wrong input to a figure is one line naming the argument."""
+    ds = an.load_behaviour(experiment, 10.0)
+    run, cfg = recorded_again(experiment, 10.0, record_every=2)
+    fit = np.zeros((1, 2, 3))
+    cases = [
+        (an.plot_trajectories, (42,), {}, "^source: expected an experiment directory, a behav"),
+        (an.plot_collisions, (run,), {}, "^cfg: expected the SimConfig the run was made with"),
+        (an.plot_trajectories, (run,), {"cfg": cfg}, r"^record_every: expected the run's .*150 "
+         "rows recorded of 300 periods"),
+        (an.plot_trajectories, (run,), {"cfg": cfg, "record_every": 2, "repetition": 2},
+         r"^repetition: expected a repetition \(swarm\) index in 0\.\.1, got 2"),
+        (an.plot_collective_behaviour, (ds,), {"cfg": cfg}, "^cfg: expected None unless source"),
+        (an.plot_collisions, (ds,), {"record_every": 2}, "^record_every: expected 1 unless"),
+        (an.plot_collisions, (xr.Dataset(),), {}, "^source: expected a recording Dataset .*"
+         "without positions, headings"),
+        (an.plot_trajectories, ({10.0: 3},), {}, r"^source\[10\.0\]: expected a load_behaviour"),
+        (an.plot_flexibility, (np.zeros(3),), {}, r"^source: expected an experiment directory, "
+         r"crossval\.h5.*got array\(\[0\., 0\., 0\.\]\)"),
+        (an.plot_flexibility, ({"fitness": fit},), {}, "^source: .*got a mapping without "
+         "controller_arena, test_arena"),
+        (an.plot_flexibility, (retest_ds("n_robots", [5, 14], np.zeros((1, 2))),), {},
+         r"^source: expected a crossval Dataset \(fitness \('controller_arena', 'test_arena'"),
+        (an.plot_scalability, ({"fitness": fit, "controller_arena": [10.0], "n_robots": [5]},),
+         {}, r"^source: expected fitness of shape \(1, 1, repetitions\)"),
+        (an.plot_efficacy, ({10.0: "high"},), {}, r"^source\[10\.0\]: expected best-so-far"),
+        (an.plot_efficacy, (np.zeros((2, 3)),), {}, "^source: expected an experiment directory, "
+         "load_evolution's Dataset"),
+        (an.plot_robustness, ({"fitness": np.zeros(3)},), {}, "^source: expected .*got a dict "
+         "without controller, noise"),
+        (an.plot_ratios, (5,), {}, r"^source: expected an experiment directory, ratios\.h5"),
+        (an.plot_adaptive, ({"fitness": fit, "variant": ["a"], "distance": [0.0]},), {},
+         r"^source: expected fitness of shape \(1, 1, repetitions\)"),
+    ]  # fmt: skip
+    for fn, args, kw, pattern in cases:
+        with pytest.raises(ValueError, match=pattern) as caught:
+            fn(*args, **kw)
+        assert "\n" not in str(caught.value), str(caught.value)
+
+
+def test_retest_and_efficacy_figures_take_arrays_in_memory():
+    """The re-test figures draw a mapping of arrays (what `retests.crossval` returns) as they
+    draw the Dataset of the same numbers; plot_efficacy best-so-far curves per arena as
+    load_evolution's Dataset of them, shorter and fewer runs padded with NaN."""
+    cv = retest_ds("test_arena", [10.0, 30.0], np.array([[0.2, 0.0], [0.0, 0.1]]))
+    sc = retest_ds("n_robots", [5, 14, 50], np.array([[0.0, 0.1, -0.05], [0.0, 0.0, 0.0]]))
+    for plot, ds, axis in ((an.plot_flexibility, cv, "test_arena"),
+                           (an.plot_scalability, sc, "n_robots")):  # fmt: skip
+        arrays = {"fitness": ds.fitness.values, "controller_arena": ds.controller_arena.values,
+                  axis: ds[axis].values}  # fmt: skip
+        a, b = plot(ds), plot(arrays)
+        assert texts(a) == texts(b) and len(drawn(a)) == len(drawn(b)) > 0
+        for (xa, ya), (xb, yb) in zip(drawn(a), drawn(b), strict=True):
+            np.testing.assert_array_equal(xa, xb)
+            np.testing.assert_array_equal(ya, yb)
+    evo = evolution_ds()
+    curves = {float(a): evo.best_fitness.sel(arena=a).values for a in evo.arena.values}
+    a, b = an.plot_efficacy(evo, show_study=False), an.plot_efficacy(curves, show_study=False)
+    for (xa, ya), (xb, yb) in zip(drawn(a), drawn(b), strict=True):
+        np.testing.assert_array_equal(xa, xb)
+        np.testing.assert_array_equal(ya, yb)
+    ragged = {10.0: [0.1, 0.2, 0.3], 30.0: [[0.1, 0.2, 0.2, 0.4], [0.3, 0.3, np.nan, np.nan]]}
+    (ax,) = an.plot_efficacy(ragged, show_study=False).axes
+    np.testing.assert_allclose(ax.lines[0].get_ydata(), [0.1, 0.2, 0.3, np.nan])
+    np.testing.assert_allclose(ax.lines[1].get_ydata(), [0.2, 0.25, 0.2, 0.4])
 
 
 @pytest.mark.skipif(shutil.which("ffmpeg") is None, reason="ffmpeg is not on PATH")

@@ -98,6 +98,18 @@ def test_ratios_and_adaptive_files_label_themselves(dirs, tmp_path):
         shutil.copy(het / f"{kind}.h5", tmp_path / f"{kind}.h5")
         strip_labels(tmp_path / f"{kind}.h5")
         assert load(tmp_path)["labels"] == labels, kind
+    # the figures take the file (its directory) as they take the dict read from it
+    from taichi_swarm.analysis import plot_adaptive, plot_ratios
+
+    def drawn(fig):
+        lines = [(ln.get_xdata().tolist(), ln.get_ydata().tolist()) for ax in fig.axes
+                 for ln in ax.lines]  # fmt: skip
+        return lines, [t.get_text() for ax in fig.axes for t in ax.texts]
+
+    np.testing.assert_equal(drawn(plot_ratios(het)), drawn(plot_ratios(load_ratios(het))))
+    a, b = plot_adaptive(het / "adaptive.h5"), plot_adaptive(load_adaptive(het))
+    np.testing.assert_equal(drawn(a), drawn(b))
+    assert drawn(a)[0]
 
 
 def test_ratios_refuses_a_homogeneous_experiment(dirs):

@@ -98,6 +98,21 @@ def test_every_dataset_labels_itself(exp_dir, result, tmp_path):
     assert load_robustness(tmp_path)["labels"] == labels
 
 
+def test_the_figure_takes_the_file_or_the_dict(exp_dir, result):
+    """plot_robustness draws the experiment directory as it draws the dict read from it."""
+    from taichi_swarm.analysis import plot_robustness
+
+    res, _ = result
+
+    def drawn(fig):
+        return [(ln.get_xdata().tolist(), ln.get_ydata().tolist()) for ax in fig.axes
+                for ln in ax.lines]  # fmt: skip
+
+    a, b = drawn(plot_robustness(exp_dir)), drawn(plot_robustness(res))
+    np.testing.assert_equal(a, b)
+    assert a
+
+
 def test_statistics_and_table(result):
     res, _ = result
     rows = res["statistics"]
