@@ -19,9 +19,9 @@ import sys
 from dataclasses import dataclass
 
 from ..config import SimConfig
+from .models import CALIBRATED
 
-MODEL = {"wheel_efficiency": 0.6, "body_wheel_base": 0.095, "contact_friction": 0.8,
-         "n_robots": 20, "arena_size": 30.0, "walls": False,
+MODEL = {**CALIBRATED, "n_robots": 20, "arena_size": 30.0, "walls": False,
          "spawn_box_rule": "arena_tenth"}  # fmt: skip
 CONTROLLERS = {
     "original": {},

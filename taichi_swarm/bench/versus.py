@@ -21,6 +21,8 @@ from pathlib import Path
 
 import numpy as np
 
+from .models import CALIBRATED
+
 CHILD = r"""
 import json, sys, time
 sys.path.insert(0, sys.argv[1])
@@ -49,7 +51,6 @@ for case in json.loads(sys.argv[2]):
 print("RATES:" + json.dumps(out), flush=True)
 """
 
-CALIBRATED = {"wheel_efficiency": 0.6, "body_wheel_base": 0.095, "contact_friction": 0.8}
 CASES = (  # (label, S, N, model)
     ("kinematic", 1, 14, {}), ("kinematic", 50, 14, {}), ("kinematic", 500, 14, {}),
     ("kinematic", 1500, 14, {}), ("kinematic", 500, 5, {}), ("kinematic", 500, 50, {}),

@@ -9,7 +9,7 @@ from pathlib import Path
 import pytest
 
 from taichi_swarm.bench import controllers as bc
-from taichi_swarm.bench import speed, versus
+from taichi_swarm.bench import models, speed, versus
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -40,3 +40,11 @@ def test_versus_times_both_checkouts_alternately(monkeypatch):
 def test_versus_refuses_a_folder_that_is_no_checkout(tmp_path):
     with pytest.raises(ValueError, match="baseline: .* is not a taichi_swarm checkout"):
         versus.run_versus(tmp_path)
+
+
+def test_the_paper_preset_is_runs_paper_toml():
+    from taichi_swarm.study.experiment import ExperimentConfig
+
+    sim = ExperimentConfig.from_toml(ROOT / "runs" / "paper.toml").sim
+    assert models.CALIBRATED == {k: v for k, v in sim.items() if k != "duration"}
+    assert bc.MODEL.items() >= models.CALIBRATED.items()

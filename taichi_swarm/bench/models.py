@@ -1,0 +1,8 @@
+"""The models and sizes that several bench suites time, in a module without Taichi: the command
+line reads it at its start for its flags' choices and defaults (bench.controllers likewise)."""
+
+from __future__ import annotations
+
+# The paper preset's model: runs/paper.toml's [sim] less its duration, the calibrated drive
+# (docs/model.md "Mechanisms"); tests/bench/test_controllers_versus.py checks it against the TOML.
+CALIBRATED = {"wheel_efficiency": 0.6, "body_wheel_base": 0.095, "contact_friction": 0.8}
