@@ -85,21 +85,41 @@ def ndarray_bytes(arr) -> int:
     return math.prod(arr.shape) * math.prod(getattr(arr, "element_shape", ()) or ()) * size
 
 
-def device_bytes(sim) -> int:
-    """Bytes of every Taichi ndarray a Simulator holds (attributes, and inside dicts/tuples)."""
-    seen: dict[int, int] = {}
+FIELD_GRIDS = ("_grid", "_grid2")  # the Simulator attributes that hold field grids
+NEIGHBOUR_GRID = "_cells"  # and the neighbour grid's scratch (kernels_common.GridScratch)
 
-    def walk(value):
+
+def device_split(sim) -> dict[str, int]:
+    """Bytes of every Taichi ndarray a Simulator holds (attributes, and inside dicts/tuples),
+    split three ways: "field grid" (the field's n_cells x n_cells float32 grids, a function of
+    the arena alone), "neighbour grid" (its scratch; (1, ...) placeholders when off) and
+    "swarms" (everything else: the robots' and swarms' arrays, trace and record buffers)."""
+    parts = {"field grid": {}, "neighbour grid": {}, "swarms": {}}
+
+    def walk(value, seen: dict):
         if isinstance(value, dict):
             value = list(value.values())
         if isinstance(value, (list, tuple)):
             for v in value:
-                walk(v)
+                walk(v, seen)
         elif hasattr(value, "to_numpy") and hasattr(value, "shape") and hasattr(value, "dtype"):
             seen[id(value)] = ndarray_bytes(value)
 
-    walk(list(vars(sim).values()))
-    return sum(seen.values())
+    for name, value in vars(sim).items():
+        part = ("field grid" if name in FIELD_GRIDS
+                else "neighbour grid" if name == NEIGHBOUR_GRID else "swarms")  # fmt: skip
+        walk(value, parts[part])
+    counted: set[int] = set()  # an array under two names counts once, in the first part
+    out = {}
+    for part, arrays in parts.items():
+        out[part] = sum(b for i, b in arrays.items() if i not in counted)
+        counted |= set(arrays)
+    return out
+
+
+def device_bytes(sim) -> int:
+    """Bytes of every Taichi ndarray a Simulator holds (the sum of `device_split`)."""
+    return sum(device_split(sim).values())
 
 
 def _measure(case: str, arch: str, cpu_threads: int | None, n_swarms: int, n_robots: int,

@@ -94,6 +94,9 @@ def test_device_bytes_count_the_record_buffers():
     params = S * (cfg.genome_size + cfg.layout.fixed_size) * 4  # W_out and the reservoir
     state = S * N * (8 + 4 + 8 + 8) + params + cfg.n_cells**2 * 4
     assert base >= state
+    split = memory.device_split(sim)  # the field grid and its switch grid's 1 x 1 placeholder
+    assert split["field grid"] == cfg.n_cells**2 * 4 + 4 and sum(split.values()) == base
+    assert split["neighbour grid"] == 4 * 4 + 8  # placeholders: the grid is off at N = 14
     sim.reset(np.arange(S))
     sim.set_controllers(np.zeros((S, 18)), np.zeros((9, 9)))
     sim.run(steps=1, record=True)
