@@ -16,6 +16,7 @@ from pathlib import Path
 
 from . import _startup, backend
 from .bench.controllers import CONTROLLERS as CONTROLLER_ROWS
+from .bench.models import GROWTH_LARGE, GROWTH_MODELS
 from .config import SPAWN_BOX_RULES, STUDY_DURATION, FieldError
 from .study import interrupts
 
@@ -100,6 +101,10 @@ def cmd_bench(args: argparse.Namespace) -> int:
     for name in ("duration", "ref_duration", "growth_work", "memory_duration"):
         if not getattr(args, name) > 0:
             raise ValueError(f"--{name.replace('_', '-')}: expected a positive number")
+    try:
+        growth_large = [_swarm_size(x) for x in args.growth_large]
+    except argparse.ArgumentTypeError as e:
+        raise ValueError(f"--growth-large: {e}") from None
     from .bench.speed import (
         DEFAULT_CASES,
         environment,
@@ -149,7 +154,8 @@ def cmd_bench(args: argparse.Namespace) -> int:
         from .bench.growth import run_growth
 
         rows = run_growth(args.growth_swarms, args.growth_robots, args.growth_at_swarms,
-                          work=args.growth_work, reference=not args.no_reference)  # fmt: skip
+                          work=args.growth_work, reference=not args.no_reference,
+                          models=args.growth_models, large=growth_large)  # fmt: skip
         payload["growth"] = [dataclasses.asdict(r) for r in rows]
     if "memory" in suites:
         from .bench.memory import run_memory
@@ -568,8 +574,9 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("bench", help="time the paper's evaluation on Taichi and the reference")
     _add_arch(p)
     p.add_argument("--suite", nargs="+", choices=BENCH_SUITES, default=["main"], help=(
-        "main: the paper's evaluation table (default); growth: cost over S and N; memory: peak "
-        "memory; agreement: --arch against cpu; fastmath: the cost of fast-math off; "
+        "main: the paper's evaluation table (default); growth: cost over S and N (both models, "
+        "large swarms, memory per robot); memory: peak memory; agreement: --arch against cpu; "
+        "fastmath: the cost of fast-math off; "
         "controllers: each controller's compile time and cost; versus: against --baseline's "
         "checkout; peers: against VMAS (the peers extra); all: every one"))  # fmt: skip
     p.add_argument("--swarms", type=int, nargs="+", help="batch sizes S (default: the table)")
@@ -581,7 +588,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-reference", action="store_true", help="skip the NumPy reference")
     p.add_argument("--preset", nargs="+", metavar="TOML", help="experiment TOMLs whose [sim] "
                    "model is timed beside the kinematic one (S = 1500, N = 14)")  # fmt: skip
-    g = p.add_argument_group("growth", "the cost-growth table (--suite growth)")
+    g = p.add_argument_group("growth", "the cost-growth tables (--suite growth)")
     g.add_argument("--growth-swarms", type=int, nargs="+", default=[1, 10, 100, 1000, 10000],
                    metavar="S", help="batch sizes at N = 14 (default 1 10 ... 10000)")  # fmt: skip
     g.add_argument("--growth-robots", type=int, nargs="+", default=[5, 14, 50, 200, 1000],
@@ -590,6 +597,14 @@ def build_parser() -> argparse.ArgumentParser:
                    help="the S of the series over N (default 100)")  # fmt: skip
     g.add_argument("--growth-work", type=float, default=1.5e9, metavar="W",
                    help="robot-pair-substeps per row (default 1.5e9, ~4 s on 2 cores)")  # fmt: skip
+    g.add_argument("--growth-models", nargs="+", choices=list(GROWTH_MODELS),
+                   default=list(GROWTH_MODELS), metavar="MODEL", help="models timed side by side "
+                   "on every row, the reference on the first: kinematic (SimConfig()), paper "
+                   "(runs/paper.toml's calibrated drive); default: both")  # fmt: skip
+    large = " ".join(f"{S}x{N}" for S, N in GROWTH_LARGE)
+    g.add_argument("--growth-large", nargs="*", default=[f"{S}x{N}" for S, N in GROWTH_LARGE],
+                   metavar="SxN", help=f"the large swarms' rows (default {large}; none when given "
+                   "no value)")  # fmt: skip
     g = p.add_argument_group("memory", "peak memory (--suite memory)")
     g.add_argument("--memory-swarms", type=int, default=1500, metavar="S",
                    help="swarms of the generation and recording (default 1500)")  # fmt: skip

@@ -6,3 +6,8 @@ from __future__ import annotations
 # The paper preset's model: runs/paper.toml's [sim] less its duration, the calibrated drive
 # (docs/model.md "Mechanisms"); tests/bench/test_controllers_versus.py checks it against the TOML.
 CALIBRATED = {"wheel_efficiency": 0.6, "body_wheel_base": 0.095, "contact_friction": 0.8}
+
+# The growth suite (bench.growth): the models timed side by side on every row (name -> SimConfig
+# overrides; the NumPy reference runs the first), and the (S, N) of its large swarms' table.
+GROWTH_MODELS = {"kinematic": {}, "paper": CALIBRATED}
+GROWTH_LARGE = ((10, 10_000),)  # a 267 m arena: a 6683 x 6683 field grid

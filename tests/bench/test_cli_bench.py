@@ -40,7 +40,8 @@ def test_bench_runs_every_suite_and_writes_json(tmp_path):
     proc = cli(
         "bench", "--suite", "all", "--arch", "cpu", "--swarms", "2", "--robots", "5",
         "--duration", "1", "--ref-duration", "0.2", "--growth-swarms", "1", "--growth-robots",
-        "5", "--growth-at-swarms", "1", "--growth-work", "1e3", "--memory-swarms", "4",
+        "5", "--growth-at-swarms", "1", "--growth-work", "1e3", "--growth-large", "1x60",
+        "--memory-swarms", "4",
         "--memory-duration", "1", "--fastmath-rounds", "1", "--fastmath-swarms", "2",
         "--controller-swarms", "2", "--controllers", "original", "--peers-sizes", "2x5",
         "--peers-steps", "2", "--out", str(out),
@@ -54,7 +55,14 @@ def test_bench_runs_every_suite_and_writes_json(tmp_path):
     data = json.loads(out.read_text())
     assert data["backend"]["arch"] in ("x64", "arm64") and data["commit"]
     assert [r["n_swarms"] for r in data["rows"]] == [2]
-    assert [(r["n_swarms"], r["n_robots"]) for r in data["growth"]] == [(1, 14), (1, 5)]
+    assert [(r["n_swarms"], r["n_robots"], r["model"]) for r in data["growth"]] == [
+        (1, 14, "kinematic"), (1, 14, "paper"), (1, 5, "kinematic"), (1, 5, "paper"),
+        (1, 60, "kinematic"), (1, 60, "paper")]  # fmt: skip
+    large = data["growth"][-1]  # its memory: the field grid apart from the bytes per robot
+    assert large["field_cells"] == 518 and large["field_grid_bytes"] >= 4 * 518**2
+    assert large["bytes_per_robot"] > 0 and large["search"] == "grid"
+    for text in ("**Large swarms", "| paper preset evals/s |", "| 1 | 60 | 20.7 m | "):
+        assert text in proc.stdout
     assert [r["case"] for r in data["memory"]] == ["generation", "recorded_rollout",
                                                    "recording_chunk"]  # fmt: skip
     assert all(r["peak_above_init"] >= 0 and r["device_bytes"] > 0 for r in data["memory"])
@@ -81,7 +89,9 @@ def test_bench_bad_suite_is_a_usage_error():
     "args, message",
     [(["--growth-swarms", "0"], "--growth-swarms: expected integers >= 1"),
      (["--memory-swarms", "1"], "--memory-swarms: expected integers >= 2"),
-     (["--growth-work", "0"], "--growth-work: expected a positive number")],
+     (["--growth-work", "0"], "--growth-work: expected a positive number"),
+     (["--growth-large", "10x0"], "--growth-large: expected S, N >= 1, got '10x0'"),
+     (["--growth-large", "10"], "--growth-large: expected SxN such as 100x14, got '10'")],
 )  # fmt: skip
 def test_bench_bad_sizes_are_one_line_errors(args, message):
     proc = cli("bench", *args)

@@ -7,8 +7,9 @@ import pytest
 
 import taichi_swarm as ts
 from taichi_swarm.bench import growth as bench_growth
-from taichi_swarm.bench import memory
+from taichi_swarm.bench import memory, models
 from taichi_swarm.bench import speed as bench
+from taichi_swarm.sim import neighbours
 from taichi_swarm.sim.simulator import Simulator
 
 
@@ -38,6 +39,7 @@ def test_reference_plan_skips_what_does_not_fit():
     periods, note = bench_growth.reference_plan(100, 1000)  # 1e8 pairs: ~12 GiB
     assert periods is None and "GiB" in note
     assert bench_growth.REF_BYTES_PER_PAIR * 100 * 1000**2 > bench_growth.REF_MEMORY_LIMIT
+    assert bench_growth.reference_plan(10, 10_000) == (None, "needs ~119 GiB")  # the large row
 
 
 def test_plan_periods_and_arena():
@@ -46,6 +48,11 @@ def test_plan_periods_and_arena():
     assert 10 < bench_growth.plan_periods(10_000, 14) < 6000
     assert bench_growth.growth_arena(5) == bench_growth.growth_arena(14) == 10.0
     assert bench_growth.growth_arena(56) == 20.0
+    # The large row: 10 periods (1 s), a 267 m arena, its field grid 6683^2 cells (170 MiB)
+    assert bench_growth.LARGE == ((10, 10_000),)
+    assert bench_growth.plan_periods(10, 10_000) == bench_growth.MIN_PERIODS
+    assert bench_growth.growth_arena(10_000) == 267.3
+    assert ts.SimConfig(arena_size=267.3).n_cells == 6683
 
 
 def test_bench_case_and_table():
@@ -63,7 +70,8 @@ def test_growth_rows_share_the_common_case(monkeypatch):
     monkeypatch.setattr(bench, "MIN_SECONDS", 0.0)  # one timed run per row
     lines = []
     rows = bench_growth.run_growth(s_series=(1, 2), n_series=(5, 14), n_swarms=2, work=1e3,
-                                   progress=lines.append)  # fmt: skip
+                                   progress=lines.append, models=("kinematic",),
+                                   large=())  # fmt: skip
     assert [(r.n_swarms, r.n_robots) for r in rows] == [(1, 14), (2, 14), (2, 5)]
     for r in rows:
         assert r.periods == bench_growth.MIN_PERIODS and r.repeats == 1
@@ -72,6 +80,89 @@ def test_growth_rows_share_the_common_case(monkeypatch):
     table = lines[-1]
     assert "**Cost growth over S (N = 14)**" in table and "**Cost growth over N (S = 2" in table
     assert table.count("| 2 | 14 | 10 m | 1 s |") == 2  # in both tables
+    assert "Large swarms" not in table and "cost " not in table
+
+
+def test_growth_times_both_models_and_a_large_row_with_its_memory(monkeypatch):
+    monkeypatch.setattr(bench, "MIN_SECONDS", 0.0)
+    lines = []
+    rows = bench_growth.run_growth(s_series=(2,), n_series=(), n_swarms=2, work=1e3,
+                                   progress=lines.append, large=((2, 60),))  # fmt: skip
+    assert [(r.n_swarms, r.n_robots, r.model) for r in rows] == [
+        (2, 14, "kinematic"), (2, 14, "paper"), (2, 60, "kinematic"), (2, 60, "paper")]  # fmt: skip
+    kin, pre = rows[2:]
+    assert kin.ref_periods and kin.ref_evals_per_s > 0 and kin.ratio > 0
+    assert pre.ref_evals_per_s is None and pre.ref_note == "the reference runs the kinematic model"
+    assert all(r.evals_per_s > 0 for r in rows) and kin.search == pre.search == "grid"
+    # Memory: the field grid (and the switch grid's 1 x 1 placeholder) apart from the rest
+    K, near = neighbours.grid_side(60), neighbours.MAX_NEAR + 1
+    assert kin.field_cells == 518 and kin.field_grid_bytes == 4 * 518**2 + 4
+    # cell_start (K^2 + 1), cell_items, robot_cell, near (MAX_NEAR + 1) int32 and ref vec2
+    assert kin.neighbour_grid_bytes == 2 * 4 * (K * K + 1 + 60 * (1 + 1 + near + 2))
+    assert kin.bytes_per_robot == (kin.neighbour_grid_bytes + kin.swarm_bytes) / 120
+    assert 28 < kin.bytes_per_robot - kin.neighbour_grid_bytes / 120 < 200
+    table = lines[-1]
+    assert "| kinematic evals/s | paper preset evals/s |" in table
+    assert "| cost paper preset / kinematic |" in table
+    assert "**Large swarms" in table and table.count("| 2 | 60 | 20.7 m | 1 s |") == 1
+    line = next(x for x in table.splitlines() if x.startswith("| 2 | 60 | 20.7 m | 1 s |"))
+    assert line.count("|") == 13 and f"| {kin.evals_per_s / pre.evals_per_s:.2f}× |" in line
+    assert f"| 2 | 60 | 20.7 m | {kin.bytes_per_robot:.0f} B |" in table  # the memory table
+    assert "| 1.02 MiB | 518² |" in table and "12.3 MiB for the 20.7 m arena" in table
+
+
+def test_growth_plans_every_default_row_and_formats_the_large_one(monkeypatch):
+    """The default plan, without simulating: each (S, N) of both series and LARGE, both models
+    back to back, the reference asked on the first only; N = 10 000 is told apart in memory."""
+    calls = []
+
+    def fake(S, N, work, reference, model):
+        calls.append((S, N, model[0], reference))
+        cells = ts.SimConfig(arena_size=bench_growth.growth_arena(N)).n_cells
+        ref, note = bench_growth.reference_plan(S, N) if reference else (None, "not asked")
+        return bench_growth.GrowthRow(
+            S,
+            N,
+            bench_growth.growth_arena(N),
+            10,
+            1.0,
+            1,
+            1.0,
+            1.0,
+            1.0,
+            1.0,
+            ref_note=note,
+            model=model[0],
+            field_cells=cells,
+            field_grid_bytes=4 * cells**2,
+            neighbour_grid_bytes=100 * S * N,
+            swarm_bytes=40 * S * N,
+            bytes_per_robot=140.0,
+        )
+
+    monkeypatch.setattr(bench_growth, "growth_case", fake)
+    lines = []
+    rows = bench_growth.run_growth(progress=lines.append)
+    cases = [(10**k, 14) for k in range(5)] + [(100, 5), (100, 50), (100, 200), (100, 1000),
+                                               (10, 10_000)]  # fmt: skip
+    assert calls == [(S, N, m, m == "kinematic") for S, N in cases for m in ("kinematic", "paper")]
+    assert len(rows) == 20 and rows[-1].model == "paper"
+    table = lines[-1]
+    assert "| 10 | 10000 | 267.3 m | 1 s | 1.00 | 1.00 | 1 | 1 | 1.00× | - | - |" in table
+    assert "| 10 | 10000 | 267.3 m | 140 B | 100 B | 13.4 MiB | 170 MiB | 6683² |" in table
+    assert "2 GiB for the 267.3 m arena" in table
+    assert "S = 10, N = 10000: needs ~119 GiB" in table  # the reference's reason
+
+
+def test_growth_leaves_out_a_case_that_does_not_fit(monkeypatch):
+    monkeypatch.setattr(bench_growth.limits, "available_bytes", lambda: 2**20)
+    lines = []
+    rows = bench_growth.run_growth(s_series=(), n_series=(), n_swarms=1, progress=lines.append,
+                                   large=((1, 5),))  # fmt: skip
+    assert rows == [] and lines[0].startswith("growth S=    1 N=    5: skipped (arena_size: ")
+    assert lines[-1].startswith("Not run (no room in memory): S = 1, N = 5: arena_size: ")
+    with pytest.raises(ValueError, match="models: expected some of kinematic, paper"):
+        bench_growth.run_growth(models=("other",))
 
 
 def test_search_used_resolves_auto():
@@ -116,10 +207,9 @@ def test_memory_measurement_in_a_subprocess():
 
 
 def test_a_preset_is_timed_beside_the_kinematic_model():
-    preset = {"wheel_efficiency": 0.6, "body_wheel_base": 0.095, "contact_friction": 0.8}
     lines = []
     rows = bench.run_bench([(2, 5)], duration=1.0, ref_duration=None, progress=lines.append,
-                           presets={"paper": preset}, preset_case=(3, 5))  # fmt: skip
+                           presets={"paper": models.CALIBRATED}, preset_case=(3, 5))  # fmt: skip
     assert [(r.model, r.n_swarms) for r in rows] == [("kinematic", 2), ("kinematic", 3),
                                                       ("paper", 3), ("paper+noise", 3)]  # fmt: skip
     assert all(r.taichi_evals_per_s > 0 and r.ref_evals_per_s is None for r in rows[1:])
