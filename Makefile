@@ -41,10 +41,12 @@ format: $(STAMP)
 	$(BIN)/ruff check --fix taichi_swarm tests examples
 	$(BIN)/ruff format taichi_swarm tests examples
 
-# make bench: the paper's evaluation table, the cost growth over S and N, peak memory, the
-# cost of fast-math off (alternating fresh processes) and each controller's compile time and
-# cost (~8 min on 2 cores); JSON into $(BENCH_DIR). BASELINE=DIR (another checkout, e.g. a git
-# worktree of an earlier commit) adds its kernels timed against these, alternating processes.
+# make bench: the paper's evaluation table, the cost growth over S and N (the kinematic model
+# and the paper preset, a 10 000-robot row, memory per robot), peak memory, the cost of
+# fast-math off (alternating fresh processes) and each controller's compile time and cost
+# (~8 min on 2 cores before growth timed two models; more now); JSON into $(BENCH_DIR).
+# BASELINE=DIR (another checkout, e.g. a git worktree of an earlier commit) adds its kernels
+# timed against these, alternating processes.
 # BENCH_ARGS adds flags (taichi-swarm bench --help).
 BENCH_DIR ?= runs/bench
 BENCH_ARGS ?=
