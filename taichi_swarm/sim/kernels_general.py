@@ -10,8 +10,8 @@ All arrays are Taichi ndarrays, batch dimension first: positions (S, N) of vec2 
 (S, N) [rad], the controllers' arrays (`kernels_common.SwarmArrays`; the controller itself is a
 template argument, `controllers.base`), field grid (n, n) [j, i]. Model constants arrive in
 a `kernels_common.Params` struct. With `use_grid`,
-sensing and the collision passes find partners through `neighbours` (a uniform grid) instead of
-all pairs, with the same results.
+sensing, the collision passes and contact friction's test find partners through `neighbours`
+(a uniform grid) instead of all pairs, with the same results.
 """
 
 import taichi as ti
@@ -152,19 +152,25 @@ def substep(s, pos: ti.template(), head: ti.template(), cmd: ti.template(),
     cells = (cell_start, cell_items, robot_cell, near, ref); it gives the same sums bit for bit.
     heading_noise: each heading also takes a step heading_step * z, z the deviate of
     (keys[s], robot, step = substeps since reset, heading channel) (`noise`). contact: a robot
-    touching another at the substep's start (centres < 2r + collision_margin, over all pairs)
-    realises contact_keep of its forward motion; the fractions go through disp, free here.
+    touching another at the substep's start (centres < 2r + collision_margin) realises
+    contact_keep of its forward motion; the fractions go through disp, free here. The test
+    runs over all pairs, or with use_grid over the collision passes' neighbour lists or the
+    grid (`neighbours.contact_test`: the same flags, it never misses a pair within reach).
     A stopped robot (failures = FAIL_STOP, fail_period[s, i] <= period) takes no heading step
     either (its command is already zero)."""
     if ti.static(contact):
         reach2 = (2.0 * p.r + p.coll_margin) ** 2
-        for i in range(p.n):
-            pi = pos[s, i]
-            keep = 1.0
-            for j in range(p.n):
-                if j != i and (pos[s, j] - pi).norm_sqr() < reach2:
-                    keep = p.contact_keep
-            disp[s, i] = ti.math.vec2(keep, 0.0)
+        if ti.static(use_grid):
+            neighbours.contact_test(s, pos, disp, p.n, 2.0 * p.r, 2.0 * p.r + p.coll_margin,
+                                    reach2, p.contact_keep, *cells)  # fmt: skip
+        else:
+            for i in range(p.n):
+                pi = pos[s, i]
+                keep = 1.0
+                for j in range(p.n):
+                    if j != i and (pos[s, j] - pi).norm_sqr() < reach2:
+                        keep = p.contact_keep
+                disp[s, i] = ti.math.vec2(keep, 0.0)
     for i in range(p.n):
         vb = cmd[s, i][0]
         if ti.static(contact):

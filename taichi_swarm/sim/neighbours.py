@@ -6,9 +6,10 @@ position (also far outside the arena) has a bucket and the grid needs no boundin
 h > the search radius, every robot within the radius of robot i lies in the 3 x 3 cells around
 i's cell; with K >= 4 those are 9 distinct buckets, so each robot is visited at most once.
 Buckets also hold robots of far-away cells that alias onto them; the distance test rejects
-those. Sensing (`nearest`) reads such a grid directly; collision passes (`collision_pass`) read
-per-robot neighbour lists made through one. Both give the all-pairs results bit for bit (see
-`see` and `pair_term`; docs/model.md). Everything runs inside the thread that owns swarm s and
+those. Sensing (`nearest`) reads such a grid directly; collision passes (`collision_pass`) and
+the contact test of contact friction (`contact_test`) read per-robot neighbour lists made through
+one. All give the all-pairs results bit for bit (see `see`, `pair_term` and `contact_test`;
+docs/model.md). Everything runs inside the thread that owns swarm s and
 writes only row s of the scratch arrays (batch first): cell_start (S, K^2 + 1), cell_items
 (S, N), robot_cell (S, N), near (S, N, MAX_NEAR + 1) i32 and ref (S, N) vec2. After `build`,
 bucket b holds the robots cell_items[s, cell_start[s, b] : cell_start[s, b + 1]], ascending.
@@ -294,3 +295,73 @@ def collision_pass(s, pos: ti.template(), disp: ti.template(), n, two_r, coincid
                     pair_term(s, i, j, pos, disp, two_r, coincident)
                     overlaps += 1
     return overlaps
+
+
+@ti.func
+def contact_test(s, pos: ti.template(), disp: ti.template(), n, two_r, reach, reach2, keep_touch,
+                 cell_start: ti.template(), cell_items: ti.template(),
+                 robot_cell: ti.template(), near: ti.template(),
+                 ref: ti.template()):  # fmt: skip
+    """Contact friction's test at a substep's start: disp[s, i] = (keep_touch, 0) where some
+    robot j != i has |p_j - p_i|^2 < reach2 (reach2 = reach^2 as the caller rounds it, reach =
+    2r + collision_margin), else (1, 0); the flags of the all-pairs test in
+    kernels_general.substep, which is a boolean "any robot within reach", so only the set of
+    candidates matters, not their order, and it must hold every robot within reach.
+
+    Candidates come from `collision_pass`'s Verlet lists (radius R = 2r + SKIN, made at the
+    positions ref) where R - reach = SKIN - collision_margin >= SKIN / 2 (the default margin
+    leaves 0.8 SKIN): the lists are remade first (as collision_pass would, so it then finds
+    them fresh) when some robot has moved more than lim = 0.45 (R - reach) since they were
+    made. Then a pair now closer than reach was closer than reach + 2 lim = R - 0.1 (R - reach)
+    at ref (triangle inequality), so it is listed; the 0.1 (R - reach) >= 2.5 mm left over
+    covers float32 rounding of the offsets and squares (about 1e-7 |p|) for positions up to
+    some km, as collision_pass's 0.1 SKIN does. Lists are valid for collision_pass whenever
+    they are for this test (lim < 0.45 SKIN), and it checks its own limit anyway. A robot with
+    more than MAX_NEAR listed partners (a pile-up) scans all robots, as in collision_pass.
+    With a larger margin (lists that would cover reach with too little room, or not at all),
+    a grid of cell side cell_side(reach) > reach is built and each robot reads the 3 x 3
+    cells around its own, which hold every robot within reach (the module docstring); that
+    overwrites the sensing grid, as remaking the lists does, and no one reads it before the
+    next period builds it again."""
+    radius = two_r + SKIN  # the lists' radius, as collision_pass makes them
+    room = radius - reach
+    if room >= 0.5 * SKIN:
+        lim = 0.45 * room
+        lim2 = lim * lim
+        stale = 0
+        for i in range(n):
+            d = pos[s, i] - ref[s, i]
+            if d.dot(d) > lim2:
+                stale = 1
+        if stale:
+            near_lists(s, pos, n, radius, cell_start, cell_items, robot_cell, near, ref)
+        for i in range(n):
+            pi = pos[s, i]
+            keep = 1.0
+            m = near[s, i, 0]
+            if m <= MAX_NEAR:
+                for u in range(m):
+                    j = near[s, i, u + 1]  # never i
+                    if (pos[s, j] - pi).norm_sqr() < reach2:
+                        keep = keep_touch
+            else:  # a pile-up: every robot
+                for j in range(n):
+                    if j != i and (pos[s, j] - pi).norm_sqr() < reach2:
+                        keep = keep_touch
+            disp[s, i] = ti.math.vec2(keep, 0.0)
+    else:
+        h = cell_side(reach)
+        build(s, pos, n, h, cell_start, cell_items, robot_cell)
+        k = buckets_side(cell_start)
+        for i in range(n):
+            pi = pos[s, i]
+            keep = 1.0
+            cx, cy = cell_of(pi, h)
+            for row in range(3):
+                for part in range(2):
+                    b0, b1 = span(cx, cy, row, part, k)
+                    for t in range(cell_start[s, b0], cell_start[s, b1]):
+                        j = cell_items[s, t]
+                        if j != i and (pos[s, j] - pi).norm_sqr() < reach2:
+                            keep = keep_touch
+            disp[s, i] = ti.math.vec2(keep, 0.0)

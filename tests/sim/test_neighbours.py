@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 
 import taichi_swarm as ts
+from taichi_swarm.bench.models import CALIBRATED
 from taichi_swarm.config import GRID_THRESHOLD
 from taichi_swarm.sim import seeds
 
@@ -197,3 +198,23 @@ def test_pile_up_and_a_new_state_between_runs():
     assert_runs_same(out)
     pos2 = rng.uniform(4.0, 6.0, (S, n, 2))
     assert_runs_same(run_pair(sims, pos2, head, 10, rng))
+
+
+@pytest.mark.parametrize("margin", [0.01, 0.04])
+def test_contact_friction_rollouts_identical_to_all_pairs(margin):
+    """The paper preset's drive (contact friction 0.8): 400 robots in a 6 m walled arena, 100 of
+    them piled up inside 2 cm, for 150 periods (300 substeps), so that robots touch in every
+    substep. Its contact test (`neighbours.contact_test`) reads the Verlet lists at the default
+    margin, the grid at 0.04 m (2r + SKIN leaves too little room beyond the reach)."""
+    n = 400
+    cfg = ts.SimConfig(n_robots=n, arena_size=6.0, walls=True, collision_margin=margin,
+                       **CALIBRATED)  # fmt: skip
+    sims = pair(cfg)
+    rng = np.random.default_rng(int(margin * 100))
+    pos = rng.uniform(0.2, 5.8, (S, n, 2))
+    pos[:, :100] = 3.0 + rng.uniform(-0.01, 0.01, (S, 100, 2))
+    head = rng.uniform(-np.pi, np.pi, (S, n))
+    out = run_pair(sims, pos, head, 150, rng)
+    # pairs closer than 2r + margin at each period's start: the contacts of the test
+    assert out["all_pairs"][0].collisions[:, 1:].min() > 50
+    assert_runs_same(out)
