@@ -255,6 +255,19 @@ def near_lists(s, pos: ti.template(), n, radius, cell_start: ti.template(),
 
 
 @ti.func
+def drifted(s, pos: ti.template(), ref: ti.template(), n, lim):
+    """1 when some robot of swarm s has moved more than lim (m) since its Verlet list was made
+    (ref), else 0: the lists' staleness test of collision_pass and contact_test."""
+    lim2 = lim * lim
+    stale = 0
+    for i in range(n):
+        d = pos[s, i] - ref[s, i]
+        if d.dot(d) > lim2:
+            stale = 1
+    return stale
+
+
+@ti.func
 def collision_pass(s, pos: ti.template(), disp: ti.template(), n, two_r, coincident,
                    cell_start: ti.template(), cell_items: ti.template(),
                    robot_cell: ti.template(), near: ti.template(),
@@ -267,13 +280,7 @@ def collision_pass(s, pos: ti.template(), disp: ti.template(), n, two_r, coincid
     2r was closer than 2r + 0.9 SKIN there, so it is listed. Lists are ascending, so each
     robot sums its terms in ascending j, as the all-pairs pass does (same bits); a robot with
     more than MAX_NEAR listed partners scans all robots instead."""
-    lim2 = (0.45 * SKIN) * (0.45 * SKIN)
-    stale = 0
-    for i in range(n):
-        d = pos[s, i] - ref[s, i]
-        if d.dot(d) > lim2:
-            stale = 1
-    if stale:
+    if drifted(s, pos, ref, n, 0.45 * SKIN):
         near_lists(s, pos, n, two_r + SKIN, cell_start, cell_items, robot_cell, near, ref)
     two_r2 = two_r * two_r
     overlaps = 0
@@ -326,14 +333,7 @@ def contact_test(s, pos: ti.template(), disp: ti.template(), n, two_r, reach, re
     radius = two_r + SKIN  # the lists' radius, as collision_pass makes them
     room = radius - reach
     if room >= 0.5 * SKIN:
-        lim = 0.45 * room
-        lim2 = lim * lim
-        stale = 0
-        for i in range(n):
-            d = pos[s, i] - ref[s, i]
-            if d.dot(d) > lim2:
-                stale = 1
-        if stale:
+        if drifted(s, pos, ref, n, 0.45 * room):
             near_lists(s, pos, n, radius, cell_start, cell_items, robot_cell, near, ref)
         for i in range(n):
             pi = pos[s, i]
