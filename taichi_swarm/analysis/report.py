@@ -238,23 +238,27 @@ def _write_report(runs_dir: Path, exp, out: Path, formats: tuple[str, ...], echo
             png = out / f"{name}.png"
             pngs[png.name] = png.read_bytes() if "png" in formats else figure_bytes(fig)
         echo(f"figure: {', '.join(str(p) for p in paths)}")
-    md = report_markdown(runs_dir, exp, data, missing, written, formats, note, notes)
+    # what wrote the data: read once from every data file, for report.md and the page
+    prov = provenance_markdown(runs_dir, existing_run_files(runs_dir, exp))
+    md = report_markdown(runs_dir, exp, data, missing, written, formats, note, notes,
+                         provenance=prov)  # fmt: skip
     fsio.write_atomic(out / "report.md", md)
     echo(f"written: {out / 'report.md'}")
     if replay:
-        _write_page(runs_dir, exp, out, data, missing, written, formats, note, notes, pngs,
-                    replay)  # fmt: skip
+        _write_page(runs_dir, exp, out, data, missing, written, note, notes, pngs, replay,
+                    prov)  # fmt: skip
         echo(f"written: {out / 'report.html'}")
     return out
 
 
-def _write_page(runs_dir, exp, out, data, missing, written, formats, note, notes, pngs,
-                replay) -> None:  # fmt: skip
+def _write_page(runs_dir, exp, out, data, missing, written, note, notes, pngs, replay,
+                prov) -> None:  # fmt: skip
     """report.html: the report's Markdown with the PNGs inlined and no links to the other
     formats' files (the page travels alone), and the replay of behaviour.h5 when there is one."""
     interrupts.check()
     shown = [(name, func, [paths[0].with_suffix(".png")]) for name, func, paths in written]
-    md = report_markdown(runs_dir, exp, data, missing, shown, ("png",), note, notes, links=False)
+    md = report_markdown(runs_dir, exp, data, missing, shown, ("png",), note, notes, links=False,
+                         provenance=prov)  # fmt: skip
     payload = None
     if "behaviour" in data:
         path = next(iter(data["behaviour"].values())).attrs["path"]
@@ -299,7 +303,10 @@ def md_block(text: str) -> str:
 def report_markdown(
     runs_dir: Path, exp, data: dict, missing: dict, written: list, formats: tuple[str, ...],
     note: str | None = None, notes: list[str] = (), links: bool = True,
+    provenance: str | None = None,
 ) -> str:  # fmt: skip
+    """report.md's text; `provenance`: its table as `provenance_markdown` gives it (read from
+    the data files when None)."""
     cfg = exp.sim_config(exp.arenas[0])
     lines = [f"# Report: experiment `{exp.name}`", ""]
     if note:
@@ -395,7 +402,8 @@ def report_markdown(
         ]
     lines += [f"- not drawn ({key}): {why}" for key, why in missing.items()]
     lines += ["", "## Provenance", "", "What wrote each data file the report read.", "",
-              provenance_markdown(runs_dir, existing_run_files(runs_dir, exp))]  # fmt: skip
+              provenance if provenance is not None
+              else provenance_markdown(runs_dir, existing_run_files(runs_dir, exp))]  # fmt: skip
     return "\n".join(lines).rstrip() + "\n"
 
 
