@@ -56,6 +56,11 @@ def init(arch: str = "cpu", cpu_threads: int | None = None, fast_math: bool = Fa
         enable_fallback=False,  # never report CPU numbers as GPU ones
         log_level=ti.ERROR,  # Taichi's own probe warnings; our error line says it all
         unrolling_limit=0,  # the 9 x 9 reservoir is unrolled on purpose (81 statements)
+        # Taichi's own store-to-load forwarding took 3/4 of a lanes kernel's compile (its
+        # reaching-definition analysis over the unrolled lanes); LLVM's passes do the same work
+        # after it, so off the kernels compile 3x faster, run as fast and give the same bits
+        # (docs/results/performance: compile time).
+        cfg_optimization=False,
         fast_math=bool(fast_math),
     )
     if cpu_threads is not None:
