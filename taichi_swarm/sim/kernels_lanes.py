@@ -73,9 +73,11 @@ def splat(x, nc: ti.template()):
 @ti.func
 def sense_lanes(px, py, th, c, sn, grid: ti.template(), p: ti.template(), nc: ti.template(),
                 traces: ti.template(), hk, failed, sensor_noise: ti.template(),
-                failures: ti.template()):  # fmt: skip
-    """Every lane's inputs xs (9, nc), field value G (nc,), order term Phi (nc,) and count of
-    robots j > i closer than 2r + margin (nc,); the last two only with traces. sensor_noise:
+                failures: ti.template(), contact: ti.template()):  # fmt: skip
+    """Every lane's inputs xs (9, nc), field value G (nc,), order term Phi (nc,), count of
+    robots j > i closer than 2r + margin (nc,) and, with contact, the first substep's
+    `keep_lanes` (nc,) from the same distances (the positions are those the first substep
+    starts from); Phi and the count only with traces. sensor_noise:
     the readings pass through `noisy_reading_of` with the lanes' step keys hk (nc,) u32 (G stays
     true); failures: failed (nc,) i32 marks the failed lanes, unseen (dark) or seeing nothing
     (blind)."""
@@ -88,6 +90,9 @@ def sense_lanes(px, py, th, c, sn, grid: ti.template(), p: ti.template(), nc: ti
     ox = ti.Vector([0.0] * nc)  # order sums over every robot closer than order_radius
     oy = ti.Vector([0.0] * nc)
     on = ti.Vector([0] * nc)
+    reach = 2.0 * p.r + p.coll_margin
+    keep = ti.Vector([1.0] * nc)
+    ck = splat(p.contact_keep, nc)  # a lane array: see the noise settings below
     for j in range(p.n):
         xj = px[j]
         yj = py[j]
@@ -103,6 +108,9 @@ def sense_lanes(px, py, th, c, sn, grid: ti.template(), p: ti.template(), nc: ti
             ok = (i != j) & (d2 > 0.0) & (d2 <= range2)
             if ti.static(failures == FAIL_DARK):
                 ok = ok & visible
+            if ti.static(contact):  # `keep_lanes`' very test: the same d2, dark robots too
+                touch = (i != j) & (d2 < reach * reach)
+                keep[i] = ti.select(touch, ck[i], keep[i])
             q = quadrant_local(lx, ly)
             for qq in ti.static(range(4)):
                 # strict < and ascending j keep the lower index on ties (docs/model.md §3)
@@ -174,7 +182,7 @@ def sense_lanes(px, py, th, c, sn, grid: ti.template(), p: ti.template(), nc: ti
                 xs[qq, i] = 2.0 * d[qq] / rd[i] - 1.0
                 xs[4 + qq, i] = hq[qq] / PI
             xs[8, i] = gi / half[i] - 1.0
-    return xs, g, phi, close
+    return xs, g, phi, close, keep
 
 
 @ti.func
@@ -236,6 +244,9 @@ def collide_lanes(px, py, p: ti.template(), nc: ti.template()):
     dispx = ti.Vector([0.0] * nc)
     dispy = ti.Vector([0.0] * nc)
     hits = ti.Vector([0] * nc)
+    real = ti.Vector([0] * nc)  # 1 for the real robots: the lane loop reads no setting of p
+    for i in range(p.n):
+        real[i] = 1
     for j in range(p.n):
         xj = px[j]
         yj = py[j]
@@ -253,11 +264,43 @@ def collide_lanes(px, py, p: ti.template(), nc: ti.template()):
             ey = ti.select(far, dy * scale, 0.0)
             dispx[i] += ti.select(hit, ex, 0.0)
             dispy[i] += ti.select(hit, ey, 0.0)
-            hits[i] += ti.select(hit & (i < p.n), 1, 0)
+            hits[i] += ti.select(hit, real[i], 0)
     n_hits = 0
     for i in range(nc):
         n_hits += hits[i]
     return dispx, dispy, n_hits
+
+
+@ti.func
+def detect_lanes(px, py, p: ti.template(), nc: ti.template(), contact: ti.template()):
+    """The overlap count of `collide_lanes` without its displacements (no sqrt, no division)
+    and, with contact, `keep_lanes` of the same positions: the same d2 (dx of the opposite
+    sign squares to the same value), hence the same flags. Returns (overlaps among real
+    robots, keep)."""
+    two_r = 2.0 * p.r
+    reach = 2.0 * p.r + p.coll_margin
+    hits = ti.Vector([0] * nc)
+    keep = ti.Vector([1.0] * nc)
+    ck = splat(p.contact_keep, nc)  # lane arrays, as in `sense_lanes`
+    real = ti.Vector([0] * nc)
+    for i in range(p.n):
+        real[i] = 1
+    for j in range(p.n):
+        xj = px[j]
+        yj = py[j]
+        for i in range(nc):
+            dx = px[i] - xj
+            dy = py[i] - yj
+            d2 = dx * dx + dy * dy
+            hit = (i != j) & (d2 < two_r * two_r)
+            hits[i] += ti.select(hit, real[i], 0)
+            if ti.static(contact):
+                touch = (i != j) & (d2 < reach * reach)
+                keep[i] = ti.select(touch, ck[i], keep[i])
+    n_hits = 0
+    for i in range(nc):
+        n_hits += hits[i]
+    return n_hits, keep
 
 
 @ti.func
@@ -452,9 +495,9 @@ def rollout_swarm_small(
             for i in range(nc):
                 failed[i] = ti.select(clock + k >= fp[i], 1, 0)
         sx, sy, second = field_state(shift, k, clock + k, p, switch, motion)
-        xs, g, phi, close = sense_lanes(
+        xs, g, phi, close, keep = sense_lanes(
             px, py, th, c, sn, ti.static(field_view(grid, grid2, sx, sy, second, switch, motion)),
-            p, nc, traces, hk, failed, sensor_noise, failures,
+            p, nc, traces, hk, failed, sensor_noise, failures, contact,
         )  # fmt: skip
         if ti.static(adaptive):
             redraw, idx = redraws(clock + k, p)
@@ -518,36 +561,52 @@ def rollout_swarm_small(
                 for i in range(p.n):
                     rec_pos[s, r, i] = ti.math.vec2(px[i], py[i])
                     rec_head[s, r, i] = th[i]
+        fresh = 1  # keep holds `keep_lanes` of the positions this substep starts from
         for sub in range(p.substeps):
             step = ti.cast((clock + k) * p.substeps + sub, ti.u32)
-            keep = ti.Vector([1.0] * nc)
             if ti.static(contact):
-                keep = keep_lanes(px, py, p, nc)
+                if fresh == 0:
+                    keep = keep_lanes(px, py, p, nc)
+            dts = splat(p.dt, nc)  # settings as lane arrays (`sense_lanes` says why)
+            hs = splat(p.heading_step, nc)
             for i in range(nc):
-                sm, cm = sincos(th[i] + wb[i] * p.dt * 0.5)  # midpoint heading
+                sm, cm = sincos(th[i] + wb[i] * dts[i] * 0.5)  # midpoint heading
                 v = vb[i]
                 if ti.static(contact):
                     v *= keep[i]
-                px[i] += v * p.dt * cm
-                py[i] += v * p.dt * sm
-                th_new = th[i] + wb[i] * p.dt
+                px[i] += v * dts[i] * cm
+                py[i] += v * dts[i] * sm
+                th_new = th[i] + wb[i] * dts[i]
                 if ti.static(heading_noise):  # integer hashing only: the lanes still vectorise
                     z = noise.normal(streams[i], step, noise.CHANNEL_HEADING)
                     if ti.static(failures == FAIL_STOP):
                         z = ti.select(failed[i] != 0, 0.0, z)  # a stopped robot does not slip
-                    th_new += p.heading_step * z
+                    th_new += hs[i] * z
                 th[i] = wrap(th_new)
+            fresh = 0
             for _pass in range(p.iterations):
-                dx, dy, n_hits = collide_lanes(px, py, p, nc)
+                # the overlap test first: most passes find none, and then the displacements'
+                # sqrt and division are not needed, and the test's contact flags are those of
+                # the next substep (positions no longer move, walls aside)
+                n_hits, touch = detect_lanes(px, py, p, nc, contact)
                 if n_hits == 0:
+                    fresh = 1
+                    keep = touch
                     break  # nothing moves, so the remaining passes would change nothing
+                dx, dy, _n = collide_lanes(px, py, p, nc)
                 for i in range(nc):
                     px[i] += dx[i]
                     py[i] += dy[i]
             if ti.static(walls):
+                moved = 0
                 for i in range(nc):
-                    px[i] = ti.math.clamp(px[i], p.r, p.L - p.r)
-                    py[i] = ti.math.clamp(py[i], p.r, p.L - p.r)
+                    cx = ti.math.clamp(px[i], p.r, p.L - p.r)
+                    cy = ti.math.clamp(py[i], p.r, p.L - p.r)
+                    moved |= ti.select((i < p.n) & ((cx != px[i]) | (cy != py[i])), 1, 0)
+                    px[i] = cx
+                    py[i] = cy
+                if moved != 0:
+                    fresh = 0
     for i in range(p.n):
         pos[s, i] = ti.math.vec2(px[i], py[i])
         head[s, i] = th[i]
