@@ -237,46 +237,42 @@ def act_lanes_groups(xs, cl, ws: ti.template(), ctl: ti.template(), arr: ti.temp
 
 
 @ti.func
-def collide_lanes(px, py, p: ti.template(), nc: ti.template()):
+def collide_lanes(px, py, hits, p: ti.template(), nc: ti.template()):
     """One Jacobi pass (docs/model.md §2) in gather form: robot i sums its terms over j
-    ascending, as `kernels_general.substep`. Returns (dx, dy, overlaps among real robots)."""
+    ascending, as `kernels_general.substep`, over the partners j that overlap some robot
+    (hits (nc,) from `detect_lanes`, > 0): any other j adds only zeros to every real robot
+    (a -0.0 that px + d would not see either). Returns the displacements (dx, dy)."""
     two_r = 2.0 * p.r
     dispx = ti.Vector([0.0] * nc)
     dispy = ti.Vector([0.0] * nc)
-    hits = ti.Vector([0] * nc)
-    real = ti.Vector([0] * nc)  # 1 for the real robots: the lane loop reads no setting of p
-    for i in range(p.n):
-        real[i] = 1
     for j in range(p.n):
-        xj = px[j]
-        yj = py[j]
-        for i in range(nc):
-            dx = px[i] - xj
-            dy = py[i] - yj
-            d2 = dx * dx + dy * dy
-            hit = (i != j) & (d2 < two_r * two_r)
-            dist = ti.sqrt(d2)
-            gap = (two_r - dist) * 0.5
-            scale = gap / ti.max(dist, COINCIDENT)
-            # coincident centres: the lower index goes towards -x, the higher towards +x
-            far = dist >= COINCIDENT
-            ex = ti.select(far, dx * scale, ti.select(i < j, -gap, gap))
-            ey = ti.select(far, dy * scale, 0.0)
-            dispx[i] += ti.select(hit, ex, 0.0)
-            dispy[i] += ti.select(hit, ey, 0.0)
-            hits[i] += ti.select(hit, real[i], 0)
-    n_hits = 0
-    for i in range(nc):
-        n_hits += hits[i]
-    return dispx, dispy, n_hits
+        if hits[j] != 0:
+            xj = px[j]
+            yj = py[j]
+            for i in range(nc):
+                dx = px[i] - xj
+                dy = py[i] - yj
+                d2 = dx * dx + dy * dy
+                hit = (i != j) & (d2 < two_r * two_r)
+                dist = ti.sqrt(d2)
+                gap = (two_r - dist) * 0.5
+                scale = gap / ti.max(dist, COINCIDENT)
+                # coincident centres: the lower index goes towards -x, the higher towards +x
+                far = dist >= COINCIDENT
+                ex = ti.select(far, dx * scale, ti.select(i < j, -gap, gap))
+                ey = ti.select(far, dy * scale, 0.0)
+                dispx[i] += ti.select(hit, ex, 0.0)
+                dispy[i] += ti.select(hit, ey, 0.0)
+    return dispx, dispy
 
 
 @ti.func
 def detect_lanes(px, py, p: ti.template(), nc: ti.template(), contact: ti.template()):
-    """The overlap count of `collide_lanes` without its displacements (no sqrt, no division)
+    """The overlap test of `collide_lanes` without its displacements (no sqrt, no division)
     and, with contact, `keep_lanes` of the same positions: the same d2 (dx of the opposite
     sign squares to the same value), hence the same flags. Returns (overlaps among real
-    robots, keep)."""
+    robots, keep (nc,), hits (nc,): each real robot's number of overlapping real partners,
+    0 in the padding lanes)."""
     two_r = 2.0 * p.r
     reach = 2.0 * p.r + p.coll_margin
     hits = ti.Vector([0] * nc)
@@ -300,7 +296,7 @@ def detect_lanes(px, py, p: ti.template(), nc: ti.template(), contact: ti.templa
     n_hits = 0
     for i in range(nc):
         n_hits += hits[i]
-    return n_hits, keep
+    return n_hits, keep, hits
 
 
 @ti.func
@@ -588,12 +584,12 @@ def rollout_swarm_small(
                 # the overlap test first: most passes find none, and then the displacements'
                 # sqrt and division are not needed, and the test's contact flags are those of
                 # the next substep (positions no longer move, walls aside)
-                n_hits, touch = detect_lanes(px, py, p, nc, contact)
+                n_hits, touch, hits = detect_lanes(px, py, p, nc, contact)
                 if n_hits == 0:
                     fresh = 1
                     keep = touch
                     break  # nothing moves, so the remaining passes would change nothing
-                dx, dy, _n = collide_lanes(px, py, p, nc)
+                dx, dy = collide_lanes(px, py, hits, p, nc)
                 for i in range(nc):
                     px[i] += dx[i]
                     py[i] += dy[i]
