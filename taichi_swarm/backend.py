@@ -29,9 +29,10 @@ def init(arch: str = "cpu", cpu_threads: int | None = None, fast_math: bool = Fa
     """Start Taichi on `arch` ("cpu", "cuda", "vulkan", "metal" or "gpu" = any GPU).
 
     fast_math: Taichi's fast-math (off by default, so that results do not depend on the CPU;
-    a run made with it on resumes only with it on). Call once per process; a second call with
-    the same arguments is a no-op, with different ones an error (Taichi's state is per
-    process). Returns `backend_info()`.
+    a run made with it on resumes only with it on). options: more `ti.init` settings, over
+    ours (Taichi's CFG optimisation is off here: same bits, 3-7x faster compiles). Call once
+    per process; a second call with the same arguments is a no-op, with different ones an
+    error (Taichi's state is per process). Returns `backend_info()`.
     """
     check_choice("arch", arch, ARCHES)
     if cpu_threads is not None and not (is_int(cpu_threads) and cpu_threads >= 1):
