@@ -250,6 +250,8 @@ def collide_lanes(px, py, hits, p: ti.template(), nc: ti.template()):
             xj = px[j]
             yj = py[j]
             for i in range(nc):
+                # the pair test as in `detect_lanes`, written out: shared as a ti.func returning
+                # four values, it stopped LLVM vectorising both loops (2.7x slower)
                 dx = px[i] - xj
                 dy = py[i] - yj
                 d2 = dx * dx + dy * dy
