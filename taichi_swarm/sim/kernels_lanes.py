@@ -596,11 +596,12 @@ def rollout_swarm_small(
                     px[i] += dx[i]
                     py[i] += dy[i]
             if ti.static(walls):
-                moved = 0
+                moved = 0  # whether the walls moved a robot: only contact's flags care
                 for i in range(nc):
                     cx = ti.math.clamp(px[i], p.r, p.L - p.r)
                     cy = ti.math.clamp(py[i], p.r, p.L - p.r)
-                    moved |= ti.select((i < p.n) & ((cx != px[i]) | (cy != py[i])), 1, 0)
+                    if ti.static(contact):
+                        moved |= ti.select((i < p.n) & ((cx != px[i]) | (cy != py[i])), 1, 0)
                     px[i] = cx
                     py[i] = cy
                 if moved != 0:
