@@ -1,4 +1,4 @@
-"""The lanes rollout kernel for small swarms (N <= MAX_SMALL = 32): a swarm's state in local
+"""The lanes rollout kernel for small swarms (N <= MAX_SMALL = 64): a swarm's state in local
 arrays, robots in SIMD lanes (docs/model.md §2–4, the same model as
 `kernels_general.rollout`).
 
@@ -56,7 +56,7 @@ from .noise import NEVER
 from .tasks import RobotView, vec9
 
 LANE = 8  # lanes are padded to a multiple of this (one AVX2 vector of float32)
-MAX_SMALL = 32  # larger swarms use `kernels_general.rollout` (compile time grows with the lanes)
+MAX_SMALL = 64  # larger swarms use `kernels_general.rollout` (all pairs: cost grows with N)
 
 
 def lanes(n_robots: int) -> int:
@@ -355,7 +355,8 @@ def measure_lanes(px, py, c, sn, x0, y0, p: ti.template(), nc: ti.template()):
     wx = ti.Vector([0.0] * nc)
     wy = ti.Vector([0.0] * nc)
     ns = ti.Vector([0] * nc)  # collisions
-    adj = ti.Vector([ti.u32(0)] * nc)  # bit j: an edge of the n_groups graph (N <= 32)
+    bits = ti.u32 if ti.static(nc <= 32) else ti.u64  # one bit per robot (N <= MAX_SMALL = 64)
+    adj = ti.Vector([bits(0)] * nc)  # bit j: an edge of the n_groups graph
     for j in range(p.n):
         xj = px[j]
         yj = py[j]
@@ -365,7 +366,7 @@ def measure_lanes(px, py, c, sn, x0, y0, p: ti.template(), nc: ti.template()):
         oyj = yj - ybar
         kx = nf - ti.cast(zx[j], ti.f32)
         ky = nf - ti.cast(zy[j], ti.f32)
-        bit = ti.u32(1) << ti.cast(j, ti.u32)
+        bit = bits(1) << ti.cast(j, bits)
         for i in range(nc):
             dx = xj - px[i]
             dy = yj - py[i]
@@ -383,7 +384,7 @@ def measure_lanes(px, py, c, sn, x0, y0, p: ti.template(), nc: ti.template()):
             wx[i] += ti.select(inm, kx, 0.0)
             wy[i] += ti.select(inm, ky, 0.0)
             ns[i] += ti.select((d2 > 0.0) & (d2 <= sep2), 1, 0)
-            adj[i] |= ti.select((d2 > 0.0) & (d2 < r2), bit, ti.u32(0))
+            adj[i] |= ti.select((d2 > 0.0) & (d2 < r2), bit, bits(0))
     al = ti.Vector([0.0] * nc)
     co = ti.Vector([0.0] * nc)
     se = ti.Vector([0.0] * nc)
@@ -409,17 +410,17 @@ def measure_lanes(px, py, c, sn, x0, y0, p: ti.template(), nc: ti.template()):
         out[2] += se[i]
         out[4] += mo[i]
     # n_groups: grow the component of the lowest unvisited robot until it is closed
-    rem = ((ti.u32(1) << ti.cast(p.n - 1, ti.u32)) << ti.u32(1)) - ti.u32(1)  # N bits, N <= 32
+    rem = ((bits(1) << ti.cast(p.n - 1, bits)) << bits(1)) - bits(1)  # N bits, N <= 64
     groups = 0
-    while rem != ti.u32(0):
+    while rem != bits(0):
         groups += 1
-        comp = rem & (~rem + ti.u32(1))
+        comp = rem & (~rem + bits(1))
         grown = 1
         while grown:
             new = comp
             for j in range(p.n):
-                member = ((comp >> ti.cast(j, ti.u32)) & ti.u32(1)) != ti.u32(0)
-                new |= ti.select(member, adj[j], ti.u32(0))
+                member = ((comp >> ti.cast(j, bits)) & bits(1)) != bits(0)
+                new |= ti.select(member, adj[j], bits(0))
             grown = new != comp
             comp = new
         rem &= ~comp

@@ -2,7 +2,8 @@
 docs/api.md).
 
 `Simulator.run` advances every swarm through T controller periods in chunks, one kernel launch
-per chunk: `kernels_lanes` for swarms of up to 32 robots, `kernels_general` for larger ones.
+per chunk: `kernels_lanes` for swarms of up to 64 robots searched over all pairs (the default
+search does so up to 50), `kernels_general` for larger ones and the neighbour grid.
 Traces and recordings stream into chunk-sized device buffers that exist only when asked for,
 so a run without them allocates nothing per period and memory stays bounded.
 """
@@ -109,7 +110,7 @@ def group_of(cfg: SimConfig) -> np.ndarray:
 class Simulator:
     """S swarms of cfg.n_robots robots, all with their own controller (docs/api.md).
 
-    kernel: "lanes" runs `kernels_lanes` (robots in SIMD lanes, N <= 32, all pairs),
+    kernel: "lanes" runs `kernels_lanes` (robots in SIMD lanes, N <= 64, all pairs),
     "general" runs `kernels_general` (any N, all pairs or the neighbour grid), "auto" the first
     where it applies (so neighbour_search = "grid" always gets the grid). The two agree to
     float32 rounding, not bit for bit (docs/model.md).

@@ -48,7 +48,8 @@ FAMILIES = {
     },  # fmt: skip
     "measures": {},  # the base model with the behaviour measures on
 }
-# larger swarms: the general kernel's all-pairs and grid searches
+# larger swarms: the general kernel's all-pairs and grid searches (and the lanes kernel's
+# all pairs at N = 40, with the measures: their graph takes 64-bit words above 32 robots)
 LARGE = {
     "large_all_pairs": {"n_robots": 40},
     "large_grid": {"n_robots": 60, "neighbour_search": "grid"},
@@ -179,6 +180,7 @@ def cases() -> dict[str, tuple]:
             out[f"rollout_{family}_{kernel}"] = (rollout, args, ())
     for name, overrides in LARGE.items():
         out[f"rollout_{name}_general"] = (rollout, (overrides, "general"), ())
+    out["rollout_large_all_pairs_lanes"] = (rollout, (LARGE["large_all_pairs"], "lanes", True), ())
     for name, (table, depends) in EVOLUTIONS.items():
         out[f"evolution_{name}"] = (evolution, (table,), depends)
     return out

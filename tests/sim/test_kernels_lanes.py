@@ -47,6 +47,8 @@ def _pair(cfg: ts.SimConfig, S: int = 6, state=None, steps: int = PERIODS, seed:
         (14, {"landscape": "bimodal", "arena_size": 30.0}),
         (17, {}),
         (32, {}),
+        (50, {}),  # the largest the default ("auto") search runs all pairs for
+        (64, {"neighbour_search": "all_pairs"}),  # MAX_SMALL
     ],
 )
 def test_short_rollouts_agree(n_robots, kw):
@@ -98,8 +100,11 @@ def test_full_length_fitness_agrees_as_a_distribution():
 def test_choice_of_kernel():
     assert ts.Simulator(ts.SimConfig(n_robots=14), 2).kernel == "lanes"
     assert ts.Simulator(ts.SimConfig(n_robots=14), 2).lanes == 16
-    big = ts.SimConfig(n_robots=kernels_lanes.MAX_SMALL + 1)
+    big = ts.SimConfig(n_robots=kernels_lanes.MAX_SMALL + 1, neighbour_search="all_pairs")
     assert ts.Simulator(big, 2).kernel == "general"
+    assert ts.Simulator(ts.SimConfig(n_robots=50), 2).lanes == 56  # all pairs up to 50 robots
+    assert ts.Simulator(ts.SimConfig(n_robots=51), 2).kernel == "general"  # the grid from 51
+    assert ts.Simulator(ts.SimConfig(n_robots=64, neighbour_search="all_pairs"), 2).lanes == 64
     assert kernels_lanes.lanes(1) == 8 and kernels_lanes.lanes(17) == 24
 
 
@@ -107,7 +112,7 @@ def test_bad_kernel_names_field_and_values():
     with pytest.raises(ValueError, match=r"^kernel: expected one of auto, lanes, general"):
         ts.Simulator(ts.SimConfig(), 2, kernel="fast")
     big = ts.SimConfig(n_robots=kernels_lanes.MAX_SMALL + 1)
-    with pytest.raises(ValueError, match=r"^kernel: 'lanes' takes at most 32 robots"):
+    with pytest.raises(ValueError, match=r"^kernel: 'lanes' takes at most 64 robots"):
         ts.Simulator(big, 2, kernel="lanes")
     grid = ts.SimConfig(neighbour_search="grid")
     with pytest.raises(ValueError, match=r"^kernel: 'lanes' searches all pairs"):
@@ -115,10 +120,11 @@ def test_bad_kernel_names_field_and_values():
     assert ts.Simulator(grid, 2).kernel == "general"  # an explicit grid is honoured
 
 
-@pytest.mark.parametrize("n_robots", [5, 20])
+@pytest.mark.parametrize("n_robots", [5, 20, 40])
 def test_results_do_not_depend_on_the_lane_padding(n_robots):
     """Lanes >= N are padding: padded to 16 lanes instead of 8 (N = 5: 8 -> 16 lanes, N = 20:
-    24 -> 32) every output is bit-identical, with every mechanism that loops over lanes on
+    24 -> 32, N = 40: 40 -> 48, where the measures' graph takes 64-bit words) every output is
+    bit-identical, with every mechanism that loops over lanes on
     (sensor noise, failures, groups, measures; the same cases as the golden hashes)."""
     from golden.cases import FAMILIES, digest, rollout
 

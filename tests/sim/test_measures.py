@@ -120,6 +120,21 @@ def test_hand_made_states(kernel):
 
 
 @pytest.mark.parametrize("kernel", ["lanes", "general"])
+def test_groups_of_a_large_swarm(kernel):
+    """64 robots (the lanes kernel's largest, whose graph takes 64-bit words) in 7 chains 3.5 m
+    apart, robot i in chain i % 7, so that robots i and i + 32 are in different chains: 7
+    groups; then robot 63 (the top of chain 0) moved between chains 5 and 6 joins them: 6."""
+    pos = [[3.0 + 3.5 * (i % 7), 3.0 + 1.5 * (i // 7)] for i in range(64)]  # steps of 1.5 m
+    m, _ = first_period(pos, [0.0] * 64, kernel, arena_size=30.0,
+                        neighbour_search="all_pairs")  # fmt: skip
+    assert m["n_groups"] == 7
+    pos[63] = [3.0 + 3.5 * 5.5, 3.0]  # 1.75 m from the bottom robots of chains 5 and 6
+    m, _ = first_period(pos, [0.0] * 64, kernel, arena_size=30.0,
+                        neighbour_search="all_pairs")  # fmt: skip
+    assert m["n_groups"] == 6
+
+
+@pytest.mark.parametrize("kernel", ["lanes", "general"])
 def test_movement_of_a_robot_driving_straight(kernel):
     """Zero weights: v_b = 0.1 * 0.5 + 0.025 = 0.075 m/s straight ahead; a second robot 5 m
     away does the same. movement at period k = 0.075 k 0.1 / 10, saturating at 1."""
