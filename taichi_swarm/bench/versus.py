@@ -58,6 +58,10 @@ CASES = (  # (label, S, N, model)
     ("paper controller", 500, 14, {"controller": "paper"}),
     ("homo preset", 500, 20, {**CALIBRATED, "arena_size": 30.0, "walls": False,
                               "spawn_box_rule": "arena_tenth"}),
+    # large swarms, at the growth suite's density (arena 10 m * sqrt(N / 14)): the grid
+    ("kinematic", 20, 200, {"arena_size": 37.8}), ("paper preset", 20, 200,
+                                                   {**CALIBRATED, "arena_size": 37.8}),
+    ("kinematic", 4, 1000, {"arena_size": 84.5}),
 )  # fmt: skip
 
 

@@ -183,6 +183,7 @@ class Flags:
     failures: int = 0  # FAIL_OFF, or FAIL_STOP / FAIL_DARK / FAIL_BLIND: cfg.failures.mode
     n_controllers: int = 1  # G: 1 compiles the homogeneous code, with no per-robot selection
     adaptive: bool = False  # group_policy = "adaptive": re-draws from the noise stream
+    tiles: int = 0  # > 0: the general kernel's robots in tiles of this many lanes (`kernels_tiles`)
 
 
 FAIL_OFF, FAIL_STOP, FAIL_DARK, FAIL_BLIND = range(4)  # Flags.failures

@@ -17,8 +17,8 @@ sensing, the collision passes and contact friction's test find partners through 
 import taichi as ti
 
 from ..config import N_INPUTS
+from . import kernels_tiles, neighbours, noise
 from . import measures as msr
-from . import neighbours, noise
 from .kernels_common import (
     CELL_ITEMS,
     CELL_START,
@@ -145,7 +145,7 @@ def substep(s, pos: ti.template(), head: ti.template(), cmd: ti.template(),
             disp: ti.template(), p: ti.template(), walls: ti.template(),
             use_grid: ti.template(), cells: ti.template(), heading_noise: ti.template(),
             keys: ti.template(), step, contact: ti.template(), failures: ti.template(),
-            fail_period: ti.template(), period):  # fmt: skip
+            fail_period: ti.template(), period, tiles: ti.template()):  # fmt: skip
     """Midpoint integration, Jacobi collision passes, then walls (docs/model.md §2).
 
     use_grid: each pass is `neighbours.collision_pass`, over neighbour lists kept in
@@ -157,7 +157,8 @@ def substep(s, pos: ti.template(), head: ti.template(), cmd: ti.template(),
     runs over all pairs, or with use_grid over the collision passes' neighbour lists or the
     grid (`neighbours.contact_test`: the same flags, it never misses a pair within reach).
     A stopped robot (failures = FAIL_STOP, fail_period[s, i] <= period) takes no heading step
-    either (its command is already zero)."""
+    either (its command is already zero). tiles > 0: the motion in tiles of that many SIMD
+    lanes (`kernels_tiles.integrate`)."""
     if ti.static(contact):
         reach2 = (2.0 * p.r + p.coll_margin) ** 2
         if ti.static(use_grid):
@@ -171,22 +172,27 @@ def substep(s, pos: ti.template(), head: ti.template(), cmd: ti.template(),
                     if j != i and (pos[s, j] - pi).norm_sqr() < reach2:
                         keep = p.contact_keep
                 disp[s, i] = ti.math.vec2(keep, 0.0)
-    for i in range(p.n):
-        vb = cmd[s, i][0]
-        if ti.static(contact):
-            vb *= disp[s, i][0]
-        wb = cmd[s, i][1]
-        th = head[s, i]
-        mid = th + wb * p.dt * 0.5
-        pos[s, i] += vb * p.dt * ti.math.vec2(ti.cos(mid), ti.sin(mid))
-        th_new = th + wb * p.dt
-        if ti.static(heading_noise):
-            z = noise.normal(noise.stream(keys[s, 0], keys[s, 1], i), step, noise.CHANNEL_HEADING)
-            if ti.static(failures == FAIL_STOP):
-                if fail_period[s, i] <= period:
-                    z = 0.0  # a stopped robot does not slip
-            th_new += p.heading_step * z
-        head[s, i] = wrap(th_new)
+    if ti.static(tiles):
+        kernels_tiles.integrate(s, pos, head, cmd, disp, p, heading_noise, keys, step, contact,
+                                failures, fail_period, period, tiles)  # fmt: skip
+    else:
+        for i in range(p.n):
+            vb = cmd[s, i][0]
+            if ti.static(contact):
+                vb *= disp[s, i][0]
+            wb = cmd[s, i][1]
+            th = head[s, i]
+            mid = th + wb * p.dt * 0.5
+            pos[s, i] += vb * p.dt * ti.math.vec2(ti.cos(mid), ti.sin(mid))
+            th_new = th + wb * p.dt
+            if ti.static(heading_noise):
+                rs = noise.stream(keys[s, 0], keys[s, 1], i)
+                z = noise.normal(rs, step, noise.CHANNEL_HEADING)
+                if ti.static(failures == FAIL_STOP):
+                    if fail_period[s, i] <= period:
+                        z = 0.0  # a stopped robot does not slip
+                th_new += p.heading_step * z
+            head[s, i] = wrap(th_new)
     two_r = 2.0 * p.r
     for _ in range(p.iterations):
         overlaps = 0
@@ -368,7 +374,8 @@ def rollout_swarm(
     measures: ti.template(), msum: ti.template(), mtrace: ti.template(), rfield: ti.template(),
     origin: ti.template(), mscratch: ti.template(),
     sensor_noise: ti.template(), failures: ti.template(), fail_period: ti.template(),
-    ctrl: ti.template(), n_ctrl: ti.template(), adaptive: ti.template(),
+    ctrl: ti.template(), n_ctrl: ti.template(), adaptive: ti.template(), tiles: ti.template(),
+    terms: ti.template(),
 ):  # fmt: skip
     """One swarm through n_periods periods (the body of `rollout`)."""
     w = ctl.load(s, 0, arr)  # the controllers' weights, thread-local for the whole launch
@@ -398,52 +405,77 @@ def rollout_swarm(
             for i in range(p.n):
                 centroid += pos[s, i]
             centroid /= p.n
-        for i in range(p.n):
-            o = sense(s, i, pos, head,
-                      ti.static(field_view(grid, grid2, sx, sy, second, switch, motion)), p,
-                      traces, use_grid, cells, sensor_noise, failures, keys, fail_period,
-                      period)  # fmt: skip
-            x = col9(0.0)  # the inputs as column 0 of a (9, 1) matrix (`Controller.act`)
-            for m in ti.static(range(N_INPUTS)):
-                x[m, 0] = o[m]
-            if ti.static(n_ctrl > 1):
-                c = ctrl[s, i]
-                if ti.static(adaptive):
-                    redraw, idx = redraws(clock + k, p)
-                    if redraw:
-                        c = adaptive_choice(o[9], noise.stream(keys[s, 0], keys[s, 1], i), idx, p)
-                        ctrl[s, i] = c
-                command = ti.math.vec2(0.0, 0.0)
-                for cc in ti.static(range(n_ctrl)):
-                    if c == cc:
-                        command = ctl.act(ws[cc], x, 0, s, i, arr, p)
-                cmd[s, i] = drive(command, p)
-            else:
-                cmd[s, i] = drive(ctl.act(w, x, 0, s, i, arr, p), p)
-            if ti.static(measures):
-                rfield[s, i] += o[9]
-            rt = 0.0
-            if ti.static(objective.has_robot):
-                inputs = vec9(0.0)
+        if ti.static(tiles):  # sensing and acting in SIMD lanes, then the sums as below
+            kernels_tiles.headings(s, head, terms, p.n, tiles)
+            kernels_tiles.sense(
+                s, pos, head, ti.static(field_view(grid, grid2, sx, sy, second, switch, motion)),
+                terms, p, neighbours.cell_side(sense_radius(p)), cells[CELL_START],
+                cells[CELL_ITEMS], period, centroid, origin, rfield, ctrl, keys, fail_period,
+                objective, traces, measures, sensor_noise, failures, adaptive, tiles,
+            )  # fmt: skip
+            kernels_tiles.act(s, terms, cmd, ctrl, w, ws, ctl, arr, p, fail_period, period,
+                              failures, n_ctrl, tiles)  # fmt: skip
+            for i in range(p.n):
+                g = terms[s, i, kernels_tiles.T_G]
+                rt = terms[s, i, kernels_tiles.T_R]
+                if ti.static(failures != FAIL_OFF):
+                    if p.count_failed != 0 or fail_period[s, i] > period:
+                        g_sum += g
+                        r_sum += rt
+                        n_work += 1
+                else:
+                    g_sum += g
+                    r_sum += rt
+                phi_sum += terms[s, i, kernels_tiles.T_PHI]
+                n_coll += terms[s, i, kernels_tiles.T_CLOSE]
+        else:
+            for i in range(p.n):
+                o = sense(s, i, pos, head,
+                          ti.static(field_view(grid, grid2, sx, sy, second, switch, motion)), p,
+                          traces, use_grid, cells, sensor_noise, failures, keys, fail_period,
+                          period)  # fmt: skip
+                x = col9(0.0)  # the inputs as column 0 of a (9, 1) matrix (`Controller.act`)
                 for m in ti.static(range(N_INPUTS)):
-                    inputs[m] = o[m]
-                rt = objective.robot(RobotView(
-                    pos=pos[s, i], heading=head[s, i], field=o[9] / p.field_max, inputs=inputs,
-                    start=origin[s, i], centroid=centroid, n=p.n, arena=p.L))  # fmt: skip
-            if ti.static(failures != FAIL_OFF):
-                failed = fail_period[s, i] <= period
-                if ti.static(failures == FAIL_STOP):
-                    if failed:
-                        cmd[s, i] = ti.math.vec2(0.0, 0.0)  # motors dead
-                if p.count_failed != 0 or not failed:
+                    x[m, 0] = o[m]
+                if ti.static(n_ctrl > 1):
+                    c = ctrl[s, i]
+                    if ti.static(adaptive):
+                        redraw, idx = redraws(clock + k, p)
+                        if redraw:
+                            rs = noise.stream(keys[s, 0], keys[s, 1], i)
+                            c = adaptive_choice(o[9], rs, idx, p)
+                            ctrl[s, i] = c
+                    command = ti.math.vec2(0.0, 0.0)
+                    for cc in ti.static(range(n_ctrl)):
+                        if c == cc:
+                            command = ctl.act(ws[cc], x, 0, s, i, arr, p)
+                    cmd[s, i] = drive(command, p)
+                else:
+                    cmd[s, i] = drive(ctl.act(w, x, 0, s, i, arr, p), p)
+                if ti.static(measures):
+                    rfield[s, i] += o[9]
+                rt = 0.0
+                if ti.static(objective.has_robot):
+                    inputs = vec9(0.0)
+                    for m in ti.static(range(N_INPUTS)):
+                        inputs[m] = o[m]
+                    rt = objective.robot(RobotView(
+                        pos=pos[s, i], heading=head[s, i], field=o[9] / p.field_max, inputs=inputs,
+                        start=origin[s, i], centroid=centroid, n=p.n, arena=p.L))  # fmt: skip
+                if ti.static(failures != FAIL_OFF):
+                    failed = fail_period[s, i] <= period
+                    if ti.static(failures == FAIL_STOP):
+                        if failed:
+                            cmd[s, i] = ti.math.vec2(0.0, 0.0)  # motors dead
+                    if p.count_failed != 0 or not failed:
+                        g_sum += o[9]
+                        r_sum += rt
+                        n_work += 1
+                else:
                     g_sum += o[9]
                     r_sum += rt
-                    n_work += 1
-            else:
-                g_sum += o[9]
-                r_sum += rt
-            phi_sum += o[10]
-            n_coll += o[11]
+                phi_sum += o[10]
+                n_coll += o[11]
         mv = ti.Vector.zero(ti.f32, msr.N_SWARM)
         if ti.static(measures):
             mv = measure_swarm(s, pos, head, origin, disp, mscratch, p, use_grid, cells)
@@ -460,7 +492,7 @@ def rollout_swarm(
         for sub in range(p.substeps):
             step = (clock + k) * p.substeps + sub
             substep(s, pos, head, cmd, disp, p, walls, use_grid, cells, heading_noise, keys,
-                    step, contact, failures, fail_period, period)  # fmt: skip
+                    step, contact, failures, fail_period, period, tiles)  # fmt: skip
     fit[s] = f_sum
     if ti.static(measures):
         for q in ti.static(range(msr.SUMS)):
@@ -519,6 +551,8 @@ def rollout(
     ctrl: I32Array2D,
     n_ctrl: ti.template(),
     adaptive: ti.template(),
+    tiles: ti.template(),
+    terms: F32Array3D,
 ):
     """Advance every swarm by n_periods controller periods starting at global period t0.
 
@@ -540,7 +574,9 @@ def rollout(
     (`controllers.base`), its arrays cparams (S, G, P), cstate (S, N, K),
     cio (S, N, D). n_ctrl > 1 (groups): robot i runs controller ctrl[s, i]; adaptive: robots
     re-draw ctrl[s, i] from their field reading at the re-draw periods
-    (`kernels_common.adaptive_choice`), keyed like heading noise.
+    (`kernels_common.adaptive_choice`), keyed like heading noise. tiles > 0 (with use_grid):
+    the robots sense, act and move in tiles of that many SIMD lanes (`kernels_tiles`), with
+    terms (S, N, kernels_tiles.N_TERMS) f32 as their scratch; any shape when off (tiles = 0).
     """
     n_swarms = pos.shape[0]
     ti.loop_config(block_dim=32)
@@ -553,15 +589,16 @@ def rollout(
                           (cell_start, cell_items, robot_cell, near, ref), heading_noise, keys,
                           clock, contact, grid2, shift, switch, motion, measures, msum,
                           mtrace, rfield, origin, mscratch, sensor_noise, failures,
-                          fail_period, ctrl, n_ctrl, adaptive)  # fmt: skip
+                          fail_period, ctrl, n_ctrl, adaptive, tiles, terms)  # fmt: skip
 
 
 def run(
-    arrays: SwarmArrays, cmd, disp, scratch: GridScratch, p, launch: Launch, flags: Flags
+    arrays: SwarmArrays, cmd, disp, scratch: GridScratch, p, launch: Launch, flags: Flags, terms
 ) -> None:
     """`rollout` with its arguments grouped: the swarms' arrays, the per-robot scratch cmd and
     disp (S, N) vec2, the grid scratch (cell_start, cell_items, robot_cell, near, ref), the
-    model constants, the launch (its periods and outputs) and the compile-time flags."""
+    model constants, the launch (its periods and outputs), the compile-time flags and the tiles'
+    scratch terms."""
     rollout(
         arrays.pos, arrays.head, arrays.params, arrays.state, arrays.io, arrays.grid, cmd, disp,
         launch.fit, launch.mean_field, launch.order, launch.collisions, launch.rec_pos,
@@ -572,5 +609,5 @@ def run(
         flags.field_switch, flags.field_motion, flags.measures, launch.measure_sums,
         launch.measure_traces, launch.robot_field, launch.origin, launch.measure_scratch,
         flags.sensor_noise, flags.failures, launch.fail_period,
-        arrays.ctrl, flags.n_controllers, flags.adaptive,
+        arrays.ctrl, flags.n_controllers, flags.adaptive, flags.tiles, terms,
     )  # fmt: skip

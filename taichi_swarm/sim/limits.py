@@ -22,6 +22,7 @@ GiB = 2**30
 GRID_BUILD_BYTES = 48
 GRID_KEEP_BYTES = 8
 NEAR_LIST = 17  # neighbours.MAX_NEAR + 1 entries per robot in the collision lists
+TILE_TERMS = 15  # kernels_tiles.N_TERMS (tests/sim/test_limits.py checks the two agree)
 
 
 def grid_cells(cfg: SimConfig) -> int:
@@ -36,8 +37,9 @@ def swarm_bytes(cfg: SimConfig) -> int:
     controller = 4 * (2 * N_HIDDEN + 2 * N_HIDDEN * N_INPUTS) + 4
     spawn = n * (24 + 12)
     grid = 0
-    if cfg.uses_grid:  # cell_start (<= 8N + 17 buckets), cell_items, robot_cell, near, ref
-        grid = 4 * (8 * n + 17) + 4 * n + 4 * n + 4 * NEAR_LIST * n + 8 * n
+    if cfg.uses_grid:  # cell_start (<= 8N + 17 buckets), cell_items, robot_cell, near, ref,
+        # and the tiles' per-robot terms (kernels_tiles.N_TERMS float32)
+        grid = 4 * (8 * n + 17) + 4 * n + 4 * n + 4 * NEAR_LIST * n + 8 * n + 4 * TILE_TERMS * n
     return state + controller + spawn + grid
 
 

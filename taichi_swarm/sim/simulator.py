@@ -17,12 +17,13 @@ from dataclasses import dataclass
 import numpy as np
 
 from .. import backend
-from ..config import N_INPUTS, FieldError, SimConfig, check_int, fail, is_int
+from ..config import GRID_THRESHOLD, N_INPUTS, FieldError, SimConfig, check_int, fail, is_int
 from . import (
     controllers,
     kernels_common,
     kernels_general,
     kernels_lanes,
+    kernels_tiles,
     landscapes,
     limits,
     measures,
@@ -35,7 +36,8 @@ from . import (
 
 CHUNK_PERIODS = 500  # periods per launch; f32 chunk sums of f_k stay accurate to ~1e-6
 RECORD_BUDGET = 256 * 2**20  # bytes of device buffers for recording positions and headings
-KERNELS = ("auto", "lanes", "general")  # auto: lanes for N <= kernels_lanes.MAX_SMALL
+# auto: lanes for N <= kernels_lanes.MAX_SMALL over all pairs, tiles with the neighbour grid
+KERNELS = ("auto", "lanes", "tiles", "general")
 
 
 @dataclass
@@ -110,7 +112,9 @@ def group_of(cfg: SimConfig) -> np.ndarray:
 class Simulator:
     """S swarms of cfg.n_robots robots, all with their own controller (docs/api.md).
 
-    kernel: "lanes" runs `kernels_lanes` (robots in SIMD lanes, N <= 64, all pairs),
+    kernel: "lanes" runs `kernels_lanes` (robots in SIMD lanes, N <= 64, all pairs), "tiles"
+    `kernels_general` with the neighbour grid and the robots in tiles of SIMD lanes
+    (`kernels_tiles`; any N, neighbour_search "grid" or "auto" above 50 robots),
     "general" runs `kernels_general` (any N, all pairs or the neighbour grid), "auto" the first
     where it applies (so neighbour_search = "grid" always gets the grid). The two agree to
     float32 rounding, not bit for bit (docs/model.md).
@@ -137,12 +141,18 @@ class Simulator:
             )
         if kernel == "lanes" and cfg.uses_grid:
             raise ValueError("kernel: 'lanes' searches all pairs; neighbour_search = 'grid' "
-                             "needs kernel 'general' or 'auto'")  # fmt: skip
+                             "needs kernel 'tiles', 'general' or 'auto'")  # fmt: skip
+        if kernel == "tiles" and not cfg.uses_grid:
+            raise ValueError("kernel: 'tiles' needs the neighbour grid; neighbour_search = "
+                             f"{cfg.neighbour_search!r} searches all pairs for {N} robots "
+                             "(give 'grid', or 'auto' above "
+                             f"{GRID_THRESHOLD} robots)")  # fmt: skip
         if kernel == "auto":
             small = N <= kernels_lanes.MAX_SMALL and not cfg.uses_grid
-            kernel = "lanes" if small else "general"
-        self.kernel = kernel  # the rollout kernel that runs: "lanes" or "general"
+            kernel = "lanes" if small else "tiles" if cfg.uses_grid else "general"
+        self.kernel = kernel  # the rollout kernel that runs: "lanes", "tiles" or "general"
         self.lanes = kernels_lanes.lanes(N) if kernel == "lanes" else 0  # SIMD lane width
+        self.tile = kernels_tiles.TILE if kernel == "tiles" else 0  # lanes per tile
         # threads that share the swarms out: a few per core on the CPU, one per swarm on a GPU
         self._tasks = kernels_common.TASKS if backend.arch() in ("x64", "arm64") else S
         self._pos = ti.ndarray(ti.math.vec2, (S, N))
@@ -192,6 +202,9 @@ class Simulator:
             near=ti.ndarray(ti.i32, (S, N, neighbours.MAX_NEAR + 1) if g else (1, 1, 1)),
             ref=ti.ndarray(ti.math.vec2, (S, N) if g else (1, 1)),
         )
+        # The tiles' per-robot scratch (kernels_tiles: sensing's results, heading cos / sin).
+        tiled = self.kernel == "tiles"
+        self._terms = ti.ndarray(ti.f32, (S, N, kernels_tiles.N_TERMS) if tiled else (1, 1, 1))
         self._buffers: dict = {}  # trace and record buffers, made on first use
         self._origin: np.ndarray | None = None  # p_i(0) of the measures: set_state's positions
         self._measures_off = {  # the measures' kernel arguments when they are off (placeholders)
@@ -469,7 +482,8 @@ class Simulator:
                                      cfg.contact_friction > 0, self.grid2 is not None,
                                      self._moving, measure, cfg.noise is not None,
                                      kernels_common.failure_flag(cfg), cfg.n_controllers,
-                                     cfg.group_policy == "adaptive")  # fmt: skip
+                                     cfg.group_policy == "adaptive",
+                                     tiles=self.tile)  # fmt: skip
         arrays = kernels_common.SwarmArrays(self._pos, self._head, self._params, self._state,
                                             self._io_none if io is None else io, self._grid,
                                             self._grid2, self._ctrl)  # fmt: skip
@@ -478,7 +492,8 @@ class Simulator:
             if self.lanes:
                 kernels_lanes.run(arrays, self.lanes, p, launch, flags)
             else:
-                kernels_general.run(arrays, self._cmd, self._disp, self._cells, p, launch, flags)
+                kernels_general.run(arrays, self._cmd, self._disp, self._cells, p, launch, flags,
+                                    self._terms)  # fmt: skip
         except Exception as exc:  # a plug-in's Taichi code that does not compile: one line
             parts = plugins.plugin_record(cfg)
             if not parts or not type(exc).__module__.startswith("taichi"):

@@ -54,6 +54,11 @@ LARGE = {
     "large_all_pairs": {"n_robots": 40},
     "large_grid": {"n_robots": 60, "neighbour_search": "grid"},
 }
+# the tiles (kernels_tiles) on the large grid, and with every mechanism that runs in them
+TILES_MIXED = {**LARGE["large_grid"], "noise": {}, "heading_noise": 0.05, "groups": [20, 40],
+               "group_policy": "adaptive", "adaptive_table": "robots",
+               "failures": {"mode": "stop", "fraction": 0.3, "time": 1.0},
+               "contact_friction": 0.8, "walls": True, "arena_size": 8.0}  # fmt: skip
 
 EVOLUTIONS = {
     "de": ({"de": {"population": 6, "generations": 3}}, ()),
@@ -181,6 +186,8 @@ def cases() -> dict[str, tuple]:
     for name, overrides in LARGE.items():
         out[f"rollout_{name}_general"] = (rollout, (overrides, "general"), ())
     out["rollout_large_all_pairs_lanes"] = (rollout, (LARGE["large_all_pairs"], "lanes", True), ())
+    out["rollout_large_grid_tiles"] = (rollout, (LARGE["large_grid"], "tiles"), ())
+    out["rollout_large_mixed_tiles"] = (rollout, (TILES_MIXED, "tiles", True), ())
     for name, (table, depends) in EVOLUTIONS.items():
         out[f"evolution_{name}"] = (evolution, (table,), depends)
     return out

@@ -6,7 +6,7 @@ both kernels now share one controller function) changes every chaotic 600 s run,
 is statistical: the same 30 spawns of the same controllers, before and after, give fitness
 distributions that a Mann-Whitney test cannot tell apart (p > 0.05) with means within 0.01.
 
-    python tests/golden/distribution.py run OUT.json [KERNEL]  # in each checkout (PYTHONPATH=it)
+    python tests/golden/distribution.py run OUT.json [KERNEL [N]]  # each checkout: PYTHONPATH=it
     python tests/golden/distribution.py compare OLD.json NEW.json
 
 Uses only the API both sides have (Simulator.reset / set_controllers / run).
@@ -24,11 +24,12 @@ CASE = {"controller": "paper", "n_robots": 40, "wheel_efficiency": 0.6, "body_wh
         "contact_friction": 0.8, "duration": 600.0}  # fmt: skip
 
 
-def run(out: str, kernel: str = "auto") -> None:
+def run(out: str, kernel: str = "auto", n_robots: str | None = None) -> None:
     import taichi_swarm as ts
 
     ts.init("cpu", fast_math=False)
-    cfg = ts.SimConfig(**CASE)
+    case = {**CASE, "n_robots": int(n_robots or CASE["n_robots"])}
+    cfg = ts.SimConfig(**case)
     rng = np.random.default_rng(2024)
     g = np.repeat(rng.uniform(-2, 2, (GENOMES, cfg.genome_size)), SPAWNS, axis=0)
     w = np.repeat(rng.uniform(-2, 2, (GENOMES, *cfg.reservoir_shape)), SPAWNS, axis=0)
@@ -37,7 +38,7 @@ def run(out: str, kernel: str = "auto") -> None:
     sim.set_controllers(g, w)
     fit = sim.run().fitness.reshape(GENOMES, SPAWNS)
     with open(out, "w") as f:
-        json.dump({"case": CASE, "kernel": sim.kernel, "fitness": fit.tolist()}, f)
+        json.dump({"case": case, "kernel": sim.kernel, "fitness": fit.tolist()}, f)
 
 
 def compare(old: str, new: str) -> bool:
@@ -59,6 +60,6 @@ def compare(old: str, new: str) -> bool:
 
 if __name__ == "__main__":
     if sys.argv[1] == "run":
-        run(*sys.argv[2:4])
+        run(*sys.argv[2:5])
     else:
         sys.exit(0 if compare(sys.argv[2], sys.argv[3]) else 1)

@@ -41,12 +41,19 @@ def random_controllers(cfg, seed=3):
     return g, w
 
 
-@pytest.mark.parametrize("kernel", ["lanes", "general"])
-@pytest.mark.parametrize("name", sorted(CASES))
+# every controller on every kernel, but the Hebbian on the tiles (its compile is the longest;
+# test_kernels_tiles runs it against the general kernel, and the stepping test below on them)
+@pytest.mark.parametrize(
+    ("name", "kernel"),
+    [(n, k) for n in sorted(CASES) for k in ("lanes", "tiles", "general")
+     if (n, k) != ("hebbian", "tiles")],
+)  # fmt: skip
 def test_commands_and_state_match_the_numpy_reference(name, kernel):
     """One period: the commands that `actions` reports and (Hebbian) each robot's plastic
     weights after it equal the controller's NumPy reference (float32 against float64)."""
     cfg = cfg_of(name)
+    if kernel == "tiles":
+        cfg = cfg.replace(neighbour_search="grid")
     sim = ts.Simulator(cfg, S, kernel=kernel)
     sim.reset(np.arange(S) + 11)
     g, w = random_controllers(cfg)
@@ -83,10 +90,12 @@ def test_hebbian_rollout_matches_the_reference():
     np.testing.assert_allclose(sim.controller_state(), r["controller_state"], atol=1e-3)
 
 
-@pytest.mark.parametrize(("name", "n_robots"), [("paper", 14), ("paper", 40), ("hebbian", 6)])
+@pytest.mark.parametrize(
+    ("name", "n_robots"), [("paper", 14), ("paper", 60), ("hebbian", 6), ("hebbian", 60)]
+)
 def test_stepping_the_controllers_own_commands_is_run_bit_for_bit(name, n_robots):
     """`step(actions(learn=True))` period by period gives `run`'s states exactly,
-    on the kernel `run` uses for the swarm size (lanes for 14, general for 40)."""
+    on the kernel `run` uses for the swarm size (lanes for 6 and 14, tiles for 60)."""
     cfg = cfg_of(name, n_robots)
     g, w = random_controllers(cfg)
     a, b = ts.Simulator(cfg, S), ts.Simulator(cfg, S)

@@ -103,13 +103,13 @@ def test_choice_of_kernel():
     big = ts.SimConfig(n_robots=kernels_lanes.MAX_SMALL + 1, neighbour_search="all_pairs")
     assert ts.Simulator(big, 2).kernel == "general"
     assert ts.Simulator(ts.SimConfig(n_robots=50), 2).lanes == 56  # all pairs up to 50 robots
-    assert ts.Simulator(ts.SimConfig(n_robots=51), 2).kernel == "general"  # the grid from 51
+    assert ts.Simulator(ts.SimConfig(n_robots=51), 2).kernel == "tiles"  # the grid from 51
     assert ts.Simulator(ts.SimConfig(n_robots=64, neighbour_search="all_pairs"), 2).lanes == 64
     assert kernels_lanes.lanes(1) == 8 and kernels_lanes.lanes(17) == 24
 
 
 def test_bad_kernel_names_field_and_values():
-    with pytest.raises(ValueError, match=r"^kernel: expected one of auto, lanes, general"):
+    with pytest.raises(ValueError, match=r"^kernel: expected one of auto, lanes, tiles, general"):
         ts.Simulator(ts.SimConfig(), 2, kernel="fast")
     big = ts.SimConfig(n_robots=kernels_lanes.MAX_SMALL + 1)
     with pytest.raises(ValueError, match=r"^kernel: 'lanes' takes at most 64 robots"):
@@ -117,7 +117,7 @@ def test_bad_kernel_names_field_and_values():
     grid = ts.SimConfig(neighbour_search="grid")
     with pytest.raises(ValueError, match=r"^kernel: 'lanes' searches all pairs"):
         ts.Simulator(grid, 2, kernel="lanes")
-    assert ts.Simulator(grid, 2).kernel == "general"  # an explicit grid is honoured
+    assert ts.Simulator(grid, 2).kernel == "tiles"  # an explicit grid is honoured
 
 
 @pytest.mark.parametrize("n_robots", [5, 20, 40])

@@ -43,6 +43,13 @@ def test_what_fits_passes_and_the_estimate_is_a_bound():
     )
 
 
+def test_the_estimate_counts_the_tiles_scratch():
+    from taichi_swarm.sim import kernels_tiles, neighbours
+
+    assert limits.TILE_TERMS == kernels_tiles.N_TERMS
+    assert limits.NEAR_LIST == neighbours.MAX_NEAR + 1
+
+
 def test_the_machine_has_memory():
     assert limits.available_bytes() is None or limits.available_bytes() > 0
 

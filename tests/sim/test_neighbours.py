@@ -32,9 +32,11 @@ def assert_same(a, b, atol: float) -> None:
 
 
 def pair(cfg: ts.SimConfig, n_swarms: int = S) -> dict[str, ts.Simulator]:
-    """The same configuration once with each neighbour search."""
+    """The same configuration once with each neighbour search, on the general kernel (the
+    tiles, which read the same grid, are checked against it in test_kernels_tiles)."""
     sims = {
-        m: ts.Simulator(cfg.replace(neighbour_search=m), n_swarms) for m in ("all_pairs", "grid")
+        m: ts.Simulator(cfg.replace(neighbour_search=m), n_swarms, kernel="general")
+        for m in ("all_pairs", "grid")
     }
     assert not sims["all_pairs"].cfg.uses_grid and sims["grid"].cfg.uses_grid
     return sims

@@ -62,11 +62,15 @@ CASES = {
 }  # fmt: skip
 
 
-@pytest.mark.parametrize(("kernel", "n_robots"), [("lanes", 6), ("general", 6), ("general", 40)])
+@pytest.mark.parametrize(
+    ("kernel", "n_robots"), [("lanes", 6), ("general", 6), ("general", 40), ("tiles", 40)]
+)
 @pytest.mark.parametrize("case", sorted(CASES))
 def test_kernels_match_the_numpy_reference(plugins_path, case, kernel, n_robots):
     """Each period's f_k (the traces) and the fitness of a task against the reference."""
     task, extra = CASES[case]
+    if kernel == "tiles":  # the tiles run over the neighbour grid
+        extra = {**extra, "neighbour_search": "grid"}
     cfg = config.SimConfig(duration=5.0, n_robots=n_robots, task=task, **extra)
     out, r = run(cfg, kernel)
     np.testing.assert_allclose(out.mean_field, r["mean_field"], atol=2e-5)
