@@ -17,17 +17,18 @@ buffer (`External`, `Probe`). The three ndarrays reach the controller's function
 - `load(s, c, arr)` -> the controller's weights as thread-local values (read once per swarm and
   launch by the lanes kernel, which shares them over its lanes);
 - `act(w, xs, j, s, i, arr, p)` -> the command (v m/s, omega rad/s) of robot i from its
-  inputs xs[m, j], m < 9 (docs/model.md "Sensing"): the lanes kernel passes its (9, lanes)
-  matrix and the robot's lane, the general kernel a (9, 1) column and j = 0 (a copy of the
-  column into a vector would stop the lanes kernel's loop from vectorising: half its speed);
+  inputs xs[m, j], m < 9 (docs/model.md "Sensing"): the lanes kernel and the tiles pass their
+  (9, lanes) matrix and the robot's lane, the general kernel a (9, 1) column and j = 0 (a copy
+  of the column into a vector would stop the lanes kernel's loop from vectorising: half its
+  speed);
   p the model constants (`kernels_common.Params`). A stateful
   controller reads and updates state[s, i] here (its per-period update). The drive model
   (`kernels_common.drive`: the wheels' clip and the preset's mechanisms) follows for every
   controller alike.
 
 `per_robot = True` says that `act` touches ndarrays per robot (state, io): the lanes kernel
-then calls it in a loop over its real robots rather than over SIMD lanes (padding lanes would
-index past the arrays). `reference` is the NumPy oracle of `act` for the tests.
+and the tiles then call it in a loop over their real robots rather than over SIMD lanes
+(padding lanes would index past the arrays). `reference` is the NumPy oracle of `act` for the tests.
 
 No `from __future__ import annotations` here: Taichi reads the annotations.
 """
