@@ -158,31 +158,41 @@ def sense_lanes(px, py, th, c, sn, grid: ti.template(), p: ti.template(), nc: ti
         g[i] = field_at(grid, px[i], py[i], p)
         xs[8, i] = g[i] / p.field_half - 1.0
     if ti.static(sensor_noise or failures == FAIL_BLIND):
-        # The settings as lane arrays (issue 15): Taichi loads a setting of p from its global
-        # temporaries (written by the kernel's serial part) right at every use, and in this
-        # loop LLVM does not prove that the stores to xs leave those loads unchanged, so it
-        # neither hoists them nor vectorises the loop ("cannot identify array bounds"): the
-        # dozen hashes per lane ran scalar. Reading thread-local arrays only, it vectorises.
-        sd = splat(p.noise_d, nc)
-        sh = splat(p.noise_h, nc)
-        sg = splat(p.noise_g, nc)
-        rd = splat(p.sensor_range, nc)
-        rg = splat(p.field_max, nc)
-        half = splat(p.field_half, nc)
-        on = splat(p.quantise, nc)
-        drop = splat(p.dropout, nc)
-        for i in range(nc):  # a lane loop of its own, without the field's ndarray loads
-            d = ti.Vector([xs[0, i], xs[1, i], xs[2, i], xs[3, i]])
-            hq = ti.Vector([xs[4, i], xs[5, i], xs[6, i], xs[7, i]])
-            gi = g[i]
-            if ti.static(sensor_noise):
-                d, hq, gi = noisy_reading_of(hk[i], d, hq, gi, sd[i], sh[i], sg[i], rd[i],
-                                             rg[i], on[i], drop[i])  # fmt: skip
-            for qq in ti.static(range(4)):
-                xs[qq, i] = 2.0 * d[qq] / rd[i] - 1.0
-                xs[4 + qq, i] = hq[qq] / PI
-            xs[8, i] = gi / half[i] - 1.0
+        xs = scaled_readings(xs, g, hk, p, nc, sensor_noise)
     return xs, g, phi, close, keep
+
+
+@ti.func
+def scaled_readings(xs, g, hk, p: ti.template(), nc: ti.template(), sensor_noise: ti.template()):
+    """The inputs (9, nc) from the raw readings in xs (distances m in rows 0-3, relative headings
+    rad in rows 4-7) and the true field values g (nc,): with sensor_noise through
+    `noisy_reading_of` at the lanes' step keys hk (nc,) u32, then scaled to [-1, 1]
+    (docs/model.md §3). Shared by `sense_lanes` and `kernels_tiles.sense`."""
+    # The settings as lane arrays (issue 15): Taichi loads a setting of p from its global
+    # temporaries (written by the kernel's serial part) right at every use, and in this
+    # loop LLVM does not prove that the stores to xs leave those loads unchanged, so it
+    # neither hoists them nor vectorises the loop ("cannot identify array bounds"): the
+    # dozen hashes per lane ran scalar. Reading thread-local arrays only, it vectorises.
+    sd = splat(p.noise_d, nc)
+    sh = splat(p.noise_h, nc)
+    sg = splat(p.noise_g, nc)
+    rd = splat(p.sensor_range, nc)
+    rg = splat(p.field_max, nc)
+    half = splat(p.field_half, nc)
+    on = splat(p.quantise, nc)
+    drop = splat(p.dropout, nc)
+    for i in range(nc):  # a lane loop of its own, without the field's ndarray loads
+        d = ti.Vector([xs[0, i], xs[1, i], xs[2, i], xs[3, i]])
+        hq = ti.Vector([xs[4, i], xs[5, i], xs[6, i], xs[7, i]])
+        gi = g[i]
+        if ti.static(sensor_noise):
+            d, hq, gi = noisy_reading_of(hk[i], d, hq, gi, sd[i], sh[i], sg[i], rd[i],
+                                         rg[i], on[i], drop[i])  # fmt: skip
+        for qq in ti.static(range(4)):
+            xs[qq, i] = 2.0 * d[qq] / rd[i] - 1.0
+            xs[4 + qq, i] = hq[qq] / PI
+        xs[8, i] = gi / half[i] - 1.0
+    return xs
 
 
 @ti.func

@@ -34,11 +34,10 @@ from .kernels_common import (
     adaptive_choice,
     drive,
     field_at,
-    noisy_reading_of,
     redraws,
     wrap,
 )  # fmt: skip
-from .kernels_lanes import splat
+from .kernels_lanes import scaled_readings, splat
 from .neighbours import buckets_side, cell_of, quadrant_local, span
 from .tasks import RobotView, vec9
 
@@ -278,30 +277,11 @@ def sense(s, pos: ti.template(), head: ti.template(), grid: ti.template(),
                     phi[lane] = ti.select(seen > 0, ti.sqrt(cxs * cxs + sys_ * sys_) / (seen + 1.0),
                                           0.0)  # fmt: skip
             if ti.static(sensor_noise or failures == FAIL_BLIND):
-                sd = splat(p.noise_d, nt)  # lane arrays: `kernels_lanes.sense_lanes` says why
-                sh = splat(p.noise_h, nt)
-                sg = splat(p.noise_g, nt)
-                rd = splat(p.sensor_range, nt)
-                rg = splat(p.field_max, nt)
-                half = splat(p.field_half, nt)
-                qn = splat(p.quantise, nt)
-                drop = splat(p.dropout, nt)
-                hk = ti.Vector([ti.u32(0)] * nt)
+                hk = ti.Vector([ti.u32(0)] * nt)  # the lanes' step keys of the sensor noise
                 if ti.static(sensor_noise):
                     for lane in range(nt):
                         hk[lane] = noise.at_step(noise.stream(key_lo, key_hi, idx[lane]), period)
-                for lane in range(nt):
-                    d = ti.Vector([xs[0, lane], xs[1, lane], xs[2, lane], xs[3, lane]])
-                    hq = ti.Vector([xs[4, lane], xs[5, lane], xs[6, lane], xs[7, lane]])
-                    gi = g[lane]
-                    if ti.static(sensor_noise):
-                        d, hq, gi = noisy_reading_of(hk[lane], d, hq, gi, sd[lane], sh[lane],
-                                                     sg[lane], rd[lane], rg[lane], qn[lane],
-                                                     drop[lane])  # fmt: skip
-                    for qq in ti.static(range(4)):
-                        xs[qq, lane] = 2.0 * d[qq] / rd[lane] - 1.0
-                        xs[4 + qq, lane] = hq[qq] / PI
-                    xs[8, lane] = gi / half[lane] - 1.0
+                xs = scaled_readings(xs, g, hk, p, nt, sensor_noise)
             if ti.static(adaptive):
                 if redraw:
                     for lane in range(m):
