@@ -226,6 +226,13 @@ U32Array2D = ti.types.ndarray(dtype=ti.u32, ndim=2)
 
 
 @ti.func
+def sense_radius(p: ti.template()):
+    """Search radius [m] of sensing: the sensor range, and the close-pair distance and order
+    radius of traces."""
+    return ti.max(ti.max(p.sensor_range, 2.0 * p.r + p.coll_margin), ti.sqrt(p.order_r2))
+
+
+@ti.func
 def wrap(a):
     """Angle to [-pi, pi)."""
     b = a - TWO_PI * ti.floor((a + PI) / TWO_PI)

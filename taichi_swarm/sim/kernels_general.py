@@ -53,17 +53,11 @@ from .kernels_common import (
     period_fitness,
     record_period,
     redraws,
+    sense_radius,
     task_swarms,
     wrap,
 )
 from .tasks import RobotView, vec9
-
-
-@ti.func
-def sense_radius(p: ti.template()):
-    """Search radius [m] of sensing: the sensor range, and the close-pair distance and order
-    radius of traces."""
-    return ti.max(ti.max(p.sensor_range, 2.0 * p.r + p.coll_margin), ti.sqrt(p.order_r2))
 
 
 @ti.func
@@ -409,9 +403,9 @@ def rollout_swarm(
             kernels_tiles.headings(s, head, terms, p.n, tiles)
             kernels_tiles.sense(
                 s, pos, head, ti.static(field_view(grid, grid2, sx, sy, second, switch, motion)),
-                terms, p, neighbours.cell_side(sense_radius(p)), cells[CELL_START],
-                cells[CELL_ITEMS], period, centroid, origin, rfield, ctrl, keys, fail_period,
-                objective, traces, measures, sensor_noise, failures, adaptive, tiles,
+                terms, p, cells[CELL_START], cells[CELL_ITEMS], period, centroid, origin,
+                rfield, ctrl, keys, fail_period, objective, traces, measures, sensor_noise,
+                failures, adaptive, tiles,
             )  # fmt: skip
             kernels_tiles.act(s, terms, cmd, ctrl, w, ws, ctl, arr, p, fail_period, period,
                               failures, n_ctrl, tiles)  # fmt: skip

@@ -35,10 +35,11 @@ from .kernels_common import (
     drive,
     field_at,
     redraws,
+    sense_radius,
     wrap,
 )  # fmt: skip
 from .kernels_lanes import scaled_readings, splat
-from .neighbours import buckets_side, cell_of, quadrant_local, span
+from .neighbours import buckets_side, cell_of, cell_side, quadrant_local, span
 from .tasks import RobotView, vec9
 
 TILE = 8  # lanes per tile: a cell of the sensing grid holds about 6 robots at spawn density
@@ -50,7 +51,8 @@ N_TERMS = T_X + N_INPUTS  # ... and from T_X on the 9 inputs
 @ti.func
 def headings(s, head: ti.template(), terms: ti.template(), n, nt: ti.template()):
     """terms[s, i, T_COS], terms[s, i, T_SIN] = cos, sin of every robot's heading (`fastmath`),
-    in tiles of consecutive robots: what sensing's traces read of each candidate."""
+    in tiles of consecutive robots: each tile's own rotation and, with traces, each
+    candidate's heading in `sense`."""
     for t in range((n + nt - 1) // nt):
         i0 = t * nt
         th = ti.Vector([0.0] * nt)
@@ -109,14 +111,14 @@ def act_tile(xs, cl, idx, m, w: ti.template(), ws: ti.template(), ctl: ti.templa
 
 @ti.func
 def sense(s, pos: ti.template(), head: ti.template(), grid: ti.template(),
-          terms: ti.template(), p: ti.template(), h, cell_start: ti.template(),
+          terms: ti.template(), p: ti.template(), cell_start: ti.template(),
           cell_items: ti.template(), period, centroid, origin: ti.template(),
           rfield: ti.template(), ctrl: ti.template(), keys: ti.template(),
           fail_period: ti.template(), objective: ti.template(), traces: ti.template(),
           measures: ti.template(), sensor_noise: ti.template(), failures: ti.template(),
           adaptive: ti.template(), nt: ti.template()):  # fmt: skip
     """Every robot's sensing (docs/model.md §3), tile by tile over the grid that
-    `neighbours.build` made with cells of side h (> the sensing radius): terms[s, i, T_X + m]
+    `neighbours.build` made with cells of side cell_side(sense_radius(p)): terms[s, i, T_X + m]
     = its 9 inputs (sensor noise included), terms[s, i, T_G / T_R / T_PHI / T_CLOSE] = G(p_i),
     the task's robot term, phi_i and the count of robots j > i closer than 2r + margin (the
     last two with traces), which the caller sums in ascending i; terms' T_COS / T_SIN columns
@@ -124,8 +126,8 @@ def sense(s, pos: ti.template(), head: ti.template(), grid: ti.template(),
     measures, ctrl[s, i] = the adaptive choice at its re-draw periods. `act` follows."""
     range2 = p.sensor_range * p.sensor_range
     coll2 = (2.0 * p.r + p.coll_margin) * (2.0 * p.r + p.coll_margin)
-    # the farthest a candidate can matter: sensing, the close pairs or the order's radius
-    radius = ti.max(ti.max(p.sensor_range, 2.0 * p.r + p.coll_margin), ti.sqrt(p.order_r2))
+    radius = sense_radius(p)  # the farthest a candidate can matter
+    h = cell_side(radius)  # the grid's cells, as the general kernel builds them
     big = range2 + 1.0
     k = buckets_side(cell_start)
     key_lo = keys[s, 0]
