@@ -208,10 +208,25 @@ def act_lanes(xs, w: ti.template(), ctl: ti.template(), arr: ti.template(), s, p
             vb[i] = vw[0]
             wb[i] = vw[1]
     else:
-        for i in range(nc):
-            vw = drive(ctl.act(w, xs, i, s, i, arr, p), p)
-            vb[i] = vw[0]
-            wb[i] = vw[1]
+        # in chunks of 16 (or 8) lanes copied out of xs: LLVM 15 stopped vectorising this loop
+        # whole at 56 lanes (the 48 -> 56-lane cliff, docs/results/performance.md); per lane
+        # the same arithmetic, so the same bits
+        chunk = ti.static(16 if nc % 16 == 0 else 8)
+        for b in range(nc // chunk):
+            i0 = b * chunk
+            xc = ti.Matrix([[0.0] * chunk] * N_INPUTS)  # (input, lane of the chunk)
+            for m in ti.static(range(N_INPUTS)):
+                for lane in ti.static(range(chunk)):
+                    xc[m, lane] = xs[m, i0 + lane]
+            vc = ti.Vector([0.0] * chunk)
+            wc = ti.Vector([0.0] * chunk)
+            for lane in range(chunk):
+                vw = drive(ctl.act(w, xc, lane, s, i0 + lane, arr, p), p)
+                vc[lane] = vw[0]
+                wc[lane] = vw[1]
+            for lane in ti.static(range(chunk)):
+                vb[i0 + lane] = vc[lane]
+                wb[i0 + lane] = wc[lane]
     return vb, wb
 
 
