@@ -64,9 +64,9 @@ NOISE_PROFILES = {
 }
 DROPOUT = 26 / 1339  # the logged fraction of missing quadrant readings (docs/model.md)
 FAILURE_MODES = ("stop", "dark", "blind")
-# "auto" uses the uniform grid for swarms of more robots than this: at and below it all pairs are
-# as fast or faster (measured crossover, docs/model.md); the results are the same either way.
-GRID_THRESHOLD = 50
+# "auto" uses the uniform grid for swarms of more robots than this: at and below it all pairs (the
+# lanes kernel, up to its 64 robots) are as fast or faster (measured crossover, docs/model.md).
+GRID_THRESHOLD = 64
 # The most robots in one swarm (docs/model.md, "Limits"): spawning and the neighbour grid scale
 # linearly, but a 600 s rollout of 10 000 robots already takes about 20 s per swarm on 2 cores.
 MAX_ROBOTS = 10_000
@@ -683,7 +683,7 @@ class SimConfig:
     # Implementation (does not change results, only speed)
     neighbour_search: str = setting(
         "auto",
-        'how robots find their neighbours; "auto": the grid above 50 robots',
+        f'how robots find their neighbours; "auto": the grid above {GRID_THRESHOLD} robots',
         "",
         "ours",
         NEIGHBOUR_SEARCHES,

@@ -8,7 +8,7 @@ side, and the cost of a model against the first (the first's rate over its).
 
 Big rows simulate a shortened duration: `plan_periods` gives each row about the same work,
 counted as S * N * (N + 16) robot-pair-substeps (the all-pairs sensing and collision passes make
-one robot's substep cost about a + b N; on the neighbour grid, N > 50, the cost per robot stays
+one robot's substep cost about a + b N; on the neighbour grid, N > 64, the cost per robot stays
 about flat, so those rows get less than `work`, down to MIN_PERIODS), so the whole suite takes a
 few minutes on 2 cores; the rates are scaled to 600 s evaluations regardless, as in `bench`. A
 row shorter than bench.MIN_SECONDS is repeated and its fastest run kept.

@@ -114,7 +114,7 @@ class Simulator:
 
     kernel: "lanes" runs `kernels_lanes` (robots in SIMD lanes, N <= 64, all pairs), "tiles"
     `kernels_general` with the neighbour grid and the robots in tiles of SIMD lanes
-    (`kernels_tiles`; any N, neighbour_search "grid" or "auto" above 50 robots),
+    (`kernels_tiles`; any N, neighbour_search "grid" or "auto" above 64 robots),
     "general" runs `kernels_general` (any N, all pairs or the neighbour grid), "auto" the first
     where it applies (so neighbour_search = "grid" always gets the grid). The two agree to
     float32 rounding, not bit for bit (docs/model.md).

@@ -40,7 +40,7 @@ def test_bench_runs_every_suite_and_writes_json(tmp_path):
     proc = cli(
         "bench", "--suite", "all", "--arch", "cpu", "--swarms", "2", "--robots", "5",
         "--duration", "1", "--ref-duration", "0.2", "--growth-swarms", "1", "--growth-robots",
-        "5", "--growth-at-swarms", "1", "--growth-work", "1e3", "--growth-large", "1x60",
+        "5", "--growth-at-swarms", "1", "--growth-work", "1e3", "--growth-large", "1x70",
         "--memory-swarms", "4",
         "--memory-duration", "1", "--fastmath-rounds", "1", "--fastmath-swarms", "2",
         "--controller-swarms", "2", "--controllers", "original", "--peers-sizes", "2x5",
@@ -57,11 +57,11 @@ def test_bench_runs_every_suite_and_writes_json(tmp_path):
     assert [r["n_swarms"] for r in data["rows"]] == [2]
     assert [(r["n_swarms"], r["n_robots"], r["model"]) for r in data["growth"]] == [
         (1, 14, "kinematic"), (1, 14, "paper"), (1, 5, "kinematic"), (1, 5, "paper"),
-        (1, 60, "kinematic"), (1, 60, "paper")]  # fmt: skip
+        (1, 70, "kinematic"), (1, 70, "paper")]  # fmt: skip
     large = data["growth"][-1]  # its memory: the field grid apart from the bytes per robot
-    assert large["field_cells"] == 518 and large["field_grid_bytes"] >= 4 * 518**2
+    assert large["field_cells"] == 560 and large["field_grid_bytes"] >= 4 * 560**2
     assert large["bytes_per_robot"] > 0 and large["search"] == "grid"
-    for text in ("**Large swarms", "| paper preset evals/s |", "| 1 | 60 | 20.7 m | "):
+    for text in ("**Large swarms", "| paper preset evals/s |", "| 1 | 70 | 22.4 m | "):
         assert text in proc.stdout
     assert [r["case"] for r in data["memory"]] == ["generation", "recorded_rollout",
                                                    "recording_chunk"]  # fmt: skip

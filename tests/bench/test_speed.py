@@ -87,28 +87,28 @@ def test_growth_times_both_models_and_a_large_row_with_its_memory(monkeypatch):
     monkeypatch.setattr(bench, "MIN_SECONDS", 0.0)
     lines = []
     rows = bench_growth.run_growth(s_series=(2,), n_series=(), n_swarms=2, work=1e3,
-                                   progress=lines.append, large=((2, 60),))  # fmt: skip
+                                   progress=lines.append, large=((2, 70),))  # fmt: skip
     assert [(r.n_swarms, r.n_robots, r.model) for r in rows] == [
-        (2, 14, "kinematic"), (2, 14, "paper"), (2, 60, "kinematic"), (2, 60, "paper")]  # fmt: skip
+        (2, 14, "kinematic"), (2, 14, "paper"), (2, 70, "kinematic"), (2, 70, "paper")]  # fmt: skip
     kin, pre = rows[2:]
     assert kin.ref_periods and kin.ref_evals_per_s > 0 and kin.ratio > 0
     assert pre.ref_evals_per_s is None and pre.ref_note == "the reference runs the kinematic model"
     assert all(r.evals_per_s > 0 for r in rows) and kin.search == pre.search == "grid"
     # Memory: the field grid (and the switch grid's 1 x 1 placeholder) apart from the rest
-    K, near = neighbours.grid_side(60), neighbours.MAX_NEAR + 1
-    assert kin.field_cells == 518 and kin.field_grid_bytes == 4 * 518**2 + 4
+    K, near = neighbours.grid_side(70), neighbours.MAX_NEAR + 1
+    assert kin.field_cells == 560 and kin.field_grid_bytes == 4 * 560**2 + 4
     # cell_start (K^2 + 1), cell_items, robot_cell, near (MAX_NEAR + 1) int32 and ref vec2
-    assert kin.neighbour_grid_bytes == 2 * 4 * (K * K + 1 + 60 * (1 + 1 + near + 2))
-    assert kin.bytes_per_robot == (kin.neighbour_grid_bytes + kin.swarm_bytes) / 120
-    assert 28 < kin.bytes_per_robot - kin.neighbour_grid_bytes / 120 < 200
+    assert kin.neighbour_grid_bytes == 2 * 4 * (K * K + 1 + 70 * (1 + 1 + near + 2))
+    assert kin.bytes_per_robot == (kin.neighbour_grid_bytes + kin.swarm_bytes) / 140
+    assert 28 < kin.bytes_per_robot - kin.neighbour_grid_bytes / 140 < 200
     table = lines[-1]
     assert "| kinematic evals/s | paper preset evals/s |" in table
     assert "| cost paper preset / kinematic |" in table
-    assert "**Large swarms" in table and table.count("| 2 | 60 | 20.7 m | 1 s |") == 1
-    line = next(x for x in table.splitlines() if x.startswith("| 2 | 60 | 20.7 m | 1 s |"))
+    assert "**Large swarms" in table and table.count("| 2 | 70 | 22.4 m | 1 s |") == 1
+    line = next(x for x in table.splitlines() if x.startswith("| 2 | 70 | 22.4 m | 1 s |"))
     assert line.count("|") == 13 and f"| {kin.evals_per_s / pre.evals_per_s:.2f}× |" in line
-    assert f"| 2 | 60 | 20.7 m | {kin.bytes_per_robot:.0f} B |" in table  # the memory table
-    assert "| 1.02 MiB | 518² |" in table and "12.3 MiB for the 20.7 m arena" in table
+    assert f"| 2 | 70 | 22.4 m | {kin.bytes_per_robot:.0f} B |" in table  # the memory table
+    assert "| 1.2 MiB | 560² |" in table and "14.4 MiB for the 22.4 m arena" in table
 
 
 def test_growth_plans_every_default_row_and_formats_the_large_one(monkeypatch):

@@ -91,11 +91,11 @@ def test_hebbian_rollout_matches_the_reference():
 
 
 @pytest.mark.parametrize(
-    ("name", "n_robots"), [("paper", 14), ("paper", 60), ("hebbian", 6), ("hebbian", 60)]
+    ("name", "n_robots"), [("paper", 14), ("paper", 80), ("hebbian", 6), ("hebbian", 80)]
 )
 def test_stepping_the_controllers_own_commands_is_run_bit_for_bit(name, n_robots):
     """`step(actions(learn=True))` period by period gives `run`'s states exactly,
-    on the kernel `run` uses for the swarm size (lanes for 6 and 14, tiles for 60)."""
+    on the kernel `run` uses for the swarm size (lanes for 6 and 14, tiles for 80)."""
     cfg = cfg_of(name, n_robots)
     g, w = random_controllers(cfg)
     a, b = ts.Simulator(cfg, S), ts.Simulator(cfg, S)

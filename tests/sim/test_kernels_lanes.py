@@ -102,8 +102,9 @@ def test_choice_of_kernel():
     assert ts.Simulator(ts.SimConfig(n_robots=14), 2).lanes == 16
     big = ts.SimConfig(n_robots=kernels_lanes.MAX_SMALL + 1, neighbour_search="all_pairs")
     assert ts.Simulator(big, 2).kernel == "general"
-    assert ts.Simulator(ts.SimConfig(n_robots=50), 2).lanes == 56  # all pairs up to 50 robots
-    assert ts.Simulator(ts.SimConfig(n_robots=51), 2).kernel == "tiles"  # the grid from 51
+    assert ts.Simulator(ts.SimConfig(n_robots=50), 2).lanes == 56
+    assert ts.Simulator(ts.SimConfig(n_robots=64), 2).lanes == 64  # all pairs up to 64 robots
+    assert ts.Simulator(ts.SimConfig(n_robots=65), 2).kernel == "tiles"  # the grid from 65
     assert ts.Simulator(ts.SimConfig(n_robots=64, neighbour_search="all_pairs"), 2).lanes == 64
     assert kernels_lanes.lanes(1) == 8 and kernels_lanes.lanes(17) == 24
 

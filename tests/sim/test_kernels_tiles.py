@@ -73,7 +73,9 @@ def test_short_rollouts_agree_with_the_general_kernel(family):
 def test_first_inputs_are_the_general_kernels_bit_for_bit(n_robots):
     """The inputs of the spawn state read distances (a sqrt of the same d^2), heading
     differences and the field: no polynomial sin/cos, so the two kernels give the same bits."""
-    cfg = ts.SimConfig(n_robots=n_robots, arena_size=10.0 * np.sqrt(n_robots / 14))
+    cfg = ts.SimConfig(
+        n_robots=n_robots, arena_size=10.0 * np.sqrt(n_robots / 14), neighbour_search="grid"
+    )
     assert cfg.uses_grid
     genomes, w, pos, head = _workload(cfg, 3, seed=5)
     obs = []
@@ -120,7 +122,7 @@ def test_results_do_not_depend_on_the_tile_width(tile, monkeypatch):
 
 
 def test_choice_of_kernel_and_bad_requests():
-    assert ts.Simulator(ts.SimConfig(n_robots=51), 2).kernel == "tiles"  # the grid from 51
+    assert ts.Simulator(ts.SimConfig(n_robots=65), 2).kernel == "tiles"  # the grid from 65
     grid = ts.Simulator(ts.SimConfig(n_robots=14, neighbour_search="grid"), 2)
     assert grid.kernel == "tiles" and grid.tile == kernels_tiles.TILE
     general = ts.Simulator(ts.SimConfig(n_robots=60), 2, kernel="general")
