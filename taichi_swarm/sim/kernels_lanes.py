@@ -56,7 +56,7 @@ from .noise import NEVER
 from .tasks import RobotView, vec9
 
 LANE = 8  # lanes are padded to a multiple of this (one AVX2 vector of float32)
-MAX_SMALL = 64  # larger swarms use `kernels_general.rollout` (all pairs: cost grows with N)
+MAX_SMALL = 64  # larger swarms run the tiles (`kernels_tiles`) or the general kernel
 
 
 def lanes(n_robots: int) -> int:
@@ -208,9 +208,9 @@ def act_lanes(xs, w: ti.template(), ctl: ti.template(), arr: ti.template(), s, p
             vb[i] = vw[0]
             wb[i] = vw[1]
     else:
-        # in chunks of 16 (or 8) lanes copied out of xs: LLVM 15 stopped vectorising this loop
-        # whole at 56 lanes (the 48 -> 56-lane cliff, docs/results/performance.md); per lane
-        # the same arithmetic, so the same bits
+        # in chunks of 16 (or 8) lanes copied out of xs: over all 56 or 64 lanes LLVM 15 left
+        # this loop scalar (docs/results/performance/README.md, the 48 -> 56-lane cliff); per
+        # lane the same arithmetic, so the same bits
         chunk = ti.static(16 if nc % 16 == 0 else 8)
         for b in range(nc // chunk):
             i0 = b * chunk
