@@ -309,6 +309,23 @@ def field_at(grid: ti.template(), x, y, p: ti.template()):
 
 
 @ti.func
+def tally(g_sum, r_sum, n_work, g, rt, failed, p: ti.template(), failures: ti.template()):
+    """The period's sums over robots (`period_fitness`'s g_sum, r_sum, n_work) with one more
+    robot: its field value g, its task term rt, and whether it has failed (read only with
+    failures, where a failed robot counts only with count_failed). Every kernel adds its
+    robots through this, in ascending i."""
+    if ti.static(failures != FAIL_OFF):
+        if p.count_failed != 0 or not failed:
+            g_sum += g
+            r_sum += rt
+            n_work += 1
+    else:
+        g_sum += g
+        r_sum += rt
+    return g_sum, r_sum, n_work
+
+
+@ti.func
 def period_fitness(g_sum, r_sum, n_work, mv, p: ti.template(), failures: ti.template(),
                    objective: ti.template()):  # fmt: skip
     """f_k of one period (`tasks`), for both kernels: from the sums over the robots that count

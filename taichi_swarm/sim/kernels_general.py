@@ -54,6 +54,7 @@ from .kernels_common import (
     record_period,
     redraws,
     sense_radius,
+    tally,
     task_swarms,
     wrap,
 )
@@ -410,16 +411,12 @@ def rollout_swarm(
             kernels_tiles.act(s, terms, cmd, ctrl, w, ws, ctl, arr, p, fail_period, period,
                               failures, n_ctrl, tiles)  # fmt: skip
             for i in range(p.n):
-                g = terms[s, i, kernels_tiles.T_G]
-                rt = terms[s, i, kernels_tiles.T_R]
-                if ti.static(failures != FAIL_OFF):
-                    if p.count_failed != 0 or fail_period[s, i] > period:
-                        g_sum += g
-                        r_sum += rt
-                        n_work += 1
-                else:
-                    g_sum += g
-                    r_sum += rt
+                failed = False
+                if ti.static(failures != FAIL_OFF):  # else fail_period is a placeholder
+                    failed = fail_period[s, i] <= period
+                g_sum, r_sum, n_work = tally(g_sum, r_sum, n_work, terms[s, i, kernels_tiles.T_G],
+                                             terms[s, i, kernels_tiles.T_R], failed, p,
+                                             failures)  # fmt: skip
                 phi_sum += terms[s, i, kernels_tiles.T_PHI]
                 n_coll += terms[s, i, kernels_tiles.T_CLOSE]
         else:
@@ -456,18 +453,13 @@ def rollout_swarm(
                     rt = objective.robot(RobotView(
                         pos=pos[s, i], heading=head[s, i], field=o[9] / p.field_max, inputs=inputs,
                         start=origin[s, i], centroid=centroid, n=p.n, arena=p.L))  # fmt: skip
+                failed = False
                 if ti.static(failures != FAIL_OFF):
                     failed = fail_period[s, i] <= period
                     if ti.static(failures == FAIL_STOP):
                         if failed:
                             cmd[s, i] = ti.math.vec2(0.0, 0.0)  # motors dead
-                    if p.count_failed != 0 or not failed:
-                        g_sum += o[9]
-                        r_sum += rt
-                        n_work += 1
-                else:
-                    g_sum += o[9]
-                    r_sum += rt
+                g_sum, r_sum, n_work = tally(g_sum, r_sum, n_work, o[9], rt, failed, p, failures)
                 phi_sum += o[10]
                 n_coll += o[11]
         mv = ti.Vector.zero(ti.f32, msr.N_SWARM)

@@ -48,6 +48,7 @@ from .kernels_common import (
     period_fitness,
     record_period,
     redraws,
+    tally,
     task_swarms,
     wrap,
 )  # fmt: skip
@@ -558,14 +559,8 @@ def rollout_swarm_small(
                     pos=ti.math.vec2(px[i], py[i]), heading=th[i], field=g[i] / p.field_max,
                     inputs=inputs, start=ti.math.vec2(x0[i], y0[i]), centroid=centroid, n=p.n,
                     arena=p.L))  # fmt: skip
-            if ti.static(failures != FAIL_OFF):
-                if p.count_failed != 0 or failed[i] == 0:
-                    g_sum += g[i]
-                    r_sum += rt
-                    n_work += 1
-            else:
-                g_sum += g[i]
-                r_sum += rt
+            g_sum, r_sum, n_work = tally(g_sum, r_sum, n_work, g[i], rt, failed[i] != 0, p,
+                                         failures)  # fmt: skip
             if ti.static(traces):
                 phi_sum += phi[i]
                 n_close += close[i]
