@@ -195,23 +195,20 @@ def nearest(s, i, pos: ti.template(), head: ti.template(), n, c, sn, sensor_rang
 
 
 @ti.func
-def pair_term(s, i, j, pos: ti.template(), disp: ti.template(), two_r, coincident):
-    """Add robot i's push from overlapping robot j to disp[s, i], with the arithmetic of the
-    all-pairs pass in kernels_general.substep (the term of the pair (lo, hi), added to lo,
-    subtracted from hi), so that summed in ascending j the result is the same bit for bit. The
-    sum runs in memory, as there: in a register, fast-math lets LLVM reorder it (vector partial
-    sums)."""
-    lo = ti.min(i, j)
-    hi = ti.max(i, j)
-    d = pos[s, lo] - pos[s, hi]
-    dist = ti.sqrt(d.dot(d))
+def pair_term(acc, i, j, d, two_r, coincident):
+    """acc (vec2, m) plus robot i's push from overlapping robot j at offset d = p_i - p_j, with
+    the arithmetic of the all-pairs pass in kernels_general.substep: the term of the pair (lo,
+    hi) from p_lo - p_hi (d or -d, exactly), added to lo, subtracted from hi. Summed in
+    ascending j, the result is the same bit for bit (fast-math off: it may reorder a sum)."""
+    d_lh = ti.select(i < j, d, -d)
+    dist = ti.sqrt(d_lh.dot(d_lh))
     push = ti.math.vec2(-(two_r - dist) * 0.5, 0.0)  # lower index towards -x
     if dist >= coincident:
-        push = d * ((two_r - dist) * 0.5 / dist)
-    if i == lo:
-        disp[s, i] += push
-    else:
-        disp[s, i] -= push
+        push = d_lh * ((two_r - dist) * 0.5 / dist)
+    out = acc - push
+    if i < j:
+        out = acc + push
+    return out
 
 
 @ti.func
@@ -286,21 +283,22 @@ def collision_pass(s, pos: ti.template(), disp: ti.template(), n, two_r, coincid
     overlaps = 0
     for i in range(n):
         pi = pos[s, i]
-        disp[s, i] = ti.math.vec2(0.0, 0.0)
+        acc = ti.math.vec2(0.0, 0.0)
         m = near[s, i, 0]
         if m <= MAX_NEAR:
             for u in range(m):
                 j = near[s, i, u + 1]
                 d = pi - pos[s, j]
                 if d.dot(d) < two_r2:
-                    pair_term(s, i, j, pos, disp, two_r, coincident)
+                    acc = pair_term(acc, i, j, d, two_r, coincident)
                     overlaps += 1
         else:  # a pile-up (e.g. a state set by hand): every robot in ascending order
             for j in range(n):
                 d = pi - pos[s, j]
                 if j != i and d.dot(d) < two_r2:
-                    pair_term(s, i, j, pos, disp, two_r, coincident)
+                    acc = pair_term(acc, i, j, d, two_r, coincident)
                     overlaps += 1
+        disp[s, i] = acc
     return overlaps
 
 
