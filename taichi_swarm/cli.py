@@ -16,7 +16,7 @@ from pathlib import Path
 
 from . import _startup, backend
 from .bench.controllers import CONTROLLERS as CONTROLLER_ROWS
-from .bench.models import GROWTH_LARGE, GROWTH_MODELS
+from .bench.models import GROWTH_FULL, GROWTH_LARGE, GROWTH_MODELS
 from .config import SPAWN_BOX_RULES, STUDY_DURATION, FieldError
 from .study import interrupts
 
@@ -105,6 +105,10 @@ def cmd_bench(args: argparse.Namespace) -> int:
         growth_large = [_swarm_size(x) for x in args.growth_large]
     except argparse.ArgumentTypeError as e:
         raise ValueError(f"--growth-large: {e}") from None
+    try:
+        growth_full = [_swarm_size(x) for x in args.growth_full]
+    except argparse.ArgumentTypeError as e:
+        raise ValueError(f"--growth-full: {e}") from None
     from .bench.speed import (
         DEFAULT_CASES,
         environment,
@@ -155,7 +159,8 @@ def cmd_bench(args: argparse.Namespace) -> int:
 
         rows = run_growth(args.growth_swarms, args.growth_robots, args.growth_at_swarms,
                           work=args.growth_work, reference=not args.no_reference,
-                          models=args.growth_models, large=growth_large)  # fmt: skip
+                          models=args.growth_models, large=growth_large,
+                          full=growth_full)  # fmt: skip
         payload["growth"] = [dataclasses.asdict(r) for r in rows]
     if "memory" in suites:
         from .bench.memory import run_memory
@@ -605,6 +610,10 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--growth-large", nargs="*", default=[f"{S}x{N}" for S, N in GROWTH_LARGE],
                    metavar="SxN", help=f"the large swarms' rows (default {large}; none when given "
                    "no value)")  # fmt: skip
+    full = " ".join(f"{S}x{N}" for S, N in GROWTH_FULL)
+    g.add_argument("--growth-full", nargs="*", default=[f"{S}x{N}" for S, N in GROWTH_FULL],
+                   metavar="SxN", help=f"the whole 600 s evaluations' rows (default {full}; none "
+                   "when given no value)")  # fmt: skip
     g = p.add_argument_group("memory", "peak memory (--suite memory)")
     g.add_argument("--memory-swarms", type=int, default=1500, metavar="S",
                    help="swarms of the generation and recording (default 1500)")  # fmt: skip

@@ -19,6 +19,11 @@ back to back: "kinematic" (SimConfig's defaults, the study's ideal drive) and "p
 preset, runs/paper.toml's calibrated drive: models.CALIBRATED); the reference runs the first
 model only. Where SimConfig has a `neighbour_search` field, the search that ran is recorded.
 
+The rows over N stop after about `work`: a second (MIN_PERIODS) at N = 1000, from the spawn,
+where robots are still spread out. The whole-evaluation rows (FULL) run the paper's 600 s at a
+small S instead, for the cost of an evaluation in which swarms aggregate and collide: at N =
+1000 it is about 1.5x the first second's (docs/results/performance/README.md).
+
 Every row also records the Simulator's Taichi arrays (memory.device_split, from their shapes):
 the field grid, (L / cell_size)^2 float32 cells whatever N is (at N = 10 000 the arena is
 267 m, 6683^2 cells, 170 MiB), apart from the bytes per robot of everything else (positions,
@@ -35,6 +40,7 @@ from ..config import FieldError, SimConfig
 from ..sim import limits
 from ..sim.simulator import Simulator
 from .memory import device_split
+from .models import GROWTH_FULL as FULL
 from .models import GROWTH_LARGE as LARGE
 from .models import GROWTH_MODELS as MODELS
 from .speed import (
@@ -92,6 +98,7 @@ class GrowthRow:
     neighbour_grid_bytes: int = 0
     swarm_bytes: int = 0
     bytes_per_robot: float = 0.0
+    full: bool = False  # a whole evaluation (FULL), not a row of the series
 
 
 def growth_arena(N: int) -> float:
@@ -120,12 +127,16 @@ def reference_plan(S: int, N: int) -> tuple[int | None, str]:
 
 
 def growth_case(S: int, N: int, work: float = WORK, reference: bool = True,
-                model: tuple[str, dict] = ("kinematic", {})) -> GrowthRow:  # fmt: skip
+                model: tuple[str, dict] = ("kinematic", {}),
+                full: bool = False) -> GrowthRow:  # fmt: skip
     """Time one (S, N) row of a model (name, SimConfig overrides): compile, then the fastest of
-    repeated runs; the reference if it fits; the arrays' bytes."""
+    repeated runs (full: of the paper's 600 s, whatever `work`); the reference if it fits; the
+    arrays' bytes."""
     cfg0 = SimConfig.from_dict({**model[1], "arena_size": growth_arena(N), "n_robots": N},
                                where=f"{model[0]} [sim]")  # fmt: skip
     periods = plan_periods(S, N, work, cfg0.substeps)
+    if full:
+        periods = round(PAPER_DURATION / cfg0.control_period)
     cfg = cfg0.replace(duration=periods * cfg0.control_period)
     genomes, w, pos, head = _workload(cfg, S)
     sim = Simulator(cfg, S)
@@ -138,7 +149,7 @@ def growth_case(S: int, N: int, work: float = WORK, reference: bool = True,
         S, N, cfg.arena_size, periods, cfg.duration, repeats, best,
         evals_per_s=S / best * cfg.duration / PAPER_DURATION,
         robot_substeps_per_s=robot_substeps, ns_per_robot_substep=1e9 / robot_substeps,
-        search=search_used(sim), model=model[0],
+        search=search_used(sim), model=model[0], full=full,
     )  # fmt: skip
     split = device_split(sim)
     row.field_cells, row.field_grid_bytes = cfg.n_cells, split["field grid"]
@@ -156,35 +167,39 @@ def growth_case(S: int, N: int, work: float = WORK, reference: bool = True,
 
 def run_growth(
     s_series=S_SERIES, n_series=N_SERIES, n_swarms: int = N_SERIES_SWARMS, work: float = WORK,
-    reference: bool = True, progress=print, models=tuple(MODELS), large=LARGE,
+    reference: bool = True, progress=print, models=tuple(MODELS), large=LARGE, full=FULL,
 ) -> list[GrowthRow]:  # fmt: skip
-    """Both series and the `large` (S, N) cases (a case in two of them runs once), each timed
-    for every model of `models` (keys of MODELS) back to back, the reference on the first; then
-    print the tables. A case whose Simulator would not fit into memory (limits.check_fits) is
-    left out with its reason. Taichi must be initialised."""
+    """Both series and the `large` (S, N) cases (a case in two of them runs once), then the
+    `full` (S, N) cases over whole 600 s evaluations, each timed for every model of `models`
+    (keys of MODELS) back to back, the reference on the first of the series; then print the
+    tables. A case whose Simulator would not fit into memory (limits.check_fits) is left out
+    with its reason. Taichi must be initialised."""
     unknown = [m for m in models if m not in MODELS]
     if unknown or not models:
         raise ValueError(f"models: expected some of {', '.join(MODELS)}, got {list(models)}")
     cases = [(S, 14) for S in s_series] + [(n_swarms, N) for N in n_series] + list(large)
+    cases = [(S, N, False) for S, N in dict.fromkeys(cases)]
+    cases += [(S, N, True) for S, N in dict.fromkeys(full)]
     rows, skipped = [], []
-    for S, N in dict.fromkeys(cases):
+    for S, N, whole in cases:
         for i, name in enumerate(dict.fromkeys(models)):
             try:
-                row = growth_case(S, N, work=work, reference=reference and i == 0,
-                                  model=(name, MODELS[name]))  # fmt: skip
+                row = growth_case(S, N, work=work, reference=reference and i == 0 and not whole,
+                                  model=(name, MODELS[name]), full=whole)  # fmt: skip
             except FieldError as e:  # the field grid or the arrays do not fit: the whole case
                 progress(f"growth S={S:5d} N={N:5d}: skipped ({e})")
                 skipped.append(f"S = {S}, N = {N}: {e}")
                 break
-            if i:
+            if i and not whole:
                 row.ref_note = f"the reference runs the {models[0]} model"
             ref = f", reference {row.ref_evals_per_s:.3g} evals/s" if row.ref_evals_per_s else ""
-            progress(f"growth {name} S={S:5d} N={N:5d}: {row.periods} periods x {row.repeats}, "
+            progress(f"growth {name} S={S:5d} N={N:5d}{' (600 s)' if whole else ''}: "
+                     f"{row.periods} periods x {row.repeats}, "
                      f"{row.evals_per_s:.3g} evals/s, {row.ns_per_robot_substep:.0f} ns per "
                      f"robot-substep{ref}")  # fmt: skip
             sys.stdout.flush()
             rows.append(row)
-    progress(format_growth(rows, s_series, n_series, n_swarms, large, skipped))
+    progress(format_growth(rows, s_series, n_series, n_swarms, large, skipped, full))
     return rows
 
 
@@ -211,11 +226,15 @@ def format_bytes(b: float) -> str:
 
 
 def format_growth(rows: list[GrowthRow], s_series=S_SERIES, n_series=N_SERIES,
-                  n_swarms: int = N_SERIES_SWARMS, large=LARGE, skipped=()) -> str:  # fmt: skip
+                  n_swarms: int = N_SERIES_SWARMS, large=LARGE, skipped=(),
+                  full=FULL) -> str:  # fmt: skip
     """Markdown tables, over S at N = 14, over N at S = n_swarms and of the `large` cases, each
     row with every model's rate side by side and the cost of each model against the first
-    (its rate over theirs); then the memory of the series over N and the large cases."""
-    models = list(dict.fromkeys(r.model for r in rows))
+    (its rate over theirs); then the `full` cases' table (`format_full`) and the memory of the
+    series over N and the large cases."""
+    whole = [r for r in rows if r.full]
+    rows = [r for r in rows if not r.full]
+    models = list(dict.fromkeys(r.model for r in rows + whole))
     by_case = {(r.n_swarms, r.n_robots, r.model): r for r in rows}
     search = any(r.search for r in rows)
     first = models[0] if models else "kinematic"
@@ -253,6 +272,9 @@ def format_growth(rows: list[GrowthRow], s_series=S_SERIES, n_series=N_SERIES,
             )  # fmt: skip
         if cases:
             out.append("")
+    series = {(n_swarms, N) for N in n_series}
+    out += format_full(whole, models, {(r.n_robots, r.model): r for r in rows
+                                       if (r.n_swarms, r.n_robots) in series})  # fmt: skip
     out += format_robot_memory([by_case[(S, N, first)]
                                 for S, N in dict.fromkeys([(n_swarms, N) for N in n_series]
                                                           + list(large))
@@ -264,6 +286,40 @@ def format_growth(rows: list[GrowthRow], s_series=S_SERIES, n_series=N_SERIES,
     if skipped:
         out.append("Not run (no room in memory): " + "; ".join(skipped) + ".")
     return "\n".join(out).rstrip()
+
+
+def format_full(rows: list[GrowthRow], models: list[str], short: dict) -> list[str]:
+    """Lines of the whole-evaluation table: per case every model's ns per robot-substep over
+    600 s, against the first case's (the smallest swarm) and against the series over N's row
+    of the same N and model (`short`, (N, model) -> row; its S and duration differ)."""
+    if not rows:
+        return []
+    by_case = {(r.n_swarms, r.n_robots, r.model): r for r in rows}
+    cases = list(dict.fromkeys((r.n_swarms, r.n_robots) for r in rows))
+    first = {m: by_case.get((*cases[0], m)) for m in models}
+    out = [
+        "**Whole evaluations (600 s each, from the spawn)**", "",
+        "| S swarms | N robots | arena | simulated |"
+        + "".join(f" {label(m)} ns per robot-substep |" for m in models)
+        + "".join(f" {label(m)} / N = {cases[0][1]} |" for m in models)
+        + "".join(f" {label(m)} / the series' row |" for m in models),
+        "|---:|---:|---:|---:|" + "---:|" * (3 * len(models)),
+    ]  # fmt: skip
+    for S, N in cases:
+        each = [by_case.get((S, N, m)) for m in models]
+        r = next(e for e in each if e)
+        ns = [e and e.ns_per_robot_substep for e in each]
+        f0 = [first[m] and first[m].ns_per_robot_substep for m in models]
+        sh = [short.get((N, m)) for m in models]
+        line = (
+            f"| {S} | {N} | {r.arena_size:g} m | {r.duration:g} s | "
+            + "".join(f"{format_ns(x)} | " for x in ns)
+            + "".join(f"{format_cost(x and f and x / f)} | " for x, f in zip(ns, f0, strict=True))
+            + "".join(f"{format_cost(x and s and x / s.ns_per_robot_substep)} | "
+                      for x, s in zip(ns, sh, strict=True))
+        )  # fmt: skip
+        out.append(line.rstrip())
+    return out + [""]
 
 
 def format_robot_memory(rows: list[GrowthRow]) -> list[str]:

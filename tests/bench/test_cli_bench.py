@@ -41,6 +41,7 @@ def test_bench_runs_every_suite_and_writes_json(tmp_path):
         "bench", "--suite", "all", "--arch", "cpu", "--swarms", "2", "--robots", "5",
         "--duration", "1", "--ref-duration", "0.2", "--growth-swarms", "1", "--growth-robots",
         "5", "--growth-at-swarms", "1", "--growth-work", "1e3", "--growth-large", "1x70",
+        "--growth-full", "1x5",
         "--memory-swarms", "4",
         "--memory-duration", "1", "--fastmath-rounds", "1", "--fastmath-swarms", "2",
         "--controller-swarms", "2", "--controllers", "original", "--peers-sizes", "2x5",
@@ -57,8 +58,10 @@ def test_bench_runs_every_suite_and_writes_json(tmp_path):
     assert [r["n_swarms"] for r in data["rows"]] == [2]
     assert [(r["n_swarms"], r["n_robots"], r["model"]) for r in data["growth"]] == [
         (1, 14, "kinematic"), (1, 14, "paper"), (1, 5, "kinematic"), (1, 5, "paper"),
-        (1, 70, "kinematic"), (1, 70, "paper")]  # fmt: skip
-    large = data["growth"][-1]  # its memory: the field grid apart from the bytes per robot
+        (1, 70, "kinematic"), (1, 70, "paper"), (1, 5, "kinematic"), (1, 5, "paper")]  # fmt: skip
+    assert [r["full"] for r in data["growth"]] == [False] * 6 + [True] * 2
+    assert data["growth"][-1]["duration"] == 600 and "| 1 | 5 | 10 m | 600 s | " in proc.stdout
+    large = data["growth"][5]  # its memory: the field grid apart from the bytes per robot
     assert large["field_cells"] == 560 and large["field_grid_bytes"] >= 4 * 560**2
     assert large["bytes_per_robot"] > 0 and large["search"] == "grid"
     for text in ("**Large swarms", "| paper preset evals/s |", "| 1 | 70 | 22.4 m | "):
@@ -91,7 +94,8 @@ def test_bench_bad_suite_is_a_usage_error():
      (["--memory-swarms", "1"], "--memory-swarms: expected integers >= 2"),
      (["--growth-work", "0"], "--growth-work: expected a positive number"),
      (["--growth-large", "10x0"], "--growth-large: expected S, N >= 1, got '10x0'"),
-     (["--growth-large", "10"], "--growth-large: expected SxN such as 100x14, got '10'")],
+     (["--growth-large", "10"], "--growth-large: expected SxN such as 100x14, got '10'"),
+     (["--growth-full", "1x"], "--growth-full: expected SxN such as 100x14, got '1x'")],
 )  # fmt: skip
 def test_bench_bad_sizes_are_one_line_errors(args, message):
     proc = cli("bench", *args)

@@ -71,7 +71,7 @@ def test_growth_rows_share_the_common_case(monkeypatch):
     lines = []
     rows = bench_growth.run_growth(s_series=(1, 2), n_series=(5, 14), n_swarms=2, work=1e3,
                                    progress=lines.append, models=("kinematic",),
-                                   large=())  # fmt: skip
+                                   large=(), full=())  # fmt: skip
     assert [(r.n_swarms, r.n_robots) for r in rows] == [(1, 14), (2, 14), (2, 5)]
     for r in rows:
         assert r.periods == bench_growth.MIN_PERIODS and r.repeats == 1
@@ -80,17 +80,23 @@ def test_growth_rows_share_the_common_case(monkeypatch):
     table = lines[-1]
     assert "**Cost growth over S (N = 14)**" in table and "**Cost growth over N (S = 2" in table
     assert table.count("| 2 | 14 | 10 m | 1 s |") == 2  # in both tables
-    assert "Large swarms" not in table and "cost " not in table
+    assert "Large swarms" not in table and "cost " not in table and "Whole evaluations" not in table
 
 
 def test_growth_times_both_models_and_a_large_row_with_its_memory(monkeypatch):
     monkeypatch.setattr(bench, "MIN_SECONDS", 0.0)
     lines = []
     rows = bench_growth.run_growth(s_series=(2,), n_series=(), n_swarms=2, work=1e3,
-                                   progress=lines.append, large=((2, 70),))  # fmt: skip
-    assert [(r.n_swarms, r.n_robots, r.model) for r in rows] == [
-        (2, 14, "kinematic"), (2, 14, "paper"), (2, 70, "kinematic"), (2, 70, "paper")]  # fmt: skip
-    kin, pre = rows[2:]
+                                   progress=lines.append, large=((2, 70),),
+                                   full=((1, 5), (1, 70)))  # fmt: skip
+    assert [(r.n_swarms, r.n_robots, r.model, r.full) for r in rows] == [
+        (2, 14, "kinematic", False), (2, 14, "paper", False), (2, 70, "kinematic", False),
+        (2, 70, "paper", False), (1, 5, "kinematic", True), (1, 5, "paper", True),
+        (1, 70, "kinematic", True), (1, 70, "paper", True)]  # fmt: skip
+    kin, pre = rows[2:4]
+    whole = rows[4:]  # whole evaluations: 600 s whatever the work, no reference
+    assert all(r.periods == 6000 and r.duration == 600 for r in whole)
+    assert all(r.ref_periods is None and r.ref_note == "not asked" for r in whole)
     assert kin.ref_periods and kin.ref_evals_per_s > 0 and kin.ratio > 0
     assert pre.ref_evals_per_s is None and pre.ref_note == "the reference runs the kinematic model"
     assert all(r.evals_per_s > 0 for r in rows) and kin.search == pre.search == "grid"
@@ -109,6 +115,16 @@ def test_growth_times_both_models_and_a_large_row_with_its_memory(monkeypatch):
     assert line.count("|") == 13 and f"| {kin.evals_per_s / pre.evals_per_s:.2f}× |" in line
     assert f"| 2 | 70 | 22.4 m | {kin.bytes_per_robot:.0f} B |" in table  # the memory table
     assert "| 1.2 MiB | 560² |" in table and "14.4 MiB for the 22.4 m arena" in table
+    # the whole evaluations' table: ns, against the first case's and the series' row of its N
+    assert "**Whole evaluations (600 s each, from the spawn)**" in table
+    assert "| paper preset / N = 5 | kinematic / the series' row |" in table
+    line = next(x for x in table.splitlines() if x.startswith("| 1 | 70 | 22.4 m | 600 s |"))
+    ns = whole[2].ns_per_robot_substep
+    assert f"| {bench_growth.format_ns(ns)} |" in line and line.count("|") == 11
+    assert f"| {ns / whole[0].ns_per_robot_substep:.2f}× |" in line
+    assert line.endswith("| - | - |")  # no series over N here ((2, 70) is a large row)
+    first = next(x for x in table.splitlines() if x.startswith("| 1 | 5 | 10 m | 600 s |"))
+    assert first.endswith("| 1.00× | 1.00× | - | - |")
 
 
 def test_growth_plans_every_default_row_and_formats_the_large_one(monkeypatch):
@@ -116,8 +132,8 @@ def test_growth_plans_every_default_row_and_formats_the_large_one(monkeypatch):
     back to back, the reference asked on the first only; N = 10 000 is told apart in memory."""
     calls = []
 
-    def fake(S, N, work, reference, model):
-        calls.append((S, N, model[0], reference))
+    def fake(S, N, work, reference, model, full):
+        calls.append((S, N, model[0], reference, full))
         cells = ts.SimConfig(arena_size=bench_growth.growth_arena(N)).n_cells
         ref, note = bench_growth.reference_plan(S, N) if reference else (None, "not asked")
         return bench_growth.GrowthRow(
@@ -138,6 +154,7 @@ def test_growth_plans_every_default_row_and_formats_the_large_one(monkeypatch):
             neighbour_grid_bytes=100 * S * N,
             swarm_bytes=40 * S * N,
             bytes_per_robot=140.0,
+            full=full,
         )
 
     monkeypatch.setattr(bench_growth, "growth_case", fake)
@@ -145,20 +162,24 @@ def test_growth_plans_every_default_row_and_formats_the_large_one(monkeypatch):
     rows = bench_growth.run_growth(progress=lines.append)
     cases = [(10**k, 14) for k in range(5)] + [(100, 5), (100, 50), (100, 200), (100, 1000),
                                                (10, 10_000)]  # fmt: skip
-    assert calls == [(S, N, m, m == "kinematic") for S, N in cases for m in ("kinematic", "paper")]
-    assert len(rows) == 20 and rows[-1].model == "paper"
+    both = ("kinematic", "paper")
+    assert calls == [(S, N, m, m == "kinematic", False) for S, N in cases for m in both] + [
+        (10, N, m, False, True) for N in (14, 200, 1000) for m in both
+    ]  # whole evaluations
+    assert len(rows) == 26 and rows[-1].model == "paper" and rows[-1].full
     table = lines[-1]
     assert "| 10 | 10000 | 267.3 m | 1 s | 1.00 | 1.00 | 1 | 1 | 1.00× | - | - |" in table
     assert "| 10 | 10000 | 267.3 m | 140 B | 100 B | 13.4 MiB | 170 MiB | 6683² |" in table
     assert "2 GiB for the 267.3 m arena" in table
     assert "S = 10, N = 10000: needs ~119 GiB" in table  # the reference's reason
+    assert "| 10 | 1000 | 84.5 m | 1 s | 1 | 1 | 1.00× | 1.00× | 1.00× | 1.00× |" in table
 
 
 def test_growth_leaves_out_a_case_that_does_not_fit(monkeypatch):
     monkeypatch.setattr(bench_growth.limits, "available_bytes", lambda: 2**20)
     lines = []
     rows = bench_growth.run_growth(s_series=(), n_series=(), n_swarms=1, progress=lines.append,
-                                   large=((1, 5),))  # fmt: skip
+                                   large=((1, 5),), full=())  # fmt: skip
     assert rows == [] and lines[0].startswith("growth S=    1 N=    5: skipped (arena_size: ")
     assert lines[-1].startswith("Not run (no room in memory): S = 1, N = 5: arena_size: ")
     with pytest.raises(ValueError, match="models: expected some of kinematic, paper"):
