@@ -21,8 +21,9 @@ model only. Where SimConfig has a `neighbour_search` field, the search that ran 
 
 The rows over N stop after about `work`: a second (MIN_PERIODS) at N = 1000, from the spawn,
 where robots are still spread out. The whole-evaluation rows (FULL) run the paper's 600 s at a
-small S instead, for the cost of an evaluation in which swarms aggregate and collide: at N =
-1000 it is about 1.5x the first second's (docs/results/performance/README.md).
+small S instead, for the cost of an evaluation in which swarms aggregate and collide (at N =
+1000 about 1.5x the first second's, docs/results/performance/README.md), against the series'
+N = 14 row, whose work fills 600 s as well.
 
 Every row also records the Simulator's Taichi arrays (memory.device_split, from their shapes):
 the field grid, (L / cell_size)^2 float32 cells whatever N is (at N = 10 000 the arena is
@@ -290,18 +291,18 @@ def format_growth(rows: list[GrowthRow], s_series=S_SERIES, n_series=N_SERIES,
 
 def format_full(rows: list[GrowthRow], models: list[str], short: dict) -> list[str]:
     """Lines of the whole-evaluation table: per case every model's ns per robot-substep over
-    600 s, against the first case's (the smallest swarm) and against the series over N's row
-    of the same N and model (`short`, (N, model) -> row; its S and duration differ)."""
+    600 s, against the series over N's row of N = 14 (a whole evaluation as well: its work
+    fills 600 s) and of the same N (`short`, (N, model) -> row; its S and duration differ)."""
     if not rows:
         return []
     by_case = {(r.n_swarms, r.n_robots, r.model): r for r in rows}
     cases = list(dict.fromkeys((r.n_swarms, r.n_robots) for r in rows))
-    first = {m: by_case.get((*cases[0], m)) for m in models}
+    first = {m: short.get((14, m)) for m in models}
     out = [
         "**Whole evaluations (600 s each, from the spawn)**", "",
         "| S swarms | N robots | arena | simulated |"
         + "".join(f" {label(m)} ns per robot-substep |" for m in models)
-        + "".join(f" {label(m)} / N = {cases[0][1]} |" for m in models)
+        + "".join(f" {label(m)} / N = 14 |" for m in models)
         + "".join(f" {label(m)} / the series' row |" for m in models),
         "|---:|---:|---:|---:|" + "---:|" * (3 * len(models)),
     ]  # fmt: skip

@@ -11,5 +11,7 @@ CALIBRATED = {"wheel_efficiency": 0.6, "body_wheel_base": 0.095, "contact_fricti
 # overrides; the NumPy reference runs the first), and the (S, N) of its large swarms' table.
 GROWTH_MODELS = {"kinematic": {}, "paper": CALIBRATED}
 GROWTH_LARGE = ((10, 10_000),)  # a 267 m arena: a 6683 x 6683 field grid
-# ... and its whole evaluations (600 s each, from the spawn: the series' large swarms run ~1 s)
-GROWTH_FULL = ((10, 14), (10, 200), (10, 1000))
+# ... and its whole evaluations (600 s each, from the spawn: the series' large swarms run ~1 s;
+# N = 14's rows are whole evaluations already). S >= 20: a swarm's cost varies with how much it
+# aggregates, and with fewer swarms one thread waits for the other's last.
+GROWTH_FULL = ((50, 200), (20, 1000))

@@ -86,7 +86,7 @@ def test_growth_rows_share_the_common_case(monkeypatch):
 def test_growth_times_both_models_and_a_large_row_with_its_memory(monkeypatch):
     monkeypatch.setattr(bench, "MIN_SECONDS", 0.0)
     lines = []
-    rows = bench_growth.run_growth(s_series=(2,), n_series=(), n_swarms=2, work=1e3,
+    rows = bench_growth.run_growth(s_series=(2,), n_series=(14,), n_swarms=2, work=1e3,
                                    progress=lines.append, large=((2, 70),),
                                    full=((1, 5), (1, 70)))  # fmt: skip
     assert [(r.n_swarms, r.n_robots, r.model, r.full) for r in rows] == [
@@ -115,16 +115,14 @@ def test_growth_times_both_models_and_a_large_row_with_its_memory(monkeypatch):
     assert line.count("|") == 13 and f"| {kin.evals_per_s / pre.evals_per_s:.2f}× |" in line
     assert f"| 2 | 70 | 22.4 m | {kin.bytes_per_robot:.0f} B |" in table  # the memory table
     assert "| 1.2 MiB | 560² |" in table and "14.4 MiB for the 22.4 m arena" in table
-    # the whole evaluations' table: ns, against the first case's and the series' row of its N
+    # the whole evaluations' table: ns, against the series' rows of N = 14 and of its own N
     assert "**Whole evaluations (600 s each, from the spawn)**" in table
-    assert "| paper preset / N = 5 | kinematic / the series' row |" in table
+    assert "| paper preset / N = 14 | kinematic / the series' row |" in table
     line = next(x for x in table.splitlines() if x.startswith("| 1 | 70 | 22.4 m | 600 s |"))
     ns = whole[2].ns_per_robot_substep
     assert f"| {bench_growth.format_ns(ns)} |" in line and line.count("|") == 11
-    assert f"| {ns / whole[0].ns_per_robot_substep:.2f}× |" in line
-    assert line.endswith("| - | - |")  # no series over N here ((2, 70) is a large row)
-    first = next(x for x in table.splitlines() if x.startswith("| 1 | 5 | 10 m | 600 s |"))
-    assert first.endswith("| 1.00× | 1.00× | - | - |")
+    assert f"| {ns / rows[0].ns_per_robot_substep:.2f}× |" in line  # the series' (2, 14)
+    assert line.endswith("| - | - |")  # (2, 70) is a large row, not the series over N
 
 
 def test_growth_plans_every_default_row_and_formats_the_large_one(monkeypatch):
@@ -164,15 +162,15 @@ def test_growth_plans_every_default_row_and_formats_the_large_one(monkeypatch):
                                                (10, 10_000)]  # fmt: skip
     both = ("kinematic", "paper")
     assert calls == [(S, N, m, m == "kinematic", False) for S, N in cases for m in both] + [
-        (10, N, m, False, True) for N in (14, 200, 1000) for m in both
+        (S, N, m, False, True) for S, N in ((50, 200), (20, 1000)) for m in both
     ]  # whole evaluations
-    assert len(rows) == 26 and rows[-1].model == "paper" and rows[-1].full
+    assert len(rows) == 24 and rows[-1].model == "paper" and rows[-1].full
     table = lines[-1]
     assert "| 10 | 10000 | 267.3 m | 1 s | 1.00 | 1.00 | 1 | 1 | 1.00× | - | - |" in table
     assert "| 10 | 10000 | 267.3 m | 140 B | 100 B | 13.4 MiB | 170 MiB | 6683² |" in table
     assert "2 GiB for the 267.3 m arena" in table
     assert "S = 10, N = 10000: needs ~119 GiB" in table  # the reference's reason
-    assert "| 10 | 1000 | 84.5 m | 1 s | 1 | 1 | 1.00× | 1.00× | 1.00× | 1.00× |" in table
+    assert "| 20 | 1000 | 84.5 m | 1 s | 1 | 1 | 1.00× | 1.00× | 1.00× | 1.00× |" in table
 
 
 def test_growth_leaves_out_a_case_that_does_not_fit(monkeypatch):
