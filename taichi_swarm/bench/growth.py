@@ -21,7 +21,7 @@ model only. Where SimConfig has a `neighbour_search` field, the search that ran 
 
 The rows over N stop after about `work`: a second (MIN_PERIODS) at N = 1000, from the spawn,
 where robots are still spread out. The whole-evaluation rows (FULL) run the paper's 600 s at a
-small S instead, for the cost of an evaluation in which swarms aggregate and collide (at N =
+smaller S instead, for the cost of an evaluation in which swarms aggregate and collide (at N =
 1000 about 1.5x the first second's, docs/results/performance/README.md), against the series'
 N = 14 row, whose work fills 600 s as well.
 
@@ -200,7 +200,7 @@ def run_growth(
                      f"robot-substep{ref}")  # fmt: skip
             sys.stdout.flush()
             rows.append(row)
-    progress(format_growth(rows, s_series, n_series, n_swarms, large, skipped, full))
+    progress(format_growth(rows, s_series, n_series, n_swarms, large, skipped))
     return rows
 
 
@@ -227,12 +227,11 @@ def format_bytes(b: float) -> str:
 
 
 def format_growth(rows: list[GrowthRow], s_series=S_SERIES, n_series=N_SERIES,
-                  n_swarms: int = N_SERIES_SWARMS, large=LARGE, skipped=(),
-                  full=FULL) -> str:  # fmt: skip
+                  n_swarms: int = N_SERIES_SWARMS, large=LARGE, skipped=()) -> str:  # fmt: skip
     """Markdown tables, over S at N = 14, over N at S = n_swarms and of the `large` cases, each
     row with every model's rate side by side and the cost of each model against the first
-    (its rate over theirs); then the `full` cases' table (`format_full`) and the memory of the
-    series over N and the large cases."""
+    (its rate over theirs); then the whole evaluations' table (`format_full`, rows with full)
+    and the memory of the series over N and the large cases."""
     whole = [r for r in rows if r.full]
     rows = [r for r in rows if not r.full]
     models = list(dict.fromkeys(r.model for r in rows + whole))
