@@ -22,7 +22,7 @@ model only. Where SimConfig has a `neighbour_search` field, the search that ran 
 The rows over N stop after about `work`: a second (MIN_PERIODS) at N = 1000, from the spawn,
 where robots are still spread out. The whole-evaluation rows (FULL) run the paper's 600 s at a
 smaller S instead, for the cost of an evaluation in which swarms aggregate and collide (at N =
-1000 about 1.5x the first second's, docs/results/performance/README.md), against the series'
+1000 1.2-1.4x the first second's, docs/results/performance/README.md), against the series'
 N = 14 row, whose work fills 600 s as well.
 
 Every row also records the Simulator's Taichi arrays (memory.device_split, from their shapes):
