@@ -101,14 +101,12 @@ def cmd_bench(args: argparse.Namespace) -> int:
     for name in ("duration", "ref_duration", "growth_work", "memory_duration"):
         if not getattr(args, name) > 0:
             raise ValueError(f"--{name.replace('_', '-')}: expected a positive number")
-    try:
-        growth_large = [_swarm_size(x) for x in args.growth_large]
-    except argparse.ArgumentTypeError as e:
-        raise ValueError(f"--growth-large: {e}") from None
-    try:
-        growth_full = [_swarm_size(x) for x in args.growth_full]
-    except argparse.ArgumentTypeError as e:
-        raise ValueError(f"--growth-full: {e}") from None
+    sizes = {}  # the growth suite's SxN lists
+    for name in ("growth_large", "growth_full"):
+        try:
+            sizes[name] = [_swarm_size(x) for x in getattr(args, name)]
+        except argparse.ArgumentTypeError as e:
+            raise ValueError(f"--{name.replace('_', '-')}: {e}") from None
     from .bench.speed import (
         DEFAULT_CASES,
         environment,
@@ -159,8 +157,8 @@ def cmd_bench(args: argparse.Namespace) -> int:
 
         rows = run_growth(args.growth_swarms, args.growth_robots, args.growth_at_swarms,
                           work=args.growth_work, reference=not args.no_reference,
-                          models=args.growth_models, large=growth_large,
-                          full=growth_full)  # fmt: skip
+                          models=args.growth_models, large=sizes["growth_large"],
+                          full=sizes["growth_full"])  # fmt: skip
         payload["growth"] = [dataclasses.asdict(r) for r in rows]
     if "memory" in suites:
         from .bench.memory import run_memory

@@ -205,10 +205,7 @@ def substep(s, pos: ti.template(), head: ti.template(), cmd: ti.template(),
                     d2 = d.dot(d)
                     if d2 < two_r * two_r:
                         overlaps += 1
-                        dist = ti.sqrt(d2)
-                        push = ti.math.vec2(-(two_r - dist) * 0.5, 0.0)  # lower index to -x
-                        if dist >= COINCIDENT:
-                            push = d * ((two_r - dist) * 0.5 / dist)
+                        push = neighbours.pair_push(d, two_r, COINCIDENT)
                         disp[s, i] += push
                         disp[s, j] -= push
         if overlaps == 0:

@@ -195,16 +195,23 @@ def nearest(s, i, pos: ti.template(), head: ti.template(), n, c, sn, sensor_rang
 
 
 @ti.func
-def pair_term(acc, i, j, d, two_r, coincident):
-    """acc (vec2, m) plus robot i's push from overlapping robot j at offset d = p_i - p_j, with
-    the arithmetic of the all-pairs pass in kernels_general.substep: the term of the pair (lo,
-    hi) from p_lo - p_hi (d or -d, exactly), added to lo, subtracted from hi. Summed in
-    ascending j, the result is the same bit for bit (fast-math off: it may reorder a sum)."""
-    d_lh = ti.select(i < j, d, -d)
-    dist = ti.sqrt(d_lh.dot(d_lh))
-    push = ti.math.vec2(-(two_r - dist) * 0.5, 0.0)  # lower index towards -x
+def pair_push(d, two_r, coincident):
+    """The push (vec2, m) on the lower-index robot lo of an overlapping pair (lo, hi) at offset
+    d = p_lo - p_hi (docs/model.md §2); hi takes minus it. Coincident centres: lo towards -x."""
+    dist = ti.sqrt(d.dot(d))
+    push = ti.math.vec2(-(two_r - dist) * 0.5, 0.0)
     if dist >= coincident:
-        push = d_lh * ((two_r - dist) * 0.5 / dist)
+        push = d * ((two_r - dist) * 0.5 / dist)
+    return push
+
+
+@ti.func
+def pair_term(acc, i, j, d, two_r, coincident):
+    """acc (vec2, m) plus robot i's push from overlapping robot j at offset d = p_i - p_j: the
+    pair's `pair_push` from p_lo - p_hi (d or -d, exactly), added to lo, subtracted from hi, as
+    the all-pairs pass in kernels_general.substep does. Summed in ascending j, the result is the
+    same bit for bit (with fast-math on, LLVM may reorder such a sum)."""
+    push = pair_push(ti.select(i < j, d, -d), two_r, coincident)
     out = acc - push
     if i < j:
         out = acc + push
