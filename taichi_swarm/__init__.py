@@ -12,7 +12,7 @@ from . import _startup
 
 _startup.install()  # a signal while the command line still imports: one line (_startup.py)
 
-from .backend import backend_info, init  # noqa: E402
+from .backend import backend_info, init, shutdown  # noqa: E402
 from .config import SimConfig  # noqa: E402
 from .envs import install_registration  # noqa: E402
 
@@ -33,5 +33,6 @@ def __getattr__(name: str):
 
 __version__ = "0.1.0"
 __all__ = [
-    "SimConfig", "Simulator", "RunOutput", "evaluate", "init", "backend_info", "__version__",
+    "SimConfig", "Simulator", "RunOutput", "evaluate", "init", "backend_info", "shutdown",
+    "__version__",
 ]  # fmt: skip

@@ -39,6 +39,8 @@ def init(arch: str = "cpu", cpu_threads: int | None = None, fast_math: bool = Fa
         fail("cpu_threads", "a positive integer or None", cpu_threads)
     check_bool("fast_math", fast_math)
     request = (arch, cpu_threads, bool(fast_math), tuple(sorted(options.items())))
+    if _state.get("ended"):
+        raise RuntimeError("taichi_swarm.init: Taichi was shut down in this process (`shutdown`)")
     if _state:
         if _state["request"] == request:
             return backend_info()
@@ -100,9 +102,17 @@ def in_fresh_process(fn, *args, timeout: float = 1800, died: str = "the subproce
     ctx = multiprocessing.get_context("spawn")
     try:
         with ProcessPoolExecutor(1, mp_context=ctx) as pool:
-            return pool.submit(fn, *args).result(timeout=timeout)
+            return pool.submit(_then_shutdown, fn, *args).result(timeout=timeout)
     except BrokenProcessPool:
         raise RuntimeError(died) from None
+
+
+def _then_shutdown(fn, *args):
+    """fn(*args), then Taichi ended (`shutdown`): the fresh process's last task."""
+    try:
+        return fn(*args)
+    finally:
+        shutdown()
 
 
 def _first_gpu() -> str:
@@ -115,12 +125,27 @@ def _first_gpu() -> str:
                        "is available)")  # fmt: skip
 
 
+def shutdown() -> None:
+    """End Taichi in this process while Python still runs (`ti.reset`): the command line's last
+    step. Left to the interpreter's exit, Taichi's program is freed by the garbage collector
+    in the middle of tearing down the modules, in no fixed order with the objects that use it,
+    and rarely that crashes the process (SIGSEGV) after its work and its exit status are done.
+    A script of your own can end the same way. Nothing of Taichi can run here afterwards
+    (`init` raises). A no-op before `init`."""
+    if not _state or _state.get("ended"):
+        return
+    import taichi as ti
+
+    ti.reset()
+    _state["ended"] = True
+
+
 def ensure_init(arch: str = "cpu", fast_math: bool | None = None) -> None:
     """Start `arch` if nobody called `init` yet (scripts that only call `evaluate`); if Taichi
     already runs, it must be on the arch asked for, and with the fast_math asked for (None:
     whatever runs, else the default)."""
-    if not _state:
-        init(arch, fast_math=bool(fast_math))
+    if not _state or _state.get("ended"):
+        init(arch, fast_math=bool(fast_math))  # after `shutdown`: its error
     elif _state["request"][0] != arch:
         raise RuntimeError(
             f"arch: Taichi already runs on {_state['request'][0]!r} in this process, not {arch!r}"

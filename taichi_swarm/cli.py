@@ -899,21 +899,26 @@ def _flag_words(exc: Exception) -> str:
 def main(argv: list[str] | None = None) -> int:
     """The command line: one command, with SIGINT and SIGTERM handled alike throughout
     (`study.interrupts`): an interrupt exits with 128 + the signal's number and one line, never a
-    traceback, and leaves no file half-written."""
+    traceback, and leaves no file half-written. Run as the program (argv None), it ends Taichi
+    before Python's exit does (`backend.shutdown`)."""
     _startup.uninstall()  # the imports are done: study.interrupts takes over from here
-    with interrupts.handling(program=argv is None) as box:  # argv None: the program itself
-        try:
-            box["exit_status"] = _run(argv)
-            interrupts.check()  # a signal whose exception Python swallowed
-            interrupts.finished()
-        except BaseException as exc:
-            interrupts.finished()
-            signum = interrupts.caught() if interrupts.received() else None
-            if signum is None or isinstance(exc, SystemExit):
-                raise
-            print(f"interrupted ({signal.Signals(signum).name}); no file was left half-written",
-                  file=sys.stderr)  # fmt: skip
-            box["exit_status"] = 128 + signum
+    try:
+        with interrupts.handling(program=argv is None) as box:  # argv None: the program itself
+            try:
+                box["exit_status"] = _run(argv)
+                interrupts.check()  # a signal whose exception Python swallowed
+                interrupts.finished()
+            except BaseException as exc:
+                interrupts.finished()
+                signum = interrupts.caught() if interrupts.received() else None
+                if signum is None or isinstance(exc, SystemExit):
+                    raise
+                print(f"interrupted ({signal.Signals(signum).name}); no file was left "
+                      "half-written", file=sys.stderr)  # fmt: skip
+                box["exit_status"] = 128 + signum
+    finally:
+        if argv is None:  # a signal from here on ends the process with its status at once
+            backend.shutdown()
     return box["exit_status"]
 
 
