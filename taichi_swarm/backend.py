@@ -16,10 +16,14 @@ import os
 import platform
 import subprocess
 import sys
+import time
+import warnings
+from pathlib import Path
 
 from .config import check_bool, check_choice, fail, is_int
 
 ARCHES = ("cpu", "cuda", "vulkan", "metal", "gpu")
+STALE_LOCK_S = 60.0  # an older lock of Taichi's offline cache is a killed process's leftover
 GPU_ARCHES = ("cuda", "vulkan", "metal")  # what "gpu" tries, in this order
 _state: dict = {}
 
@@ -50,6 +54,7 @@ def init(arch: str = "cpu", cpu_threads: int | None = None, fast_math: bool = Fa
         )
     import taichi as ti
 
+    clear_stale_cache_lock(options.get("offline_cache_file_path"))
     if arch == "gpu":
         arch = _first_gpu()
     kwargs = dict(
@@ -123,6 +128,43 @@ def _first_gpu() -> str:
             return arch
     raise RuntimeError(f"arch: backend 'gpu' could not start (none of {', '.join(GPU_ARCHES)} "
                        "is available)")  # fmt: skip
+
+
+def cache_dir(path: str | None = None) -> Path:
+    """The folder of Taichi's offline cache (the compiled kernels): `path`, else
+    $TI_OFFLINE_CACHE_FILE_PATH, else Taichi's default (~/.cache/taichi/ticache)."""
+    if path is None:
+        path = os.environ.get("TI_OFFLINE_CACHE_FILE_PATH")
+    if path is None:
+        import taichi as ti
+
+        path = ti.lang.impl.default_cfg().offline_cache_file_path
+    return Path(path).expanduser()
+
+
+def clear_stale_cache_lock(path: str | None = None, now: float | None = None) -> bool:
+    """Remove the lock file of Taichi's offline cache if it is older than STALE_LOCK_S; True if
+    it did. Taichi holds that lock while it reads or writes the cache's index (well under a
+    second) and waits about 0.2 s for it. A process killed meanwhile (SIGKILL, a job's time
+    limit) leaves the file behind, and from then on every process ignores the whole cache and
+    compiles each kernel anew, with a warning only (docs/reliability.md). `init` calls this."""
+    lock = cache_dir(path) / "ticache.lock"
+    try:
+        age = (time.time() if now is None else now) - lock.stat().st_mtime
+    except OSError:  # no lock: the usual case
+        return False
+    if age <= STALE_LOCK_S:
+        return False
+    try:
+        lock.unlink()
+    except FileNotFoundError:  # another process removed it first
+        return False
+    except OSError as exc:  # not ours to remove: Taichi goes on without its cache, as before
+        warnings.warn(f"Taichi's offline cache at {lock.parent} is locked by a leftover file "
+                      f"that cannot be removed ({exc.strerror}); kernels compile anew",
+                      stacklevel=2)  # fmt: skip
+        return False
+    return True  # silently: a command's stderr stays its own lines
 
 
 def shutdown() -> None:

@@ -4,6 +4,7 @@ Taichi while Python runs, as the command line does at its end."""
 
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
 import textwrap
@@ -69,3 +70,46 @@ def test_the_program_ends_taichi_itself(tmp_path):
         print("ok")
     """, tmp_path)  # fmt: skip
     assert proc.returncode == 0 and proc.stdout.strip().endswith("ok"), proc.stderr
+
+
+def test_a_stale_lock_of_the_offline_cache_is_removed_and_a_fresh_one_kept(tmp_path):
+    lock = tmp_path / "ticache.lock"
+    assert backend.clear_stale_cache_lock(str(tmp_path)) is False  # no lock
+    lock.touch()
+    assert backend.clear_stale_cache_lock(str(tmp_path)) is False  # held now: Taichi's own
+    assert lock.exists()
+    old = lock.stat().st_mtime - backend.STALE_LOCK_S - 1
+    os.utime(lock, (old, old))
+    assert backend.clear_stale_cache_lock(str(tmp_path)) is True
+    assert not lock.exists()
+
+
+def test_init_uses_the_cache_that_a_killed_process_left_locked(tmp_path):
+    """A leftover lock (a process killed while it held it) made Taichi ignore its whole cache:
+    no kernel was loaded from it or written to it. `init` removes it first."""
+    cache = tmp_path / "cache"
+    cache.mkdir()
+    (cache / "ticache.lock").touch()
+    old = (cache / "ticache.lock").stat().st_mtime - 3600
+    os.utime(cache / "ticache.lock", (old, old))
+    code = """
+        import taichi as ti
+        from taichi_swarm import backend
+        backend.init("cpu")
+
+        @ti.kernel
+        def twice(x: ti.f32) -> ti.f32:
+            return 2.0 * x
+
+        assert twice(1.5) == 3.0
+        backend.shutdown()  # writes the cache
+        print("ok")
+    """
+    (tmp_path / "kernel.py").write_text(textwrap.dedent(code))  # Taichi reads a kernel's file
+    env = {**os.environ, "TI_OFFLINE_CACHE_FILE_PATH": str(cache)}
+    proc = subprocess.run([sys.executable, "kernel.py"], cwd=tmp_path, env=env,
+                          capture_output=True, text=True, timeout=600)  # fmt: skip
+    assert proc.returncode == 0 and proc.stdout.strip().endswith("ok"), proc.stderr
+    assert "Lock" not in proc.stderr, proc.stderr  # Taichi's "Lock ... failed" warnings
+    assert not (cache / "ticache.lock").exists()
+    assert list(cache.glob("*.tic")) and (cache / "ticache.tcb").exists()
