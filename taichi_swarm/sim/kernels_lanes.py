@@ -328,6 +328,40 @@ def detect_lanes(px, py, p: ti.template(), nc: ti.template(), contact: ti.templa
 
 
 @ti.func
+def redetect_lanes(px, py, hits, p: ti.template(), nc: ti.template()):
+    """`detect_lanes`' overlaps and hits after a pass of `collide_lanes` that used `hits`: only
+    the robots with hits > 0 (M) moved, and a pair of two robots outside M overlapped before
+    the pass (else both would be in M) and still does not, so each real robot's count is the
+    count over partners in M, plus, for a robot in M, over its partners outside M (the pair
+    test is symmetric: the same d2). The same integers, from |M| partners instead of N."""
+    two_r = 2.0 * p.r
+    new = ti.Vector([0] * nc)
+    real = ti.Vector([0] * nc)
+    outside = ti.Vector([0] * nc)  # real robots outside M
+    for i in range(p.n):
+        real[i] = 1
+    for i in range(nc):
+        outside[i] = ti.select(hits[i] == 0, real[i], 0)
+    for j in range(p.n):
+        if hits[j] != 0:
+            xj = px[j]
+            yj = py[j]
+            from_outside = 0
+            for i in range(nc):
+                dx = px[i] - xj
+                dy = py[i] - yj
+                d2 = dx * dx + dy * dy
+                hit = ti.select((i != j) & (d2 < two_r * two_r), 1, 0)
+                new[i] += hit * real[i]
+                from_outside += hit * outside[i]
+            new[j] += from_outside
+    n_hits = 0
+    for i in range(nc):
+        n_hits += new[i]
+    return n_hits, new
+
+
+@ti.func
 def keep_lanes(px, py, p: ti.template(), nc: ti.template()):
     """Per lane, the fraction of its forward motion a robot realises this substep: contact_keep
     when another robot's centre is closer than 2r + collision_margin, else 1 (contact friction)."""
@@ -603,14 +637,26 @@ def rollout_swarm_small(
                     th_new += hs[i] * z
                 th[i] = wrap(th_new)
             fresh = 0
+            hits = ti.Vector([0] * nc)
             for _pass in range(p.iterations):
                 # the overlap test first: most passes find none, and then the displacements'
-                # sqrt and division are not needed, and the test's contact flags are those of
-                # the next substep (positions no longer move, walls aside)
-                n_hits, touch, hits = detect_lanes(px, py, p, nc, contact)
+                # sqrt and division are not needed, and the first test's contact flags are
+                # those of the next substep (positions no longer move, walls aside); after a
+                # pass, only the pairs with a robot that moved need testing again (then the
+                # next substep's contact test runs on its own)
+                n_hits = 0
+                if _pass == 0:
+                    n_first, touch, hits_first = detect_lanes(px, py, p, nc, contact)
+                    n_hits = n_first
+                    hits = hits_first
+                    if n_hits == 0:
+                        fresh = 1
+                        keep = touch
+                else:
+                    n_again, hits_again = redetect_lanes(px, py, hits, p, nc)
+                    n_hits = n_again
+                    hits = hits_again
                 if n_hits == 0:
-                    fresh = 1
-                    keep = touch
                     break  # nothing moves, so the remaining passes would change nothing
                 dx, dy = collide_lanes(px, py, hits, p, nc)
                 for i in range(nc):
