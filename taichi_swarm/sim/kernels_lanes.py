@@ -58,6 +58,10 @@ from .tasks import RobotView, vec9
 
 LANE = 8  # lanes are padded to a multiple of this (one AVX2 vector of float32)
 MAX_SMALL = 64  # larger swarms run the tiles (`kernels_tiles`) or the general kernel
+# From this many lanes on, a collision pass after the first tests only the pairs with a robot
+# that moved (`redetect_lanes`). Callgrind, 20 swarms, 300 periods from the spawn: N = 50 18 %
+# fewer instructions; N = 14 (16 lanes) 18 % more, paper preset, so small swarms keep the full test
+REDETECT_LANES = 32
 
 
 def lanes(n_robots: int) -> int:
@@ -637,31 +641,43 @@ def rollout_swarm_small(
                     th_new += hs[i] * z
                 th[i] = wrap(th_new)
             fresh = 0
-            hits = ti.Vector([0] * nc)
-            for _pass in range(p.iterations):
-                # the overlap test first: most passes find none, and then the displacements'
-                # sqrt and division are not needed, and the first test's contact flags are
-                # those of the next substep (positions no longer move, walls aside); after a
-                # pass, only the pairs with a robot that moved need testing again (then the
-                # next substep's contact test runs on its own)
-                n_hits = 0
-                if _pass == 0:
-                    n_first, touch, hits_first = detect_lanes(px, py, p, nc, contact)
-                    n_hits = n_first
-                    hits = hits_first
+            if ti.static(nc >= REDETECT_LANES):
+                hits = ti.Vector([0] * nc)
+                for _pass in range(p.iterations):
+                    # the overlap test first: most passes find none, and then the displacements'
+                    # sqrt and division are not needed, and the first test's contact flags are
+                    # those of the next substep (positions no longer move, walls aside); after
+                    # a pass, only the pairs with a robot that moved need testing again (then
+                    # the next substep's contact test runs on its own)
+                    n_hits = 0
+                    if _pass == 0:
+                        n_first, touch, hits_first = detect_lanes(px, py, p, nc, contact)
+                        n_hits = n_first
+                        hits = hits_first
+                        if n_hits == 0:
+                            fresh = 1
+                            keep = touch
+                    else:
+                        n_again, hits_again = redetect_lanes(px, py, hits, p, nc)
+                        n_hits = n_again
+                        hits = hits_again
+                    if n_hits == 0:
+                        break  # nothing moves, so the remaining passes would change nothing
+                    dx, dy = collide_lanes(px, py, hits, p, nc)
+                    for i in range(nc):
+                        px[i] += dx[i]
+                        py[i] += dy[i]
+            else:  # small swarms: every pass tests every pair (the code before REDETECT_LANES)
+                for _pass in range(p.iterations):
+                    n_hits, touch, hits = detect_lanes(px, py, p, nc, contact)
                     if n_hits == 0:
                         fresh = 1
                         keep = touch
-                else:
-                    n_again, hits_again = redetect_lanes(px, py, hits, p, nc)
-                    n_hits = n_again
-                    hits = hits_again
-                if n_hits == 0:
-                    break  # nothing moves, so the remaining passes would change nothing
-                dx, dy = collide_lanes(px, py, hits, p, nc)
-                for i in range(nc):
-                    px[i] += dx[i]
-                    py[i] += dy[i]
+                        break
+                    dx, dy = collide_lanes(px, py, hits, p, nc)
+                    for i in range(nc):
+                        px[i] += dx[i]
+                        py[i] += dy[i]
             if ti.static(walls):
                 moved = 0  # whether the walls moved a robot: only contact's flags care
                 for i in range(nc):
