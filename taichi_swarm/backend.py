@@ -142,7 +142,7 @@ def cache_dir(path: str | None = None) -> Path:
     return Path(path).expanduser()
 
 
-def clear_stale_cache_lock(path: str | None = None, now: float | None = None) -> bool:
+def clear_stale_cache_lock(path: str | None = None) -> bool:
     """Remove the lock file of Taichi's offline cache if it is older than STALE_LOCK_S; True if
     it did. Taichi holds that lock while it reads or writes the cache's index (well under a
     second) and waits about 0.2 s for it. A process killed meanwhile (SIGKILL, a job's time
@@ -150,7 +150,7 @@ def clear_stale_cache_lock(path: str | None = None, now: float | None = None) ->
     compiles each kernel anew, with a warning only (docs/reliability.md). `init` calls this."""
     lock = cache_dir(path) / "ticache.lock"
     try:
-        age = (time.time() if now is None else now) - lock.stat().st_mtime
+        age = time.time() - lock.stat().st_mtime
     except OSError:  # no lock: the usual case
         return False
     if age <= STALE_LOCK_S:
