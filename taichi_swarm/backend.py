@@ -16,6 +16,7 @@ import os
 import platform
 import subprocess
 import sys
+import textwrap
 import time
 import warnings
 from pathlib import Path
@@ -34,7 +35,8 @@ def init(arch: str = "cpu", cpu_threads: int | None = None, fast_math: bool = Fa
 
     fast_math: Taichi's fast-math (off by default, so that results do not depend on the CPU;
     a run made with it on resumes only with it on). options: more `ti.init` settings, over
-    ours (Taichi's CFG optimisation is off here: same bits, 3-7x faster compiles). Call once
+    ours (Taichi's CFG optimisation is off here: same bits, 3-7x faster compiles; and its
+    frontend remembers the lines it wraps, `quicker_taichi_frontend`). Call once
     per process; a second call with the same arguments is a no-op, with different ones an
     error (Taichi's state is per process). Returns `backend_info()`.
     """
@@ -55,6 +57,7 @@ def init(arch: str = "cpu", cpu_threads: int | None = None, fast_math: bool = Fa
     import taichi as ti
 
     clear_stale_cache_lock(options.get("offline_cache_file_path"))
+    quicker_taichi_frontend()
     if arch == "gpu":
         arch = _first_gpu()
     kwargs = dict(
@@ -128,6 +131,39 @@ def _first_gpu() -> str:
             return arch
     raise RuntimeError(f"arch: backend 'gpu' could not start (none of {', '.join(GPU_ARCHES)} "
                        "is available)")  # fmt: skip
+
+
+@functools.lru_cache(maxsize=1 << 16)
+def _wrapped(width: int, text: str) -> tuple[str, ...]:
+    return tuple(textwrap.TextWrapper(width=width).wrap(text))
+
+
+class RememberingWrapper(textwrap.TextWrapper):
+    """`textwrap.TextWrapper` that, made with a width alone (as Taichi makes it), remembers
+    what it wrapped: the same lines as TextWrapper's, each computed once per process."""
+
+    def __init__(self, width: int = 70, **settings):
+        super().__init__(width=width, **settings)
+        self._plain = not settings  # other settings wrap as TextWrapper does, every time
+
+    def wrap(self, text: str) -> list[str]:
+        return list(_wrapped(self.width, text)) if self._plain else super().wrap(text)
+
+
+def quicker_taichi_frontend() -> bool:
+    """Make Taichi 1.7's kernel frontend remember the source lines it wraps; True if this call
+    did. For every name and statement of a kernel, the frontend writes the text a compile error
+    would show (the source line and a ^ hint under it, wrapped by textwrap at 80 columns). In
+    the lanes kernel's unrolled loops the same lines come back thousands of times, and wrapping
+    them again took about a quarter of a kernel variant's start in a process whose compiled
+    kernels come from the offline cache (docs/results/performance: the suite's time). The text
+    is the same, so error messages and compiled kernels are unchanged. `init` calls this."""
+    from taichi.lang.ast import ast_transformer_utils
+
+    if ast_transformer_utils.TextWrapper is RememberingWrapper:
+        return False
+    ast_transformer_utils.TextWrapper = RememberingWrapper
+    return True
 
 
 def cache_dir(path: str | None = None) -> Path:

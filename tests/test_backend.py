@@ -8,6 +8,7 @@ import os
 import subprocess
 import sys
 import textwrap
+from pathlib import Path
 
 import pytest
 
@@ -113,3 +114,53 @@ def test_init_uses_the_cache_that_a_killed_process_left_locked(tmp_path):
     assert "Lock" not in proc.stderr, proc.stderr  # Taichi's "Lock ... failed" warnings
     assert not (cache / "ticache.lock").exists()
     assert list(cache.glob("*.tic")) and (cache / "ticache.tcb").exists()
+
+
+def _hint_lines(line: str) -> list[str]:
+    """Hints as Taichi's frontend draws them under a source line: spaces, carets, padding."""
+    n = len(line)
+    return [" " * a + "^" * (b - a) + " " * (n - b) for a in range(0, n, 7)
+            for b in (a, a + 1, a + 13, n) if a <= b <= n]  # fmt: skip
+
+
+def test_the_remembering_wrapper_wraps_as_textwrap_does():
+    """`quicker_taichi_frontend`'s wrapper gives TextWrapper's lines for every line of the
+    kernels' sources and the hints under them, and for the awkward cases."""
+    root = Path(backend.__file__).parent / "sim"
+    lines = [s for f in sorted(root.rglob("*.py")) for s in f.read_text().splitlines()]
+    awkward = ["", " ", "    ", "x", "x   ", "   x", "\tx = 1", "a\x0bb", "x\x1c", "é = 1  ",
+               "x\xa0", "y" * 80, "y" * 81, "word " * 40, "a-b-c " * 30, " " * 100]  # fmt: skip
+    texts = lines + awkward + [h for s in lines[::40] + awkward for h in _hint_lines(s)]
+    assert len(texts) > 5000
+    for width in (80, 30):
+        fresh = textwrap.TextWrapper(width=width)
+        for text in texts + texts:  # the second time from memory
+            assert backend.RememberingWrapper(width=width).wrap(text) == fresh.wrap(text), text
+    indented = backend.RememberingWrapper(width=20, initial_indent="> ")
+    assert indented.wrap("a b c " * 10) == textwrap.TextWrapper(20, initial_indent="> ").wrap(
+        "a b c " * 10)  # fmt: skip
+
+
+def test_init_installs_it_and_a_compile_error_reads_as_before(monkeypatch):
+    """The conftest's `init` installed the wrapper; a kernel's compile error is the same text
+    with Taichi's own wrapper, source line and ^ hint included."""
+    import taichi as ti
+    from taichi.lang.ast import ast_transformer_utils
+
+    assert ast_transformer_utils.TextWrapper is backend.RememberingWrapper
+    assert backend.quicker_taichi_frontend() is False  # installed once
+
+    def error() -> str:
+        @ti.kernel
+        def broken():
+            twice = undefined_name_here * 2.0  # noqa: F841, F821
+
+        with pytest.raises(ti.TaichiCompilationError) as info:
+            broken()
+        return str(info.value)
+
+    ours = error()
+    monkeypatch.setattr(ast_transformer_utils, "TextWrapper", textwrap.TextWrapper)
+    theirs = error()
+    assert ours == theirs
+    assert "undefined_name_here * 2.0" in ours and "^" in ours
