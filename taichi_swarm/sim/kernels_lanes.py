@@ -332,6 +332,18 @@ def detect_lanes(px, py, p: ti.template(), nc: ti.template(), contact: ti.templa
 
 
 @ti.func
+def first_test(px, py, fresh, keep, p: ti.template(), nc: ti.template(), contact: ti.template()):
+    """A substep's full overlap test (`detect_lanes`): (overlaps, hits, fresh, keep), where a
+    test that finds none also gives the next substep's contact flags (keep, fresh = 1): the
+    positions no longer move, walls aside."""
+    n_hits, touch, hits = detect_lanes(px, py, p, nc, contact)
+    if n_hits == 0:
+        fresh = 1
+        keep = touch
+    return n_hits, hits, fresh, keep
+
+
+@ti.func
 def redetect_lanes(px, py, hits, p: ti.template(), nc: ti.template()):
     """`detect_lanes`' overlaps and hits after a pass of `collide_lanes` that used `hits`: only
     the robots with hits > 0 (M) moved, and a pair of two robots outside M overlapped before
@@ -641,43 +653,35 @@ def rollout_swarm_small(
                     th_new += hs[i] * z
                 th[i] = wrap(th_new)
             fresh = 0
-            if ti.static(nc >= REDETECT_LANES):
-                hits = ti.Vector([0] * nc)
-                for _pass in range(p.iterations):
-                    # the overlap test first: most passes find none, and then the displacements'
-                    # sqrt and division are not needed, and the first test's contact flags are
-                    # those of the next substep (positions no longer move, walls aside); after
-                    # a pass, only the pairs with a robot that moved need testing again (then
-                    # the next substep's contact test runs on its own)
-                    n_hits = 0
+            hits = ti.Vector([0] * nc)
+            for _pass in range(p.iterations):
+                # the overlap test first: most passes find none, and then the displacements'
+                # sqrt and division are not needed, and the first test's contact flags are
+                # those of the next substep (positions no longer move, walls aside); from
+                # REDETECT_LANES lanes, a later pass tests again only the pairs with a robot
+                # that moved (then the next substep's contact test runs on its own)
+                n_hits = 0
+                if ti.static(nc >= REDETECT_LANES):
                     if _pass == 0:
-                        n_first, touch, hits_first = detect_lanes(px, py, p, nc, contact)
+                        n_first, hits_first, fresh, keep = first_test(px, py, fresh, keep, p,
+                                                                      nc, contact)  # fmt: skip
                         n_hits = n_first
                         hits = hits_first
-                        if n_hits == 0:
-                            fresh = 1
-                            keep = touch
                     else:
                         n_again, hits_again = redetect_lanes(px, py, hits, p, nc)
                         n_hits = n_again
                         hits = hits_again
-                    if n_hits == 0:
-                        break  # nothing moves, so the remaining passes would change nothing
-                    dx, dy = collide_lanes(px, py, hits, p, nc)
-                    for i in range(nc):
-                        px[i] += dx[i]
-                        py[i] += dy[i]
-            else:  # small swarms: every pass tests every pair (the code before REDETECT_LANES)
-                for _pass in range(p.iterations):
-                    n_hits, touch, hits = detect_lanes(px, py, p, nc, contact)
-                    if n_hits == 0:
-                        fresh = 1
-                        keep = touch
-                        break
-                    dx, dy = collide_lanes(px, py, hits, p, nc)
-                    for i in range(nc):
-                        px[i] += dx[i]
-                        py[i] += dy[i]
+                else:  # small swarms: every pass tests every pair (fewer pairs to save)
+                    n_all, hits_all, fresh, keep = first_test(px, py, fresh, keep, p, nc,
+                                                              contact)  # fmt: skip
+                    n_hits = n_all
+                    hits = hits_all
+                if n_hits == 0:
+                    break  # nothing moves, so the remaining passes would change nothing
+                dx, dy = collide_lanes(px, py, hits, p, nc)
+                for i in range(nc):
+                    px[i] += dx[i]
+                    py[i] += dy[i]
             if ti.static(walls):
                 moved = 0  # whether the walls moved a robot: only contact's flags care
                 for i in range(nc):
