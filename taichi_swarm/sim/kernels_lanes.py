@@ -299,6 +299,15 @@ def collide_lanes(px, py, hits, p: ti.template(), nc: ti.template()):
 
 
 @ti.func
+def real_lanes(p: ti.template(), nc: ti.template()):
+    """(nc,) int: 1 in the lanes of real robots (i < N), 0 in the padding."""
+    real = ti.Vector([0] * nc)
+    for i in range(p.n):
+        real[i] = 1
+    return real
+
+
+@ti.func
 def detect_lanes(px, py, p: ti.template(), nc: ti.template(), contact: ti.template()):
     """The overlap test of `collide_lanes` without its displacements (no sqrt, no division)
     and, with contact, `keep_lanes` of the same positions: the same d2 (dx of the opposite
@@ -310,9 +319,7 @@ def detect_lanes(px, py, p: ti.template(), nc: ti.template(), contact: ti.templa
     hits = ti.Vector([0] * nc)
     keep = ti.Vector([1.0] * nc)
     ck = splat(p.contact_keep, nc)  # lane arrays, as in `sense_lanes`
-    real = ti.Vector([0] * nc)
-    for i in range(p.n):
-        real[i] = 1
+    real = real_lanes(p, nc)
     for j in range(p.n):
         xj = px[j]
         yj = py[j]
@@ -352,10 +359,8 @@ def redetect_lanes(px, py, hits, p: ti.template(), nc: ti.template()):
     test is symmetric: the same d2). The same integers, from |M| partners instead of N."""
     two_r = 2.0 * p.r
     new = ti.Vector([0] * nc)
-    real = ti.Vector([0] * nc)
+    real = real_lanes(p, nc)
     outside = ti.Vector([0] * nc)  # real robots outside M
-    for i in range(p.n):
-        real[i] = 1
     for i in range(nc):
         outside[i] = ti.select(hits[i] == 0, real[i], 0)
     for j in range(p.n):
@@ -663,19 +668,12 @@ def rollout_swarm_small(
                 n_hits = 0
                 if ti.static(nc >= REDETECT_LANES):
                     if _pass == 0:
-                        n_first, hits_first, fresh, keep = first_test(px, py, fresh, keep, p,
-                                                                      nc, contact)  # fmt: skip
-                        n_hits = n_first
-                        hits = hits_first
+                        n_hits, hits, fresh, keep = first_test(px, py, fresh, keep, p, nc,
+                                                               contact)  # fmt: skip
                     else:
-                        n_again, hits_again = redetect_lanes(px, py, hits, p, nc)
-                        n_hits = n_again
-                        hits = hits_again
+                        n_hits, hits = redetect_lanes(px, py, hits, p, nc)
                 else:  # small swarms: every pass tests every pair (fewer pairs to save)
-                    n_all, hits_all, fresh, keep = first_test(px, py, fresh, keep, p, nc,
-                                                              contact)  # fmt: skip
-                    n_hits = n_all
-                    hits = hits_all
+                    n_hits, hits, fresh, keep = first_test(px, py, fresh, keep, p, nc, contact)
                 if n_hits == 0:
                     break  # nothing moves, so the remaining passes would change nothing
                 dx, dy = collide_lanes(px, py, hits, p, nc)
