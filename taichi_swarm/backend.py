@@ -11,6 +11,7 @@ measured as fast (docs/portability.md: what is guaranteed, and the cost).
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import os
 import platform
@@ -19,6 +20,7 @@ import sys
 import textwrap
 import time
 import warnings
+import weakref
 from pathlib import Path
 
 from .config import check_bool, check_choice, fail, is_int
@@ -150,19 +152,79 @@ class RememberingWrapper(textwrap.TextWrapper):
         return list(_wrapped(self.width, text)) if self._plain else super().wrap(text)
 
 
+def remembering_source(getter):
+    """`getter` (Taichi's `getsourcelines` or `getsourcefile`) remembered per function object:
+    the frontend asks again each time it inlines a `ti.func` (about 40 times per kernel
+    variant), and inspect tokenizes the function's file to answer. The lines come back as a
+    fresh list, so a caller's changes stay its own."""
+    memo: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
+    @functools.wraps(getter)
+    def remembered(obj):
+        try:
+            got = memo[obj]
+        except (KeyError, TypeError):  # TypeError: not weakly referable (asked each time)
+            got = getter(obj)
+            if isinstance(got, tuple):
+                got = (tuple(got[0]), got[1])
+            with contextlib.suppress(TypeError):
+                memo[obj] = got
+        return (list(got[0]), got[1]) if isinstance(got, tuple) else got
+
+    return remembered
+
+
+_BLOCKS = ("For", "While", "FunctionDef", "If")  # nodes whose text ends before their body
+
+
+def remembering_pos_info(pos_info):
+    """Taichi's `ASTTransformerContext.get_pos_info(node)` remembered by everything its text
+    reads: the file, the line offset and the function's name (its first line), the indent, the
+    node's positions and the source lines they span. The frontend writes that text for every
+    name and statement, again for each copy of an unrolled loop, so the same keys come back
+    thousands of times per kernel variant."""
+    memo: dict = {}
+
+    @functools.wraps(pos_info)
+    def remembered(self, node):
+        try:
+            lo, end = node.lineno, node.end_lineno
+            hi = max(node.body[0].lineno - 1, lo) if type(node).__name__ in _BLOCKS else end
+            key = (self.file, self.lineno_offset, self.func.func.__name__, self.indent, lo, end,
+                   node.col_offset, node.end_col_offset, tuple(self.src[lo - 1 : max(hi, lo)]))  # fmt: skip
+            return memo[key]
+        except KeyError:
+            pass
+        except Exception:  # a node or context unlike the parser's: Taichi's own, every time
+            return pos_info(self, node)
+        if len(memo) >= 1 << 17:
+            memo.clear()
+        memo[key] = text = pos_info(self, node)
+        return text
+
+    return remembered
+
+
 def quicker_taichi_frontend() -> bool:
-    """Make Taichi 1.7's kernel frontend remember the source lines it wraps; True if this call
-    did. For every name and statement of a kernel, the frontend writes the text a compile error
-    would show (the source line and a ^ hint under it, wrapped by textwrap at 80 columns). In
-    the lanes kernel's unrolled loops the same lines come back thousands of times, and wrapping
-    them again took about a quarter of a kernel variant's start in a process whose compiled
-    kernels come from the offline cache (docs/results/performance: the suite's time). The text
-    is the same, so error messages and compiled kernels are unchanged. `init` calls this."""
+    """Make Taichi 1.7's kernel frontend remember what it computes again and again; True if
+    this call did. Every kernel variant a process uses starts with the frontend's walk over the
+    kernel's Python syntax tree, even when the compiled code then comes from the offline cache.
+    For every name and statement it writes the text a compile error would show (the source
+    line and a ^ hint under it, wrapped by textwrap at 80 columns), and for each inlined
+    `ti.func` it asks inspect for the function's source. In the lanes kernel's unrolled loops
+    the same lines and functions come back thousands of times (docs/results/performance: a
+    kernel variant's start). Each answer is now computed once per process: the same text, so
+    error messages and compiled kernels are unchanged. `init` calls this."""
+    from taichi.lang import kernel_impl
     from taichi.lang.ast import ast_transformer_utils
 
     if ast_transformer_utils.TextWrapper is RememberingWrapper:
         return False
     ast_transformer_utils.TextWrapper = RememberingWrapper
+    kernel_impl.getsourcelines = remembering_source(kernel_impl.getsourcelines)
+    kernel_impl.getsourcefile = remembering_source(kernel_impl.getsourcefile)
+    context = ast_transformer_utils.ASTTransformerContext
+    context.get_pos_info = remembering_pos_info(context.get_pos_info)
     return True
 
 

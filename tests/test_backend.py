@@ -141,13 +141,90 @@ def test_the_remembering_wrapper_wraps_as_textwrap_does():
         "a b c " * 10)  # fmt: skip
 
 
+def _taichis_own_frontend(monkeypatch) -> None:
+    """Taichi's frontend as it comes, for the rest of a test: every memo of `init` undone."""
+    from taichi.lang import kernel_impl
+    from taichi.lang.ast import ast_transformer_utils
+
+    context = ast_transformer_utils.ASTTransformerContext
+    monkeypatch.setattr(ast_transformer_utils, "TextWrapper", textwrap.TextWrapper)
+    monkeypatch.setattr(context, "get_pos_info", context.get_pos_info.__wrapped__)
+    for name in ("getsourcelines", "getsourcefile"):
+        monkeypatch.setattr(kernel_impl, name, getattr(kernel_impl, name).__wrapped__)
+
+
+def test_remembered_sources_are_inspects():
+    """The source lines and file of every function in the simulating modules, asked twice (the
+    second answer from memory), are Taichi's own; a caller's change to the lines stays its own."""
+    import inspect
+
+    from taichi.lang import _wrap_inspect
+
+    import taichi_swarm.sim as sim_package
+
+    lines = backend.remembering_source(_wrap_inspect.getsourcelines)
+    file = backend.remembering_source(_wrap_inspect.getsourcefile)
+    root = Path(sim_package.__file__).parent
+    funcs = []
+    for path in sorted(root.rglob("*.py")):
+        name = "taichi_swarm." + ".".join(path.relative_to(root.parent).with_suffix("").parts)
+        module = __import__(name.removesuffix(".__init__"), fromlist=["x"])
+        funcs += [getattr(f, "func", f) for _, f in inspect.getmembers(module)
+                  if inspect.isfunction(getattr(f, "func", f))]  # fmt: skip
+    assert len(funcs) > 100
+    for f in funcs + funcs:
+        assert lines(f) == _wrap_inspect.getsourcelines(f)
+        assert file(f) == _wrap_inspect.getsourcefile(f)
+    got = lines(funcs[0])
+    got[0].append("changed")
+    assert lines(funcs[0]) == _wrap_inspect.getsourcelines(funcs[0])
+
+
+def test_remembered_position_texts_are_taichis(monkeypatch):
+    """While a kernel variant of the lanes kernel is built (unrolled loops, inlined `ti.func`s,
+    blocks and statements over several lines), each position text the memo answers is the one
+    Taichi's own `get_pos_info` writes, and most come from memory."""
+    import numpy as np
+    from taichi.lang.ast import ast_transformer_utils
+
+    import taichi_swarm as ts
+
+    context = ast_transformer_utils.ASTTransformerContext
+    own = context.get_pos_info.__wrapped__
+    memo = backend.remembering_pos_info(own)
+    calls, wrong, seen = [0], [], set()
+
+    def checked(self, node):
+        calls[0] += 1
+        ours, theirs = memo(self, node), own(self, node)
+        seen.add(ours)
+        if ours != theirs:
+            wrong.append((ours, theirs))
+        return theirs
+
+    monkeypatch.setattr(context, "get_pos_info", checked)
+    cfg = ts.SimConfig(n_robots=11, controller="paper", noise={}, heading_noise=0.05)  # unused
+    sim = ts.Simulator(cfg, 2, kernel="lanes")  # elsewhere, so this process builds it here
+    rng = np.random.default_rng(0)
+    sim.set_controllers(rng.uniform(-2, 2, (2, cfg.genome_size)),
+                        rng.uniform(-1, 1, cfg.reservoir_shape))  # fmt: skip
+    sim.reset(np.arange(2))
+    sim.run(steps=1, traces=True)
+    assert calls[0] > 5000, calls  # the variant was built in this test
+    assert not wrong, wrong[:3]
+    assert len(seen) < calls[0] / 3  # the same texts again and again: what the memo is for
+
+
 def test_init_installs_it_and_a_compile_error_reads_as_before(monkeypatch):
-    """The conftest's `init` installed the wrapper; a kernel's compile error is the same text
-    with Taichi's own wrapper, source line and ^ hint included."""
+    """The conftest's `init` installed the memos; a kernel's compile error is the same text
+    with Taichi's own frontend, source line and ^ hint included."""
     import taichi as ti
+    from taichi.lang import kernel_impl
     from taichi.lang.ast import ast_transformer_utils
 
     assert ast_transformer_utils.TextWrapper is backend.RememberingWrapper
+    assert kernel_impl.getsourcelines.__wrapped__ is not None
+    assert ast_transformer_utils.ASTTransformerContext.get_pos_info.__wrapped__ is not None
     assert backend.quicker_taichi_frontend() is False  # installed once
 
     def error() -> str:
@@ -160,7 +237,7 @@ def test_init_installs_it_and_a_compile_error_reads_as_before(monkeypatch):
         return str(info.value)
 
     ours = error()
-    monkeypatch.setattr(ast_transformer_utils, "TextWrapper", textwrap.TextWrapper)
+    _taichis_own_frontend(monkeypatch)
     theirs = error()
     assert ours == theirs
     assert "undefined_name_here * 2.0" in ours and "^" in ours
