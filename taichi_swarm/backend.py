@@ -28,6 +28,11 @@ from .config import check_bool, check_choice, fail, is_int
 ARCHES = ("cpu", "cuda", "vulkan", "metal", "gpu")
 STALE_LOCK_S = 60.0  # an older lock of Taichi's offline cache is a killed process's leftover
 GPU_ARCHES = ("cuda", "vulkan", "metal")  # what "gpu" tries, in this order
+# The offline cache's size limit. Taichi's own, 100 MB, holds about 200 of our kernel variants
+# (0.4-0.6 MB each: the lanes are unrolled); past it every process's exit deletes the least
+# recently used quarter, so a study of many models (or the test suite) compiled the same
+# variants again and again (docs/results/performance: the offline cache's limit).
+CACHE_LIMIT_BYTES = 1 << 30  # Taichi keeps it in a 32-bit int
 _state: dict = {}
 
 
@@ -75,6 +80,7 @@ def init(arch: str = "cpu", cpu_threads: int | None = None, fast_math: bool = Fa
         # (docs/results/performance: compile time).
         cfg_optimization=False,
         fast_math=bool(fast_math),
+        offline_cache_max_size_of_files=CACHE_LIMIT_BYTES,
     )
     if cpu_threads is not None:
         kwargs["cpu_max_num_threads"] = cpu_threads
@@ -190,8 +196,9 @@ def remembering_pos_info(pos_info):
         try:
             lo, end = node.lineno, node.end_lineno
             hi = max(node.body[0].lineno - 1, lo) if type(node).__name__ in _BLOCKS else end
+            lines = tuple(self.src[lo - 1 : max(hi, lo)])
             key = (self.file, self.lineno_offset, self.func.func.__name__, self.indent, lo, end,
-                   node.col_offset, node.end_col_offset, tuple(self.src[lo - 1 : max(hi, lo)]))  # fmt: skip
+                   node.col_offset, node.end_col_offset, lines)  # fmt: skip
             return memo[key]
         except KeyError:
             pass

@@ -85,6 +85,16 @@ def test_a_stale_lock_of_the_offline_cache_is_removed_and_a_fresh_one_kept(tmp_p
     assert not lock.exists()
 
 
+def test_init_raises_the_offline_cache_limit():
+    """Taichi's default limit of its offline cache (100 MB, about 200 of our variants) made
+    every process's exit delete a quarter of the cache while the suite ran; `init` sets ours."""
+    import taichi as ti
+
+    limit = ti.lang.impl.current_cfg().offline_cache_max_size_of_files
+    assert limit == backend.CACHE_LIMIT_BYTES >= 10 * ti.lang.impl.default_cfg().__class__(
+    ).offline_cache_max_size_of_files  # fmt: skip
+
+
 def test_init_uses_the_cache_that_a_killed_process_left_locked(tmp_path):
     """A leftover lock (a process killed while it held it) made Taichi ignore its whole cache:
     no kernel was loaded from it or written to it. `init` removes it first."""
