@@ -57,6 +57,20 @@ def test_golden_first_asks():
     )
 
 
+def test_pyribs_helpers_keep_their_machine_code_on_disk():
+    """`start` lets numba cache pyribs' CMA-ES helpers (compiled anew in every process
+    otherwise); a second call finds them set, and the draws stay the golden ones above."""
+    from numba.core.caching import NullCache
+    from ribs.emitters.opt import CMAEvolutionStrategy
+
+    from taichi_swarm.study.optimisers.map_elites import cache_pyribs_numba
+
+    started()
+    helpers = [CMAEvolutionStrategy._transform_and_check_sol, CMAEvolutionStrategy._calc_cov_update]
+    assert all(not isinstance(f._cache, NullCache) for f in helpers)
+    assert cache_pyribs_numba() == 0
+
+
 def test_runs_are_independent_and_a_batched_run_equals_a_lone_one(history):
     _, xs, _, _ = history
     lone = started(runs=1, first=1)

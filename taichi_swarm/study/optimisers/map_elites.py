@@ -129,6 +129,26 @@ class MAPElitesConfig:
         return cls(**data)
 
 
+def cache_pyribs_numba() -> int:
+    """Let numba keep the machine code of pyribs' CMA-ES helpers on disk (its cache, as
+    `@jit(cache=True)` would); returns how many helpers this call set. pyribs compiles them
+    without a cache, 4.5 s in every process that runs MAP-Elites (a run, a resume, each cluster
+    worker), where loading them takes well under a second. numba keys its cache on the
+    function's source file and the CPU, so what runs is what it would compile."""
+    from numba.core.dispatcher import Dispatcher
+    from ribs.emitters.opt import CMAEvolutionStrategy
+
+    helpers = [f for f in vars(CMAEvolutionStrategy).values()
+               if isinstance(getattr(f, "__func__", f), Dispatcher)]  # fmt: skip
+    done = 0
+    for f in helpers:
+        f = getattr(f, "__func__", f)
+        if f._cache.__class__.__name__ == "NullCache":
+            f.enable_caching()
+            done += 1
+    return done
+
+
 class MAPElites(Optimiser):
     """pyribs CMA-ME over n_runs runs; see the module docstring."""
 
@@ -149,6 +169,7 @@ class MAPElites(Optimiser):
         from ribs.emitters import EvolutionStrategyEmitter
         from ribs.schedulers import Scheduler
 
+        cache_pyribs_numba()
         rngs = list(rngs)
         if len(rngs) != self.n_runs or not all(isinstance(g, np.random.Generator) for g in rngs):
             raise ValueError(f"rngs: expected {self.n_runs} numpy Generators, got {len(rngs)}")
