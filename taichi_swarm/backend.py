@@ -42,8 +42,9 @@ def init(arch: str = "cpu", cpu_threads: int | None = None, fast_math: bool = Fa
 
     fast_math: Taichi's fast-math (off by default, so that results do not depend on the CPU;
     a run made with it on resumes only with it on). options: more `ti.init` settings, over
-    ours (Taichi's CFG optimisation is off here: same bits, 3-7x faster compiles; and its
-    frontend remembers the lines it wraps, `quicker_taichi_frontend`). Call once
+    ours (Taichi's CFG optimisation is off here: same bits, 3-7x faster compiles; its
+    frontend remembers what it computes again and again, `quicker_taichi_frontend`; and its
+    offline cache may hold CACHE_LIMIT_BYTES = 1 GiB of compiled kernels). Call once
     per process; a second call with the same arguments is a no-op, with different ones an
     error (Taichi's state is per process). Returns `backend_info()`.
     """
