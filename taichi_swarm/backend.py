@@ -200,14 +200,13 @@ def remembering_pos_info(pos_info):
             lines = tuple(self.src[lo - 1 : max(hi, lo)])
             key = (self.file, self.lineno_offset, self.func.func.__name__, self.indent, lo, end,
                    node.col_offset, node.end_col_offset, lines)  # fmt: skip
-            return memo[key]
-        except KeyError:
-            pass
+            text = memo.get(key)
         except Exception:  # a node or context unlike the parser's: Taichi's own, every time
             return pos_info(self, node)
-        if len(memo) >= 1 << 17:
-            memo.clear()
-        memo[key] = text = pos_info(self, node)
+        if text is None:
+            if len(memo) >= 1 << 17:
+                memo.clear()
+            memo[key] = text = pos_info(self, node)
         return text
 
     return remembered

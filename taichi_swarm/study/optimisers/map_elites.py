@@ -134,7 +134,8 @@ def cache_pyribs_numba() -> int:
     `@jit(cache=True)` would); returns how many helpers this call set. pyribs compiles them
     without a cache, 4.5 s in every process that runs MAP-Elites (a run, a resume, each cluster
     worker), where loading them takes well under a second. numba keys its cache on the
-    function's source file and the CPU, so what runs is what it would compile."""
+    function's source file and the CPU, so what runs is what it would compile. Where numba
+    finds no folder it may write (its own cache folder included), they compile as before."""
     from numba.core.dispatcher import Dispatcher
     from ribs.emitters.opt import CMAEvolutionStrategy
 
@@ -144,7 +145,10 @@ def cache_pyribs_numba() -> int:
     for f in helpers:
         f = getattr(f, "__func__", f)
         if f._cache.__class__.__name__ == "NullCache":
-            f.enable_caching()
+            try:
+                f.enable_caching()
+            except RuntimeError:  # numba: "no locator available" (nowhere to write)
+                continue
             done += 1
     return done
 
