@@ -71,6 +71,24 @@ def test_pyribs_helpers_keep_their_machine_code_on_disk():
     assert cache_pyribs_numba() == 0
 
 
+def test_pyribs_helpers_compile_as_before_where_numba_can_write_nowhere(monkeypatch):
+    """With no folder numba may write (its locators all refuse), the helpers stay uncached and
+    MAP-Elites starts and asks as before, without an error."""
+    from numba.core import caching
+    from ribs.emitters.opt import CMAEvolutionStrategy
+
+    from taichi_swarm.study.optimisers.map_elites import cache_pyribs_numba
+
+    helpers = [CMAEvolutionStrategy._transform_and_check_sol, CMAEvolutionStrategy._calc_cov_update]
+    for f in helpers:
+        monkeypatch.setattr(f, "_cache", caching.NullCache())
+    impl = getattr(caching, "CacheImpl", None) or caching._CacheImpl  # its name here, or before
+    monkeypatch.setattr(impl, "_locator_classes", [])
+    assert cache_pyribs_numba() == 0
+    assert all(isinstance(f._cache, caching.NullCache) for f in helpers)
+    assert started().ask().shape == (2, 10, 4)
+
+
 def test_runs_are_independent_and_a_batched_run_equals_a_lone_one(history):
     _, xs, _, _ = history
     lone = started(runs=1, first=1)
