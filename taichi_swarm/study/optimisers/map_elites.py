@@ -136,15 +136,14 @@ def cache_pyribs_numba() -> int:
     worker), where loading them takes well under a second. numba keys its cache on the
     function's source file and the CPU, so what runs is what it would compile. Where numba
     finds no folder it may write (its own cache folder included), they compile as before."""
+    from numba.core.caching import NullCache
     from numba.core.dispatcher import Dispatcher
     from ribs.emitters.opt import CMAEvolutionStrategy
 
-    helpers = [f for f in vars(CMAEvolutionStrategy).values()
-               if isinstance(getattr(f, "__func__", f), Dispatcher)]  # fmt: skip
     done = 0
-    for f in helpers:
-        f = getattr(f, "__func__", f)
-        if f._cache.__class__.__name__ == "NullCache":
+    for f in vars(CMAEvolutionStrategy).values():
+        f = getattr(f, "__func__", f)  # the helpers are static methods
+        if isinstance(f, Dispatcher) and isinstance(f._cache, NullCache):
             try:
                 f.enable_caching()
             except RuntimeError:  # numba: "no locator available" (nowhere to write)
