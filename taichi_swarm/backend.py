@@ -24,6 +24,9 @@ import weakref
 from pathlib import Path
 
 from .config import check_bool, check_choice, fail, is_int
+from .vector_width import cache_subfolder
+from .vector_width import choose as choose_vector_width
+from .vector_width import setting as vector_width_setting
 
 ARCHES = ("cpu", "cuda", "vulkan", "metal", "gpu")
 STALE_LOCK_S = 60.0  # an older lock of Taichi's offline cache is a killed process's leftover
@@ -37,14 +40,16 @@ _state: dict = {}
 
 
 def init(arch: str = "cpu", cpu_threads: int | None = None, fast_math: bool = False,
-         **options) -> dict:  # fmt: skip
+         vector_width: int | str | None = None, **options) -> dict:  # fmt: skip
     """Start Taichi on `arch` ("cpu", "cuda", "vulkan", "metal" or "gpu" = any GPU).
 
     fast_math: Taichi's fast-math (off by default, so that results do not depend on the CPU;
     a run made with it on resumes only with it on). options: more `ti.init` settings, over
     ours (Taichi's CFG optimisation is off here: same bits, 3-7x faster compiles; its
     frontend remembers what it computes again and again, `quicker_taichi_frontend`; and its
-    offline cache may hold CACHE_LIMIT_BYTES = 1 GiB of compiled kernels). Call once
+    offline cache may hold CACHE_LIMIT_BYTES = 1 GiB of compiled kernels). vector_width (CPU
+    only): "auto" (the default, else $TAICHI_SWARM_VECTOR_WIDTH), "off", 4, 8 or 16, the width
+    LLVM vectorises at where it does not know the CPU (`vector_width`). Call once
     per process; a second call with the same arguments is a no-op, with different ones an
     error (Taichi's state is per process). Returns `backend_info()`.
     """
@@ -52,7 +57,8 @@ def init(arch: str = "cpu", cpu_threads: int | None = None, fast_math: bool = Fa
     if cpu_threads is not None and not (is_int(cpu_threads) and cpu_threads >= 1):
         fail("cpu_threads", "a positive integer or None", cpu_threads)
     check_bool("fast_math", fast_math)
-    request = (arch, cpu_threads, bool(fast_math), tuple(sorted(options.items())))
+    asked = vector_width_setting(vector_width)
+    request = (arch, cpu_threads, bool(fast_math), asked, tuple(sorted(options.items())))
     if _state.get("ended"):
         raise RuntimeError("taichi_swarm.init: Taichi was shut down in this process (`shutdown`)")
     if _state:
@@ -68,6 +74,14 @@ def init(arch: str = "cpu", cpu_threads: int | None = None, fast_math: bool = Fa
     quicker_taichi_frontend()
     if arch == "gpu":
         arch = _first_gpu()
+    vectors = {"vector_width": 0, "llvm_cpu": ""}
+    if arch == "cpu":  # before Taichi compiles anything; a forced width has a cache of its own
+        vectors = choose_vector_width(asked)
+        if vectors["vector_width"]:
+            base = cache_dir(options.get("offline_cache_file_path"))
+            sub = base / cache_subfolder(vectors["vector_width"])
+            options["offline_cache_file_path"] = str(sub)
+            clear_stale_cache_lock(str(sub))
     kwargs = dict(
         arch=getattr(ti, arch),
         default_fp=ti.f32,
@@ -93,7 +107,7 @@ def init(arch: str = "cpu", cpu_threads: int | None = None, fast_math: bool = Fa
     ti.set_logging_level(ti.WARN)
     actual = str(ti.lang.impl.current_cfg().arch).split(".")[-1]
     _state.update(request=request, arch=actual, cpu_threads=cpu_threads,
-                  fast_math=bool(fast_math))  # fmt: skip
+                  fast_math=bool(fast_math), **vectors)  # fmt: skip
     return backend_info()
 
 
@@ -337,5 +351,7 @@ def backend_info() -> dict:
         "device": device,
         "cpu_threads": _state["cpu_threads"] or os.cpu_count(),
         "fast_math": _state["fast_math"],
+        "vector_width": _state["vector_width"],  # forced by `vector_width`, 0: Taichi's own
+        "llvm_cpu": _state["llvm_cpu"],
         "taichi_version": ".".join(map(str, ti.__version__)),
     }

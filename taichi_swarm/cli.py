@@ -73,7 +73,7 @@ def _init(args: argparse.Namespace, exp=None) -> dict:
 
 
 BENCH_SUITES = ("main", "growth", "memory", "agreement", "fastmath", "controllers", "versus",
-                "peers", "all")  # fmt: skip
+                "width", "peers", "all")  # fmt: skip
 
 
 def _swarm_size(text: str) -> tuple[int, int]:
@@ -117,7 +117,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
 
     suites = set(args.suite)
     if "all" in suites:
-        suites = set(BENCH_SUITES) - {"all"}
+        suites = set(BENCH_SUITES) - {"all", "width"}  # width: twice versus's work, asked alone
     arch = args.arch or "cpu"
     _init(args)
     env = environment()
@@ -198,10 +198,22 @@ def cmd_bench(args: argparse.Namespace) -> int:
         from .bench.versus import format_versus, run_versus
 
         rows = run_versus(args.baseline, rounds=args.versus_rounds, duration=args.duration)
-        print(format_versus(rows, args.baseline), flush=True)
+        print(format_versus(rows, f"baseline {args.baseline}"), flush=True)
         payload["versus"] = {"baseline": str(args.baseline),
                              "rows": [dataclasses.asdict(r) | {"ratio": r.ratio}
                                       for r in rows]}  # fmt: skip
+    if "width" in suites and arch != "cpu":
+        print("width: skipped (it times the CPU backend)")
+    elif "width" in suites:
+        from .bench.versus import format_versus, run_width
+
+        info, rows = run_width(rounds=args.versus_rounds, duration=args.duration)
+        forced = info.get("vector_width") or "none"
+        print(f"width: LLVM names this CPU {info.get('llvm_cpu') or '?'!r}; widest forced "
+              f"width {forced}", flush=True)  # fmt: skip
+        print(format_versus(rows, "Taichi's own width", this="auto width"), flush=True)
+        payload["width"] = {"backend": info, "rows": [dataclasses.asdict(r) | {"ratio": r.ratio}
+                                                      for r in rows]}  # fmt: skip
     if "peers" in suites:
         import importlib.util
 
@@ -581,7 +593,8 @@ def build_parser() -> argparse.ArgumentParser:
         "large swarms, memory per robot); memory: peak memory; agreement: --arch against cpu; "
         "fastmath: the cost of fast-math off; "
         "controllers: each controller's compile time and cost; versus: against --baseline's "
-        "checkout; peers: against VMAS (the peers extra); all: every one"))  # fmt: skip
+        "checkout; width: the vector width init forces on this CPU against Taichi's own; "
+        "peers: against VMAS (the peers extra); all: every one but width"))  # fmt: skip
     p.add_argument("--swarms", type=int, nargs="+", help="batch sizes S (default: the table)")
     p.add_argument("--robots", type=int, nargs="+", help="swarm sizes N")
     p.add_argument(
@@ -638,7 +651,7 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--baseline", metavar="DIR", help="the other checkout (e.g. a git worktree "
                    "of an earlier commit)")  # fmt: skip
     g.add_argument("--versus-rounds", type=int, default=2, metavar="K",
-                   help="timings each way (default 2)")  # fmt: skip
+                   help="timings each way, here and in --suite width (default 2)")  # fmt: skip
     g = p.add_argument_group("peers", "the study's workload here and in VMAS (--suite peers; "
                              "the peers extra)")  # fmt: skip
     g.add_argument("--peers-sizes", nargs="+", type=_swarm_size, metavar="SxN",

@@ -12,7 +12,7 @@ from pathlib import Path
 
 import pytest
 
-from taichi_swarm import backend
+from taichi_swarm import backend, vector_width
 from taichi_swarm.config import FieldError
 
 
@@ -97,9 +97,13 @@ def test_init_raises_the_offline_cache_limit():
 
 def test_init_uses_the_cache_that_a_killed_process_left_locked(tmp_path):
     """A leftover lock (a process killed while it held it) made Taichi ignore its whole cache:
-    no kernel was loaded from it or written to it. `init` removes it first."""
+    no kernel was loaded from it or written to it. `init` removes it first, in the folder it
+    uses (with a forced vector width, that width's own: `vector_width.cache_subfolder`)."""
     cache = tmp_path / "cache"
-    cache.mkdir()
+    width = backend.backend_info()["vector_width"]  # as this process: the same CPU and setting
+    if width:
+        cache = cache / vector_width.cache_subfolder(width)
+    cache.mkdir(parents=True)
     (cache / "ticache.lock").touch()
     old = (cache / "ticache.lock").stat().st_mtime - 3600
     os.utime(cache / "ticache.lock", (old, old))
@@ -117,7 +121,7 @@ def test_init_uses_the_cache_that_a_killed_process_left_locked(tmp_path):
         print("ok")
     """
     (tmp_path / "kernel.py").write_text(textwrap.dedent(code))  # Taichi reads a kernel's file
-    env = {**os.environ, "TI_OFFLINE_CACHE_FILE_PATH": str(cache)}
+    env = {**os.environ, "TI_OFFLINE_CACHE_FILE_PATH": str(tmp_path / "cache")}
     proc = subprocess.run([sys.executable, "kernel.py"], cwd=tmp_path, env=env,
                           capture_output=True, text=True, timeout=600)  # fmt: skip
     assert proc.returncode == 0 and proc.stdout.strip().endswith("ok"), proc.stderr

@@ -16,8 +16,9 @@ ALLOWED = {
     "data": set(),  # the study's data files
     "_startup": set(),  # the command line's signals while it imports
     "config": set(),
-    "backend": {"config"},
-    "sim": {"config", "backend", "data"},
+    "vector_width": {"config"},  # the width LLVM vectorises at (below backend: init sets it)
+    "backend": {"config", "vector_width"},
+    "sim": {"config", "backend", "vector_width", "data"},
     "envs": {"config", "backend", "sim", "data"},
     "study": {"config", "backend", "sim", "data"},
     "analysis": {"config", "backend", "sim", "study", "data"},

@@ -9,11 +9,15 @@ two checkouts alternate, `rounds` of each, the order swapping from round to roun
 drift of the machine's speed falls on both. Only the API both sides have is used
 (`Simulator.reset`, `set_controllers`, `run`), so any commit since the batched simulator can be
 the baseline. Reported per case: the median rate each way and their ratio (this / baseline).
+
+`--suite width` times this checkout alone the same way, with the vector width that `init`
+forces on this CPU against Taichi's own (`taichi_swarm.vector_width`).
 """
 
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 from dataclasses import dataclass, field
@@ -28,7 +32,8 @@ import json, sys, time
 sys.path.insert(0, sys.argv[1])
 import numpy as np
 import taichi_swarm as ts
-ts.init("cpu", fast_math=False)
+info = ts.init("cpu", fast_math=False)
+print("BACKEND:" + json.dumps(info), flush=True)
 out = []
 for case in json.loads(sys.argv[2]):
     cfg = ts.SimConfig(**case["model"], n_robots=case["n"], duration=case["duration"])
@@ -78,14 +83,25 @@ class VersusRow:
         return float(np.median(self.this) / np.median(self.baseline))
 
 
-def _rates(checkout: Path, cases: list[dict]) -> list[float]:
+def _timed(checkout: Path, cases: list[dict], env: dict | None = None) -> tuple[list, dict]:
+    """(evals/s per case, the backend `init` reported) from one fresh process of `checkout`,
+    with `env` over this process's environment."""
     out = subprocess.run([sys.executable, "-c", CHILD, str(checkout), json.dumps(cases)],
-                         capture_output=True, text=True)  # fmt: skip
+                         capture_output=True, text=True,
+                         env=None if env is None else {**os.environ, **env})  # fmt: skip
     if out.returncode:
         tail = (out.stderr.strip().splitlines() or ["?"])[-1]
         raise RuntimeError(f"baseline: the timing process of {checkout} failed ({tail})")
-    line = next(x for x in out.stdout.splitlines() if x.startswith("RATES:"))
-    return json.loads(line[len("RATES:") :])
+    lines = out.stdout.splitlines()
+    line = next(x for x in lines if x.startswith("RATES:"))
+    info = next((x for x in lines if x.startswith("BACKEND:")), "BACKEND:{}")
+    return json.loads(line[len("RATES:") :]), json.loads(info[len("BACKEND:") :])
+
+
+def _cases(duration: float, min_seconds: float) -> tuple[list[dict], list[VersusRow]]:
+    cases = [{"s": s, "n": n, "model": m, "duration": duration, "min_seconds": min_seconds}
+             for _, s, n, m in CASES]  # fmt: skip
+    return cases, [VersusRow(label, s, n) for label, s, n, _ in CASES]
 
 
 def run_versus(baseline: str | Path, rounds: int = 2, duration: float = 600.0,
@@ -95,20 +111,38 @@ def run_versus(baseline: str | Path, rounds: int = 2, duration: float = 600.0,
     base = Path(baseline).resolve()
     if not (base / "taichi_swarm" / "__init__.py").is_file():
         raise ValueError(f"baseline: {str(base)!r} is not a taichi_swarm checkout")
-    cases = [{"s": s, "n": n, "model": m, "duration": duration, "min_seconds": min_seconds}
-             for _, s, n, m in CASES]  # fmt: skip
-    rows = [VersusRow(label, s, n) for label, s, n, _ in CASES]
+    cases, rows = _cases(duration, min_seconds)
     for r in range(rounds):
         for which in ("this", "baseline") if r % 2 == 0 else ("baseline", "this"):
-            rates = _rates(here if which == "this" else base, cases)
+            rates = _timed(here if which == "this" else base, cases)[0]
             for row, rate in zip(rows, rates, strict=True):
                 getattr(row, which).append(rate)
             progress(f"versus round {r + 1} {which}: done")
     return rows
 
 
-def format_versus(rows: list[VersusRow], baseline: str) -> str:
-    lines = [f"| model | S | N | this (evals/s) | baseline {baseline} (evals/s) | ratio |",
+def run_width(rounds: int = 2, duration: float = 600.0, min_seconds: float = 1.0,
+              progress=print) -> tuple[dict, list[VersusRow]]:  # fmt: skip
+    """Every case of CASES on this checkout with the vector width `init` chooses here ("this":
+    TAICHI_SWARM_VECTOR_WIDTH=auto, `taichi_swarm.vector_width`) and with Taichi's own
+    ("baseline": off), alternating as `run_versus`. Returns (the backend of an "auto"
+    process, the rows)."""
+    here = Path(__file__).resolve().parents[2]
+    cases, rows = _cases(duration, min_seconds)
+    info: dict = {}
+    for r in range(rounds):
+        for which in ("this", "baseline") if r % 2 == 0 else ("baseline", "this"):
+            width = "auto" if which == "this" else "off"
+            rates, got = _timed(here, cases, {"TAICHI_SWARM_VECTOR_WIDTH": width})
+            info = got if which == "this" else info
+            for row, rate in zip(rows, rates, strict=True):
+                getattr(row, which).append(rate)
+            progress(f"width round {r + 1} {width}: done")
+    return info, rows
+
+
+def format_versus(rows: list[VersusRow], baseline: str, this: str = "this") -> str:
+    lines = [f"| model | S | N | {this} (evals/s) | {baseline} (evals/s) | ratio |",
              "|---|---|---|---|---|---|"]  # fmt: skip
     for r in rows:
         lines.append(f"| {r.label} | {r.n_swarms} | {r.n_robots} | {np.median(r.this):.1f} | "

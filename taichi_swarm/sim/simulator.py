@@ -16,7 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .. import backend
+from .. import backend, vector_width
 from ..config import GRID_THRESHOLD, N_INPUTS, FieldError, SimConfig, check_int, fail, is_int
 from . import (
     controllers,
@@ -490,7 +490,8 @@ class Simulator:
         p = self._constants if constants is None else constants
         try:
             if self.lanes:
-                kernels_lanes.run(arrays, self.lanes, p, launch, flags)
+                with vector_width.for_lanes(self.lanes):  # the compile's vector width
+                    kernels_lanes.run(arrays, self.lanes, p, launch, flags)
             else:
                 kernels_general.run(arrays, self._cmd, self._disp, self._cells, p, launch, flags,
                                     self._terms)  # fmt: skip

@@ -84,6 +84,7 @@ def provenance(backend: dict) -> dict[str, Any]:
         "backend_device": str(backend.get("device")),
         "backend_cpu_threads": int(backend.get("cpu_threads") or 0),
         "backend_fast_math": bool(backend.get("fast_math", False)),
+        "backend_vector_width": int(backend.get("vector_width") or 0),  # 0: Taichi's own
         **git_info(),
     }
 

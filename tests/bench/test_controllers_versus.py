@@ -8,6 +8,7 @@ from pathlib import Path
 
 import pytest
 
+from taichi_swarm import backend
 from taichi_swarm.bench import controllers as bc
 from taichi_swarm.bench import models, speed, versus
 
@@ -48,3 +49,17 @@ def test_the_paper_preset_is_runs_paper_toml():
     sim = ExperimentConfig.from_toml(ROOT / "runs" / "paper.toml").sim
     assert models.CALIBRATED == {k: v for k, v in sim.items() if k != "duration"}
     assert bc.MODEL.items() >= models.CALIBRATED.items()
+
+
+def test_width_times_the_forced_width_against_taichis_own(monkeypatch):
+    """`--suite width`: the same checkout with TAICHI_SWARM_VECTOR_WIDTH=auto, then off, each
+    a fresh process; the backend it reports is the auto process's."""
+    monkeypatch.setattr(versus, "CASES", (("kinematic", 2, 5, {}),))
+    seen = []
+    info, rows = versus.run_width(rounds=1, duration=1.0, min_seconds=0.0, progress=seen.append)
+    assert seen == ["width round 1 auto: done", "width round 1 off: done"]
+    assert info["vector_width"] == backend.backend_info()["vector_width"]
+    (r,) = rows
+    assert len(r.this) == len(r.baseline) == 1 and min(r.this + r.baseline) > 0
+    table = versus.format_versus(rows, "Taichi's own width", this="auto width")
+    assert "| auto width (evals/s) | Taichi's own width (evals/s) |" in table
