@@ -9,12 +9,13 @@ then emitted for the whole CPU (AVX-512 included): the lanes kernel ran at half 
 
 `init` therefore sets LLVM's own loop-vectoriser option `-force-vector-width` on such a CPU
 (LLVM says "generic" and /proc/cpuinfo lists avx2), the option that `#pragma clang loop
-vectorize_width` sets per loop: 8 floats (one AVX2 register) for every kernel, and for the
-lanes kernel 16 where the CPU has AVX-512 and 16 divides its lanes (`lane_width`; the option is
-set again around that kernel's launch, `for_lanes`, so each variant always compiles at its own
-width). The width changes no result: with fast-math off LLVM neither reorders a float sum nor
-fuses a multiply-add, so each lane computes the same IEEE operations at any width (the golden
-hashes are the same either way). Taichi's offline cache keeps the optimised code but not LLVM's
+vectorize_width` sets per loop: 8 floats (one AVX2 register) for every kernel; where the CPU
+has AVX-512, the lanes kernel pads its lanes to a multiple of 16 (`lane_multiple`) and compiles
+16 floats wide (`lane_width`; the option is set again around that kernel's launch,
+`for_lanes`, so each variant always compiles at its own width). The width changes no result:
+with `-hints-allow-reordering=0` and fast-math off, LLVM neither reorders a float sum nor fuses
+a multiply-add, so each lane computes the same IEEE operations at any width (the golden hashes
+are the same either way). Taichi's offline cache keeps the optimised code but not LLVM's
 options in its key, so forced widths get a cache folder of their own (`cache_subfolder`).
 
 Taichi exports no LLVM function, but its library keeps its symbol table: LLVM's C function
@@ -46,7 +47,7 @@ from .config import fail, is_int
 
 ENV = "TAICHI_SWARM_VECTOR_WIDTH"
 WIDTHS = (4, 8, 16)  # floats per vector: SSE, AVX2, AVX-512
-AUTO_WIDTH = 8  # kernels_lanes.LANE: every lane loop is a multiple of it
+AUTO_WIDTH = 8  # the lanes kernel's least padding multiple, and the tiles' lanes
 # what LLVM prints for each loop it cannot vectorise at a forced width
 REMARK = re.compile(rb"^remark: .*loop not vectorized")
 _SYMBOLS = (b"LLVMParseCommandLineOptions", b"_ZN4llvm3sys14getHostCPUNameEv",
@@ -83,6 +84,14 @@ def lane_width(widest: int, nc: int) -> int:
     return max(w for w in WIDTHS if w <= widest and nc % w == 0)
 
 
+def lane_multiple() -> int:
+    """What the lanes kernel pads its lanes to (`kernels_lanes.lanes`): 16 where the widest
+    forced width is 16, so that every lane loop compiles 16 floats wide, else AUTO_WIDTH. On the
+    Zen 5 machine, padded to 16 at width 16, N = 5, 20 and 50 cost 10-20 % less per
+    robot-substep than padded to 8 (docs/results/performance, the eighth step)."""
+    return 16 if (_state.get("widest") or 0) >= 16 else AUTO_WIDTH
+
+
 def default_width(widest: int) -> int:
     """The width for every other kernel: at most AUTO_WIDTH (the tiles' 8 lanes, and loops
     whose trip count is not a multiple of 16)."""
@@ -117,7 +126,7 @@ def _addresses() -> dict[bytes, int] | None:
     try:
         with open(path, "rb") as f, mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ) as m:
             values = _symbol_values(m, _SYMBOLS)
-    except (OSError, ValueError, TypeError, IndexError, struct.error):
+    except (OSError, ValueError, TypeError, IndexError, BufferError, struct.error):
         return None
     if values is None:
         return None
@@ -135,7 +144,7 @@ def _symbol_values(m, names: tuple[bytes, ...]) -> dict[bytes, int] | None:
     section = np.dtype([("name", "<u4"), ("type", "<u4"), ("flags", "<u8"), ("addr", "<u8"),
                         ("offset", "<u8"), ("size", "<u8"), ("link", "<u4"), ("info", "<u4"),
                         ("align", "<u8"), ("entsize", "<u8")])  # fmt: skip
-    sections = np.frombuffer(m, dtype=section, count=shnum, offset=shoff)
+    sections = np.frombuffer(m, dtype=section, count=shnum, offset=shoff).copy()
     tables = sections[sections["type"] == 2]  # SHT_SYMTAB
     if len(tables) != 1:
         return None  # stripped
@@ -143,8 +152,9 @@ def _symbol_values(m, names: tuple[bytes, ...]) -> dict[bytes, int] | None:
     strings = sections[int(table["link"])]
     symbol = np.dtype([("name", "<u4"), ("info", "u1"), ("other", "u1"), ("shndx", "<u2"),
                        ("value", "<u8"), ("size", "<u8")])  # fmt: skip
+    # copies (8 MB for Taichi's), so that no view of the mapped file outlives it
     symbols = np.frombuffer(m, dtype=symbol, count=int(table["size"]) // 24,
-                            offset=int(table["offset"]))  # fmt: skip
+                            offset=int(table["offset"])).copy()  # fmt: skip
     lo, size = int(strings["offset"]), int(strings["size"])
     out = {}
     for name in names:

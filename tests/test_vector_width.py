@@ -56,6 +56,12 @@ def test_the_lanes_kernel_gets_the_widest_width_that_divides_its_lanes():
     assert vw.cache_subfolder(16) == "llvm-vector-width-16"
 
 
+def test_the_lanes_pad_to_16_where_the_widest_width_is_16(monkeypatch):
+    for widest, multiple in ((None, 8), (4, 8), (8, 8), (16, 16)):
+        monkeypatch.setitem(vw._state, "widest", widest)
+        assert vw.lane_multiple() == multiple
+
+
 def test_symbols_of_a_file_that_is_no_elf_are_none():
     assert vw._symbol_values(b"MZ not an ELF file at all" * 4, vw._SYMBOLS) is None
 

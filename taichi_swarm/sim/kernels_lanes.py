@@ -4,7 +4,8 @@ arrays, robots in SIMD lanes (docs/model.md §2–4, the same model as
 
 One thread still owns one swarm for a whole chunk (no atomics, thread-count independent), but
 inside it every phase of a period is a loop over robot lanes of a compile-time width `nc`
-(N rounded up to a multiple of 8) over thread-local arrays. Such loops have a constant trip
+(N rounded up to a multiple of 8, or of 16 where the kernel compiles 16 floats wide:
+`lanes`) over thread-local arrays. Such loops have a constant trip
 count, touch no Taichi ndarray (whose base pointers LLVM must reload after every store, because
 they may alias), and call no libm function (sin/cos/exp come from `fastmath`), so LLVM turns
 them into AVX/AVX-512 vector code. Pair loops put the partner j outside and the lanes i inside:
@@ -17,6 +18,7 @@ No `from __future__ import annotations` here: Taichi reads the annotations.
 
 import taichi as ti
 
+from .. import vector_width
 from ..config import N_INPUTS
 from . import measures as msr
 from . import noise
@@ -56,7 +58,10 @@ from .neighbours import quadrant_local
 from .noise import NEVER
 from .tasks import RobotView, vec9
 
-LANE = 8  # lanes are padded to a multiple of this (one AVX2 vector of float32)
+# Lanes are padded to a multiple of this: None takes `vector_width.lane_multiple()`, 8 floats
+# (one AVX2 vector), or 16 where the lanes kernel compiles 16 floats wide (AVX-512, a forced
+# width). Any multiple gives the same bits (docs/portability.md: lane padding cannot matter).
+LANE: int | None = None
 MAX_SMALL = 64  # larger swarms run the tiles (`kernels_tiles`) or the general kernel
 # From this many lanes on, a collision pass after the first tests only the pairs with a robot
 # that moved (`redetect_lanes`). Callgrind, 20 swarms, 300 periods from the spawn: N = 50 18 %
@@ -65,8 +70,9 @@ REDETECT_LANES = 32
 
 
 def lanes(n_robots: int) -> int:
-    """Lane width for a swarm of n_robots: the next multiple of LANE."""
-    return -(-n_robots // LANE) * LANE
+    """Lane width for a swarm of n_robots: the next multiple of LANE (`vector_width`'s)."""
+    multiple = LANE or vector_width.lane_multiple()
+    return -(-n_robots // multiple) * multiple
 
 
 @ti.func

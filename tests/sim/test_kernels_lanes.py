@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 
 import taichi_swarm as ts
+from taichi_swarm import vector_width
 from taichi_swarm.bench.speed import _workload
 from taichi_swarm.sim import kernels_lanes
 
@@ -102,11 +103,24 @@ def test_choice_of_kernel():
     assert ts.Simulator(ts.SimConfig(n_robots=14), 2).lanes == 16
     big = ts.SimConfig(n_robots=kernels_lanes.MAX_SMALL + 1, neighbour_search="all_pairs")
     assert ts.Simulator(big, 2).kernel == "general"
-    assert ts.Simulator(ts.SimConfig(n_robots=50), 2).lanes == 56
+    # padded to 8 lanes, or to 16 where the lanes compile 16 floats wide (vector_width)
+    fifty = 56 if vector_width.lane_multiple() == 8 else 64
+    assert ts.Simulator(ts.SimConfig(n_robots=50), 2).lanes == fifty
     assert ts.Simulator(ts.SimConfig(n_robots=64), 2).lanes == 64  # all pairs up to 64 robots
     assert ts.Simulator(ts.SimConfig(n_robots=65), 2).kernel == "tiles"  # the grid from 65
     assert ts.Simulator(ts.SimConfig(n_robots=64, neighbour_search="all_pairs"), 2).lanes == 64
-    assert kernels_lanes.lanes(1) == 8 and kernels_lanes.lanes(17) == 24
+    assert kernels_lanes.lanes(1) == vector_width.lane_multiple()
+
+
+def test_the_padding_follows_the_widest_forced_width(monkeypatch):
+    monkeypatch.setitem(vector_width._state, "widest", None)
+    assert [kernels_lanes.lanes(n) for n in (1, 8, 9, 17, 50, 64)] == [8, 8, 16, 24, 56, 64]
+    monkeypatch.setitem(vector_width._state, "widest", 8)
+    assert kernels_lanes.lanes(17) == 24
+    monkeypatch.setitem(vector_width._state, "widest", 16)
+    assert [kernels_lanes.lanes(n) for n in (1, 8, 9, 17, 50, 64)] == [16, 16, 16, 32, 64, 64]
+    monkeypatch.setattr(kernels_lanes, "LANE", 8)  # an explicit multiple wins
+    assert kernels_lanes.lanes(17) == 24
 
 
 def test_bad_kernel_names_field_and_values():
@@ -124,12 +138,13 @@ def test_bad_kernel_names_field_and_values():
 @pytest.mark.parametrize("n_robots", [5, 20, 40])
 def test_results_do_not_depend_on_the_lane_padding(n_robots):
     """Lanes >= N are padding: padded to 16 lanes instead of 8 (N = 5: 8 -> 16 lanes, N = 20:
-    24 -> 32, N = 40: 40 -> 48, where the measures' graph takes 64-bit words) every output is
+    24 -> 32, N = 40: 40 -> 48, where the measures' graph takes 64-bit words; where a vector
+    width is forced, each at its own: 8 and 16 floats) every output is
     bit-identical, with every mechanism that loops over lanes on
     (sensor noise, failures, groups, measures; the same cases as the golden hashes)."""
     from golden.cases import FAMILIES, digest, rollout
 
-    assert kernels_lanes.lanes(n_robots) != -(-n_robots // 16) * 16  # the widths do differ
+    assert -(-n_robots // 8) * 8 != -(-n_robots // 16) * 16  # the widths do differ
     mixed = {"noise": {}, "heading_noise": 0.05, "groups": [2, n_robots - 2],
              "failures": {"mode": "stop", "fraction": 0.4, "time": 1.0}}  # fmt: skip
     for overrides, measures in ((FAMILIES["base"], False), (mixed, True)):
