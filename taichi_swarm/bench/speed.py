@@ -131,9 +131,12 @@ def environment() -> dict:
 
 def format_environment(env: dict) -> str:
     b = env["backend"]
+    width = ""  # a vector width forced where LLVM does not know the CPU (`vector_width`)
+    if b.get("vector_width"):
+        width = f", LLVM vector width {b['vector_width']} (CPU {b.get('llvm_cpu')!r} to LLVM)"
     return (
-        f"backend: {b.get('arch')} on {b.get('device')}, {b.get('cpu_threads')} CPU threads, "
-        f"Taichi {b.get('taichi_version')}; CPU {env['cpu']} ({env['cpu_count']} cores); "
+        f"backend: {b.get('arch')} on {b.get('device')}, {b.get('cpu_threads')} CPU threads"
+        f"{width}, Taichi {b.get('taichi_version')}; CPU {env['cpu']} ({env['cpu_count']} cores); "
         f"Python {env['python']}, NumPy {env['numpy']}; commit {env['commit']}"
     )
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 
 import pytest
 from helpers import cli
@@ -49,12 +50,14 @@ def test_bench_runs_every_suite_and_writes_json(tmp_path):
     )  # fmt: skip
     assert proc.returncode == 0, proc.stderr
     first = proc.stdout[proc.stdout.index("backend: ") :].splitlines()[0]
-    assert " CPU threads, Taichi 1.7" in first and "; commit " in first
+    assert re.search(r" CPU threads(, LLVM vector width (8|16) \(CPU '[^']+' to LLVM\))?, "
+                     r"Taichi 1\.7", first) and "; commit " in first  # fmt: skip
     for text in ("| 2 | 5 | ", "**Cost growth over S (N = 14)**", "| generation | 4 x 14 | 1 s |",
                  "| recorded_rollout | 1 x 14 |", "agreement: skipped"):  # fmt: skip
         assert text in proc.stdout
     data = json.loads(out.read_text())
     assert data["backend"]["arch"] in ("x64", "arm64") and data["commit"]
+    assert ("LLVM vector width" in first) == bool(data["backend"]["vector_width"])
     assert [r["n_swarms"] for r in data["rows"]] == [2]
     assert [(r["n_swarms"], r["n_robots"], r["model"]) for r in data["growth"]] == [
         (1, 14, "kinematic"), (1, 14, "paper"), (1, 5, "kinematic"), (1, 5, "paper"),
