@@ -70,7 +70,6 @@ def init(arch: str = "cpu", cpu_threads: int | None = None, fast_math: bool = Fa
         )
     import taichi as ti
 
-    clear_stale_cache_lock(options.get("offline_cache_file_path"))
     quicker_taichi_frontend()
     if arch == "gpu":
         arch = _first_gpu()
@@ -81,7 +80,7 @@ def init(arch: str = "cpu", cpu_threads: int | None = None, fast_math: bool = Fa
             base = cache_dir(options.get("offline_cache_file_path"))
             sub = base / cache_subfolder(vectors["vector_width"])
             options["offline_cache_file_path"] = str(sub)
-            clear_stale_cache_lock(str(sub))
+    clear_stale_cache_lock(options.get("offline_cache_file_path"))  # of the folder used
     kwargs = dict(
         arch=getattr(ti, arch),
         default_fp=ti.f32,

@@ -104,6 +104,22 @@ def _cases(duration: float, min_seconds: float) -> tuple[list[dict], list[Versus
     return cases, [VersusRow(label, s, n) for label, s, n, _ in CASES]
 
 
+def _alternate(rows: list[VersusRow], cases: list[dict], sides: dict, rounds: int, suite: str,
+               progress) -> dict:  # fmt: skip
+    """`rounds` fresh processes per side, "this" and "baseline" alternating and the order
+    swapping each round; sides: {side: (checkout, env, name in the progress lines)}. Each rate
+    goes to its row's list of that side. Returns the backend each side's last process reported."""
+    info = {}
+    for r in range(rounds):
+        for which in ("this", "baseline") if r % 2 == 0 else ("baseline", "this"):
+            checkout, env, name = sides[which]
+            rates, info[which] = _timed(checkout, cases, env)
+            for row, rate in zip(rows, rates, strict=True):
+                getattr(row, which).append(rate)
+            progress(f"{suite} round {r + 1} {name}: done")
+    return info
+
+
 def run_versus(baseline: str | Path, rounds: int = 2, duration: float = 600.0,
                min_seconds: float = 1.0, progress=print) -> list[VersusRow]:  # fmt: skip
     """Every case of CASES on this checkout and on `baseline`, alternating (module docstring)."""
@@ -112,12 +128,8 @@ def run_versus(baseline: str | Path, rounds: int = 2, duration: float = 600.0,
     if not (base / "taichi_swarm" / "__init__.py").is_file():
         raise ValueError(f"baseline: {str(base)!r} is not a taichi_swarm checkout")
     cases, rows = _cases(duration, min_seconds)
-    for r in range(rounds):
-        for which in ("this", "baseline") if r % 2 == 0 else ("baseline", "this"):
-            rates = _timed(here if which == "this" else base, cases)[0]
-            for row, rate in zip(rows, rates, strict=True):
-                getattr(row, which).append(rate)
-            progress(f"versus round {r + 1} {which}: done")
+    sides = {"this": (here, None, "this"), "baseline": (base, None, "baseline")}
+    _alternate(rows, cases, sides, rounds, "versus", progress)
     return rows
 
 
@@ -129,16 +141,10 @@ def run_width(rounds: int = 2, duration: float = 600.0, min_seconds: float = 1.0
     process, the rows)."""
     here = Path(__file__).resolve().parents[2]
     cases, rows = _cases(duration, min_seconds)
-    info: dict = {}
-    for r in range(rounds):
-        for which in ("this", "baseline") if r % 2 == 0 else ("baseline", "this"):
-            width = "auto" if which == "this" else "off"
-            rates, got = _timed(here, cases, {"TAICHI_SWARM_VECTOR_WIDTH": width})
-            info = got if which == "this" else info
-            for row, rate in zip(rows, rates, strict=True):
-                getattr(row, which).append(rate)
-            progress(f"width round {r + 1} {width}: done")
-    return info, rows
+    sides = {which: (here, {"TAICHI_SWARM_VECTOR_WIDTH": width}, width)
+             for which, width in (("this", "auto"), ("baseline", "off"))}  # fmt: skip
+    info = _alternate(rows, cases, sides, rounds, "width", progress)
+    return info.get("this", {}), rows
 
 
 def format_versus(rows: list[VersusRow], baseline: str, this: str = "this") -> str:
