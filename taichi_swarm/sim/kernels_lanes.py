@@ -96,7 +96,11 @@ def sense_lanes(px, py, th, c, sn, grid: ti.template(), p: ti.template(), nc: ti
     coll2 = (2.0 * p.r + p.coll_margin) * (2.0 * p.r + p.coll_margin)
     big = range2 + 1.0
     bd = ti.Matrix([[big] * nc] * 4)  # (quadrant, lane) squared distance of the nearest
-    bj = ti.Matrix([[-1] * nc] * 4)  # and its index, -1 for none
+    # ... and its heading (with traces also its cos and sin), taken with it: a lane gathering
+    # them by index afterwards loads every lane's value one by one
+    bh = ti.Matrix([[0.0] * nc] * 4)
+    bc = ti.Matrix([[0.0] * nc] * (4 if ti.static(traces) else 1))
+    bs = ti.Matrix([[0.0] * nc] * (4 if ti.static(traces) else 1))
     close = ti.Vector([0] * nc)
     ox = ti.Vector([0.0] * nc)  # order sums over every robot closer than order_radius
     oy = ti.Vector([0.0] * nc)
@@ -107,6 +111,9 @@ def sense_lanes(px, py, th, c, sn, grid: ti.template(), p: ti.template(), nc: ti
     for j in range(p.n):
         xj = px[j]
         yj = py[j]
+        hj = th[j]
+        cj = c[j]
+        sj = sn[j]
         visible = True
         if ti.static(failures == FAIL_DARK):
             visible = failed[j] == 0  # a dark robot is not sensed by the others
@@ -127,12 +134,15 @@ def sense_lanes(px, py, th, c, sn, grid: ti.template(), p: ti.template(), nc: ti
                 # strict < and ascending j keep the lower index on ties (docs/model.md §3)
                 take = ok & (q == qq) & (d2 < bd[qq, i])
                 bd[qq, i] = ti.select(take, d2, bd[qq, i])
-                bj[qq, i] = ti.select(take, j, bj[qq, i])
+                bh[qq, i] = ti.select(take, hj, bh[qq, i])
+                if ti.static(traces):
+                    bc[qq, i] = ti.select(take, cj, bc[qq, i])
+                    bs[qq, i] = ti.select(take, sj, bs[qq, i])
             if ti.static(traces):
                 close[i] += ti.select((j > i) & (d2 < coll2), 1, 0)
                 inside = (i != j) & (d2 < p.order_r2)
-                ox[i] += ti.select(inside, c[j], 0.0)
-                oy[i] += ti.select(inside, sn[j], 0.0)
+                ox[i] += ti.select(inside, cj, 0.0)
+                oy[i] += ti.select(inside, sj, 0.0)
                 on[i] += ti.select(inside, 1, 0)
     xs = ti.Matrix([[0.0] * nc] * N_INPUTS)  # (input, lane)
     g = ti.Vector([0.0] * nc)
@@ -142,22 +152,21 @@ def sense_lanes(px, py, th, c, sn, grid: ti.template(), p: ti.template(), nc: ti
         sy = sn[i]
         seen = 0
         for qq in ti.static(range(4)):
-            found = bj[qq, i] >= 0
-            k = ti.max(bj[qq, i], 0)
+            found = bd[qq, i] < big  # taken at least once: a taken d^2 is at most range2
             if ti.static(sensor_noise or failures == FAIL_BLIND):
                 sensed = found
                 if ti.static(failures == FAIL_BLIND):
                     sensed = found & (failed[i] == 0)  # a blind robot's quadrants read empty
                 # raw readings (m, rad) here; `noisy_reading_of` and the scaling follow
                 xs[qq, i] = ti.select(sensed, ti.sqrt(bd[qq, i]), p.sensor_range)
-                xs[4 + qq, i] = ti.select(sensed, wrap(th[k] - th[i]), 0.0)
+                xs[4 + qq, i] = ti.select(sensed, wrap(bh[qq, i] - th[i]), 0.0)
             else:
                 xs[qq, i] = ti.select(found, 2.0 * ti.sqrt(bd[qq, i]) / p.sensor_range - 1.0,
                                       1.0)  # fmt: skip
-                xs[4 + qq, i] = ti.select(found, wrap(th[k] - th[i]) / PI, 0.0)
+                xs[4 + qq, i] = ti.select(found, wrap(bh[qq, i] - th[i]) / PI, 0.0)
             if ti.static(traces):
-                cx += ti.select(found, c[k], 0.0)
-                sy += ti.select(found, sn[k], 0.0)
+                cx += ti.select(found, bc[qq, i], 0.0)
+                sy += ti.select(found, bs[qq, i], 0.0)
                 seen += ti.select(found, 1, 0)
         if ti.static(traces):
             every = p.order_all != 0  # docs/model.md §3: every robot closer than order_radius

@@ -182,6 +182,11 @@ def sense(s, pos: ti.template(), head: ti.template(), grid: ti.template(),
                     failed[lane] = ti.select(fail_period[s, idx[lane]] <= period, 1, 0)
             bd = ti.Matrix([[big] * nt] * 4)  # (quadrant, lane) squared distance of the nearest
             bj = ti.Matrix([[-1] * nt] * 4)  # and its index, -1 for none
+            # ... its heading (with traces also its cos and sin), taken with it: gathering
+            # them by index afterwards loads every lane's value one by one
+            hj = ti.Matrix([[0.0] * nt] * 4)
+            hc = ti.Matrix([[0.0] * nt] * (4 if ti.static(traces) else 1))
+            hs = ti.Matrix([[0.0] * nt] * (4 if ti.static(traces) else 1))
             close = ti.Vector([0] * nt)
             ox = ti.Vector([0.0] * nt)  # order sums over every robot closer than order_radius
             oy = ti.Vector([0.0] * nt)
@@ -198,6 +203,7 @@ def sense(s, pos: ti.template(), head: ti.template(), grid: ti.template(),
                         ey = ti.max(ti.max(by0 - yj, yj - by1), 0.0)
                         if ex * ex + ey * ey > reach2:
                             continue
+                        hh = head[s, j]
                         cj = 0.0
                         sj = 0.0
                         if ti.static(traces):
@@ -224,24 +230,16 @@ def sense(s, pos: ti.template(), head: ti.template(), grid: ti.template(),
                                 take = ok & (qd == qq) & better
                                 bd[qq, lane] = ti.select(take, d2, bd[qq, lane])
                                 bj[qq, lane] = ti.select(take, j, bj[qq, lane])
+                                hj[qq, lane] = ti.select(take, hh, hj[qq, lane])
+                                if ti.static(traces):
+                                    hc[qq, lane] = ti.select(take, cj, hc[qq, lane])
+                                    hs[qq, lane] = ti.select(take, sj, hs[qq, lane])
                             if ti.static(traces):
                                 close[lane] += ti.select((j > idx[lane]) & (d2 < coll2), 1, 0)
                                 inside = other & (d2 < p.order_r2)
                                 ox[lane] += ti.select(inside, cj, 0.0)
                                 oy[lane] += ti.select(inside, sj, 0.0)
                                 on[lane] += ti.select(inside, 1, 0)
-            # the nearest robots' headings (and their cos, sin for traces): gathers, a loop
-            # of their own
-            hj = ti.Matrix([[0.0] * nt] * 4)
-            hc = ti.Matrix([[0.0] * nt] * 4)
-            hs = ti.Matrix([[0.0] * nt] * 4)
-            for lane in range(nt):
-                for qq in ti.static(range(4)):
-                    kk = ti.max(bj[qq, lane], 0)
-                    hj[qq, lane] = head[s, kk]
-                    if ti.static(traces):
-                        hc[qq, lane] = terms[s, kk, T_COS]
-                        hs[qq, lane] = terms[s, kk, T_SIN]
             g = ti.Vector([0.0] * nt)
             for lane in range(nt):
                 g[lane] = field_at(grid, px[lane], py[lane], p)
