@@ -54,7 +54,7 @@ from .kernels_common import (
     task_swarms,
     wrap,
 )  # fmt: skip
-from .neighbours import quadrant_local
+from .neighbours import quadrant_masks
 from .noise import NEVER
 from .tasks import RobotView, vec9
 
@@ -129,11 +129,12 @@ def sense_lanes(px, py, th, c, sn, grid: ti.template(), p: ti.template(), nc: ti
             if ti.static(contact):  # `keep_lanes`' very test: the same d2, dark robots too
                 touch = (i != j) & (d2 < reach * reach)
                 keep[i] = ti.select(touch, ck[i], keep[i])
-            q = quadrant_local(lx, ly)
+            d2k = ti.select(ok, d2, big)  # out of range: `big`, which no quadrant takes
+            qm = quadrant_masks(lx, ly)
             for qq in ti.static(range(4)):
                 # strict < and ascending j keep the lower index on ties (docs/model.md §3)
-                take = ok & (q == qq) & (d2 < bd[qq, i])
-                bd[qq, i] = ti.select(take, d2, bd[qq, i])
+                take = qm[qq] & (d2k < bd[qq, i])
+                bd[qq, i] = ti.select(take, d2k, bd[qq, i])
                 bh[qq, i] = ti.select(take, hj, bh[qq, i])
                 if ti.static(traces):
                     bc[qq, i] = ti.select(take, cj, bc[qq, i])

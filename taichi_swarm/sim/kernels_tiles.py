@@ -39,7 +39,7 @@ from .kernels_common import (
     wrap,
 )  # fmt: skip
 from .kernels_lanes import scaled_readings, splat
-from .neighbours import buckets_side, cell_of, cell_side, quadrant_local, span
+from .neighbours import buckets_side, cell_of, cell_side, quadrant_masks, span
 from .tasks import RobotView, vec9
 
 TILE = 8  # lanes per tile: a cell of the sensing grid holds about 6 robots at spawn density
@@ -222,13 +222,16 @@ def sense(s, pos: ti.template(), head: ti.template(), grid: ti.template(),
                             ok = other & (d2 > 0.0) & (d2 <= range2)
                             if ti.static(failures == FAIL_DARK):
                                 ok = ok & visible
-                            qd = quadrant_local(lx, ly)
+                            # out of range: `big`, which no quadrant takes (bd is big only
+                            # while bj is -1, and j > -1)
+                            d2k = ti.select(ok, d2, big)
+                            qm = quadrant_masks(lx, ly)
                             for qq in ti.static(range(4)):
                                 # nearest by (d^2, j): ties to the lower index in any order
-                                better = (d2 < bd[qq, lane]) | ((d2 == bd[qq, lane])
-                                                               & (j < bj[qq, lane]))  # fmt: skip
-                                take = ok & (qd == qq) & better
-                                bd[qq, lane] = ti.select(take, d2, bd[qq, lane])
+                                better = (d2k < bd[qq, lane]) | ((d2k == bd[qq, lane])
+                                                                & (j < bj[qq, lane]))  # fmt: skip
+                                take = qm[qq] & better
+                                bd[qq, lane] = ti.select(take, d2k, bd[qq, lane])
                                 bj[qq, lane] = ti.select(take, j, bj[qq, lane])
                                 hj[qq, lane] = ti.select(take, hh, hj[qq, lane])
                                 if ti.static(traces):

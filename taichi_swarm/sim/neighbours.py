@@ -106,9 +106,20 @@ def quadrant_local(lx, ly):
     Selects, not branches (a neighbour's quadrant is not predictable, and loops over robot
     lanes must vectorise): the three tests are mutually exclusive, back is what none claims.
     """
-    return ti.select(-lx <= ly and ly < lx, 0,
-                     ti.select(ly >= lx and ly > -lx, 1,
-                               ti.select(ly < 0.0 and ly <= lx and lx < -ly, 3, 2)))  # fmt: skip
+    front, left, _, right = quadrant_masks(lx, ly)
+    return ti.select(front, 0, ti.select(left, 1, ti.select(right, 3, 2)))
+
+
+@ti.func
+def quadrant_masks(lx, ly):
+    """quadrant_local(lx, ly) == q for q = 0, 1, 2, 3, as four booleans: the same tests without
+    the chain of selects, for the lane loops' nearest test. Front, left and right exclude one
+    another (negation is exact, so lx < -ly is ly < -lx, which front's -lx <= ly denies);
+    back is what none claims."""
+    front = (-lx <= ly) & (ly < lx)
+    left = (ly >= lx) & (ly > -lx)
+    right = (ly < 0.0) & (ly <= lx) & (lx < -ly)
+    return front, left, (front | left | right) == 0, right
 
 
 @ti.func

@@ -220,3 +220,41 @@ def test_contact_friction_rollouts_identical_to_all_pairs(margin):
     # pairs closer than 2r + margin at each period's start: the contacts of the test
     assert out["all_pairs"][0].collisions[:, 1:].min() > 50
     assert_runs_same(out)
+
+
+def test_quadrant_masks_are_quadrant_local():
+    """The lane loops' four quadrant masks (neighbours.quadrant_masks) are exactly
+    quadrant_local == q: one mask true per point, on the quadrants' edges (both diagonals),
+    at +-0 and tiny or large offsets as well as at random points, where float32 rounding of
+    the negations would show first."""
+    import taichi as ti
+
+    from taichi_swarm.sim.neighbours import quadrant_local, quadrant_masks
+
+    edge = np.array([0.0, -0.0, 1.0, -1.0, 0.5, -0.5, 1e-30, -1e-30, 3e-8, -3e-8, 7e3, -7e3])
+    grid = np.array(np.meshgrid(edge, edge)).reshape(2, -1).T
+    r = np.random.default_rng(7).normal(size=(20_000, 2))
+    diag = np.stack([r[:, 0], r[:, 0]], 1)  # on ly = lx and on ly = -lx
+    xy = np.concatenate([grid, r, diag, diag * [1, -1]]).astype(np.float32)
+    pts = ti.ndarray(ti.f32, shape=xy.shape)
+    pts.from_numpy(xy)
+    out = ti.ndarray(ti.i32, shape=(len(xy), 5))
+
+    def classify(pts, out):
+        for n in range(pts.shape[0]):
+            out[n, 0] = quadrant_local(pts[n, 0], pts[n, 1])
+            m = quadrant_masks(pts[n, 0], pts[n, 1])
+            for q in ti.static(range(4)):
+                out[n, 1 + q] = ti.select(m[q], 1, 0)
+
+    # this module's annotations are strings (`from __future__`), Taichi reads objects
+    classify.__annotations__ = {"pts": ti.types.ndarray(), "out": ti.types.ndarray()}
+    ti.kernel(classify)(pts, out)
+    o = out.to_numpy()
+    np.testing.assert_array_equal(o[:, 1:], np.eye(4, dtype=np.int32)[o[:, 0]])
+    # the NumPy reading of the four tests (docs/model.md §3), with the edges where they open
+    lx, ly = xy[:, 0], xy[:, 1]
+    expect = np.where((-lx <= ly) & (ly < lx), 0,
+                      np.where((ly >= lx) & (ly > -lx), 1,
+                               np.where((ly < 0) & (ly <= lx) & (lx < -ly), 3, 2)))  # fmt: skip
+    np.testing.assert_array_equal(o[:, 0], expect)
