@@ -104,7 +104,7 @@ def quadrant_local(lx, ly):
     beta in [-pi/4, pi/4); 1 left, [pi/4, 3pi/4); 2 back; 3 right, [-3pi/4, -pi/4).
 
     Selects, not branches (a neighbour's quadrant is not predictable, and loops over robot
-    lanes must vectorise): the three tests are mutually exclusive, back is what none claims.
+    lanes must vectorise), over the tests of `quadrant_masks`.
     """
     front, left, _, right = quadrant_masks(lx, ly)
     return ti.select(front, 0, ti.select(left, 1, ti.select(right, 3, 2)))
