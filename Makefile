@@ -34,12 +34,12 @@ golden: $(STAMP)
 	$(BIN)/python tests/golden/make_golden.py
 
 lint: $(STAMP)
-	$(BIN)/ruff check taichi_swarm tests examples
-	$(BIN)/ruff format --check taichi_swarm tests examples
+	$(BIN)/ruff check taichi_swarm tests examples notebooks
+	$(BIN)/ruff format --check taichi_swarm tests examples notebooks
 
 format: $(STAMP)
-	$(BIN)/ruff check --fix taichi_swarm tests examples
-	$(BIN)/ruff format taichi_swarm tests examples
+	$(BIN)/ruff check --fix taichi_swarm tests examples notebooks
+	$(BIN)/ruff format taichi_swarm tests examples notebooks
 
 # make bench: the paper's evaluation table, the cost growth over S and N (the kinematic model
 # and the paper preset, a 10 000-robot row, memory per robot), peak memory, the cost of
