@@ -87,13 +87,18 @@ def _swarm_size(text: str) -> tuple[int, int]:
     return S, N
 
 
+def _versus_mode(args: argparse.Namespace) -> str:
+    """How --suite versus and width timed the two sides, for the JSON."""
+    return "side by side, one core each" if args.versus_side_by_side else "alternating"
+
+
 def cmd_bench(args: argparse.Namespace) -> int:
     import dataclasses
     import json
 
     least = {"swarms": 1, "robots": 1, "growth_swarms": 1, "growth_robots": 1,
              "growth_at_swarms": 1, "memory_swarms": 2, "fastmath_rounds": 1,
-             "fastmath_swarms": 1}  # fmt: skip
+             "fastmath_swarms": 1, "versus_rounds": 1}  # fmt: skip
     for name, low in least.items():
         value = getattr(args, name)
         if value is not None and min(value if isinstance(value, list) else [value]) < low:
@@ -118,6 +123,10 @@ def cmd_bench(args: argparse.Namespace) -> int:
     suites = set(args.suite)
     if "all" in suites:
         suites = set(BENCH_SUITES) - {"all", "width"}  # width: twice versus's work, asked alone
+    if args.versus_side_by_side and suites & {"versus", "width"}:
+        from .bench.versus import two_cpus
+
+        two_cpus()  # refused before any suite runs
     arch = args.arch or "cpu"
     _init(args)
     env = environment()
@@ -197,9 +206,10 @@ def cmd_bench(args: argparse.Namespace) -> int:
     elif "versus" in suites:
         from .bench.versus import format_versus, run_versus
 
-        rows = run_versus(args.baseline, rounds=args.versus_rounds, duration=args.duration)
+        rows = run_versus(args.baseline, rounds=args.versus_rounds, duration=args.duration,
+                          side_by_side=args.versus_side_by_side)  # fmt: skip
         print(format_versus(rows, f"baseline {args.baseline}"), flush=True)
-        payload["versus"] = {"baseline": str(args.baseline),
+        payload["versus"] = {"baseline": str(args.baseline), "mode": _versus_mode(args),
                              "rows": [dataclasses.asdict(r) | {"ratio": r.ratio}
                                       for r in rows]}  # fmt: skip
     if "width" in suites and arch != "cpu":
@@ -207,13 +217,15 @@ def cmd_bench(args: argparse.Namespace) -> int:
     elif "width" in suites:
         from .bench.versus import format_versus, run_width
 
-        info, rows = run_width(rounds=args.versus_rounds, duration=args.duration)
+        info, rows = run_width(rounds=args.versus_rounds, duration=args.duration,
+                               side_by_side=args.versus_side_by_side)  # fmt: skip
         forced = info.get("vector_width") or "none"
         print(f"width: LLVM names this CPU {info.get('llvm_cpu') or '?'!r}; widest forced "
               f"width {forced}", flush=True)  # fmt: skip
         print(format_versus(rows, "Taichi's own width", this="auto width"), flush=True)
-        payload["width"] = {"backend": info, "rows": [dataclasses.asdict(r) | {"ratio": r.ratio}
-                                                      for r in rows]}  # fmt: skip
+        payload["width"] = {"backend": info, "mode": _versus_mode(args),
+                            "rows": [dataclasses.asdict(r) | {"ratio": r.ratio}
+                                     for r in rows]}  # fmt: skip
     if "peers" in suites:
         import importlib.util
 
@@ -652,6 +664,10 @@ def build_parser() -> argparse.ArgumentParser:
                    "of an earlier commit)")  # fmt: skip
     g.add_argument("--versus-rounds", type=int, default=2, metavar="K",
                    help="timings each way, here and in --suite width (default 2)")  # fmt: skip
+    g.add_argument("--versus-side-by-side", action="store_true",
+                   help="time both sides at the same time, case by case, one Taichi thread on "
+                   "a core of its own each (needs 2 CPUs; rates per core), here and in --suite "
+                   "width; the default alternates processes that use every thread")  # fmt: skip
     g = p.add_argument_group("peers", "the study's workload here and in VMAS (--suite peers; "
                              "the peers extra)")  # fmt: skip
     g.add_argument("--peers-sizes", nargs="+", type=_swarm_size, metavar="SxN",

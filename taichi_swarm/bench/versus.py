@@ -12,6 +12,13 @@ the baseline. Reported per case: the median rate each way and their ratio (this 
 
 `--suite width` times this checkout alone the same way, with the vector width that `init`
 forces on this CPU against Taichi's own (`taichi_swarm.vector_width`).
+
+`side_by_side` (`--versus-side-by-side`) instead runs the two sides at the same time, each a
+process of one Taichi thread on a core of its own, in lockstep: both build and compile a case,
+then both time it together, case after case; the cores swap from round to round. Rates are
+then per core. On a shared host whose speed comes in phases (docs/results/performance, issue
+24's tenth step: a large swarm's cost moved 1.6x from minute to minute), both sides then run
+through the same phase, which rounds minutes apart cannot promise.
 """
 
 from __future__ import annotations
@@ -20,6 +27,7 @@ import json
 import os
 import subprocess
 import sys
+import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -28,11 +36,14 @@ import numpy as np
 from .models import CALIBRATED
 
 CHILD = r"""
-import json, sys, time
+import json, os, sys, time
 sys.path.insert(0, sys.argv[1])
+cpu = int(sys.argv[3]) if len(sys.argv) > 3 else None  # side by side: this core, one thread
+if cpu is not None:
+    os.sched_setaffinity(0, {cpu})
 import numpy as np
 import taichi_swarm as ts
-info = ts.init("cpu", fast_math=False)
+info = ts.init("cpu", fast_math=False, **({} if cpu is None else {"cpu_threads": 1}))
 print("BACKEND:" + json.dumps(info), flush=True)
 out = []
 for case in json.loads(sys.argv[2]):
@@ -45,6 +56,9 @@ for case in json.loads(sys.argv[2]):
                         rng.uniform(-1, 1, (S, *cfg.reservoir_shape)))
     pos, head = sim.get_state()
     sim.run(steps=1)
+    if cpu is not None:  # compiled: wait until the other side is too
+        print("READY", flush=True)
+        sys.stdin.readline()
     best, total = float("inf"), 0.0
     while total < case["min_seconds"] or best == float("inf"):
         sim.set_state(pos, head)
@@ -53,6 +67,8 @@ for case in json.loads(sys.argv[2]):
         secs = time.perf_counter() - t
         best, total = min(best, secs), total + secs
     out.append(S * case["duration"] / 600.0 / best)
+    if cpu is not None:
+        print("RATE:" + json.dumps(out[-1]), flush=True)
 print("RATES:" + json.dumps(out), flush=True)
 """
 
@@ -120,30 +136,114 @@ def _alternate(rows: list[VersusRow], cases: list[dict], sides: dict, rounds: in
     return info
 
 
+def two_cpus() -> tuple[int, int]:
+    """The first two CPUs this process may run on, for `side_by_side`; a ValueError naming the
+    option where it may use fewer."""
+    cpus = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []
+    if len(cpus) < 2:
+        raise ValueError(f"--versus-side-by-side: needs 2 CPUs, one per side; this process "
+                         f"may use {len(cpus) or 'an unknown number'}")  # fmt: skip
+    return cpus[0], cpus[1]
+
+
+class _Side:
+    """One side's lockstep process (`CHILD` with a core): lines from its stdout, its stderr in
+    a temporary file, for the error line."""
+
+    def __init__(self, checkout: Path, cases: list[dict], env: dict | None, cpu: int):
+        self.checkout = checkout
+        self.err = tempfile.TemporaryFile(mode="w+")
+        self.info: dict = {}
+        self.proc = subprocess.Popen(
+            [sys.executable, "-c", CHILD, str(checkout), json.dumps(cases), str(cpu)],
+            stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=self.err, text=True,
+            env=None if env is None else {**os.environ, **env},
+        )  # fmt: skip
+
+    def expect(self, prefix: str) -> str:
+        """The rest of its next line that starts with `prefix` (BACKEND lines kept on the way)."""
+        for line in self.proc.stdout:
+            if line.startswith("BACKEND:"):
+                self.info = json.loads(line[len("BACKEND:") :])
+            elif line.startswith(prefix):
+                return line[len(prefix) :].strip()
+        self.proc.wait()
+        self.err.seek(0)
+        tail = (self.err.read().strip().splitlines() or ["?"])[-1]
+        raise RuntimeError(f"baseline: the timing process of {self.checkout} failed ({tail})")
+
+    def go(self) -> None:
+        self.proc.stdin.write("go\n")
+        self.proc.stdin.flush()
+
+    def close(self) -> None:
+        if self.proc.poll() is None:
+            self.proc.kill()
+        self.proc.wait()
+        for f in (self.proc.stdin, self.proc.stdout, self.err):
+            f.close()
+
+
+def _side_by_side(rows: list[VersusRow], cases: list[dict], sides: dict, rounds: int,
+                  suite: str, progress) -> dict:  # fmt: skip
+    """`rounds` pairs of lockstep processes (module docstring), "this" on the first core in
+    odd rounds and on the second in even ones; each rate goes to its row's list of that side.
+    Returns the backend each side's last process reported."""
+    cpus = two_cpus()
+    info = {}
+    for r in range(rounds):
+        order = ("this", "baseline") if r % 2 == 0 else ("baseline", "this")
+        procs = {}
+        try:
+            for which, cpu in zip(order, cpus, strict=True):
+                checkout, env, _ = sides[which]
+                procs[which] = _Side(checkout, cases, env, cpu)
+            for row in rows:
+                for side in procs.values():
+                    side.expect("READY")
+                for side in procs.values():
+                    side.go()
+                for which, side in procs.items():
+                    getattr(row, which).append(float(side.expect("RATE:")))
+            for which, side in procs.items():
+                side.expect("RATES:")
+                info[which] = side.info
+        finally:
+            for side in procs.values():
+                side.close()
+        progress(f"{suite} round {r + 1} side by side: done")
+    return info
+
+
 def run_versus(baseline: str | Path, rounds: int = 2, duration: float = 600.0,
-               min_seconds: float = 1.0, progress=print) -> list[VersusRow]:  # fmt: skip
-    """Every case of CASES on this checkout and on `baseline`, alternating (module docstring)."""
+               min_seconds: float = 1.0, progress=print,
+               side_by_side: bool = False) -> list[VersusRow]:  # fmt: skip
+    """Every case of CASES on this checkout and on `baseline`, alternating, or with
+    side_by_side at the same time on a core each (module docstring)."""
     here = Path(__file__).resolve().parents[2]
     base = Path(baseline).resolve()
     if not (base / "taichi_swarm" / "__init__.py").is_file():
         raise ValueError(f"baseline: {str(base)!r} is not a taichi_swarm checkout")
     cases, rows = _cases(duration, min_seconds)
     sides = {"this": (here, None, "this"), "baseline": (base, None, "baseline")}
-    _alternate(rows, cases, sides, rounds, "versus", progress)
+    (_side_by_side if side_by_side else _alternate)(rows, cases, sides, rounds, "versus",
+                                                    progress)  # fmt: skip
     return rows
 
 
 def run_width(rounds: int = 2, duration: float = 600.0, min_seconds: float = 1.0,
-              progress=print) -> tuple[dict, list[VersusRow]]:  # fmt: skip
+              progress=print,
+              side_by_side: bool = False) -> tuple[dict, list[VersusRow]]:  # fmt: skip
     """Every case of CASES on this checkout with the vector width `init` chooses here ("this":
     TAICHI_SWARM_VECTOR_WIDTH=auto, `taichi_swarm.vector_width`) and with Taichi's own
-    ("baseline": off), alternating as `run_versus`. Returns (the backend of an "auto"
-    process, the rows)."""
+    ("baseline": off), alternating or side by side as `run_versus`. Returns (the backend of
+    an "auto" process, the rows)."""
     here = Path(__file__).resolve().parents[2]
     cases, rows = _cases(duration, min_seconds)
     sides = {which: (here, {"TAICHI_SWARM_VECTOR_WIDTH": width}, width)
              for which, width in (("this", "auto"), ("baseline", "off"))}  # fmt: skip
-    info = _alternate(rows, cases, sides, rounds, "width", progress)
+    info = (_side_by_side if side_by_side else _alternate)(rows, cases, sides, rounds, "width",
+                                                           progress)  # fmt: skip
     return info.get("this", {}), rows
 
 

@@ -98,7 +98,8 @@ def test_bench_bad_suite_is_a_usage_error():
      (["--growth-work", "0"], "--growth-work: expected a positive number"),
      (["--growth-large", "10x0"], "--growth-large: expected S, N >= 1, got '10x0'"),
      (["--growth-large", "10"], "--growth-large: expected SxN such as 100x14, got '10'"),
-     (["--growth-full", "1x"], "--growth-full: expected SxN such as 100x14, got '1x'")],
+     (["--growth-full", "1x"], "--growth-full: expected SxN such as 100x14, got '1x'"),
+     (["--versus-rounds", "0"], "--versus-rounds: expected integers >= 1")],
 )  # fmt: skip
 def test_bench_bad_sizes_are_one_line_errors(args, message):
     proc = cli("bench", *args)

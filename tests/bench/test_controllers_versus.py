@@ -38,6 +38,43 @@ def test_versus_times_both_checkouts_alternately(monkeypatch):
     assert r.ratio > 0 and "| kinematic | 2 | 5 |" in versus.format_versus(rows, "same")
 
 
+def test_versus_side_by_side_times_both_sides_at_once(monkeypatch):
+    """--versus-side-by-side: a process per side, one Taichi thread each, on a core each; both
+    compile a case, then time it together."""
+    monkeypatch.setattr(versus, "CASES", (("kinematic", 2, 5, {}), ("kinematic", 2, 14, {})))
+    seen = []
+    rows = versus.run_versus(ROOT, rounds=2, duration=1.0, min_seconds=0.0,
+                             progress=seen.append, side_by_side=True)  # fmt: skip
+    assert seen == ["versus round 1 side by side: done", "versus round 2 side by side: done"]
+    assert [(r.n_robots, len(r.this), len(r.baseline)) for r in rows] == [(5, 2, 2), (14, 2, 2)]
+    assert min(x for r in rows for x in r.this + r.baseline) > 0
+    info, _ = versus.run_width(rounds=1, duration=1.0, min_seconds=0.0, progress=seen.append,
+                               side_by_side=True)  # fmt: skip
+    assert seen[-1] == "width round 1 side by side: done" and info["cpu_threads"] == 1
+
+
+def test_side_by_side_needs_two_cpus(monkeypatch, capsys):
+    from taichi_swarm import cli
+
+    monkeypatch.setattr(versus.os, "sched_getaffinity", lambda pid: {3})
+    with pytest.raises(ValueError, match="side-by-side: needs 2 CPUs, .* may use 1"):
+        versus.run_versus(ROOT, side_by_side=True)
+    argv = ["bench", "--suite", "versus", "--baseline", str(ROOT), "--versus-side-by-side"]
+    assert cli.main(argv) == 2  # refused before Taichi starts or any suite runs
+    assert capsys.readouterr().err == ("error: --versus-side-by-side: needs 2 CPUs, one per "
+                                       "side; this process may use 1\n")  # fmt: skip
+
+
+def test_side_by_side_a_failing_side_is_one_error_and_no_hang(monkeypatch, tmp_path):
+    """A baseline whose process dies (here at import): one error naming it and its last line;
+    this side's process, left waiting for the other, is ended."""
+    monkeypatch.setattr(versus, "CASES", (("kinematic", 2, 5, {}),))
+    (tmp_path / "taichi_swarm").mkdir()
+    (tmp_path / "taichi_swarm" / "__init__.py").write_text("raise ImportError('broken')\n")
+    with pytest.raises(RuntimeError, match=r"timing process of .* failed \(ImportError: broken"):
+        versus.run_versus(tmp_path, rounds=1, duration=1.0, min_seconds=0.0, side_by_side=True)
+
+
 def test_versus_refuses_a_folder_that_is_no_checkout(tmp_path):
     with pytest.raises(ValueError, match="baseline: .* is not a taichi_swarm checkout"):
         versus.run_versus(tmp_path)
