@@ -46,7 +46,8 @@ format: $(STAMP)
 # fast-math off (alternating fresh processes) and each controller's compile time and cost
 # (~8 min on 2 cores before growth timed two models; more now); JSON into $(BENCH_DIR).
 # BASELINE=DIR (another checkout, e.g. a git worktree of an earlier commit) adds its kernels
-# timed against these, alternating processes.
+# timed against these, alternating processes (BENCH_ARGS=--versus-side-by-side: both at once,
+# a core each).
 # BENCH_ARGS adds flags (taichi-swarm bench --help).
 BENCH_DIR ?= runs/bench
 BENCH_ARGS ?=
