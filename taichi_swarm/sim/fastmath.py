@@ -19,49 +19,107 @@ EXP_UNDERFLOW = -87.0  # below this exp(y) < 1.7e-38 is returned as 0
 
 
 @ti.func
-def exp_nonpositive(y):
-    """exp(y) for y <= 0: 2^n p(r) with n = round(y / ln 2), |r| <= ln 2 / 2 (Cephes expf).
+def exp_nonpositive_many(y, n: ti.template()):
+    """exp(y) of each of the n elements of the vector y, each <= 0: 2^m p(r) with
+    m = round(y / ln 2), |r| <= ln 2 / 2 (Cephes expf).
 
-    Branch-free (a select, not an if) so that unrolled calls vectorise."""
-    z = ti.max(y, EXP_UNDERFLOW)
-    n = ti.round(z * 1.4426950408889634)
-    r = z - n * LN2_HI - n * LN2_LO
-    p = 1.9875691500e-4
-    p = p * r + 1.3981999507e-3
-    p = p * r + 8.3334519073e-3
-    p = p * r + 4.1665795894e-2
-    p = p * r + 1.6666665459e-1
-    p = p * r + 5.0000001201e-1
-    e = (p * r * r + r + 1.0) * ti.bit_cast((ti.cast(n, ti.i32) + 127) << 23, ti.f32)
-    return ti.select(y >= EXP_UNDERFLOW, e, 0.0)
+    Step by step over all n elements: each step of the polynomial for every element before the
+    next, so that the CPU finds n independent chains side by side. Written element by element
+    in the order of the steps, the reservoir's nine softplus were nine chains one after the
+    other, and the controller waited on their latency (docs/results/performance, issue 24's
+    eleventh step). Per element these are the operations of the scalar form, so the same bits.
+    Branch-free (selects, not ifs) so that the calls vectorise over lanes."""
+    z = ti.Vector([0.0] * n)
+    m = ti.Vector([0.0] * n)
+    r = ti.Vector([0.0] * n)
+    p = ti.Vector([0.0] * n)
+    e = ti.Vector([0.0] * n)
+    # Taichi 1.7 fails to compile whole-vector arithmetic here (an LLVM store assertion), so
+    # each step is a static loop over the elements
+    for q in ti.static(range(n)):
+        z[q] = ti.max(y[q], EXP_UNDERFLOW)
+    for q in ti.static(range(n)):
+        m[q] = ti.round(z[q] * 1.4426950408889634)
+    for q in ti.static(range(n)):
+        r[q] = z[q] - m[q] * LN2_HI - m[q] * LN2_LO
+    for q in ti.static(range(n)):
+        p[q] = 1.9875691500e-4 * r[q] + 1.3981999507e-3
+    for c in ti.static((8.3334519073e-3, 4.1665795894e-2, 1.6666665459e-1, 5.0000001201e-1)):
+        for q in ti.static(range(n)):
+            p[q] = p[q] * r[q] + c
+    for q in ti.static(range(n)):
+        two_m = ti.bit_cast((ti.cast(m[q], ti.i32) + 127) << 23, ti.f32)
+        e[q] = (p[q] * r[q] * r[q] + r[q] + 1.0) * two_m
+    for q in ti.static(range(n)):
+        e[q] = ti.select(y[q] >= EXP_UNDERFLOW, e[q], 0.0)
+    return e
 
 
 @ti.func
-def log1p_unit(u):
-    """log(1 + u) for u in [0, 1], as 2 atanh(u / (2 + u)) by its odd series (|s| <= 1/3)."""
-    s = u / (2.0 + u)
-    s2 = s * s
-    q = 1.0 / 13.0
-    q = q * s2 + 1.0 / 11.0
-    q = q * s2 + 1.0 / 9.0
-    q = q * s2 + 1.0 / 7.0
-    q = q * s2 + 1.0 / 5.0
-    q = q * s2 + 1.0 / 3.0
-    q = q * s2 + 1.0
-    return 2.0 * s * q
+def log1p_unit_many(u, n: ti.template()):
+    """log(1 + u) of each of the n elements of u, each in [0, 1], as 2 atanh(u / (2 + u)) by its
+    odd series (|s| <= 1/3); step by step over all, as `exp_nonpositive_many`."""
+    s = ti.Vector([0.0] * n)
+    s2 = ti.Vector([0.0] * n)
+    g = ti.Vector([1.0 / 13.0] * n)
+    out = ti.Vector([0.0] * n)
+    for q in ti.static(range(n)):
+        s[q] = u[q] / (2.0 + u[q])
+    for q in ti.static(range(n)):
+        s2[q] = s[q] * s[q]
+    for c in ti.static((1.0 / 11.0, 1.0 / 9.0, 1.0 / 7.0, 1.0 / 5.0, 1.0 / 3.0, 1.0)):
+        for q in ti.static(range(n)):
+            g[q] = g[q] * s2[q] + c
+    for q in ti.static(range(n)):
+        out[q] = 2.0 * s[q] * g[q]
+    return out
+
+
+@ti.func
+def softplus_many(x, n: ti.template()):
+    """log(1 + e^x) = max(x, 0) + log(1 + e^-|x|) of each of the n elements of x, step by step
+    over all (`exp_nonpositive_many`)."""
+    a = ti.Vector([0.0] * n)
+    for q in ti.static(range(n)):
+        a[q] = -ti.abs(x[q])
+    lg = log1p_unit_many(exp_nonpositive_many(a, n), n)
+    out = ti.Vector([0.0] * n)
+    for q in ti.static(range(n)):
+        out[q] = ti.max(x[q], 0.0) + lg[q]
+    return out
+
+
+@ti.func
+def sigmoid_many(x, n: ti.template()):
+    """1 / (1 + e^-x) of each of the n elements of x, from e^-|x| so that nothing overflows
+    (exactly 0 or 1 far out); step by step over all (`exp_nonpositive_many`)."""
+    a = ti.Vector([0.0] * n)
+    for q in ti.static(range(n)):
+        a[q] = -ti.abs(x[q])
+    e = exp_nonpositive_many(a, n)
+    out = ti.Vector([0.0] * n)
+    for q in ti.static(range(n)):
+        out[q] = ti.select(x[q] < 0.0, e[q], 1.0) / (1.0 + e[q])
+    return out
+
+
+@ti.func
+def exp_nonpositive(y):
+    """exp(y) for y <= 0 (`exp_nonpositive_many` of one value)."""
+    return exp_nonpositive_many(ti.Vector([y]), 1)[0]
 
 
 @ti.func
 def softplus(x):
-    """log(1 + e^x) = max(x, 0) + log(1 + e^-|x|)."""
-    return ti.max(x, 0.0) + log1p_unit(exp_nonpositive(-ti.abs(x)))
+    """log(1 + e^x), keeping its relative accuracy for very negative x (`softplus_many` of one
+    value)."""
+    return softplus_many(ti.Vector([x]), 1)[0]
 
 
 @ti.func
 def sigmoid(x):
-    """1 / (1 + e^-x), from e^-|x| so that nothing overflows; exactly 0 or 1 far out."""
-    e = exp_nonpositive(-ti.abs(x))
-    return ti.select(x < 0.0, e, 1.0) / (1.0 + e)
+    """1 / (1 + e^-x) (`sigmoid_many` of one value)."""
+    return sigmoid_many(ti.Vector([x]), 1)[0]
 
 
 PIO2_HI = 1.5703125  # Cody-Waite split of pi / 2 (Cephes sinf): j * PIO2_HI is exact

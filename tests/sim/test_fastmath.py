@@ -64,6 +64,33 @@ def test_sigmoid_error_and_saturation(values):
 
 
 @ti.kernel
+def _apply_many(x: ti.types.ndarray(), e: ti.types.ndarray(), sp: ti.types.ndarray(),
+                sg: ti.types.ndarray()):  # fmt: skip
+    for b in range(x.shape[0] // 9):  # nine values at a time, as the reservoir's units
+        v = ti.Vector([x[b * 9 + q] for q in ti.static(range(9))])
+        a = ti.Vector([-ti.abs(v[q]) for q in ti.static(range(9))])
+        ev = fastmath.exp_nonpositive_many(a, 9)
+        spv = fastmath.softplus_many(v, 9)
+        sgv = fastmath.sigmoid_many(v, 9)
+        for q in ti.static(range(9)):
+            e[b * 9 + q] = ev[q]
+            sp[b * 9 + q] = spv[q]
+            sg[b * 9 + q] = sgv[q]
+
+
+def test_the_many_forms_give_each_value_the_bits_of_one(values):
+    """Nine values step by step side by side (`*_many`) give each the bits that one value
+    alone gets: the elements never mix."""
+    x, ones = values
+    order = np.random.default_rng(0).permutation(len(x) // 9 * 9)  # unlike values side by side
+    x32 = x[order].astype(np.float32)
+    outs = [np.empty_like(x32) for _ in range(3)]
+    _apply_many(x32, *outs)
+    for got, want in zip(outs, ones, strict=True):
+        assert np.array_equal(got.view(np.uint32), want[order].view(np.uint32))
+
+
+@ti.kernel
 def _sincos(x: ti.types.ndarray(), s: ti.types.ndarray(), c: ti.types.ndarray()):
     for i in range(x.shape[0]):
         s[i], c[i] = fastmath.sincos(x[i])

@@ -10,7 +10,7 @@ import numpy as np
 import taichi as ti
 
 from ...config import N_HIDDEN, N_INPUTS, N_OUTPUTS, SimConfig
-from ..fastmath import sigmoid, softplus
+from ..fastmath import sigmoid_many, softplus_many
 from .base import Controller, unit_command, unit_command_np
 
 mat9 = ti.types.matrix(N_HIDDEN, N_INPUTS, ti.f32)
@@ -47,20 +47,22 @@ class Reservoir(Controller):
     def act(self, w: ti.template(), xs: ti.template(), j, s, i, arr: ti.template(),
             p: ti.template()):  # fmt: skip
         # w = (w1, w2, wo), read in place: unpacking it would copy 180 weights per robot
-        h = ti.Vector([0.0] * N_HIDDEN)
+        # the nine units' sums, then their softplus step by step side by side (`fastmath`'s
+        # _many forms: the same bits, without waiting on one chain after another)
+        acc = ti.Vector([0.0] * N_HIDDEN)
         for k in ti.static(range(N_HIDDEN)):
-            acc = 0.0
+            a = 0.0
             for m in ti.static(range(N_INPUTS)):
-                acc += w[0][k, m] * xs[m, j]
-            h[k] = softplus(acc)
+                a += w[0][k, m] * xs[m, j]
+            acc[k] = a
+        h = softplus_many(acc, N_HIDDEN)
         if ti.static(self.layers == 2):
-            h2 = w[1] @ h
-            for k in ti.static(range(N_HIDDEN)):
-                h[k] = softplus(h2[k])
+            h = softplus_many(w[1] @ h, N_HIDDEN)
         o = w[2] @ h
         if ti.static(self.layers == 2):
             o *= 2.0  # (tanh(o) + 1) / 2 is sigmoid(2 o) exactly, without a libm call
-        return unit_command(sigmoid(o[0]), sigmoid(o[1]), p)
+        out = sigmoid_many(o, N_OUTPUTS)
+        return unit_command(out[0], out[1], p)
 
     def reference(self, params, state, obs, cfg):
         S = obs.shape[0]
