@@ -99,15 +99,31 @@ class VersusRow:
         return float(np.median(self.this) / np.median(self.baseline))
 
 
+def _child(checkout: Path, cases: list[dict], env: dict | None, *cpu: int) -> dict:
+    """subprocess arguments of a `CHILD` process of `checkout` (with a cpu: side by side),
+    `env` over this process's environment."""
+    return {"args": [sys.executable, "-c", CHILD, str(checkout), json.dumps(cases),
+                     *map(str, cpu)],
+            "env": None if env is None else {**os.environ, **env}, "text": True}  # fmt: skip
+
+
+def _failed(checkout: Path, stderr: str) -> RuntimeError:
+    """The one error of a timing process that failed, with its last line of stderr."""
+    tail = (stderr.strip().splitlines() or ["?"])[-1]
+    return RuntimeError(f"baseline: the timing process of {checkout} failed ({tail})")
+
+
+def _order(r: int) -> tuple[str, str]:
+    """The sides in round r (from 0): "this" first in even rounds, the baseline in odd ones."""
+    return ("this", "baseline") if r % 2 == 0 else ("baseline", "this")
+
+
 def _timed(checkout: Path, cases: list[dict], env: dict | None = None) -> tuple[list, dict]:
     """(evals/s per case, the backend `init` reported) from one fresh process of `checkout`,
     with `env` over this process's environment."""
-    out = subprocess.run([sys.executable, "-c", CHILD, str(checkout), json.dumps(cases)],
-                         capture_output=True, text=True,
-                         env=None if env is None else {**os.environ, **env})  # fmt: skip
+    out = subprocess.run(**_child(checkout, cases, env), capture_output=True)
     if out.returncode:
-        tail = (out.stderr.strip().splitlines() or ["?"])[-1]
-        raise RuntimeError(f"baseline: the timing process of {checkout} failed ({tail})")
+        raise _failed(checkout, out.stderr)
     lines = out.stdout.splitlines()
     line = next(x for x in lines if x.startswith("RATES:"))
     info = next((x for x in lines if x.startswith("BACKEND:")), "BACKEND:{}")
@@ -127,7 +143,7 @@ def _alternate(rows: list[VersusRow], cases: list[dict], sides: dict, rounds: in
     goes to its row's list of that side. Returns the backend each side's last process reported."""
     info = {}
     for r in range(rounds):
-        for which in ("this", "baseline") if r % 2 == 0 else ("baseline", "this"):
+        for which in _order(r):
             checkout, env, name = sides[which]
             rates, info[which] = _timed(checkout, cases, env)
             for row, rate in zip(rows, rates, strict=True):
@@ -154,11 +170,8 @@ class _Side:
         self.checkout = checkout
         self.err = tempfile.TemporaryFile(mode="w+")
         self.info: dict = {}
-        self.proc = subprocess.Popen(
-            [sys.executable, "-c", CHILD, str(checkout), json.dumps(cases), str(cpu)],
-            stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=self.err, text=True,
-            env=None if env is None else {**os.environ, **env},
-        )  # fmt: skip
+        self.proc = subprocess.Popen(**_child(checkout, cases, env, cpu), stdin=subprocess.PIPE,
+                                     stdout=subprocess.PIPE, stderr=self.err)  # fmt: skip
 
     def expect(self, prefix: str) -> str:
         """The rest of its next line that starts with `prefix` (BACKEND lines kept on the way)."""
@@ -169,8 +182,7 @@ class _Side:
                 return line[len(prefix) :].strip()
         self.proc.wait()
         self.err.seek(0)
-        tail = (self.err.read().strip().splitlines() or ["?"])[-1]
-        raise RuntimeError(f"baseline: the timing process of {self.checkout} failed ({tail})")
+        raise _failed(self.checkout, self.err.read())
 
     def go(self) -> None:
         self.proc.stdin.write("go\n")
@@ -192,10 +204,9 @@ def _side_by_side(rows: list[VersusRow], cases: list[dict], sides: dict, rounds:
     cpus = two_cpus()
     info = {}
     for r in range(rounds):
-        order = ("this", "baseline") if r % 2 == 0 else ("baseline", "this")
         procs = {}
         try:
-            for which, cpu in zip(order, cpus, strict=True):
+            for which, cpu in zip(_order(r), cpus, strict=True):
                 checkout, env, _ = sides[which]
                 procs[which] = _Side(checkout, cases, env, cpu)
             for row in rows:

@@ -76,13 +76,20 @@ def log1p_unit_many(u, n: ti.template()):
 
 
 @ti.func
-def softplus_many(x, n: ti.template()):
-    """log(1 + e^x) = max(x, 0) + log(1 + e^-|x|) of each of the n elements of x, step by step
-    over all (`exp_nonpositive_many`)."""
+def exp_neg_abs_many(x, n: ti.template()):
+    """e^-|x| of each of the n elements of x (`exp_nonpositive_many`): softplus and sigmoid
+    start from it, so that nothing overflows."""
     a = ti.Vector([0.0] * n)
     for q in ti.static(range(n)):
         a[q] = -ti.abs(x[q])
-    lg = log1p_unit_many(exp_nonpositive_many(a, n), n)
+    return exp_nonpositive_many(a, n)
+
+
+@ti.func
+def softplus_many(x, n: ti.template()):
+    """log(1 + e^x) = max(x, 0) + log(1 + e^-|x|) of each of the n elements of x, step by step
+    over all (`exp_nonpositive_many`)."""
+    lg = log1p_unit_many(exp_neg_abs_many(x, n), n)
     out = ti.Vector([0.0] * n)
     for q in ti.static(range(n)):
         out[q] = ti.max(x[q], 0.0) + lg[q]
@@ -93,10 +100,7 @@ def softplus_many(x, n: ti.template()):
 def sigmoid_many(x, n: ti.template()):
     """1 / (1 + e^-x) of each of the n elements of x, from e^-|x| so that nothing overflows
     (exactly 0 or 1 far out); step by step over all (`exp_nonpositive_many`)."""
-    a = ti.Vector([0.0] * n)
-    for q in ti.static(range(n)):
-        a[q] = -ti.abs(x[q])
-    e = exp_nonpositive_many(a, n)
+    e = exp_neg_abs_many(x, n)
     out = ti.Vector([0.0] * n)
     for q in ti.static(range(n)):
         out[q] = ti.select(x[q] < 0.0, e[q], 1.0) / (1.0 + e[q])
