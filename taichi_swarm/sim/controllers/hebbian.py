@@ -21,7 +21,7 @@ import numpy as np
 import taichi as ti
 
 from ...config import HEBBIAN_SYNAPSES, N_HIDDEN, N_INPUTS, N_OUTPUTS, SimConfig, hebbian_options
-from ..fastmath import sigmoid
+from ..fastmath import sigmoid_many
 from .base import Controller
 
 # (first synapse, pre-synaptic size, post-synaptic size) of W1, W2, W3
@@ -31,8 +31,17 @@ RULE = 4 * HEBBIAN_SYNAPSES  # genes A, B, C, D, then the starting weights in pa
 
 
 @ti.func
-def tanh(z):
-    return 2.0 * sigmoid(2.0 * z) - 1.0
+def tanh_many(z, n: ti.template()):
+    """tanh of the n elements of z as 2 sigmoid(2 z) - 1, step by step over all (`fastmath`'s
+    _many forms: each element's bits as alone, the units' chains side by side)."""
+    two = ti.Vector([0.0] * n)
+    for q in ti.static(range(n)):
+        two[q] = 2.0 * z[q]
+    sg = sigmoid_many(two, n)
+    out = ti.Vector([0.0] * n)
+    for q in ti.static(range(n)):
+        out[q] = 2.0 * sg[q] - 1.0
+    return out
 
 
 @ti.data_oriented
@@ -80,13 +89,13 @@ class Hebbian(Controller):
     def _forward(self, st: ti.template(), s, i, first: ti.template(), pre, n_pre: ti.template(),
                  n_post: ti.template()):  # fmt: skip
         """One layer: tanh(W pre), W robot i's own weights from synapse `first` (post-major)."""
-        post = ti.Vector([0.0] * n_post)
+        acc = ti.Vector([0.0] * n_post)  # the sums, then their tanh side by side
         for k in ti.static(range(n_post)):
-            acc = 0.0
+            a = 0.0
             for m in ti.static(range(n_pre)):
-                acc += st[s, i, first + k * n_pre + m] * pre[m]
-            post[k] = tanh(acc)
-        return post
+                a += st[s, i, first + k * n_pre + m] * pre[m]
+            acc[k] = a
+        return tanh_many(acc, n_post)
 
     @ti.func
     def _learn(self, prm: ti.template(), st: ti.template(), s, i, c, first: ti.template(),

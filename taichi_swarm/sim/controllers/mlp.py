@@ -12,25 +12,33 @@ import numpy as np
 import taichi as ti
 
 from ...config import MLP_ACTIVATIONS, N_INPUTS, N_OUTPUTS, SimConfig, mlp_options
-from ..fastmath import sigmoid, softplus
+from ..fastmath import sigmoid_many, softplus_many
 from .base import Controller, unit_command, unit_command_np
 
 TANH, SOFTPLUS, RELU, SIGMOID = range(4)  # MLP_ACTIVATIONS' order
 
 
 @ti.func
-def activate(u, kind: ti.template()):
-    """One hidden unit's activation by its index in MLP_ACTIVATIONS, chosen at compile time
-    (an int: Taichi turns a string comparison in its scope into something else)."""
-    out = u
+def activate_many(u, n: ti.template(), kind: ti.template()):
+    """The activation of the n hidden units u by its index in MLP_ACTIVATIONS, chosen at compile
+    time (an int: Taichi turns a string comparison in its scope into something else), step by
+    step over all n units (`fastmath`'s _many forms: each unit's bits as alone, without waiting
+    on one unit's chain after another's)."""
+    out = ti.Vector([0.0] * n)
     if ti.static(kind == TANH):
-        out = 2.0 * sigmoid(2.0 * u) - 1.0
+        two = ti.Vector([0.0] * n)
+        for q in ti.static(range(n)):
+            two[q] = 2.0 * u[q]
+        sg = sigmoid_many(two, n)
+        for q in ti.static(range(n)):
+            out[q] = 2.0 * sg[q] - 1.0
     elif ti.static(kind == SOFTPLUS):
-        out = softplus(u)
+        out = softplus_many(u, n)
     elif ti.static(kind == RELU):
-        out = ti.max(u, 0.0)
+        for q in ti.static(range(n)):
+            out[q] = ti.max(u[q], 0.0)
     else:
-        out = sigmoid(u)
+        out = sigmoid_many(u, n)
     return out
 
 
@@ -81,19 +89,24 @@ class MLP(Controller):
             n_in = ti.static(self.sizes[k])
             w_at = ti.static(self.offsets[k][0])
             b_at = ti.static(self.offsets[k][1])
-            nxt = ti.Vector([0.0] * self.width)
-            for j in ti.static(range(self.sizes[k + 1])):
-                acc = 0.0
+            n_out = ti.static(self.sizes[k + 1])
+            acc = ti.Vector([0.0] * n_out)  # the layer's sums, then its activations side by side
+            for j in ti.static(range(n_out)):
+                a = 0.0
                 if ti.static(self.bias):
-                    acc = prm[s, w, b_at + j]
+                    a = prm[s, w, b_at + j]
                 for m in ti.static(range(n_in)):
-                    acc += prm[s, w, w_at + j * n_in + m] * h[m]
-                if ti.static(k < self.n_layers - 1):
-                    acc = activate(acc, self.kind)
-                nxt[j] = acc
-            for m in ti.static(range(self.width)):  # element-wise: `h = nxt` kept the old h
-                h[m] = nxt[m]
-        return unit_command(sigmoid(h[0]), sigmoid(h[1]), p)
+                    a += prm[s, w, w_at + j * n_in + m] * h[m]
+                acc[j] = a
+            if ti.static(k < self.n_layers - 1):
+                acc = activate_many(acc, n_out, self.kind)
+            for m in ti.static(range(self.width)):  # element-wise: `h = acc` kept the old h
+                if ti.static(m < n_out):
+                    h[m] = acc[m]
+                else:
+                    h[m] = 0.0
+        out = sigmoid_many(h, N_OUTPUTS)
+        return unit_command(out[0], out[1], p)
 
     def reference(self, params, state, obs, cfg):
         params = np.asarray(params, np.float64)
