@@ -33,6 +33,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .controllers import CONTROLLERS
 from .models import CALIBRATED
 
 CHILD = r"""
@@ -77,6 +78,10 @@ CASES = (  # (label, S, N, model)
     ("kinematic", 1500, 14, {}), ("kinematic", 500, 5, {}), ("kinematic", 500, 50, {}),
     ("paper preset", 1500, 14, CALIBRATED),
     ("paper controller", 500, 14, {"controller": "paper"}),
+    # the open model's other controllers, as `--suite controllers` defines them (the Hebbian
+    # network updates 180 weights per robot and period: a tenth of the swarms)
+    ("mlp controller", 500, 14, CONTROLLERS["mlp"]),
+    ("hebbian controller", 50, 14, CONTROLLERS["hebbian"]),
     ("homo preset", 500, 20, {**CALIBRATED, "arena_size": 30.0, "walls": False,
                               "spawn_box_rule": "arena_tenth"}),
     # large swarms, at the growth suite's density (arena 10 m * sqrt(N / 14)): the grid
