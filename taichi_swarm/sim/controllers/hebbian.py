@@ -80,9 +80,14 @@ class Hebbian(Controller):
         u1 = self._forward(st, s, i, LAYERS[0][0], u0, N_INPUTS, N_HIDDEN)
         u2 = self._forward(st, s, i, LAYERS[1][0], u1, N_HIDDEN, N_HIDDEN)
         o = self._forward(st, s, i, LAYERS[2][0], u2, N_HIDDEN, N_OUTPUTS)
-        self._learn(prm, st, s, i, c, LAYERS[0][0], u0, u1, N_INPUTS, N_HIDDEN)
-        self._learn(prm, st, s, i, c, LAYERS[1][0], u1, u2, N_HIDDEN, N_HIDDEN)
-        self._learn(prm, st, s, i, c, LAYERS[2][0], u2, o, N_HIDDEN, N_OUTPUTS)
+        # every layer's new weights before any is stored: a store into an ndarray makes LLVM
+        # reload every ndarray's address and strides at each access after it
+        n1 = self._learned(prm, st, s, i, c, LAYERS[0][0], u0, u1, N_INPUTS, N_HIDDEN)
+        n2 = self._learned(prm, st, s, i, c, LAYERS[1][0], u1, u2, N_HIDDEN, N_HIDDEN)
+        n3 = self._learned(prm, st, s, i, c, LAYERS[2][0], u2, o, N_HIDDEN, N_OUTPUTS)
+        self._store(st, s, i, LAYERS[0][0], n1, N_INPUTS * N_HIDDEN)
+        self._store(st, s, i, LAYERS[1][0], n2, N_HIDDEN * N_HIDDEN)
+        self._store(st, s, i, LAYERS[2][0], n3, N_HIDDEN * N_OUTPUTS)
         return ti.math.vec2(self.speed * o[0], self.turn * o[1])
 
     @ti.func
@@ -98,9 +103,11 @@ class Hebbian(Controller):
         return tanh_many(acc, n_post)
 
     @ti.func
-    def _learn(self, prm: ti.template(), st: ti.template(), s, i, c, first: ti.template(),
-               pre, post, n_pre: ti.template(), n_post: ti.template()):  # fmt: skip
-        """w += eta (A u y + B u + C y + D) over one layer's synapses (post-major)."""
+    def _learned(self, prm: ti.template(), st: ti.template(), s, i, c, first: ti.template(),
+                 pre, post, n_pre: ti.template(), n_post: ti.template()):  # fmt: skip
+        """One layer's weights after w += eta (A u y + B u + C y + D), (n_post * n_pre,)
+        post-major from synapse `first`; `_store` writes them."""
+        new = ti.Vector([0.0] * (n_post * n_pre))
         for k, m in ti.static(ti.ndrange(n_post, n_pre)):
             n = ti.static(first + k * n_pre + m)
             u = pre[m]
@@ -109,7 +116,13 @@ class Hebbian(Controller):
             b = prm[s, c, HEBBIAN_SYNAPSES + n]
             cc = prm[s, c, 2 * HEBBIAN_SYNAPSES + n]
             d = prm[s, c, 3 * HEBBIAN_SYNAPSES + n]
-            st[s, i, n] = st[s, i, n] + self.eta * (a * u * y + b * u + cc * y + d)  # no atomic
+            new[k * n_pre + m] = st[s, i, n] + self.eta * (a * u * y + b * u + cc * y + d)
+        return new
+
+    @ti.func
+    def _store(self, st: ti.template(), s, i, first: ti.template(), new, size: ti.template()):
+        for q in ti.static(range(size)):
+            st[s, i, first + q] = new[q]  # robot i's own weights: no atomic
 
     def reference(self, params, state, obs, cfg):
         params = np.asarray(params, np.float64)
