@@ -66,25 +66,28 @@ class Hebbian(Controller):
 
     @ti.func
     def load(self, s, c, arr: ti.template()):
-        return c  # the rule's 720 coefficients are read where they are used
+        """The rule's coefficients (4, 180): rows A, B, C, D, thread-local for the launch."""
+        prm = ti.static(arr[0])
+        coef = ti.Matrix([[0.0] * HEBBIAN_SYNAPSES] * 4)
+        for q, n in ti.static(ti.ndrange(4, HEBBIAN_SYNAPSES)):
+            coef[q, n] = prm[s, c, q * HEBBIAN_SYNAPSES + n]
+        return coef
 
     @ti.func
     def act(self, w: ti.template(), xs: ti.template(), j, s, i, arr: ti.template(),
             p: ti.template()):  # fmt: skip
-        prm = ti.static(arr[0])
         st = ti.static(arr[1])
-        c = w
         u0 = ti.Vector([0.0] * N_INPUTS)  # a copy: the learning rule reads it again
         for m in ti.static(range(N_INPUTS)):
             u0[m] = xs[m, j]
         u1 = self._forward(st, s, i, LAYERS[0][0], u0, N_INPUTS, N_HIDDEN)
         u2 = self._forward(st, s, i, LAYERS[1][0], u1, N_HIDDEN, N_HIDDEN)
         o = self._forward(st, s, i, LAYERS[2][0], u2, N_HIDDEN, N_OUTPUTS)
-        # every layer's new weights before any is stored: a store into an ndarray makes LLVM
-        # reload every ndarray's address and strides at each access after it
-        n1 = self._learned(prm, st, s, i, c, LAYERS[0][0], u0, u1, N_INPUTS, N_HIDDEN)
-        n2 = self._learned(prm, st, s, i, c, LAYERS[1][0], u1, u2, N_HIDDEN, N_HIDDEN)
-        n3 = self._learned(prm, st, s, i, c, LAYERS[2][0], u2, o, N_HIDDEN, N_OUTPUTS)
+        # every layer's new weights before any is stored: 1.14x side by side (LLVM's code
+        # reloaded fewer of the addresses it had spilled; docs/results/performance)
+        n1 = self._learned(st, s, i, w, LAYERS[0][0], u0, u1, N_INPUTS, N_HIDDEN)
+        n2 = self._learned(st, s, i, w, LAYERS[1][0], u1, u2, N_HIDDEN, N_HIDDEN)
+        n3 = self._learned(st, s, i, w, LAYERS[2][0], u2, o, N_HIDDEN, N_OUTPUTS)
         self._store(st, s, i, LAYERS[0][0], n1, N_INPUTS * N_HIDDEN)
         self._store(st, s, i, LAYERS[1][0], n2, N_HIDDEN * N_HIDDEN)
         self._store(st, s, i, LAYERS[2][0], n3, N_HIDDEN * N_OUTPUTS)
@@ -103,19 +106,20 @@ class Hebbian(Controller):
         return tanh_many(acc, n_post)
 
     @ti.func
-    def _learned(self, prm: ti.template(), st: ti.template(), s, i, c, first: ti.template(),
-                 pre, post, n_pre: ti.template(), n_post: ti.template()):  # fmt: skip
+    def _learned(self, st: ti.template(), s, i, c: ti.template(), first: ti.template(), pre,
+                 post, n_pre: ti.template(), n_post: ti.template()):  # fmt: skip
         """One layer's weights after w += eta (A u y + B u + C y + D), (n_post * n_pre,)
-        post-major from synapse `first`; `_store` writes them."""
+        post-major from synapse `first`, with the coefficients c (4, 180) of `load` (read in
+        place: a Taichi function copies a plain argument); `_store` writes them."""
         new = ti.Vector([0.0] * (n_post * n_pre))
         for k, m in ti.static(ti.ndrange(n_post, n_pre)):
             n = ti.static(first + k * n_pre + m)
             u = pre[m]
             y = post[k]
-            a = prm[s, c, n]
-            b = prm[s, c, HEBBIAN_SYNAPSES + n]
-            cc = prm[s, c, 2 * HEBBIAN_SYNAPSES + n]
-            d = prm[s, c, 3 * HEBBIAN_SYNAPSES + n]
+            a = c[0, n]
+            b = c[1, n]
+            cc = c[2, n]
+            d = c[3, n]
             new[k * n_pre + m] = st[s, i, n] + self.eta * (a * u * y + b * u + cc * y + d)
         return new
 
