@@ -108,6 +108,20 @@ def sigmoid_many(x, n: ti.template()):
 
 
 @ti.func
+def tanh_many(x, n: ti.template()):
+    """tanh of each of the n elements of x as 2 sigmoid(2 x) - 1 (no libm call), step by step
+    over all (`sigmoid_many`)."""
+    two = ti.Vector([0.0] * n)
+    for q in ti.static(range(n)):
+        two[q] = 2.0 * x[q]
+    sg = sigmoid_many(two, n)
+    out = ti.Vector([0.0] * n)
+    for q in ti.static(range(n)):
+        out[q] = 2.0 * sg[q] - 1.0
+    return out
+
+
+@ti.func
 def exp_nonpositive(y):
     """exp(y) for y <= 0 (`exp_nonpositive_many` of one value)."""
     return exp_nonpositive_many(ti.Vector([y]), 1)[0]

@@ -1,4 +1,4 @@
-"""The controller's float32 exp, softplus and sigmoid against float64 NumPy.
+"""The controller's float32 exp, softplus, sigmoid and tanh against float64 NumPy.
 
 (No `from __future__ import annotations`: Taichi reads the kernel's annotations.)
 """
@@ -110,3 +110,26 @@ def test_sincos_error():
         # fast_math folds the three-part reduction, so the error grows with |x|, as for exp
         assert err.max() < 3e-6
     assert np.all(np.abs(s) <= 1.0) and np.all(np.abs(c) <= 1.0)
+
+
+@ti.kernel
+def _tanh(x: ti.types.ndarray(), many: ti.types.ndarray(), one: ti.types.ndarray()):
+    for b in range(x.shape[0] // 9):
+        v = ti.Vector([x[b * 9 + q] for q in ti.static(range(9))])
+        tv = fastmath.tanh_many(v, 9)
+        for q in ti.static(range(9)):
+            many[b * 9 + q] = tv[q]
+            one[b * 9 + q] = 2.0 * fastmath.sigmoid(2.0 * v[q]) - 1.0  # the form before it
+
+
+def test_tanh_many_error_and_the_bits_of_the_scalar_form(values):
+    """tanh_many of nine shuffled values side by side: each the bits of 2 sigmoid(2 x) - 1 of
+    that value alone, within 5e-7 of tanh, -1 and 1 far out."""
+    x, _ = values
+    order = np.random.default_rng(1).permutation(len(x) // 9 * 9)
+    x32 = x[order].astype(np.float32)
+    many, one = np.empty_like(x32), np.empty_like(x32)
+    _tanh(x32, many, one)
+    assert np.array_equal(many.view(np.uint32), one.view(np.uint32))
+    assert np.abs(many - np.tanh(x32.astype(np.float64))).max() < 5e-7
+    assert many[x32 >= 10].min() == 1.0 and many[x32 <= -10].max() == -1.0

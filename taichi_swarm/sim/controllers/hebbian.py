@@ -21,27 +21,13 @@ import numpy as np
 import taichi as ti
 
 from ...config import HEBBIAN_SYNAPSES, N_HIDDEN, N_INPUTS, N_OUTPUTS, SimConfig, hebbian_options
-from ..fastmath import sigmoid_many
+from ..fastmath import tanh_many
 from .base import Controller
 
 # (first synapse, pre-synaptic size, post-synaptic size) of W1, W2, W3
 LAYERS = ((0, N_INPUTS, N_HIDDEN), (N_HIDDEN * N_INPUTS, N_HIDDEN, N_HIDDEN),
           (N_HIDDEN * N_INPUTS + N_HIDDEN * N_HIDDEN, N_HIDDEN, N_OUTPUTS))  # fmt: skip
 RULE = 4 * HEBBIAN_SYNAPSES  # genes A, B, C, D, then the starting weights in params
-
-
-@ti.func
-def tanh_many(z, n: ti.template()):
-    """tanh of the n elements of z as 2 sigmoid(2 z) - 1, step by step over all (`fastmath`'s
-    _many forms: each element's bits as alone, the units' chains side by side)."""
-    two = ti.Vector([0.0] * n)
-    for q in ti.static(range(n)):
-        two[q] = 2.0 * z[q]
-    sg = sigmoid_many(two, n)
-    out = ti.Vector([0.0] * n)
-    for q in ti.static(range(n)):
-        out[q] = 2.0 * sg[q] - 1.0
-    return out
 
 
 @ti.data_oriented

@@ -12,7 +12,7 @@ import numpy as np
 import taichi as ti
 
 from ...config import MLP_ACTIVATIONS, N_INPUTS, N_OUTPUTS, SimConfig, mlp_options
-from ..fastmath import sigmoid_many, softplus_many
+from ..fastmath import sigmoid_many, softplus_many, tanh_many
 from .base import Controller, unit_command, unit_command_np
 
 TANH, SOFTPLUS, RELU, SIGMOID = range(4)  # MLP_ACTIVATIONS' order
@@ -26,12 +26,7 @@ def activate_many(u, n: ti.template(), kind: ti.template()):
     on one unit's chain after another's)."""
     out = ti.Vector([0.0] * n)
     if ti.static(kind == TANH):
-        two = ti.Vector([0.0] * n)
-        for q in ti.static(range(n)):
-            two[q] = 2.0 * u[q]
-        sg = sigmoid_many(two, n)
-        for q in ti.static(range(n)):
-            out[q] = 2.0 * sg[q] - 1.0
+        out = tanh_many(u, n)
     elif ti.static(kind == SOFTPLUS):
         out = softplus_many(u, n)
     elif ti.static(kind == RELU):
