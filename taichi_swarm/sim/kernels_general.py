@@ -370,8 +370,8 @@ def rollout_swarm(
     terms: ti.template(),
 ):  # fmt: skip
     """One swarm through n_periods periods (the body of `rollout`)."""
-    w = ctl.load(s, 0, arr)  # the controllers' weights, thread-local for the whole launch
-    ws = [ctl.load(s, c, arr) for c in ti.static(range(n_ctrl if n_ctrl > 1 else 0))]
+    # each controller's weights (ws[0] alone when homogeneous), thread-local for the launch
+    ws = [ctl.load(s, c, arr) for c in ti.static(range(n_ctrl))]
     if ti.static(use_grid):
         neighbours.invalidate(s, cells[REF])  # positions may have been set since the last launch
     m_acc = ti.Vector.zero(ti.f32, msr.SUMS)
@@ -405,7 +405,7 @@ def rollout_swarm(
                 rfield, ctrl, keys, fail_period, objective, traces, measures, sensor_noise,
                 failures, adaptive, tiles,
             )  # fmt: skip
-            kernels_tiles.act(s, terms, cmd, ctrl, w, ws, ctl, arr, p, fail_period, period,
+            kernels_tiles.act(s, terms, cmd, ctrl, ws, ctl, arr, p, fail_period, period,
                               failures, n_ctrl, tiles)  # fmt: skip
             for i in range(p.n):
                 failed = False
@@ -439,7 +439,7 @@ def rollout_swarm(
                             command = ctl.act(ws[cc], x, 0, s, i, arr, p)
                     cmd[s, i] = drive(command, p)
                 else:
-                    cmd[s, i] = drive(ctl.act(w, x, 0, s, i, arr, p), p)
+                    cmd[s, i] = drive(ctl.act(ws[0], x, 0, s, i, arr, p), p)
                 if ti.static(measures):
                     rfield[s, i] += o[9]
                 rt = 0.0

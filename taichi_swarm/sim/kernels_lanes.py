@@ -543,8 +543,8 @@ def rollout_swarm_small(
     sensor_noise: ti.template(), failures: ti.template(), fail_period: ti.template(),
     ctrl: ti.template(), n_ctrl: ti.template(), adaptive: ti.template(),
 ):  # fmt: skip
-    w = ctl.load(s, 0, arr)  # the controllers' weights, thread-local for the whole launch
-    ws = [ctl.load(s, c, arr) for c in ti.static(range(n_ctrl if n_ctrl > 1 else 0))]
+    # each controller's weights (ws[0] alone when homogeneous), thread-local for the launch
+    ws = [ctl.load(s, c, arr) for c in ti.static(range(n_ctrl))]
     cl = ti.Vector([0] * nc)  # each robot's controller (group or adaptive choice)
     if ti.static(n_ctrl > 1):
         for i in range(p.n):
@@ -603,7 +603,7 @@ def rollout_swarm_small(
         vb = ti.Vector([0.0] * nc)
         wb = ti.Vector([0.0] * nc)
         if ti.static(n_ctrl == 1):
-            vb, wb = act_lanes(xs, w, ctl, arr, s, p, nc)
+            vb, wb = act_lanes(xs, ws[0], ctl, arr, s, p, nc)
         else:
             vb, wb = act_lanes_groups(xs, cl, ws, ctl, arr, s, p, nc, n_ctrl)
         if ti.static(failures == FAIL_STOP):

@@ -70,11 +70,10 @@ def headings(s, head: ti.template(), terms: ti.template(), n, nt: ti.template())
 
 
 @ti.func
-def act_tile(xs, cl, idx, m, w: ti.template(), ws: ti.template(), ctl: ti.template(),
-             arr: ti.template(), s, p: ti.template(), n_ctrl: ti.template(),
-             nt: ti.template()):  # fmt: skip
-    """The controller of each lane (weights w, or ws[cl[lane]] with groups) and the drive model
-    -> (v_b, omega_b) (nt,) each; lane < m are robots idx[lane]. A per-robot controller runs
+def act_tile(xs, cl, idx, m, ws: ti.template(), ctl: ti.template(), arr: ti.template(), s,
+             p: ti.template(), n_ctrl: ti.template(), nt: ti.template()):  # fmt: skip
+    """The controller of each lane (weights ws[0], or ws[cl[lane]] with groups) and the drive
+    model -> (v_b, omega_b) (nt,) each; lane < m are robots idx[lane]. A per-robot controller runs
     over the real lanes only (it indexes ndarrays by robot); a lane-wise one over every lane,
     each group's where some real lane runs it."""
     vb = ti.Vector([0.0] * nt)
@@ -83,7 +82,7 @@ def act_tile(xs, cl, idx, m, w: ti.template(), ws: ti.template(), ctl: ti.templa
         for lane in range(m):
             cmd = ti.math.vec2(0.0, 0.0)
             if ti.static(n_ctrl == 1):
-                cmd = ctl.act(w, xs, lane, s, idx[lane], arr, p)
+                cmd = ctl.act(ws[0], xs, lane, s, idx[lane], arr, p)
             else:
                 for c in ti.static(range(n_ctrl)):
                     if cl[lane] == c:
@@ -93,7 +92,7 @@ def act_tile(xs, cl, idx, m, w: ti.template(), ws: ti.template(), ctl: ti.templa
             wb[lane] = vw[1]
     elif ti.static(n_ctrl == 1):
         for lane in range(nt):
-            vw = drive(ctl.act(w, xs, lane, s, idx[lane], arr, p), p)
+            vw = drive(ctl.act(ws[0], xs, lane, s, idx[lane], arr, p), p)
             vb[lane] = vw[0]
             wb[lane] = vw[1]
     else:
@@ -313,10 +312,9 @@ def sense(s, pos: ti.template(), head: ti.template(), grid: ti.template(),
 
 
 @ti.func
-def act(s, terms: ti.template(), cmd: ti.template(), ctrl: ti.template(), w: ti.template(),
-        ws: ti.template(), ctl: ti.template(), arr: ti.template(), p: ti.template(),
-        fail_period: ti.template(), period, failures: ti.template(), n_ctrl: ti.template(),
-        nt: ti.template()):  # fmt: skip
+def act(s, terms: ti.template(), cmd: ti.template(), ctrl: ti.template(), ws: ti.template(),
+        ctl: ti.template(), arr: ti.template(), p: ti.template(), fail_period: ti.template(),
+        period, failures: ti.template(), n_ctrl: ti.template(), nt: ti.template()):  # fmt: skip
     """Every robot's command from the inputs `sense` left in terms: cmd[s, i] = (v_b, omega_b)
     (zero for a stopped robot), the controller ctrl[s, i] with groups. In tiles of consecutive
     robots, every lane filled but the last tile's (a cell's tile fills about 5 of 8)."""
@@ -334,7 +332,7 @@ def act(s, terms: ti.template(), cmd: ti.template(), ctrl: ti.template(), w: ti.
                 xs[mm, lane] = terms[s, i, T_X + mm]
             if ti.static(n_ctrl > 1):
                 cl[lane] = ctrl[s, i]
-        vb, wb = act_tile(xs, cl, idx, m, w, ws, ctl, arr, s, p, n_ctrl, nt)
+        vb, wb = act_tile(xs, cl, idx, m, ws, ctl, arr, s, p, n_ctrl, nt)
         for lane in range(m):
             v = vb[lane]
             om = wb[lane]
