@@ -95,11 +95,9 @@ class MLP(Controller):
                 acc[j] = a
             if ti.static(k < self.n_layers - 1):
                 acc = activate_many(acc, n_out, self.kind)
-            for m in ti.static(range(self.width)):  # element-wise: `h = acc` kept the old h
-                if ti.static(m < n_out):
-                    h[m] = acc[m]
-                else:
-                    h[m] = 0.0
+            # element-wise (`h = acc` kept the old h); the next layer reads only these n_out
+            for m in ti.static(range(n_out)):
+                h[m] = acc[m]
         out = sigmoid_many(h, N_OUTPUTS)
         return unit_command(out[0], out[1], p)
 
